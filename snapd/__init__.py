@@ -1,0 +1,3 @@
+"""snapd: the sensor network access point that localizes a wireless sensor network from RSSI."""
+
+__version__ = "0.1.0"

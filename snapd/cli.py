@@ -1,0 +1,70 @@
+"""The ``snapd`` command line: one subcommand per module in ``snapd.commands``.
+
+Every subcommand module has ``configure(parser)`` and ``execute(args) -> int``. Errors meant for
+the user (``SnapdError``) become one line on stderr and their exit code; anything else is a bug,
+reported in one line too (``--debug`` shows the traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+from types import ModuleType
+
+from snapd import __version__
+from snapd.errors import EXIT_FAILURE, EXIT_USAGE, SnapdError
+
+COMMANDS: dict[str, str] = {
+    "run": "the daemon: rounds, storage and the HTTP API (default: the embedded simulated network)",
+    "sim": "only the simulated sensor network, behind a pseudo-terminal or a TCP port",
+    "locate": "offline localization of recorded measurements -> positions JSON",
+    "calibrate": "fit the RSSI-to-distance calibration from measurements with known positions",
+    "export": "a stored round as measurements CSV",
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.print_usage(sys.stderr)
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(EXIT_USAGE)
+
+
+def _command_module(name: str) -> ModuleType:
+    return importlib.import_module(f"snapd.commands.{name}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="snapd", description="Localize a wireless sensor network from RSSI (SNAP daemon).")
+    parser.add_argument("--version", action="version", version=f"snapd {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    for name, help_text in COMMANDS.items():
+        cmd = sub.add_parser(name, help=help_text, description=help_text)
+        _command_module(name).configure(cmd)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        result: int = _command_module(args.command).execute(args)
+        return result
+    except SnapdError as err:
+        sys.stderr.write(f"snapd {args.command}: {err}\n")
+        return err.exit_code
+    except KeyboardInterrupt:
+        return 130
+    except Exception as err:  # noqa: BLE001 - the last line of defence: no traceback for a user
+        if args.debug:
+            raise
+        sys.stderr.write(f"snapd {args.command}: internal error: {type(err).__name__}: {err} (rerun with --debug)\n")
+        return EXIT_FAILURE
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""One module per ``snapd`` subcommand: ``configure(parser)`` and ``execute(args) -> int``."""

@@ -1,0 +1,54 @@
+"""The paper's RSSI-to-distance model (eq. 1), ``s = a * log10(b * d) + c``, and its conversions."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+Unit = Literal["dbm", "adc"]
+
+
+@dataclass(frozen=True, slots=True)
+class NodeCalibration:
+    """Per-sensor corrections: a, b, c for readings measured BY this sensor, and its transmitter offset."""
+
+    a: float | None = None
+    b: float | None = None
+    c: float | None = None
+    tx_offset_db: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class Calibration:
+    """The calibration TOML's content (INTERFACE.md). With log10 and b = 1: a = -10 n_p, c = RSSI at 1 m."""
+
+    unit: Unit = "dbm"
+    a: float = -23.0
+    b: float = 1.0
+    c: float = -37.7
+    sigma_db: float = 3.9
+    nodes: dict[int, NodeCalibration] = field(default_factory=dict)
+
+    @property
+    def path_loss_exponent(self) -> float:
+        return -self.a / 10.0
+
+    def rssi_at(self, distance_m: float) -> float:
+        """Expected RSSI at this distance (eq. 1)."""
+        return self.a * math.log10(self.b * distance_m) + self.c
+
+
+def adc_to_dbm(adc: float, battery_mv: float, *, band_mhz: int = 433) -> float:
+    """CC1000 ADC reading to dBm (PROTOCOL.md section 3): V = Vbatt * ADC / 1024; dBm = k * V + m."""
+    volts = battery_mv / 1000.0 * adc / 1024.0
+    if band_mhz == 433:
+        return -51.3 * volts - 49.2
+    return -50.0 * volts - 45.5
+
+
+def dbm_to_adc(dbm: float, battery_mv: float, *, band_mhz: int = 433) -> float:
+    """Inverse of ``adc_to_dbm`` (not rounded; the 10-bit clamp is the caller's)."""
+    slope, offset = (-51.3, -49.2) if band_mhz == 433 else (-50.0, -45.5)
+    volts = (dbm - offset) / slope
+    return volts * 1024.0 / (battery_mv / 1000.0)
