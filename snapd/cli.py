@@ -59,10 +59,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return err.exit_code
     except KeyboardInterrupt:
         return 130
-    except Exception as err:  # noqa: BLE001 - the last line of defence: no traceback for a user
+    except Exception as err:
         if args.debug:
             raise
-        sys.stderr.write(f"snapd {args.command}: internal error: {type(err).__name__}: {err} (rerun with --debug)\n")
+        sys.stderr.write(
+            f"snapd {args.command}: internal error: {type(err).__name__}: {err} (rerun with --debug)\n"
+        )
         return EXIT_FAILURE
 
 

@@ -99,6 +99,11 @@ def _float(path: str | Path, line: int, name: str, text: str) -> float:
     return value
 
 
+def _opt_int(path: str | Path, line: int, row: Mapping[str, str], name: str) -> int | None:
+    text = row.get(name, "")
+    return _int(path, line, name, text) if text else None
+
+
 def read_measurements_csv(path: str | Path) -> list[Sample]:
     """Every sample of a measurements CSV; raises InputFileError on the first bad field."""
     rows, _ = _rows(path, ("tx", "rx", "rssi"))
@@ -107,15 +112,15 @@ def read_measurements_csv(path: str | Path) -> list[Sample]:
         tx = _int(path, line, "tx", row["tx"], minimum=1)
         rx = _int(path, line, "rx", row["rx"], minimum=1)
         if tx == rx:
-            raise InputFileError(str(path), f"tx and rx are both {tx}: a sensor cannot measure itself", line=line)
+            raise InputFileError(
+                str(path), f"tx and rx are both {tx}: a sensor cannot measure itself", line=line
+            )
         rssi = _float(path, line, "rssi", row["rssi"])
         kind = (row.get("kind") or "dbm").lower()
         if kind not in RSSI_KINDS:
-            raise InputFileError(str(path), f"{kind!r} is not one of {', '.join(RSSI_KINDS)}", line=line, field="kind")
-
-        def opt_int(name: str) -> int | None:
-            text = row.get(name, "")
-            return _int(path, line, name, text) if text else None
+            raise InputFileError(
+                str(path), f"{kind!r} is not one of {', '.join(RSSI_KINDS)}", line=line, field="kind"
+            )
 
         t_text = row.get("t", "")
         samples.append(
@@ -124,11 +129,11 @@ def read_measurements_csv(path: str | Path) -> list[Sample]:
                 rx=rx,
                 rssi=rssi,
                 kind=kind,
-                round=opt_int("round"),
-                seq=opt_int("seq"),
+                round=_opt_int(path, line, row, "round"),
+                seq=_opt_int(path, line, row, "seq"),
                 t=_float(path, line, "t", t_text) if t_text else None,
-                battery_mv=opt_int("battery_mv"),
-                tx_power=opt_int("tx_power"),
+                battery_mv=_opt_int(path, line, row, "battery_mv"),
+                tx_power=_opt_int(path, line, row, "tx_power"),
             )
         )
     if not samples:
@@ -140,7 +145,9 @@ def _fmt(value: float | int | str | None) -> str:
     if value is None:
         return ""
     if isinstance(value, float):
-        return repr(value) if not value.is_integer() else str(int(value)) if abs(value) < 1e15 else repr(value)
+        return (
+            repr(value) if not value.is_integer() else str(int(value)) if abs(value) < 1e15 else repr(value)
+        )
     return str(value)
 
 
@@ -152,7 +159,17 @@ def write_measurements_csv(out: str | Path | IO[str], samples: Iterable[Sample])
         writer.writerow(MEASUREMENT_COLUMNS)
         for s in samples:
             writer.writerow(
-                [s.tx, s.rx, _fmt(s.rssi), _fmt(s.round), _fmt(s.seq), _fmt(s.t), s.kind, _fmt(s.battery_mv), _fmt(s.tx_power)]
+                [
+                    s.tx,
+                    s.rx,
+                    _fmt(s.rssi),
+                    _fmt(s.round),
+                    _fmt(s.seq),
+                    _fmt(s.t),
+                    s.kind,
+                    _fmt(s.battery_mv),
+                    _fmt(s.tx_power),
+                ]
             )
 
     if isinstance(out, str | Path):

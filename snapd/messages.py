@@ -209,7 +209,9 @@ class RssiReport:
     def from_payload(cls, payload: bytes) -> Self:
         name = cls.AM_TYPE.name
         if len(payload) < _REPORT_HEAD.size:
-            raise PayloadLengthError(name, f"{_REPORT_HEAD.size} + count x {_REPORT_ENTRY.size}", len(payload))
+            raise PayloadLengthError(
+                name, f"{_REPORT_HEAD.size} + count x {_REPORT_ENTRY.size}", len(payload)
+            )
         round_id, report_seq, count = _REPORT_HEAD.unpack_from(payload)
         if not 1 <= count <= MAX_EXCHANGES_PER_REPORT:
             raise MessageError(f"{name}: count {count} outside 1..{MAX_EXCHANGES_PER_REPORT}")
@@ -263,7 +265,18 @@ Message = (
 
 MESSAGE_TYPES: dict[int, type[Message]] = {
     cls.AM_TYPE: cls
-    for cls in (Discover, Announce, Configure, SetActive, SetPassive, Poll, PollReply, RssiReport, ActiveDone, Ack)
+    for cls in (
+        Discover,
+        Announce,
+        Configure,
+        SetActive,
+        SetPassive,
+        Poll,
+        PollReply,
+        RssiReport,
+        ActiveDone,
+        Ack,
+    )
 }
 
 
