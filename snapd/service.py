@@ -1,0 +1,280 @@
+"""The daemon as the HTTP layer sees it: the ``Service`` protocol and its domain dataclasses.
+
+``snapd.http`` talks to the daemon only through ``Service``; the daemon (``snapd.daemon``)
+implements it, and tests implement it in memory. Everything here is plain data: no pydantic,
+no aiohttp, no SQLite. Methods are coroutines so that an implementation may read the store on
+a worker thread; none of them may block the event loop.
+
+Errors: a method raises ``UnknownRound`` (-> 404), ``Conflict`` (-> 409) or ``InvalidRequest``
+(-> 422) with a message fit for the user; anything else it raises is a bug (-> a logged 500).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import enum
+from collections.abc import AsyncIterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from datetime import datetime
+from typing import Literal, Protocol
+
+from snapd.errors import SnapdError
+from snapd.estimator.calibration import Calibration
+from snapd.files import Sample
+
+Cov2 = tuple[tuple[float, float], tuple[float, float]]
+"""A 2x2 covariance in m^2, row-major: ((xx, xy), (yx, yy))."""
+
+ZERO_COV: Cov2 = ((0.0, 0.0), (0.0, 0.0))
+
+
+class ServiceError(SnapdError):
+    """A request the service refuses; the message says why (the HTTP ``detail``)."""
+
+
+class UnknownRound(ServiceError):
+    """No round with that id (HTTP 404)."""
+
+
+class Conflict(ServiceError):
+    """The request clashes with the daemon's state: a round already runs, the link is down (409)."""
+
+
+class InvalidRequest(ServiceError):
+    """Well-formed but unacceptable values, e.g. a calibration with a = 0 (HTTP 422)."""
+
+
+class RoundState(enum.StrEnum):
+    """A round's lifecycle (INTERFACE.md); the last three are final."""
+
+    PENDING = "pending"  # accepted, waiting for discovery or for the link
+    RUNNING = "running"  # sensors are being made active in turn
+    COMPLETE = "complete"  # every sensor had its turn and the final positions are published
+    STOPPED = "stopped"  # stopped on request (SET_PASSIVE sent)
+    FAILED = "failed"  # link lost for good, fewer than three sensors, or the daemon restarted
+
+    @property
+    def final(self) -> bool:
+        return self in (RoundState.COMPLETE, RoundState.STOPPED, RoundState.FAILED)
+
+
+@dataclass(frozen=True, slots=True)
+class Health:
+    status: Literal["ok"] = "ok"
+    link: Literal["up", "down"] = "down"
+    serial: str = ""  # the serial URL in use ("sim://paper-exp1" for the embedded network)
+    round: int | None = None  # the round running now, if any
+    nodes: int = 0  # sensors known
+    uptime_s: float = 0.0
+    version: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class NodeInfo:
+    """A known sensor, as last announced."""
+
+    id: int
+    last_seen: datetime | None = None  # UTC
+    battery_mv: int | None = None
+    rssi_kind: Literal["dbm", "adc"] = "dbm"
+    tx_power: int | None = None
+    state: str = "unknown"  # e.g. "idle", "active", "failed", "unsupported"
+    fw_version: int | None = None
+    relay: bool = False
+    warning: str | None = None  # e.g. "protocol version 2 is not supported: left out of rounds"
+
+
+@dataclass(frozen=True, slots=True)
+class NodePosition:
+    id: int
+    x: float
+    y: float
+    cov: Cov2 = ZERO_COV
+    localizable: bool = True
+    flags: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class Positions:
+    """The positions JSON of INTERFACE.md plus the round it belongs to."""
+
+    nodes: tuple[NodePosition, ...] = ()
+    frame: Literal["relative", "absolute"] = "relative"
+    stage: Literal["none", "streaming", "final"] = "none"  # "none": nothing estimated yet
+    round: int | None = None
+    updated_at: datetime | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class RoundRequest:
+    """The body of ``POST /api/v1/rounds``; ``None`` means the configured default."""
+
+    polls: int | None = None
+    continuous: bool = False
+    give_up: int | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class RoundProgress:
+    nodes_total: int = 0  # sensors taking part in this round
+    nodes_done: int = 0  # sensors whose turn is over (finished or failed)
+    active: int | None = None  # the sensor active now
+    samples: int = 0  # samples stored for this round (duplicates not counted)
+    reports_lost: int = 0  # RSSI_REPORTs known lost (report_seq gaps and ACTIVE_DONE totals)
+    failed_nodes: tuple[int, ...] = ()  # sensors that never completed their turn
+
+
+@dataclass(frozen=True, slots=True)
+class Round:
+    id: int  # the daemon's round number (1, 2, ...; never reused)
+    state: RoundState
+    wire_id: int = 0  # the 16-bit id on the wire: ((id - 1) mod 65535) + 1
+    reason: str | None = None  # why it failed or stopped
+    progress: RoundProgress = field(default_factory=RoundProgress)
+    polls: int = 0
+    give_up: int = 0
+    tx_power: int | None = None
+    continuous: bool = False
+    started_at: datetime | None = None
+    ended_at: datetime | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Anchor:
+    id: int
+    x: float
+    y: float
+
+
+@dataclass(frozen=True, slots=True)
+class MeasurementsPage:
+    """One page of a round's samples, in storage order; ``next`` is the cursor of the next page."""
+
+    round: int
+    total: int
+    samples: Sequence[Sample]
+    next: str | None
+
+
+@dataclass(frozen=True, slots=True)
+class LinkStatus:
+    state: Literal["up", "down"]
+    reason: str = ""
+
+
+EventData = Round | Positions | NodeInfo | LinkStatus
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """One server-sent event: ``kind`` is its SSE ``event:`` name."""
+
+    kind: Literal["round", "positions", "link", "node"]
+    data: EventData
+
+
+@dataclass(frozen=True, slots=True)
+class Metric:
+    """One sample of a Prometheus metric; /metrics prefixes ``snapd_`` and groups samples by name.
+
+    Counters are named ``..._total`` (Prometheus convention); timings are a ``..._seconds_sum``
+    and a ``..._seconds_count`` counter pair (a summary without quantiles).
+    """
+
+    name: str  # [a-z_][a-z0-9_]*, without the snapd_ prefix
+    value: float
+    kind: Literal["counter", "gauge"] = "gauge"
+    help: str = ""
+    labels: Mapping[str, str] = field(default_factory=dict)
+
+
+class Service(Protocol):
+    """What the HTTP layer needs from the daemon. Every method is cheap or runs off the loop."""
+
+    async def health(self) -> Health: ...
+
+    async def nodes(self) -> Sequence[NodeInfo]: ...
+
+    async def positions(self) -> Positions:
+        """The latest positions (streaming during a round, final after it)."""
+        ...
+
+    async def start_round(self, request: RoundRequest) -> Round:
+        """Accept a round (pending or running); ``Conflict`` while another runs or the link is down."""
+        ...
+
+    async def stop_round(self, round_id: int) -> Round:
+        """Stop it (SET_PASSIVE) and return its state; stopping a finished round returns it as is."""
+        ...
+
+    async def list_rounds(self) -> Sequence[Round]:
+        """Every stored round, newest first."""
+        ...
+
+    async def get_round(self, round_id: int) -> Round: ...
+
+    async def round_positions(self, round_id: int) -> Positions:
+        """The final positions of that round; ``Conflict`` if it has none (yet)."""
+        ...
+
+    async def measurements(self, round_id: int, after: str | None, limit: int) -> MeasurementsPage:
+        """Samples of a round after the cursor; ``InvalidRequest`` for a cursor it did not issue."""
+        ...
+
+    async def get_calibration(self) -> Calibration: ...
+
+    async def put_calibration(self, calibration: Calibration) -> Calibration:
+        """Use and persist it; returns what is now in use."""
+        ...
+
+    async def get_anchors(self) -> Sequence[Anchor]: ...
+
+    async def put_anchors(self, anchors: Sequence[Anchor]) -> Sequence[Anchor]:
+        """Replace the anchors (an empty list means none: relative frame)."""
+        ...
+
+    def subscribe_events(self) -> contextlib.AbstractAsyncContextManager[AsyncIterator[Event]]:
+        """``async with service.subscribe_events() as events: async for event in events: ...``;
+        leaving the block unsubscribes."""
+        ...
+
+    async def metrics(self) -> Sequence[Metric]:
+        """The daemon's counters and gauges (link, frames, rounds, estimator timings)."""
+        ...
+
+
+class EventHub:
+    """Fan-out of events to subscribers, each with a bounded queue (a slow client loses the
+    oldest events, counted in ``dropped``, and never slows the publisher)."""
+
+    def __init__(self, *, queue_size: int = 256) -> None:
+        self._queue_size = queue_size
+        self._queues: set[asyncio.Queue[Event]] = set()
+        self.dropped = 0
+
+    @property
+    def subscribers(self) -> int:
+        return len(self._queues)
+
+    def publish(self, event: Event) -> None:
+        """Queue the event for every subscriber; never blocks, never raises."""
+        for queue in self._queues:
+            if queue.full():
+                queue.get_nowait()
+                self.dropped += 1
+            queue.put_nowait(event)
+
+    @contextlib.asynccontextmanager
+    async def subscribe(self) -> AsyncIterator[AsyncIterator[Event]]:
+        queue: asyncio.Queue[Event] = asyncio.Queue(maxsize=self._queue_size)
+        self._queues.add(queue)
+        try:
+            yield _drain(queue)
+        finally:
+            self._queues.discard(queue)
+
+
+async def _drain(queue: asyncio.Queue[Event]) -> AsyncIterator[Event]:
+    while True:
+        yield await queue.get()
