@@ -1,0 +1,276 @@
+"""The daemon's configuration: a TOML file, ``SNAPD_SECTION__KEY`` environment overrides, and
+command-line overrides, validated into one frozen ``Settings`` (pydantic).
+
+Precedence, lowest first: the model's defaults, the TOML file, the environment, the command line.
+Every error is a ``ConfigError`` (exit 78) naming where the value came from and the setting:
+``snapd.toml: http.listen: ...``, ``SNAPD_SERIAL__BAUDRATE: serial.baudrate: ...``, or
+``snapd.toml:7: not valid TOML: ...`` for a file that does not parse. Every duration is a float
+named ``*_s`` (seconds) or an int named ``*_ms`` where it goes on the wire in milliseconds.
+``config/snapd.toml`` documents every key with its default (a test keeps the two in step).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+import re
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Annotated, Any, Literal, Self
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
+
+from snapd.errors import ConfigError
+
+ENV_PREFIX = "SNAPD_"
+ENV_SEPARATOR = "__"
+STATE_DIR_NAME = "snapd"
+
+Seconds = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegSeconds = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+U8 = Annotated[int, Field(ge=0, le=255)]
+U16Ms = Annotated[int, Field(ge=1, le=65535)]
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class SerialSettings(_Section):
+    url: str = ""  # "" = the embedded simulated network (sim://paper-exp1)
+    baudrate: int = Field(default=57600, gt=0)
+    group: U8 = 0x22
+    ack_timeout_s: Seconds = 0.25
+    max_retries: int = Field(default=3, ge=0, le=100)
+    reconnect_min_s: Seconds = 0.1
+    reconnect_max_s: Seconds = 10.0
+
+    @model_validator(mode="after")
+    def _backoff_order(self) -> Self:
+        if self.reconnect_min_s > self.reconnect_max_s:
+            raise ValueError(
+                f"reconnect_min_s ({self.reconnect_min_s}) is above reconnect_max_s ({self.reconnect_max_s})"
+            )
+        return self
+
+
+class RelaySettings(_Section):
+    answer_timeout_s: Seconds = 1.0
+    broadcast_window_s: Seconds = 0.5
+
+
+class DiscoverySettings(_Section):
+    listen_s: Seconds = 2.0
+    backoff_ms: U16Ms = 1000
+    retry_min_s: Seconds = 1.0
+    retry_max_s: Seconds = 30.0
+
+    @model_validator(mode="after")
+    def _retry_order(self) -> Self:
+        if self.retry_min_s > self.retry_max_s:
+            raise ValueError(f"retry_min_s ({self.retry_min_s}) is above retry_max_s ({self.retry_max_s})")
+        if self.backoff_ms / 1000.0 > self.listen_s:
+            raise ValueError(
+                f"backoff_ms ({self.backoff_ms}) is longer than listen_s ({self.listen_s}):"
+                " late ANNOUNCEs would be missed"
+            )
+        return self
+
+
+class RoundSettings(_Section):
+    polls: int = Field(default=20, ge=1, le=65535)
+    give_up: U8 = 5
+    tx_power: U8 = 255
+    channel: U8 = 0
+    poll_interval_ms: U16Ms = 100
+    reply_timeout_ms: U16Ms = 50
+    active_done_margin_s: NonNegSeconds = 2.0
+    set_active_retries: int = Field(default=3, ge=0, le=100)
+    continuous_gap_s: NonNegSeconds = 0.0
+
+
+class HttpSettings(_Section):
+    # api_token comes first so that the listen validator can see it.
+    api_token: str = ""  # "" = no token: only a loopback address is allowed
+    listen: str = "127.0.0.1:8080"
+    max_body_bytes: int = Field(default=1_048_576, ge=1024)
+    sse_heartbeat_s: Seconds = 15.0
+
+    @field_validator("listen")
+    @classmethod
+    def _listen_form(cls, value: str, info: ValidationInfo) -> str:
+        host, _ = split_listen(value)
+        if not info.data.get("api_token") and not is_loopback(host):
+            raise ValueError(f"{host} is not a loopback address: set http.api_token to listen there")
+        return value
+
+    @property
+    def host(self) -> str:
+        return split_listen(self.listen)[0]
+
+    @property
+    def port(self) -> int:
+        return split_listen(self.listen)[1]
+
+
+class StoreSettings(_Section):
+    state_dir: str = ""  # "" = $STATE_DIRECTORY (systemd), else $XDG_STATE_HOME/snapd
+    busy_timeout_s: Seconds = 5.0
+
+
+class EstimatorSettings(_Section):
+    calibration: str = ""  # a calibration TOML; "" = the one stored, else the scenario's or the default
+    anchors: str = ""  # a positions CSV of anchors; "" = the ones stored (none: relative frame)
+    start: Literal["mds", "trilateration"] = "mds"
+    bidirectional: Literal["average", "pool", "separate"] = "separate"
+    loss: Literal["huber", "linear"] = "huber"
+    node_offsets: bool = True
+    streaming: bool = True  # feed every sample to the recursive estimator during a round
+
+
+class LogSettings(_Section):
+    level: Literal["trace", "debug", "info", "warning", "error"] = "info"
+    format: Literal["auto", "journal", "text"] = "auto"  # auto: journal under systemd, else text
+
+
+class Settings(_Section):
+    serial: SerialSettings = SerialSettings()
+    relay: RelaySettings = RelaySettings()
+    discovery: DiscoverySettings = DiscoverySettings()
+    round: RoundSettings = RoundSettings()
+    http: HttpSettings = HttpSettings()
+    store: StoreSettings = StoreSettings()
+    estimator: EstimatorSettings = EstimatorSettings()
+    log: LogSettings = LogSettings()
+
+
+def split_listen(value: str) -> tuple[str, int]:
+    """``HOST:PORT`` or ``[IPV6]:PORT`` -> (host, port); ValueError naming what is wrong."""
+    match = re.fullmatch(r"\[([0-9A-Fa-f:.]+)\]:(\d{1,5})|([^:\[\]\s]+):(\d{1,5})", value)
+    if match is None:
+        raise ValueError(f"{value!r} is not HOST:PORT (or [IPV6]:PORT)")
+    host = match.group(1) or match.group(3)
+    port = int(match.group(2) or match.group(4))
+    if not 0 <= port <= 65535:
+        raise ValueError(f"port {port} is not in 0..65535")
+    return host, port
+
+
+def is_loopback(host: str) -> bool:
+    """True for localhost and loopback IP addresses (a name is not resolved: only 'localhost')."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def resolve_state_dir(settings: Settings, env: Mapping[str, str] | None = None) -> Path:
+    """The state directory: the setting, else $STATE_DIRECTORY, else $XDG_STATE_HOME/snapd."""
+    env = os.environ if env is None else env
+    if settings.store.state_dir:
+        return Path(settings.store.state_dir).expanduser()
+    systemd_dir = env.get("STATE_DIRECTORY", "")
+    if systemd_dir:
+        # systemd passes a colon-separated list when the unit names several; ours names one.
+        return Path(systemd_dir.split(":")[0])
+    xdg = env.get("XDG_STATE_HOME", "")
+    base = Path(xdg) if xdg else Path.home() / ".local" / "state"
+    return base / STATE_DIR_NAME
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such configuration file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a directory, not a configuration file") from None
+    except PermissionError:
+        raise ConfigError(f"{path}: permission denied") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{path}: not UTF-8 text ({err.reason} at byte {err.start})") from None
+    except OSError as err:
+        raise ConfigError(f"{path}: {err.strerror or err}") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        # Python 3.11's error carries the position only in its message: "... (at line 7, column 3)".
+        found = re.search(r"\(at line (\d+), column \d+\)", str(err))
+        where = f"{path}:{found.group(1)}" if found else str(path)
+        message = re.sub(r"\s*\(at line \d+, column \d+\)", "", str(err)) if found else str(err)
+        raise ConfigError(f"{where}: not valid TOML: {message}") from None
+
+
+def _set_dotted(target: dict[str, Any], dotted: str, value: object, source: str) -> None:
+    section, _, key = dotted.partition(".")
+    fields = Settings.model_fields
+    if section not in fields or not key or "." in key:
+        raise ConfigError(f"{source}: {dotted!r} is not a setting (SECTION.KEY, e.g. http.listen)")
+    table = target.setdefault(section, {})
+    if not isinstance(table, dict):
+        raise ConfigError(f"{source}: {section} must be a table")
+    table[key] = value
+
+
+def env_overrides(env: Mapping[str, str]) -> dict[str, tuple[str, str]]:
+    """``SNAPD_SECTION__KEY=value`` -> {"section.key": (variable name, value)}.
+
+    Values stay strings: pydantic turns "115200" into an int and "true" into a bool where the
+    setting wants one. Variables without the ``__`` separator (``SNAPD_DEBUG``) are not settings.
+    """
+    out: dict[str, tuple[str, str]] = {}
+    for name, value in env.items():
+        if not name.startswith(ENV_PREFIX) or ENV_SEPARATOR not in name:
+            continue
+        section, _, key = name[len(ENV_PREFIX) :].partition(ENV_SEPARATOR)
+        out[f"{section.lower()}.{key.lower()}"] = (name, value)
+    return out
+
+
+def load_settings(
+    path: str | Path | None = None,
+    *,
+    env: Mapping[str, str] | None = None,
+    overrides: Mapping[str, object] | None = None,
+) -> Settings:
+    """Settings from the file (or none), then ``SNAPD_...`` variables, then ``overrides``
+    (dotted keys such as ``"http.listen"``, from the command line). Raises ConfigError."""
+    env = os.environ if env is None else env
+    source = str(path) if path is not None else "defaults"
+    data: dict[str, Any] = _read_toml(Path(path)) if path is not None else {}
+    origin: dict[str, str] = {}
+    for dotted, (name, value) in env_overrides(env).items():
+        _set_dotted(data, dotted, value, name)
+        origin[dotted] = name
+    for dotted, override in (overrides or {}).items():
+        _set_dotted(data, dotted, override, "command line")
+        origin[dotted] = "command line"
+    try:
+        return Settings.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_describe(err, source, origin)) from None
+
+
+def _describe(err: ValidationError, source: str, origin: Mapping[str, str]) -> str:
+    first = err.errors()[0]
+    dotted = ".".join(str(part) for part in first["loc"])
+    where = origin.get(dotted, source)
+    message = first["msg"].removeprefix("Value error, ")
+    if first["type"] == "extra_forbidden":
+        message = "unknown setting"
+    elif "input" in first and not isinstance(first["input"], dict):
+        message += f" (got {first['input']!r})"
+    more = len(err.errors()) - 1
+    suffix = f" (and {more} more problem{'s' if more > 1 else ''})" if more else ""
+    return f"{where}: {dotted or 'settings'}: {message}{suffix}"
