@@ -48,6 +48,12 @@ class FakeRelay:
     rssi: SweepRssi = default_rssi
     drop_serial_acks: int = 0
     """Swallow this many of the next serial ACK frames (the host must resend)."""
+    answer_before_ack: bool = False
+    """Send the sensors' answers before the relay's serial ACK (an answer overtaking the ACK)."""
+    duplicate_answers: bool = False
+    """Send every answer twice (a radio frame heard twice)."""
+    drop_answer: Callable[[int, m.Message], bool] | None = None
+    """(src, message) -> True to lose that answer on the radio."""
     nodes: dict[int, FakeNode] = field(init=False)
     acted: list[tuple[int, m.Message]] = field(init=False, default_factory=list)
     """(dest, message) of every new host frame, in order: what the network acted on."""
@@ -58,6 +64,7 @@ class FakeRelay:
         self.nodes = {i: FakeNode(i) for i in self.node_ids}
         self._decoder = frames.FrameDecoder()
         self._last_acked: tuple[int, bytes] | None = None
+        self._outbox: list[bytes] = []
 
     @property
     def decoder_stats(self) -> frames.DecoderStats:
@@ -79,14 +86,28 @@ class FakeRelay:
         body = frame.body()
         repeat = self._last_acked == (frame.seq, body)
         self._last_acked = (frame.seq, body)
+        ack = b""
         if self.drop_serial_acks > 0:
             self.drop_serial_acks -= 1
         else:
-            self.send(frames.encode_frame(frames.AckFrame(frame.seq)))
+            ack = frames.encode_frame(frames.AckFrame(frame.seq))
         if repeat:
             self.repeats += 1
+        else:
+            self._act(frame.packet)
+        answers, self._outbox = self._outbox, []
+        for data in [*answers, ack] if self.answer_before_ack else [ack, *answers]:
+            if data:
+                self.send(data)
+
+    def _reply(self, src: int, message: m.Message) -> None:
+        if self.drop_answer is not None and self.drop_answer(src, message):
             return
-        packet = frame.packet
+        packet = m.to_packet(message, dest=frames.SNAP_ADDRESS, src=src, group=self.group)
+        data = frames.encode_frame(frames.MoteFrame(packet=packet))
+        self._outbox.extend([data, data] if self.duplicate_answers else [data])
+
+    def _act(self, packet: frames.AmPacket) -> None:
         if packet.group != self.group:
             return
         try:
@@ -111,27 +132,27 @@ class FakeRelay:
             announce = m.Announce(
                 message.nonce, m.FW_VERSION, node.rssi_kind, node.battery_mv, node.tx_power, flags
             )
-            self.emit(src, announce)
+            self._reply(src, announce)
         elif isinstance(message, m.Configure):
             status = m.AckStatus.BAD_ARGUMENTS if message.reply_timeout_ms == 0 else m.AckStatus.OK
-            if message.channel not in (0,):
+            if message.channel != 0:
                 status = m.AckStatus.BAD_ARGUMENTS
             if status is m.AckStatus.OK:
                 node.tx_power = message.tx_power
-            self.emit(src, m.Ack(m.AmType.CONFIGURE, 0, status))
+            self._reply(src, m.Ack(m.AmType.CONFIGURE, 0, status))
         elif isinstance(message, m.SetPassive):
-            self.emit(src, m.Ack(m.AmType.SET_PASSIVE, message.round, m.AckStatus.OK))
+            self._reply(src, m.Ack(m.AmType.SET_PASSIVE, message.round, m.AckStatus.OK))
         elif isinstance(message, m.SetActive):
             self._set_active(node, message)
 
     def _set_active(self, node: FakeNode, cmd: m.SetActive) -> None:
         src = node.node_id
         if cmd.round == 0 or cmd.polls == 0 or cmd.first > cmd.last:
-            self.emit(src, m.Ack(m.AmType.SET_ACTIVE, cmd.round, m.AckStatus.BAD_ARGUMENTS))
+            self._reply(src, m.Ack(m.AmType.SET_ACTIVE, cmd.round, m.AckStatus.BAD_ARGUMENTS))
             return
-        self.emit(src, m.Ack(m.AmType.SET_ACTIVE, cmd.round, m.AckStatus.OK))
+        self._reply(src, m.Ack(m.AmType.SET_ACTIVE, cmd.round, m.AckStatus.OK))
         if cmd == node.last_sweep and node.last_done is not None:
-            self.emit(src, node.last_done)  # a resend after the sweep: the same ACTIVE_DONE again
+            self._reply(src, node.last_done)  # a resend after the sweep: the same ACTIVE_DONE again
             return
         node.last_sweep = cmd
         peers = [p for p in sorted(self.nodes) if cmd.first <= p <= cmd.last and p != src]
@@ -143,7 +164,7 @@ class FakeRelay:
         ]
         batches = [exchanges[i : i + m.MAX_EXCHANGES_PER_REPORT] for i in range(0, len(exchanges), 3)]
         for report_seq, batch in enumerate(batches):
-            self.emit(src, m.RssiReport(cmd.round, report_seq % 256, tuple(batch)))
+            self._reply(src, m.RssiReport(cmd.round, report_seq % 256, tuple(batch)))
         done = m.ActiveDone(cmd.round, len(peers) * cmd.polls, len(exchanges), len(batches))
         node.last_done = done
-        self.emit(src, done)
+        self._reply(src, done)
