@@ -1,0 +1,94 @@
+"""The daemon's log lines: syslog priority prefixes for journald, readable lines on a terminal.
+
+Under systemd (stderr connected to the journal, ``JOURNAL_STREAM``), each line starts with
+``<N>``, the syslog priority journald reads (sd-daemon(3)); on a terminal a line carries the time
+and the level. The ``trace`` level (``snapd.link.TRACE``, below DEBUG) shows every raw byte.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import time
+from collections.abc import Mapping
+from typing import IO, Literal
+
+from snapd.link import TRACE
+
+LEVELS: Mapping[str, int] = {
+    "trace": TRACE,
+    "debug": logging.DEBUG,
+    "info": logging.INFO,
+    "warning": logging.WARNING,
+    "error": logging.ERROR,
+}
+
+# syslog priorities (sd-daemon(3)): 3 error, 4 warning, 5 notice, 6 info, 7 debug.
+_PRIORITY = ((logging.ERROR, 3), (logging.WARNING, 4), (logging.INFO, 6))
+
+
+def priority(levelno: int) -> int:
+    """The syslog priority of a logging level (journald's ``<N>`` prefix)."""
+    for threshold, prio in _PRIORITY:
+        if levelno >= threshold:
+            return prio
+    return 7
+
+
+class JournalFormatter(logging.Formatter):
+    """``<6>snapd.rotation: message``: journald stores the time and parses the priority."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        text = f"{record.name}: {record.getMessage()}"
+        if record.exc_info:
+            text += "\n" + self.formatException(record.exc_info)
+        prefix = f"<{priority(record.levelno)}>"
+        return "\n".join(prefix + line for line in text.splitlines())
+
+
+class TextFormatter(logging.Formatter):
+    """``08:40:01.123 INFO  snapd.rotation: message`` (UTC), for a terminal."""
+
+    def __init__(self) -> None:
+        super().__init__("%(asctime)s.%(msecs)03d %(levelname)-7s %(name)s: %(message)s", "%H:%M:%S")
+
+    def formatTime(self, record: logging.LogRecord, datefmt: str | None = None) -> str:
+        return time.strftime(datefmt or "%H:%M:%S", time.gmtime(record.created))
+
+
+def under_journal(env: Mapping[str, str] | None = None, stream: IO[str] | None = None) -> bool:
+    """True when ``stream`` (stderr) is the journal: JOURNAL_STREAM names its device and inode."""
+    env = os.environ if env is None else env
+    value = env.get("JOURNAL_STREAM", "")
+    if not value:
+        return False
+    stream = sys.stderr if stream is None else stream
+    try:
+        st = os.fstat(stream.fileno())
+    except (OSError, ValueError, AttributeError):
+        return False
+    return value == f"{st.st_dev}:{st.st_ino}"
+
+
+def setup_logging(
+    level: str = "info",
+    fmt: Literal["auto", "journal", "text"] = "auto",
+    *,
+    stream: IO[str] | None = None,
+) -> logging.Handler:
+    """Send the ``snapd`` loggers to stderr (or ``stream``) at ``level``; returns the handler."""
+    stream = sys.stderr if stream is None else stream
+    journal = fmt == "journal" or (fmt == "auto" and under_journal(stream=stream))
+    handler = logging.StreamHandler(stream)
+    handler.setFormatter(JournalFormatter() if journal else TextFormatter())
+    root = logging.getLogger("snapd")
+    for old in list(root.handlers):
+        root.removeHandler(old)
+    root.addHandler(handler)
+    root.setLevel(LEVELS[level])
+    root.propagate = False
+    # aiohttp's access log would add a line per request; its errors still come through.
+    logging.getLogger("aiohttp").setLevel(logging.WARNING)
+    logging.getLogger("aiohttp").addHandler(handler)
+    return handler

@@ -1,0 +1,635 @@
+"""One round (PROTOCOL.md section 4): discovery, configuration, each sensor active in turn.
+
+The engine talks to the network only through ``RelayOps`` (``snapd.relay.RelayClient`` implements
+it) and watches the link through ``LinkWatch`` (``snapd.link.SerialLink``), so that its tests run
+against the simulator over a real pty. It owns no task: its owner (the daemon) awaits
+``Rotation.run_round`` and persists what the round produces through the ``RoundObserver`` it
+passes in. Every deadline is a ``*_s`` field of ``RotationSettings``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import inspect
+import logging
+import time
+from collections.abc import Awaitable, Callable, Sequence
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Protocol, TypeVar
+
+from snapd.files import Sample
+from snapd.link import LinkDown, LinkError, LinkEvent, LinkState, NotAcknowledged
+from snapd.messages import (
+    FW_VERSION,
+    AckStatus,
+    ActiveDone,
+    Announce,
+    Configure,
+    Message,
+    RssiKind,
+    RssiReport,
+    SetActive,
+)
+from snapd.relay import AnswerTimeout
+from snapd.service import RoundProgress, RoundState
+
+log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+
+MAX_WIRE_ROUND = 65535
+
+
+class Phase(StrEnum):
+    """Where a round is: the first two are ``pending`` on the API, ``rotating`` is ``running``."""
+
+    DISCOVERING = "discovering"
+    CONFIGURING = "configuring"
+    ROTATING = "rotating"
+    ENDED = "ended"
+
+
+class FailReason(StrEnum):
+    """Why a round failed (``Round.reason``)."""
+
+    LINK_LOST = "link_lost"
+    TOO_FEW_SENSORS = "too_few_sensors"
+    RESTARTED = "restarted"
+
+
+def wire_round_id(number: int) -> int:
+    """The wire id of the n-th round (n >= 1): ((n - 1) mod 65535) + 1, never 0 (PROTOCOL.md 4)."""
+    if number < 1:
+        raise ValueError(f"round numbers start at 1, not {number}")
+    return (number - 1) % MAX_WIRE_ROUND + 1
+
+
+@dataclass(frozen=True, slots=True)
+class KnownNode:
+    """A sensor as its last ANNOUNCE described it; ``eligible``: it speaks protocol version 1."""
+
+    id: int
+    announce: Announce
+    last_seen: float
+    """Seconds since the epoch."""
+
+    @property
+    def eligible(self) -> bool:
+        return self.announce.fw_version == FW_VERSION
+
+    @property
+    def rssi_kind(self) -> str:
+        """``dbm`` or ``adc``, the unit of ``files.Sample.kind``."""
+        return "adc" if self.announce.rssi_kind == RssiKind.ADC else "dbm"
+
+
+class RelayOps(Protocol):
+    """The relay operations a round needs (``snapd.relay.RelayClient`` has them all)."""
+
+    def subscribe(self, callback: Callable[[int, Message], None]) -> Callable[[], None]: ...
+
+    async def discover(
+        self, *, window_s: float = ..., backoff_ms: int = ..., dest: int = ...
+    ) -> dict[int, Announce]: ...
+
+    async def configure(
+        self, config: Configure, *, dest: int = ..., window_s: float | None = ...
+    ) -> dict[int, AckStatus]: ...
+
+    async def set_active(
+        self, node: int, command: SetActive, *, timeout_s: float | None = ...
+    ) -> AckStatus: ...
+
+    async def set_passive(
+        self, round_id: int = ..., *, dest: int = ..., timeout_s: float | None = ...
+    ) -> dict[int, AckStatus]: ...
+
+
+class LinkWatch(Protocol):
+    """What a round needs to know of the link (``snapd.link.SerialLink`` has it)."""
+
+    @property
+    def state(self) -> LinkState: ...
+
+    async def wait_up(self, timeout_s: float | None = None) -> None: ...
+
+    def on_state(self, callback: Callable[[LinkEvent], None]) -> Callable[[], None]: ...
+
+
+class RoundObserver(Protocol):
+    """The round's owner: persists what the round produces, in the order it is produced."""
+
+    async def samples(self, number: int, samples: Sequence[Sample]) -> None:
+        """New samples, never a duplicate; the round awaits this, so a commit here comes first."""
+
+    def progress(self, number: int, phase: Phase, progress: RoundProgress) -> None:
+        """The round's progress changed (called on the event loop; must not block)."""
+
+
+@dataclass(frozen=True, slots=True)
+class RotationSettings:
+    """The knobs of a round: wire values in ms (as PROTOCOL.md has them), deadlines in seconds."""
+
+    tx_power: int = 255
+    channel: int = 0
+    poll_interval_ms: int = 100
+    reply_timeout_ms: int = 50
+    discover_window_s: float = 2.0
+    discover_backoff_ms: int = 1000
+    configure_window_s: float = 0.5
+    ack_timeout_s: float = 1.0
+    """How long to wait for a node's ACK of SET_ACTIVE, SET_PASSIVE or CONFIGURE."""
+    done_margin_s: float = 2.0
+    """Added to the computed sweep time before ACTIVE_DONE counts as late."""
+    sweep_time_scale: float = 1.0
+    """Sensor time per wire millisecond (below 1 when a simulator runs faster than real time)."""
+    max_retries: int = 3
+    """Resends of the identical SET_ACTIVE before the node is noted failed for this round."""
+    max_busy_retries: int = 3
+    link_wait_s: float = 30.0
+    """How long a round waits for a lost link to come back before it fails with ``link_lost``."""
+
+
+@dataclass(frozen=True, slots=True)
+class RoundOutcome:
+    """How a round ended. ``COMPLETE`` here means that every node had its turn: the owner
+    publishes the round as complete only after its batch solve."""
+
+    state: RoundState
+    reason: str | None
+    detail: str | None
+    progress: RoundProgress
+
+
+@dataclass(frozen=True, slots=True)
+class RoundPlan:
+    """What one round does: SET_ACTIVE's polls and give_up; ``rediscover`` first, or not."""
+
+    polls: int = 20
+    give_up: int = 5
+    rediscover: bool = False
+
+
+_OUTCOME_COUNTER = {
+    RoundState.COMPLETE: "rounds_swept",
+    RoundState.STOPPED: "rounds_stopped",
+    RoundState.FAILED: "rounds_failed",
+}
+_COUNTERS = (
+    "rounds_started",
+    "rounds_swept",
+    "rounds_stopped",
+    "rounds_failed",
+    "samples",
+    "reports",
+    "reports_lost",
+    "duplicate_exchanges",
+    "set_active_resends",
+    "busy_answers",
+    "node_failures",
+    "stray_messages",
+    "link_waits",
+)
+
+
+class _Stopped(Exception):
+    """The round was asked to stop."""
+
+
+class _RoundFailed(Exception):
+    def __init__(self, reason: FailReason, detail: str) -> None:
+        super().__init__(detail)
+        self.reason = reason
+        self.detail = detail
+
+
+def sweep_deadline_s(polls: int, peers: int, settings: RotationSettings) -> float:
+    """When ACTIVE_DONE is late: peers x polls x max(poll_interval, reply_timeout), plus the margin."""
+    spacing_s = max(settings.poll_interval_ms, settings.reply_timeout_ms) / 1000.0
+    return peers * polls * spacing_s * settings.sweep_time_scale + settings.done_margin_s
+
+
+def unwrap_seq(last: int, seq: int) -> int:
+    """The report index nearest ``last`` whose value modulo 256 is ``seq``."""
+    delta = (seq - last) % 256
+    return last + delta if delta < 128 else last + delta - 256
+
+
+class _Sweep:
+    """One active node's turn: its reports (consumed in arrival order) and its ACTIVE_DONE."""
+
+    def __init__(self, node: int) -> None:
+        self.node = node
+        self.inbox: asyncio.Queue[RssiReport | ActiveDone | _Mark] = asyncio.Queue()
+        self.received_reports = 0
+        self.highest_report = -1
+        self.done: ActiveDone | None = None
+
+    def forget_link_loss(self) -> None:
+        """Drop the link-loss marks from the inbox (the link is back), keeping the rest."""
+        kept = []
+        while not self.inbox.empty():
+            item = self.inbox.get_nowait()
+            if item is not _LINK_LOST:
+                kept.append(item)
+        for item in kept:
+            self.inbox.put_nowait(item)
+
+    def lost_reports(self) -> int:
+        expected = self.done.reports if self.done is not None else self.highest_report + 1
+        return max(0, expected - self.received_reports)
+
+
+class Rotation:
+    """Runs rounds over a relay, one at a time, on one event loop."""
+
+    def __init__(
+        self,
+        relay: RelayOps,
+        link: LinkWatch,
+        settings: RotationSettings | None = None,
+        *,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
+        self._relay = relay
+        self._link = link
+        self.settings = settings or RotationSettings()
+        self._clock = clock
+        self.nodes: dict[int, KnownNode] = {}
+        self.tx_power: int | None = None
+        """The power the last CONFIGURE set (recorded with every sample)."""
+        self._stop = asyncio.Event()
+        self._number = 0
+        self._round_id = 0
+        self._sweep: _Sweep | None = None
+        self._seen: set[tuple[int, int, int, int]] = set()
+        self.counters: dict[str, int] = dict.fromkeys(_COUNTERS, 0)
+        """Totals since start, for /metrics."""
+
+    # -- discovery -------------------------------------------------------------------------------
+
+    async def discover(self) -> dict[int, KnownNode]:
+        """DISCOVER and collect ANNOUNCEs; a sensor with fw_version != 1 is listed, not eligible."""
+        s = self.settings
+        announces = await self._relay.discover(window_s=s.discover_window_s, backoff_ms=s.discover_backoff_ms)
+        now = self._clock()
+        for src, ann in sorted(announces.items()):
+            if ann.fw_version != FW_VERSION:
+                log.warning(
+                    "sensor %d announces protocol version %d, not %d: listed, left out of rounds",
+                    src,
+                    ann.fw_version,
+                    FW_VERSION,
+                )
+            self.nodes[src] = KnownNode(id=src, announce=ann, last_seen=now)
+        log.info("discovered %d sensors: %s", len(announces), sorted(announces))
+        return dict(self.nodes)
+
+    # -- a round ---------------------------------------------------------------------------------
+
+    def request_stop(self) -> None:
+        """Stop the running round: it sends SET_PASSIVE and ends ``stopped``."""
+        self._stop.set()
+        if self._sweep is not None:  # the sweep's wait ends at once, between two samples
+            self._sweep.inbox.put_nowait(_STOP)
+
+    async def run_round(self, number: int, plan: RoundPlan, observer: RoundObserver) -> RoundOutcome:
+        """Round ``number`` (the persistent counter), from discovery to the last ACTIVE_DONE.
+
+        Network trouble never raises: the outcome is ``COMPLETE`` (swept), ``STOPPED`` or
+        ``FAILED`` with its reason. On cancellation a best-effort SET_PASSIVE is sent, then CancelledError goes on.
+        """
+        self._number = number
+        self._round_id = wire_round_id(number)
+        self._seen = set()
+        self._stop.clear()
+        tally = _Tally(number, observer, self.counters)
+        self.counters["rounds_started"] += 1
+        unsubscribe = self._relay.subscribe(self._on_message)
+        unwatch = self._link.on_state(self._on_link)
+        state, reason, detail = RoundState.COMPLETE, None, None
+        try:
+            await self._rotate(plan, tally)
+        except _Stopped:
+            state, reason, detail = RoundState.STOPPED, "stopped", "stopped on request"
+            await self._abort()
+        except _RoundFailed as err:
+            state, reason, detail = RoundState.FAILED, str(err.reason), err.detail
+            log.warning("round %d failed: %s", number, err.detail)
+            await self._abort()
+        except asyncio.CancelledError:
+            await asyncio.shield(self._abort())
+            raise
+        finally:
+            unsubscribe()
+            unwatch()
+            self._sweep = None
+        self.counters[_OUTCOME_COUNTER[state]] += 1
+        tally.phase, tally.active = Phase.ENDED, None
+        return RoundOutcome(state=state, reason=reason, detail=detail, progress=tally.publish())
+
+    async def _rotate(self, plan: RoundPlan, tally: _Tally) -> None:
+        self._check_stop()
+        if plan.rediscover or not any(n.eligible for n in self.nodes.values()):
+            tally.phase = Phase.DISCOVERING
+            tally.publish()
+            await self._guarded(self.discover)
+        order = sorted(n.id for n in self.nodes.values() if n.eligible)
+        if len(order) < 3:
+            raise _RoundFailed(
+                FailReason.TOO_FEW_SENSORS, f"fewer than three sensors answered discovery ({len(order)})"
+            )
+        tally.phase, tally.total_nodes = Phase.CONFIGURING, len(order)
+        tally.publish()
+        await self._guarded(lambda: self._configure(order))
+        first, last = order[0], order[-1]
+        command = SetActive(
+            round=self._round_id, polls=plan.polls, first=first, last=last, give_up=plan.give_up
+        )
+        deadline_s = sweep_deadline_s(plan.polls, last - first, self.settings)
+        answered = 0
+        tally.phase = Phase.ROTATING
+        for node in order:
+            sweep = _Sweep(node)
+            self._sweep = sweep
+            tally.active, tally.sweep = node, sweep
+            tally.publish()
+            if await self._turn(command, deadline_s, sweep, tally):
+                answered += 1
+            else:
+                tally.failed_nodes.append(node)
+            tally.end_sweep()
+            tally.publish()
+        self._sweep = None
+        if answered < 3:
+            raise _RoundFailed(
+                FailReason.TOO_FEW_SENSORS, f"fewer than three sensors answered ({answered} of {len(order)})"
+            )
+
+    async def _configure(self, order: Sequence[int]) -> None:
+        s = self.settings
+        config = Configure(
+            tx_power=s.tx_power,
+            channel=s.channel,
+            poll_interval_ms=s.poll_interval_ms,
+            reply_timeout_ms=s.reply_timeout_ms,
+        )
+        acks = await self._relay.configure(config, window_s=s.configure_window_s)
+        for node in [n for n in order if n not in acks]:  # ACKs to a broadcast can collide
+            try:
+                acks.update(await self._relay.configure(config, dest=node, window_s=s.ack_timeout_s))
+            except (AnswerTimeout, NotAcknowledged):
+                log.warning("sensor %d did not acknowledge CONFIGURE", node)
+        for node, status in sorted(acks.items()):
+            if status != AckStatus.OK:
+                log.warning("sensor %d answered CONFIGURE with %s", node, AckStatus(status).name)
+        self.tx_power = s.tx_power
+
+    async def _turn(self, command: SetActive, deadline_s: float, sweep: _Sweep, tally: _Tally) -> bool:
+        """One node's sweep: True once its ACTIVE_DONE arrived, False if it failed this round.
+
+        A lost link is waited for (``link_wait_s``) and then the identical SET_ACTIVE is sent
+        again without counting as a retry: the relay's SET_PASSIVE(0) on link-up ended the sweep.
+        """
+        s = self.settings
+        node = sweep.node
+        attempts = busy = 0
+        while True:
+            try:
+                status = await self._interruptible(self._set_active(node, command))
+                if status == AckStatus.OK and await self._consume(sweep, tally, deadline_s):
+                    return True
+            except LinkDown:
+                await self._wait_link()
+                # Whatever ran on the air while the relay was away is ended first (PROTOCOL.md
+                # 4.0); the relay client does the same on link-up, and both precede the resend.
+                await self._guarded(self._abort_all)
+                sweep.forget_link_loss()
+                self.counters["set_active_resends"] += 1
+                continue
+            if status == AckStatus.BUSY and busy < s.max_busy_retries:
+                busy += 1
+                self.counters["busy_answers"] += 1
+                log.info("sensor %d is busy in another round: SET_PASSIVE(0), then SET_ACTIVE", node)
+                await self._passive_quietly(0, node)
+                continue
+            if status == AckStatus.OK:
+                log.info("sensor %d: no ACTIVE_DONE within %.1f s", node, deadline_s)
+            elif status is None:
+                log.info("sensor %d did not acknowledge SET_ACTIVE", node)
+            else:
+                log.warning("sensor %d answered SET_ACTIVE with %s", node, AckStatus(status).name)
+                attempts = s.max_retries  # bad arguments or unknown round: a resend cannot help
+            attempts += 1
+            if attempts > s.max_retries:
+                log.warning("sensor %d failed this round", node)
+                self.counters["node_failures"] += 1
+                await self._passive_quietly(self._round_id, node)
+                return False
+            self.counters["set_active_resends"] += 1
+
+    async def _set_active(self, node: int, command: SetActive) -> AckStatus | None:
+        try:
+            return await self._relay.set_active(node, command, timeout_s=self.settings.ack_timeout_s)
+        except (AnswerTimeout, NotAcknowledged):
+            return None
+
+    async def _consume(self, sweep: _Sweep, tally: _Tally, deadline_s: float) -> bool:
+        """Hand this sweep's new samples on as they come, until ACTIVE_DONE (True) or the deadline."""
+        loop = asyncio.get_running_loop()
+        end = loop.time() + deadline_s
+        while sweep.done is None:
+            self._check_stop()
+            remaining = end - loop.time()
+            if remaining <= 0:
+                return False
+            try:
+                message = await asyncio.wait_for(sweep.inbox.get(), remaining)
+            except TimeoutError:
+                return False
+            if message is _STOP:
+                raise _Stopped
+            if isinstance(message, _Mark):
+                raise LinkDown("the link went down during the sweep")
+            if isinstance(message, ActiveDone):
+                sweep.done = message
+                if message.reports > sweep.highest_report + 1:
+                    sweep.highest_report = message.reports - 1
+            else:
+                new = self._accept(sweep, message, tally)
+                self.counters["reports"] += 1
+                if new:
+                    tally.samples += len(new)
+                    self.counters["samples"] += len(new)
+                    await tally.observer.samples(tally.number, new)
+            tally.publish()
+        return True
+
+    def _accept(self, sweep: _Sweep, report: RssiReport, tally: _Tally) -> list[Sample]:
+        """The samples of a report that were never seen (exchange identity: round, active, peer, seq)."""
+        active = sweep.node
+        samples: list[Sample] = []
+        now = self._clock()
+        for ex in report.exchanges:
+            key = (report.round, active, ex.peer, ex.seq)
+            if key in self._seen:
+                self.counters["duplicate_exchanges"] += 1
+                continue
+            self._seen.add(key)
+            samples.extend(self._samples_of(active, ex.peer, ex.seq, ex.rssi_at_active, ex.rssi_at_peer, now))
+        if samples:  # a report all of whose exchanges were seen is a repeat, not a new report
+            sweep.received_reports += 1
+            sweep.highest_report = max(
+                sweep.highest_report, unwrap_seq(sweep.highest_report, report.report_seq)
+            )
+        return samples
+
+    def _samples_of(
+        self, active: int, peer: int, seq: int, rssi_at_active: int, rssi_at_peer: int, now: float
+    ) -> list[Sample]:
+        """Both directions of one exchange, in the unit the measuring node announced."""
+        out = []
+        for tx, rx, rssi in ((peer, active, rssi_at_active), (active, peer, rssi_at_peer)):
+            known = self.nodes.get(rx)
+            out.append(
+                Sample(
+                    tx=tx,
+                    rx=rx,
+                    rssi=float(rssi),
+                    kind=known.rssi_kind if known else "dbm",
+                    round=self._number,
+                    seq=seq,
+                    t=now,
+                    battery_mv=known.announce.battery_mv if known else None,
+                    tx_power=self.tx_power,
+                )
+            )
+        return out
+
+    # -- plumbing --------------------------------------------------------------------------------
+
+    def _on_message(self, src: int, message: Message) -> None:
+        """Relay callback (on the link's reader task): route this round's reports to the sweep."""
+        sweep = self._sweep
+        if not isinstance(message, RssiReport | ActiveDone):
+            return
+        if sweep is None or src != sweep.node or message.round != self._round_id:
+            self.counters["stray_messages"] += 1
+            log.debug("ignored %s from %d (round %d)", type(message).__name__, src, message.round)
+            return
+        sweep.inbox.put_nowait(message)
+
+    def _on_link(self, event: LinkEvent) -> None:
+        """Link callback: a link that goes down interrupts the sweep being waited for."""
+        if event.state == LinkState.DOWN and self._sweep is not None:
+            self._sweep.inbox.put_nowait(_LINK_LOST)
+
+    def _check_stop(self) -> None:
+        if self._stop.is_set():
+            raise _Stopped
+
+    async def _interruptible(self, aw: Awaitable[T]) -> T:
+        """``await aw`` unless a stop is requested first (then _Stopped, with aw cancelled)."""
+        if self._stop.is_set():
+            if inspect.iscoroutine(aw):
+                aw.close()  # never started: close it rather than leave it un-awaited
+            raise _Stopped
+        task = asyncio.ensure_future(aw)
+        stop = asyncio.ensure_future(self._stop.wait())
+        try:
+            await asyncio.wait({task, stop}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for fut in (task, stop):
+                if not fut.done():
+                    fut.cancel()
+                    with contextlib.suppress(asyncio.CancelledError):
+                        await fut
+        if task.cancelled():
+            raise _Stopped
+        return task.result()
+
+    async def _guarded(self, fn: Callable[[], Awaitable[T]]) -> T:
+        """``await fn()``, interruptible by a stop; on a lost link, wait for it and call again."""
+        while True:
+            try:
+                return await self._interruptible(fn())
+            except LinkDown:
+                await self._wait_link()
+
+    async def _wait_link(self) -> None:
+        """Wait up to ``link_wait_s`` for the link to come back, else fail the round (link_lost)."""
+        wait_s = self.settings.link_wait_s
+        log.warning("link lost during round %d: waiting up to %.1f s for it", self._number, wait_s)
+        self.counters["link_waits"] += 1
+        try:
+            await self._interruptible(self._link.wait_up(wait_s))
+        except TimeoutError:
+            raise _RoundFailed(
+                FailReason.LINK_LOST, f"the link did not come back within {wait_s:g} s"
+            ) from None
+        log.info("link back: round %d goes on", self._number)
+
+    async def _passive_quietly(self, round_id: int, node: int) -> None:
+        try:
+            await self._relay.set_passive(round_id, dest=node, timeout_s=self.settings.ack_timeout_s)
+        except (AnswerTimeout, LinkError):
+            log.info("sensor %d did not acknowledge SET_PASSIVE(%d)", node, round_id)
+
+    async def _abort_all(self) -> None:
+        with contextlib.suppress(AnswerTimeout, NotAcknowledged):
+            await self._relay.set_passive(0)
+
+    async def _abort(self) -> None:
+        """Best effort: every sensor passive for this round (a dead link cannot be helped)."""
+        try:
+            await self._relay.set_passive(self._round_id)
+        except (AnswerTimeout, LinkError) as err:
+            log.info("SET_PASSIVE(%d) after the round: %s", self._round_id, err)
+
+
+class _Mark:
+    """An inbox entry that is not a message: it ends the wait for the sweep at once."""
+
+
+_LINK_LOST = _Mark()
+_STOP = _Mark()
+
+
+class _Tally:
+    """A round's counters; ``publish`` hands a snapshot to the observer."""
+
+    def __init__(self, number: int, observer: RoundObserver, counters: dict[str, int]) -> None:
+        self.number = number
+        self.observer = observer
+        self.counters = counters
+        self.phase = Phase.DISCOVERING
+        self.active: int | None = None
+        self.total_nodes = 0
+        self.done_nodes = 0
+        self.samples = 0
+        self.lost_before = 0
+        self.failed_nodes: list[int] = []
+        self.sweep: _Sweep | None = None
+
+    def end_sweep(self) -> None:
+        if self.sweep is not None:
+            lost = self.sweep.lost_reports()
+            self.lost_before += lost
+            self.counters["reports_lost"] += lost
+        self.sweep = None
+        self.done_nodes += 1
+
+    def publish(self) -> RoundProgress:
+        lost = self.lost_before + (self.sweep.lost_reports() if self.sweep is not None else 0)
+        progress = RoundProgress(
+            nodes_total=self.total_nodes,
+            nodes_done=self.done_nodes,
+            active=self.active,
+            samples=self.samples,
+            reports_lost=lost,
+            failed_nodes=tuple(self.failed_nodes),
+        )
+        self.observer.progress(self.number, self.phase, progress)
+        return progress
