@@ -216,14 +216,20 @@ class RelayClient:
         return dict(sorted(found.items()))
 
     async def configure(
-        self, config: m.Configure, *, dest: int = frames.BROADCAST, window_s: float | None = None
+        self,
+        config: m.Configure,
+        *,
+        dest: int = frames.BROADCAST,
+        window_s: float | None = None,
+        expected: Collection[int] | None = None,
     ) -> dict[int, m.AckStatus]:
         """CONFIGURE; the ACK status of every node that answered.
 
-        Broadcast: the ACKs within ``window_s`` (default ``broadcast_window_s``). One node: its
-        ACK within ``window_s`` (default ``answer_timeout_s``), or AnswerTimeout.
+        Broadcast: the ACKs within ``window_s`` (default ``broadcast_window_s``), ending early once
+        every node in ``expected`` answered. One node: its ACK within ``window_s`` (default
+        ``answer_timeout_s``), or AnswerTimeout.
         """
-        return await self._acked(dest, config, round_id=0, wait_s=window_s)
+        return await self._acked(dest, config, round_id=0, wait_s=window_s, expected=expected)
 
     async def set_active(
         self, node: int, command: m.SetActive, *, timeout_s: float | None = None
@@ -248,17 +254,30 @@ class RelayClient:
         return m.AckStatus.OK
 
     async def set_passive(
-        self, round_id: int = 0, *, dest: int = frames.BROADCAST, timeout_s: float | None = None
+        self,
+        round_id: int = 0,
+        *,
+        dest: int = frames.BROADCAST,
+        timeout_s: float | None = None,
+        expected: Collection[int] | None = None,
     ) -> dict[int, m.AckStatus]:
         """SET_PASSIVE(round_id) (0: any round); the ACK status of every node that answered.
 
-        Broadcast: the ACKs within ``timeout_s`` (default ``broadcast_window_s``). One node: its
-        ACK within ``timeout_s`` (default ``answer_timeout_s``), or AnswerTimeout.
+        Broadcast: the ACKs within ``timeout_s`` (default ``broadcast_window_s``), ending early
+        once every node in ``expected`` answered. One node: its ACK within ``timeout_s`` (default
+        ``answer_timeout_s``), or AnswerTimeout.
         """
-        return await self._acked(dest, m.SetPassive(round_id), round_id=round_id, wait_s=timeout_s)
+        command = m.SetPassive(round_id)
+        return await self._acked(dest, command, round_id=round_id, wait_s=timeout_s, expected=expected)
 
     async def _acked(
-        self, dest: int, command: m.Configure | m.SetPassive, *, round_id: int, wait_s: float | None
+        self,
+        dest: int,
+        command: m.Configure | m.SetPassive,
+        *,
+        round_id: int,
+        wait_s: float | None,
+        expected: Collection[int] | None,
     ) -> dict[int, m.AckStatus]:
         acked_type = command.AM_TYPE
         broadcast = dest == frames.BROADCAST
@@ -273,7 +292,7 @@ class RelayClient:
 
         if broadcast:
             window = wait_s if wait_s is not None else self.broadcast_window_s
-            answers = await self.collect(dest, command, match, window_s=window)
+            answers = await self.collect(dest, command, match, window_s=window, expected=expected)
         else:
             timeout = wait_s if wait_s is not None else self.answer_timeout_s
             answers = [await self.request(dest, command, match, timeout_s=timeout)]

@@ -1,0 +1,110 @@
+"""SerialLink and RelayClient over a real pty behind a udev-style symlink, including the unplug."""
+
+from __future__ import annotations
+
+import asyncio
+import random
+from collections.abc import AsyncIterator
+from pathlib import Path
+
+import pytest
+
+from snapd import frames
+from snapd import messages as m
+from snapd.link import LinkEvent, LinkState, SerialLink
+from snapd.relay import RelayClient
+from tests.fakes.harness import wait_until
+from tests.fakes.pty import PtyRelay
+
+
+@pytest.fixture
+async def pty_relay(tmp_path: Path) -> AsyncIterator[PtyRelay]:
+    relay = PtyRelay(tmp_path / "serial" / "by-id-relay", node_ids=(1, 2, 3, 4))
+    relay.path.parent.mkdir()
+    relay.plug()
+    yield relay
+    relay.unplug()
+
+
+async def test_a_round_over_the_pty(pty_relay: PtyRelay) -> None:
+    link = SerialLink(f"serial@{pty_relay.path}:mica2", ack_timeout_s=0.5, rng=random.Random(3))
+    client = RelayClient(link, broadcast_window_s=0.1, passive_on_up=False, rng=random.Random(4))
+    reports: list[m.RssiReport] = []
+    client.subscribe(lambda src, msg: reports.append(msg) if isinstance(msg, m.RssiReport) else None)
+    await client.start()
+    await link.start()
+    try:
+        await link.wait_up(5)
+        found = await client.discover(window_s=0.1)
+        assert list(found) == [1, 2, 3, 4]
+        config = m.Configure(tx_power=5, channel=0, poll_interval_ms=100, reply_timeout_ms=50)
+        assert await client.configure(config, window_s=5, expected=(1, 2, 3, 4)) == dict.fromkeys(
+            (1, 2, 3, 4), m.AckStatus.OK
+        )
+        assert await client.set_active(4, m.SetActive(1, 10, 1, 4, 0), timeout_s=5) is m.AckStatus.OK
+        await wait_until(lambda: sum(len(r.exchanges) for r in reports) == 30)
+        assert link.counters()["bad_crc"] == 0
+        assert pty_relay.relay.repeats == 0
+    finally:
+        await client.stop()
+        await link.stop()
+
+
+async def test_unplug_mid_traffic_then_a_new_pty_behind_the_same_path(pty_relay: PtyRelay) -> None:
+    link = SerialLink(str(pty_relay.path), ack_timeout_s=0.5, reconnect_min_s=0.01, reconnect_max_s=0.05)
+    events: list[LinkEvent] = []
+    link.on_state(events.append)
+    got: list[int] = []
+
+    def on_packet(packet: frames.AmPacket) -> None:
+        message = m.from_packet(packet)
+        if isinstance(message, m.ActiveDone):
+            got.append(message.round)
+
+    link.subscribe(on_packet)
+    await link.start()
+    try:
+        await link.wait_up(5)
+        for r in range(1, 51):
+            pty_relay.relay.emit(2, m.ActiveDone(r, 0, 0, 0))
+        await wait_until(lambda: len(got) == 50)
+        # Mid-traffic: more frames on their way, a command in flight, then the cable goes.
+        for r in range(51, 61):
+            pty_relay.relay.emit(2, m.ActiveDone(r, 0, 0, 0))
+        pending = asyncio.create_task(link.send(m.to_packet(m.SetPassive(0), dest=9, src=0)))
+        await asyncio.sleep(0)
+        pty_relay.unplug()
+        await wait_until(lambda: link.state is LinkState.DOWN)
+        await asyncio.gather(pending, return_exceptions=True)
+        before = list(got)
+        pty_relay.plug()
+        await wait_until(lambda: link.state is LinkState.UP, timeout_s=10)
+        for r in range(100, 121):
+            pty_relay.relay.emit(3, m.ActiveDone(r, 0, 0, 0))
+        await link.send(m.to_packet(m.SetPassive(7), dest=9, src=0))
+        await wait_until(lambda: got[-1:] == [120])
+        # Everything received before the unplug is still there, in order, nothing twice, and
+        # everything sent after the new plug arrived.
+        assert got[: len(before)] == before
+        assert before[:50] == list(range(1, 51))
+        assert got == sorted(set(got))
+        assert got[len(before) :] == list(range(100, 121))
+        assert [e.state for e in events] == [LinkState.UP, LinkState.DOWN, LinkState.UP]
+        counts = link.counters()
+        assert (counts["reconnects"], counts["link_downs"]) == (1, 1)
+    finally:
+        await link.stop()
+
+
+async def test_a_second_link_on_the_same_port_never_comes_up(pty_relay: PtyRelay) -> None:
+    first = SerialLink(str(pty_relay.path))
+    second = SerialLink(str(pty_relay.path), reconnect_min_s=0.01, reconnect_max_s=0.02)
+    await first.start()
+    try:
+        await first.wait_up(5)
+        await second.start()
+        await wait_until(lambda: second.counters()["open_failures"] >= 2)
+        assert second.state is LinkState.DOWN
+    finally:
+        await second.stop()
+        await first.stop()
