@@ -1,0 +1,115 @@
+"""Domain values <-> the JSON and column values stored in SQLite (no SQL here)."""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict
+from datetime import UTC, datetime
+from typing import Any, Literal, cast
+
+from snapd.estimator.calibration import Calibration
+from snapd.files import calibration_from_dict, calibration_to_dict
+from snapd.service import Anchor, Cov2, NodePosition, Positions, RoundProgress
+
+
+def to_epoch(when: datetime | None) -> float | None:
+    return None if when is None else when.timestamp()
+
+
+def from_epoch(seconds: float | None) -> datetime | None:
+    return None if seconds is None else datetime.fromtimestamp(seconds, UTC)
+
+
+def iso(when: datetime | None) -> str | None:
+    """ISO 8601 in UTC with a ``Z`` (INTERFACE.md: timestamps in JSON)."""
+    return None if when is None else when.astimezone(UTC).isoformat().replace("+00:00", "Z")
+
+
+def progress_to_json(progress: RoundProgress) -> str:
+    return json.dumps(asdict(progress), separators=(",", ":"))
+
+
+def progress_from_json(text: str) -> RoundProgress:
+    data = json.loads(text)
+    known = {k: v for k, v in data.items() if k in RoundProgress.__dataclass_fields__}
+    if "failed_nodes" in known:
+        known["failed_nodes"] = tuple(known["failed_nodes"])
+    return RoundProgress(**known)
+
+
+def calibration_to_json(calibration: Calibration) -> str:
+    return json.dumps(calibration_to_dict(calibration), separators=(",", ":"))
+
+
+def calibration_from_json(text: str, source: str) -> Calibration:
+    return calibration_from_dict(json.loads(text), source)
+
+
+def anchors_to_json(anchors: Sequence[Anchor]) -> str:
+    return json.dumps([asdict(a) for a in anchors], separators=(",", ":"))
+
+
+def anchors_from_json(text: str) -> list[Anchor]:
+    return [Anchor(id=int(a["id"]), x=float(a["x"]), y=float(a["y"])) for a in json.loads(text)]
+
+
+def positions_to_dict(positions: Positions) -> dict[str, Any]:
+    """The positions JSON of INTERFACE.md, plus ``round`` and ``updated_at``."""
+    return {
+        "frame": positions.frame,
+        "stage": positions.stage,
+        "round": positions.round,
+        "updated_at": iso(positions.updated_at),
+        "nodes": [
+            {
+                "id": n.id,
+                "x": n.x,
+                "y": n.y,
+                "cov": [list(n.cov[0]), list(n.cov[1])],
+                "localizable": n.localizable,
+                "flags": list(n.flags),
+            }
+            for n in positions.nodes
+        ],
+    }
+
+
+def _cov(raw: Sequence[Sequence[float]]) -> Cov2:
+    (xx, xy), (yx, yy) = raw
+    return ((float(xx), float(xy)), (float(yx), float(yy)))
+
+
+def positions_from_dict(data: Mapping[str, Any]) -> Positions:
+    updated = data.get("updated_at")
+    nodes = tuple(
+        NodePosition(
+            id=int(n["id"]),
+            x=float(n["x"]),
+            y=float(n["y"]),
+            cov=_cov(n.get("cov", ((0.0, 0.0), (0.0, 0.0)))),
+            localizable=bool(n.get("localizable", True)),
+            flags=tuple(str(f) for f in n.get("flags", ())),
+        )
+        for n in data.get("nodes", ())
+    )
+    return Positions(
+        nodes=nodes,
+        frame=cast(Literal["relative", "absolute"], data.get("frame", "relative")),
+        stage=cast(Literal["none", "streaming", "final"], data.get("stage", "final")),
+        round=None if data.get("round") is None else int(data["round"]),
+        updated_at=None if updated is None else datetime.fromisoformat(str(updated)).astimezone(UTC),
+    )
+
+
+def positions_to_json(positions: Positions) -> str:
+    data = positions_to_dict(positions)
+    for node in data["nodes"]:
+        if not (math.isfinite(node["x"]) and math.isfinite(node["y"])):
+            raise ValueError(f"sensor {node['id']}: positions must be finite (INTERFACE.md)")
+    return json.dumps(data, separators=(",", ":"), allow_nan=False)
+
+
+def positions_from_json(text: str) -> Positions:
+    return positions_from_dict(json.loads(text))

@@ -1,0 +1,493 @@
+"""``Store``: the daemon's SQLite database in the state directory (WAL, migrated at open).
+
+One ``Store`` is one connection, used from one thread at a time (``AsyncStore`` gives it a thread
+of its own). Every write method commits before it returns: a sample that ``add_samples`` returns
+is on disk (``synchronous=FULL``), so nothing downstream ever sees a sample a crash could lose.
+SQLite failures become ``StoreError`` naming the database file; a state directory that cannot be
+opened or created is a ``ConfigError`` naming ``store.state_dir``.
+"""
+
+from __future__ import annotations
+
+import os
+import sqlite3
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import IO, Any, TypeVar
+
+from snapd.errors import ConfigError, SnapdError
+from snapd.estimator.calibration import Calibration
+from snapd.files import Sample, write_measurements_csv
+from snapd.service import Anchor, NodeInfo, Positions, Round, RoundProgress, RoundState
+from snapd.store import codec
+from snapd.store.schema import SCHEMA_VERSION, migrate, schema_version
+
+DB_NAME = "snapd.sqlite3"
+WIRE_ID_MAX = 65535
+RESTARTED = "restarted"
+
+T = TypeVar("T")
+
+_ROUND_COLUMNS = (
+    "id, wire_id, state, reason, created_at, started_at, ended_at, polls, give_up, tx_power,"
+    " continuous, progress"
+)
+_SAMPLE_COLUMNS = "id, round, tx, rx, rssi, kind, seq, t, battery_mv, tx_power"
+
+
+class StoreError(SnapdError):
+    """A database operation failed (disk full, read-only, corrupt); the message names the file."""
+
+
+def wire_id(round_id: int) -> int:
+    """PROTOCOL.md section 4: the n-th round goes on the wire as ((n - 1) mod 65535) + 1."""
+    return (round_id - 1) % WIRE_ID_MAX + 1
+
+
+def _explain(err: sqlite3.Error) -> str:
+    text = str(err)
+    if "readonly" in text or "read-only" in text:
+        return f"the database is read-only ({text})"
+    if "disk is full" in text or "disk I/O" in text:
+        return f"no space left or an I/O error ({text})"
+    if "not a database" in text or "malformed" in text:
+        return f"not a snapd database or corrupt ({text})"
+    return text
+
+
+def _read_only_mount(directory: Path) -> bool:
+    try:
+        return bool(os.statvfs(directory).f_flag & os.ST_RDONLY)
+    except OSError:
+        return False
+
+
+def _read_only_dir(directory: Path) -> bool:
+    """True if nothing can be created in the directory (read-only mount or no write permission)."""
+    try:
+        return _read_only_mount(directory) or not os.access(directory, os.W_OK)
+    except OSError:
+        return False
+
+
+class Store:
+    """The database. Construct with ``Store.open(state_dir)``; ``close()`` when done."""
+
+    def __init__(self, conn: sqlite3.Connection, path: Path, *, readonly: bool) -> None:
+        self._conn = conn
+        self.path = path
+        self.readonly = readonly
+        self.interrupted: list[int] = []  # rounds marked failed ("restarted") at this open
+
+    @classmethod
+    def open(cls, state_dir: str | Path, *, readonly: bool = False, busy_timeout_s: float = 5.0) -> Store:
+        """Open (creating and migrating unless ``readonly``) ``state_dir/snapd.sqlite3``.
+
+        A writable open marks every round left pending or running by a previous process as
+        failed with reason ``restarted`` (listed in ``interrupted``).
+        """
+        directory = Path(state_dir)
+        path = directory / DB_NAME
+        if readonly:
+            if not path.is_file():
+                raise ConfigError(f"store.state_dir: {directory}: no snapd database ({DB_NAME}) there")
+        else:
+            try:
+                directory.mkdir(parents=True, exist_ok=True)
+            except OSError as err:
+                raise ConfigError(
+                    f"store.state_dir: {directory}: cannot create it ({err.strerror or err})"
+                ) from None
+        try:
+            uri = f"file:{path}?mode=ro" if readonly else f"file:{path}?mode=rwc"
+            if readonly and _read_only_mount(directory):
+                # A WAL reader must create the -shm file, which it cannot on a read-only mount;
+                # nothing can write the database there either, so reading it as immutable is safe.
+                uri += "&immutable=1"
+            # isolation_level=None: transactions are explicit (BEGIN ... COMMIT) below.
+            conn = sqlite3.connect(
+                uri, uri=True, isolation_level=None, timeout=busy_timeout_s, check_same_thread=False
+            )
+        except sqlite3.Error as err:
+            raise ConfigError(f"store.state_dir: {path}: cannot open the database ({err})") from None
+        try:
+            store = cls(conn, path, readonly=readonly)
+            store._prepare()
+        except sqlite3.Error as err:
+            conn.close()
+            problem = _explain(err)
+            if not readonly and _read_only_dir(directory):
+                problem = f"the state directory is read-only ({err})"
+            raise ConfigError(f"store.state_dir: {path}: {problem}") from None
+        except BaseException:
+            conn.close()
+            raise
+        return store
+
+    def _prepare(self) -> None:
+        conn = self._conn
+        conn.row_factory = sqlite3.Row
+        conn.execute("PRAGMA foreign_keys = ON")
+        if self.readonly:
+            version = schema_version(conn)
+            if version != SCHEMA_VERSION:
+                raise ConfigError(
+                    f"store.state_dir: {self.path}: schema version {version}, this snapd reads"
+                    f" {SCHEMA_VERSION} (run the daemon of this version once to migrate it)"
+                )
+            return
+        mode = conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]
+        if str(mode).lower() != "wal":
+            raise ConfigError(f"store.state_dir: {self.path}: cannot use WAL journaling (got {mode})")
+        # FULL: a committed sample survives a power cut too, not only a crash of the process.
+        conn.execute("PRAGMA synchronous = FULL")
+        version = schema_version(conn)
+        if version > SCHEMA_VERSION:
+            raise ConfigError(
+                f"store.state_dir: {self.path}: made by a newer snapd (schema {version},"
+                f" this one knows up to {SCHEMA_VERSION})"
+            )
+        migrate(conn)
+        self.interrupted = self._fail_interrupted()
+
+    def close(self) -> None:
+        self._conn.close()
+
+    def __enter__(self) -> Store:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- plumbing -------------------------------------------------------------------------
+
+    def _write(self, work: Callable[[sqlite3.Connection], T]) -> T:
+        """Run ``work`` in one IMMEDIATE transaction, committed before returning."""
+        if self.readonly:
+            raise StoreError(f"{self.path}: opened read-only")
+        try:
+            self._conn.execute("BEGIN IMMEDIATE")
+            try:
+                result = work(self._conn)
+                self._conn.execute("COMMIT")
+            except BaseException:
+                if self._conn.in_transaction:
+                    self._conn.execute("ROLLBACK")
+                raise
+        except sqlite3.Error as err:
+            raise StoreError(f"{self.path}: {_explain(err)}") from None
+        return result
+
+    def _read(self, sql: str, params: Sequence[Any] = ()) -> list[sqlite3.Row]:
+        try:
+            rows: list[sqlite3.Row] = self._conn.execute(sql, params).fetchall()
+            return rows
+        except sqlite3.Error as err:
+            raise StoreError(f"{self.path}: {_explain(err)}") from None
+
+    def _fail_interrupted(self) -> list[int]:
+        def work(conn: sqlite3.Connection) -> list[int]:
+            rows = conn.execute(
+                "UPDATE rounds SET state = 'failed', reason = ?, ended_at = ?"
+                " WHERE state IN ('pending', 'running') RETURNING id",
+                (RESTARTED, time.time()),
+            ).fetchall()
+            return sorted(int(r[0]) for r in rows)
+
+        return self._write(work)
+
+    # -- meta -----------------------------------------------------------------------------
+
+    def _get_meta(self, key: str) -> str | None:
+        rows = self._read("SELECT value FROM meta WHERE key = ?", (key,))
+        return str(rows[0]["value"]) if rows else None
+
+    def _set_meta(self, key: str, value: str) -> None:
+        self._write(
+            lambda conn: conn.execute(
+                "INSERT INTO meta (key, value) VALUES (?, ?)"
+                " ON CONFLICT (key) DO UPDATE SET value = excluded.value",
+                (key, value),
+            )
+        )
+
+    def get_calibration(self) -> Calibration | None:
+        text = self._get_meta("calibration")
+        return None if text is None else codec.calibration_from_json(text, f"{self.path}: calibration")
+
+    def set_calibration(self, calibration: Calibration) -> None:
+        self._set_meta("calibration", codec.calibration_to_json(calibration))
+
+    def get_anchors(self) -> list[Anchor] | None:
+        """The anchors in use; None if never set (an empty list means: set to none)."""
+        text = self._get_meta("anchors")
+        return None if text is None else codec.anchors_from_json(text)
+
+    def set_anchors(self, anchors: Sequence[Anchor]) -> None:
+        self._set_meta("anchors", codec.anchors_to_json(anchors))
+
+    # -- rounds ---------------------------------------------------------------------------
+
+    def create_round(
+        self,
+        *,
+        polls: int,
+        give_up: int,
+        tx_power: int | None = None,
+        continuous: bool = False,
+        calibration: Calibration | None = None,
+    ) -> Round:
+        """A new pending round numbered from the persistent counter (never reused)."""
+
+        def work(conn: sqlite3.Connection) -> int:
+            row = conn.execute("SELECT value FROM meta WHERE key = 'round_counter'").fetchone()
+            last_in_rounds = conn.execute("SELECT coalesce(max(id), 0) FROM rounds").fetchone()[0]
+            # max() guards against a counter older than the rounds (a restored meta table).
+            number = max(int(row[0]) if row else 0, int(last_in_rounds)) + 1
+            conn.execute(
+                "INSERT INTO meta (key, value) VALUES ('round_counter', ?)"
+                " ON CONFLICT (key) DO UPDATE SET value = excluded.value",
+                (str(number),),
+            )
+            conn.execute(
+                "INSERT INTO rounds (id, wire_id, state, created_at, polls, give_up, tx_power,"
+                " continuous, calibration) VALUES (?, ?, 'pending', ?, ?, ?, ?, ?, ?)",
+                (
+                    number,
+                    wire_id(number),
+                    time.time(),
+                    polls,
+                    give_up,
+                    tx_power,
+                    int(continuous),
+                    None if calibration is None else codec.calibration_to_json(calibration),
+                ),
+            )
+            return number
+
+        created = self.get_round(self._write(work))
+        assert created is not None  # inserted in the committed transaction above
+        return created
+
+    def update_round(
+        self,
+        round_id: int,
+        *,
+        state: RoundState | None = None,
+        reason: str | None = None,
+        progress: RoundProgress | None = None,
+        tx_power: int | None = None,
+    ) -> Round:
+        """Change what is given; entering RUNNING stamps ``started_at``, a final state ``ended_at``."""
+        sets: list[str] = []
+        params: list[Any] = []
+        now = time.time()
+        if state is not None:
+            sets.append("state = ?")
+            params.append(state.value)
+            if state is RoundState.RUNNING:
+                sets.append("started_at = coalesce(started_at, ?)")
+                params.append(now)
+            if state.final:
+                sets.append("ended_at = coalesce(ended_at, ?)")
+                params.append(now)
+        if reason is not None:
+            sets.append("reason = ?")
+            params.append(reason)
+        if progress is not None:
+            sets.append("progress = ?")
+            params.append(codec.progress_to_json(progress))
+        if tx_power is not None:
+            sets.append("tx_power = ?")
+            params.append(tx_power)
+        if sets:
+            sql = f"UPDATE rounds SET {', '.join(sets)} WHERE id = ?"
+            changed = self._write(lambda conn: conn.execute(sql, (*params, round_id)).rowcount)
+            if not changed:
+                raise StoreError(f"{self.path}: no round {round_id}")
+        updated = self.get_round(round_id)
+        if updated is None:
+            raise StoreError(f"{self.path}: no round {round_id}")
+        return updated
+
+    @staticmethod
+    def _round(row: sqlite3.Row) -> Round:
+        return Round(
+            id=int(row["id"]),
+            state=RoundState(row["state"]),
+            wire_id=int(row["wire_id"]),
+            reason=row["reason"],
+            progress=codec.progress_from_json(row["progress"]),
+            polls=int(row["polls"]),
+            give_up=int(row["give_up"]),
+            tx_power=row["tx_power"],
+            continuous=bool(row["continuous"]),
+            started_at=codec.from_epoch(row["started_at"]),
+            ended_at=codec.from_epoch(row["ended_at"]),
+        )
+
+    def get_round(self, round_id: int) -> Round | None:
+        rows = self._read(f"SELECT {_ROUND_COLUMNS} FROM rounds WHERE id = ?", (round_id,))
+        return self._round(rows[0]) if rows else None
+
+    def list_rounds(self, limit: int = 1000) -> list[Round]:
+        """The newest ``limit`` rounds, newest first."""
+        rows = self._read(f"SELECT {_ROUND_COLUMNS} FROM rounds ORDER BY id DESC LIMIT ?", (limit,))
+        return [self._round(r) for r in rows]
+
+    def round_counter(self) -> int:
+        """The number of the last round created (0 before the first)."""
+        value = self._get_meta("round_counter")
+        return int(value) if value is not None else 0
+
+    def round_calibration(self, round_id: int) -> Calibration | None:
+        """The calibration recorded with the round (for replay), if any."""
+        rows = self._read("SELECT calibration FROM rounds WHERE id = ?", (round_id,))
+        if not rows or rows[0]["calibration"] is None:
+            return None
+        return codec.calibration_from_json(rows[0]["calibration"], f"{self.path}: round {round_id}")
+
+    # -- samples --------------------------------------------------------------------------
+
+    def add_samples(self, round_id: int, active: int, samples: Sequence[Sample]) -> list[Sample]:
+        """Store the samples of one report from sensor ``active``, in one transaction.
+
+        Returns those newly inserted, with ``round`` (and ``t``, if missing: now) filled in; a
+        sample whose exchange (round, active, tx, rx, seq) is already stored is left out, so a
+        duplicate report never counts twice. Every sample needs a ``seq``.
+        """
+        now = time.time()
+        prepared = []
+        for s in samples:
+            if s.seq is None:
+                raise ValueError(f"sample {s.tx} -> {s.rx} has no seq: its exchange cannot be identified")
+            prepared.append(replace(s, round=round_id, t=now if s.t is None else s.t))
+
+        def work(conn: sqlite3.Connection) -> list[Sample]:
+            fresh: list[Sample] = []
+            for s in prepared:
+                cursor = conn.execute(
+                    "INSERT INTO samples (round, active, tx, rx, seq, rssi, kind, t, battery_mv, tx_power)"
+                    " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT DO NOTHING",
+                    (round_id, active, s.tx, s.rx, s.seq, s.rssi, s.kind, s.t, s.battery_mv, s.tx_power),
+                )
+                if cursor.rowcount == 1:
+                    fresh.append(s)
+            return fresh
+
+        return self._write(work)
+
+    def count_samples(self, round_id: int) -> int:
+        return int(self._read("SELECT count(*) AS n FROM samples WHERE round = ?", (round_id,))[0]["n"])
+
+    @staticmethod
+    def _sample(row: sqlite3.Row) -> Sample:
+        return Sample(
+            tx=int(row["tx"]),
+            rx=int(row["rx"]),
+            rssi=float(row["rssi"]),
+            kind=str(row["kind"]),
+            round=int(row["round"]),
+            seq=int(row["seq"]),
+            t=float(row["t"]),
+            battery_mv=row["battery_mv"],
+            tx_power=row["tx_power"],
+        )
+
+    def samples_page(self, round_id: int, after: int | None, limit: int) -> tuple[list[Sample], int | None]:
+        """Up to ``limit`` samples stored after the cursor (storage order) and the next cursor
+        (None when this page reaches the end). A cursor is a sample's row id."""
+        rows = self._read(
+            f"SELECT {_SAMPLE_COLUMNS} FROM samples WHERE round = ? AND id > ? ORDER BY id LIMIT ?",
+            (round_id, after or 0, limit + 1),
+        )
+        page = rows[:limit]
+        cursor = int(page[-1]["id"]) if len(rows) > limit else None
+        return [self._sample(r) for r in page], cursor
+
+    def iter_samples(self, round_id: int, *, batch: int = 5000) -> Iterator[Sample]:
+        """Replay: every sample of the round in the order it was stored."""
+        after: int | None = None
+        while True:
+            page, after = self.samples_page(round_id, after, batch)
+            yield from page
+            if after is None:
+                return
+
+    def export_csv(self, round_id: int, out: str | Path | IO[str]) -> int:
+        """Write the round as measurements CSV; the number of samples. StoreError if unknown."""
+        if self.get_round(round_id) is None:
+            raise StoreError(f"{self.path}: no round {round_id}")
+        samples = list(self.iter_samples(round_id))
+        write_measurements_csv(out, samples)
+        return len(samples)
+
+    # -- nodes and positions --------------------------------------------------------------
+
+    def upsert_node(self, node: NodeInfo) -> None:
+        self._write(
+            lambda conn: conn.execute(
+                "INSERT INTO nodes (id, last_seen, battery_mv, rssi_kind, tx_power, state, fw_version,"
+                " relay, warning) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT (id) DO UPDATE SET"
+                " last_seen = excluded.last_seen, battery_mv = excluded.battery_mv,"
+                " rssi_kind = excluded.rssi_kind, tx_power = excluded.tx_power, state = excluded.state,"
+                " fw_version = excluded.fw_version, relay = excluded.relay, warning = excluded.warning",
+                (
+                    node.id,
+                    codec.to_epoch(node.last_seen),
+                    node.battery_mv,
+                    node.rssi_kind,
+                    node.tx_power,
+                    node.state,
+                    node.fw_version,
+                    int(node.relay),
+                    node.warning,
+                ),
+            )
+        )
+
+    def nodes(self) -> list[NodeInfo]:
+        rows = self._read(
+            "SELECT id, last_seen, battery_mv, rssi_kind, tx_power, state, fw_version, relay, warning"
+            " FROM nodes ORDER BY id"
+        )
+        return [
+            NodeInfo(
+                id=int(r["id"]),
+                last_seen=codec.from_epoch(r["last_seen"]),
+                battery_mv=r["battery_mv"],
+                rssi_kind="adc" if r["rssi_kind"] == "adc" else "dbm",
+                tx_power=r["tx_power"],
+                state=str(r["state"]),
+                fw_version=r["fw_version"],
+                relay=bool(r["relay"]),
+                warning=r["warning"],
+            )
+            for r in rows
+        ]
+
+    def save_positions(self, round_id: int, positions: Positions) -> None:
+        """Store the round's positions under their stage (``streaming`` or ``final``)."""
+        if positions.stage not in ("streaming", "final"):
+            raise ValueError(f"positions of stage {positions.stage!r} are not stored")
+        body = codec.positions_to_json(replace(positions, round=round_id))
+        updated = codec.to_epoch(positions.updated_at) or time.time()
+        self._write(
+            lambda conn: conn.execute(
+                "INSERT INTO positions (round, stage, updated_at, body) VALUES (?, ?, ?, ?)"
+                " ON CONFLICT (round, stage) DO UPDATE SET updated_at = excluded.updated_at,"
+                " body = excluded.body",
+                (round_id, positions.stage, updated, body),
+            )
+        )
+
+    def get_positions(self, round_id: int, stage: str = "final") -> Positions | None:
+        rows = self._read("SELECT body FROM positions WHERE round = ? AND stage = ?", (round_id, stage))
+        return codec.positions_from_json(rows[0]["body"]) if rows else None
+
+    def latest_positions(self) -> Positions | None:
+        """The most recent positions of any round (to show at start-up)."""
+        rows = self._read("SELECT body FROM positions ORDER BY updated_at DESC, round DESC LIMIT 1")
+        return codec.positions_from_json(rows[0]["body"]) if rows else None
