@@ -95,6 +95,8 @@ class RoundSettings(_Section):
     reply_timeout_ms: U16Ms = 50
     active_done_margin_s: NonNegSeconds = 2.0
     set_active_retries: int = Field(default=3, ge=0, le=100)
+    busy_retries: int = Field(default=3, ge=0, le=100)
+    link_wait_s: NonNegSeconds = 30.0
     continuous_gap_s: NonNegSeconds = 0.0
 
 
