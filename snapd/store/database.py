@@ -9,7 +9,6 @@ opened or created is a ``ConfigError`` naming ``store.state_dir``.
 
 from __future__ import annotations
 
-import os
 import sqlite3
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -17,14 +16,14 @@ from dataclasses import replace
 from pathlib import Path
 from typing import IO, Any, TypeVar
 
-from snapd.errors import ConfigError, SnapdError
 from snapd.estimator.calibration import Calibration
 from snapd.files import Sample, write_measurements_csv
 from snapd.service import Anchor, NodeInfo, Positions, Round, RoundProgress, RoundState
 from snapd.store import codec
-from snapd.store.schema import SCHEMA_VERSION, migrate, schema_version
+from snapd.store.connection import DB_NAME, Database, StoreError
 
-DB_NAME = "snapd.sqlite3"
+__all__ = ["DB_NAME", "RESTARTED", "Store", "StoreError", "wire_id"]
+
 WIRE_ID_MAX = 65535
 RESTARTED = "restarted"
 
@@ -37,123 +36,38 @@ _ROUND_COLUMNS = (
 _SAMPLE_COLUMNS = "id, round, tx, rx, rssi, kind, seq, t, battery_mv, tx_power"
 
 
-class StoreError(SnapdError):
-    """A database operation failed (disk full, read-only, corrupt); the message names the file."""
-
-
 def wire_id(round_id: int) -> int:
     """PROTOCOL.md section 4: the n-th round goes on the wire as ((n - 1) mod 65535) + 1."""
     return (round_id - 1) % WIRE_ID_MAX + 1
 
 
-def _explain(err: sqlite3.Error) -> str:
-    text = str(err)
-    if "readonly" in text or "read-only" in text:
-        return f"the database is read-only ({text})"
-    if "disk is full" in text or "disk I/O" in text:
-        return f"no space left or an I/O error ({text})"
-    if "not a database" in text or "malformed" in text:
-        return f"not a snapd database or corrupt ({text})"
-    return text
-
-
-def _read_only_mount(directory: Path) -> bool:
-    try:
-        return bool(os.statvfs(directory).f_flag & os.ST_RDONLY)
-    except OSError:
-        return False
-
-
-def _read_only_dir(directory: Path) -> bool:
-    """True if nothing can be created in the directory (read-only mount or no write permission)."""
-    try:
-        return _read_only_mount(directory) or not os.access(directory, os.W_OK)
-    except OSError:
-        return False
-
-
 class Store:
-    """The database. Construct with ``Store.open(state_dir)``; ``close()`` when done."""
+    """The tables. Construct with ``Store.open(state_dir)``; ``close()`` when done."""
 
-    def __init__(self, conn: sqlite3.Connection, path: Path, *, readonly: bool) -> None:
-        self._conn = conn
-        self.path = path
-        self.readonly = readonly
+    def __init__(self, db: Database) -> None:
+        self._db = db
+        self.path = db.path
+        self.readonly = db.readonly
         self.interrupted: list[int] = []  # rounds marked failed ("restarted") at this open
 
     @classmethod
     def open(cls, state_dir: str | Path, *, readonly: bool = False, busy_timeout_s: float = 5.0) -> Store:
-        """Open (creating and migrating unless ``readonly``) ``state_dir/snapd.sqlite3``.
+        """Open ``state_dir/snapd.sqlite3`` (see ``Database.open``).
 
         A writable open marks every round left pending or running by a previous process as
         failed with reason ``restarted`` (listed in ``interrupted``).
         """
-        directory = Path(state_dir)
-        path = directory / DB_NAME
-        if readonly:
-            if not path.is_file():
-                raise ConfigError(f"store.state_dir: {directory}: no snapd database ({DB_NAME}) there")
-        else:
+        store = cls(Database.open(state_dir, readonly=readonly, busy_timeout_s=busy_timeout_s))
+        if not readonly:
             try:
-                directory.mkdir(parents=True, exist_ok=True)
-            except OSError as err:
-                raise ConfigError(
-                    f"store.state_dir: {directory}: cannot create it ({err.strerror or err})"
-                ) from None
-        try:
-            uri = f"file:{path}?mode=ro" if readonly else f"file:{path}?mode=rwc"
-            if readonly and _read_only_mount(directory):
-                # A WAL reader must create the -shm file, which it cannot on a read-only mount;
-                # nothing can write the database there either, so reading it as immutable is safe.
-                uri += "&immutable=1"
-            # isolation_level=None: transactions are explicit (BEGIN ... COMMIT) below.
-            conn = sqlite3.connect(
-                uri, uri=True, isolation_level=None, timeout=busy_timeout_s, check_same_thread=False
-            )
-        except sqlite3.Error as err:
-            raise ConfigError(f"store.state_dir: {path}: cannot open the database ({err})") from None
-        try:
-            store = cls(conn, path, readonly=readonly)
-            store._prepare()
-        except sqlite3.Error as err:
-            conn.close()
-            problem = _explain(err)
-            if not readonly and _read_only_dir(directory):
-                problem = f"the state directory is read-only ({err})"
-            raise ConfigError(f"store.state_dir: {path}: {problem}") from None
-        except BaseException:
-            conn.close()
-            raise
+                store.interrupted = store._fail_interrupted()
+            except BaseException:
+                store.close()
+                raise
         return store
 
-    def _prepare(self) -> None:
-        conn = self._conn
-        conn.row_factory = sqlite3.Row
-        conn.execute("PRAGMA foreign_keys = ON")
-        if self.readonly:
-            version = schema_version(conn)
-            if version != SCHEMA_VERSION:
-                raise ConfigError(
-                    f"store.state_dir: {self.path}: schema version {version}, this snapd reads"
-                    f" {SCHEMA_VERSION} (run the daemon of this version once to migrate it)"
-                )
-            return
-        mode = conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]
-        if str(mode).lower() != "wal":
-            raise ConfigError(f"store.state_dir: {self.path}: cannot use WAL journaling (got {mode})")
-        # FULL: a committed sample survives a power cut too, not only a crash of the process.
-        conn.execute("PRAGMA synchronous = FULL")
-        version = schema_version(conn)
-        if version > SCHEMA_VERSION:
-            raise ConfigError(
-                f"store.state_dir: {self.path}: made by a newer snapd (schema {version},"
-                f" this one knows up to {SCHEMA_VERSION})"
-            )
-        migrate(conn)
-        self.interrupted = self._fail_interrupted()
-
     def close(self) -> None:
-        self._conn.close()
+        self._db.close()
 
     def __enter__(self) -> Store:
         return self
@@ -161,31 +75,11 @@ class Store:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    # -- plumbing -------------------------------------------------------------------------
-
     def _write(self, work: Callable[[sqlite3.Connection], T]) -> T:
-        """Run ``work`` in one IMMEDIATE transaction, committed before returning."""
-        if self.readonly:
-            raise StoreError(f"{self.path}: opened read-only")
-        try:
-            self._conn.execute("BEGIN IMMEDIATE")
-            try:
-                result = work(self._conn)
-                self._conn.execute("COMMIT")
-            except BaseException:
-                if self._conn.in_transaction:
-                    self._conn.execute("ROLLBACK")
-                raise
-        except sqlite3.Error as err:
-            raise StoreError(f"{self.path}: {_explain(err)}") from None
-        return result
+        return self._db.write(work)
 
     def _read(self, sql: str, params: Sequence[Any] = ()) -> list[sqlite3.Row]:
-        try:
-            rows: list[sqlite3.Row] = self._conn.execute(sql, params).fetchall()
-            return rows
-        except sqlite3.Error as err:
-            raise StoreError(f"{self.path}: {_explain(err)}") from None
+        return self._db.read(sql, params)
 
     def _fail_interrupted(self) -> list[int]:
         def work(conn: sqlite3.Connection) -> list[int]:

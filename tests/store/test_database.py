@@ -231,8 +231,8 @@ def test_a_newer_schema_is_refused(tmp_path: Path) -> None:
 def test_a_full_disk_is_a_store_error_naming_the_file(store: Store) -> None:
     r = store.create_round(polls=20, give_up=5)
     # Cap the database at its current size: the next page it needs fails as on a full disk.
-    pages = store._conn.execute("PRAGMA page_count").fetchone()[0]
-    store._conn.execute(f"PRAGMA max_page_count = {pages}")
+    pages = store._db.conn.execute("PRAGMA page_count").fetchone()[0]
+    store._db.conn.execute(f"PRAGMA max_page_count = {pages}")
     big = [Sample(tx=2, rx=1, rssi=-50.0, seq=seq, t=1.0) for seq in range(5000)]
     with pytest.raises(StoreError, match=rf"{DB_NAME}: no space left"):
         store.add_samples(r.id, 1, big)
