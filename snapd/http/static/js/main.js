@@ -1,0 +1,301 @@
+// The page's composition root: holds the state, loads it from the API, follows the events, wires
+// the controls, and schedules redraws.
+import { ApiError, getJson, getToken, listOf, postJson, setToken } from "./api.js";
+import { LinkAccumulator } from "./links.js";
+import { connectLive } from "./live.js";
+import { drawMap, linkLegend } from "./map.js";
+import { drawAnchors, drawCalibration, drawFrame, drawOffMap, drawRound, drawStatus } from "./panel.js";
+import { drawTable, toCsv, sortRows } from "./table.js";
+import { mapModel, tableRows } from "./view.js";
+
+const $ = (id) => document.getElementById(id);
+const MEASUREMENT_PAGE = 2000;
+const LINK_REFRESH_MS = 2000; // while a round streams, links are re-read at most this often
+
+const state = {
+  positions: null, // GET /api/v1/positions or the latest `positions` event
+  nodes: new Map(), // id -> node (GET /api/v1/nodes, `node` events)
+  round: null, // the newest round
+  calibration: null,
+  anchors: [],
+  truth: null, // the simulator's true positions, when it exposes them
+  links: null, // LinkAccumulator of the positions' round
+  daemonUp: null,
+  linkUp: null,
+  linkReason: "",
+  streamUp: null,
+  lastContact: null,
+  busy: false, // a start or stop request is in flight
+  sort: { key: "id", dir: 1 },
+  pendingAction: null, // the action to retry once a token is entered
+};
+
+let frameRequested = false;
+function redraw() {
+  if (frameRequested) return;
+  frameRequested = true;
+  requestAnimationFrame(() => {
+    frameRequested = false;
+    const options = {
+      links: document.querySelector('input[name="links"]:checked').value,
+      ellipses: $("show-ellipses").checked,
+      truth: $("show-truth").checked && Boolean(state.truth),
+    };
+    const model = mapModel(state);
+    $("map-empty").hidden = drawMap($("map"), model, options);
+    const legend = linkLegend(options.links, model.unit);
+    const item = $("legend-links");
+    item.hidden = legend === null;
+    if (legend) {
+      const swatch = document.createElement("span");
+      swatch.className = "swatch";
+      swatch.style.background = legend.gradient;
+      item.replaceChildren(swatch, ` ${legend.text}`);
+    }
+    $("legend-truth").hidden = !options.truth;
+    const rows = tableRows(state);
+    const active = model.sensors.find((s) => s.active);
+    drawTable($("table"), rows, state.sort, active ? active.id : null, (key) => {
+      state.sort = { key, dir: state.sort.key === key ? -state.sort.dir : 1 };
+      redraw();
+    });
+    drawOffMap(rows);
+    drawFrame(state.positions, state.anchors);
+    drawRound(state);
+    drawStatus(state);
+    drawCalibration(state.calibration);
+    drawAnchors(state.anchors);
+    document.body.dataset.ready = "true"; // tests wait for the first full draw
+  });
+}
+
+function setPositions(positions) {
+  state.positions = positions;
+  const round = positions && positions.round;
+  if (round !== undefined && round !== null && (!state.links || state.links.round !== round)) {
+    state.links = new LinkAccumulator(round);
+  }
+  scheduleLinks(positions && positions.stage === "final");
+  redraw();
+}
+
+// --- links: the raw samples of the positions' round, read incrementally with the API's cursor.
+let linksTimer = null;
+let linksRunning = false;
+function scheduleLinks(now) {
+  if (linksTimer !== null && !now) return;
+  clearTimeout(linksTimer);
+  linksTimer = setTimeout(readLinks, now ? 0 : LINK_REFRESH_MS);
+}
+
+async function readLinks() {
+  linksTimer = null;
+  const acc = state.links;
+  if (!acc || linksRunning) return;
+  linksRunning = true;
+  try {
+    for (let pages = 0; pages < 100 && acc === state.links; pages += 1) {
+      const after = acc.cursor === null ? "" : `&after=${encodeURIComponent(acc.cursor)}`;
+      const page = await getJson(`measurements?round=${encodeURIComponent(acc.round)}&limit=${MEASUREMENT_PAGE}${after}`);
+      if (!page || acc !== state.links) break;
+      acc.add(page.samples || []);
+      if (page.next === null || page.next === undefined) break;
+      acc.cursor = page.next;
+    }
+  } catch (error) {
+    console.warn(`snapd: could not read the round's measurements: ${error.message}`);
+  } finally {
+    linksRunning = false;
+  }
+  redraw();
+}
+
+// --- loading everything (at start and whenever the event stream reopens: events may be lost).
+function newestRound(body) {
+  const rounds = listOf(body, "rounds");
+  return rounds.reduce((best, r) => (!best || r.id > best.id ? r : best), null);
+}
+
+async function loadAll() {
+  const [positions, nodes, rounds, calibration, anchors] = await Promise.allSettled([
+    getJson("positions"), getJson("nodes"), getJson("rounds"), getJson("calibration"), getJson("anchors"),
+  ]);
+  if (nodes.status === "fulfilled") state.nodes = new Map(listOf(nodes.value, "nodes").map((n) => [Number(n.id), n]));
+  if (rounds.status === "fulfilled") state.round = newestRound(rounds.value);
+  if (calibration.status === "fulfilled" && calibration.value) {
+    state.calibration = calibration.value.calibration || calibration.value;
+  }
+  if (anchors.status === "fulfilled") state.anchors = listOf(anchors.value, "anchors");
+  if (positions.status === "fulfilled") setPositions(positions.value);
+  else redraw();
+}
+
+// The true positions exist only when the daemon runs the embedded simulator (serial sim://...);
+// asking a real network's daemon for them would only log a 404.
+let truthAsked = false;
+async function loadTruth(health) {
+  if (truthAsked || !String(health.serial || "").startsWith("sim:")) return;
+  truthAsked = true;
+  try {
+    const truth = await getJson("sim/truth");
+    state.truth = truth ? listOf(truth, "nodes").map((t) => ({ id: Number(t.id), x: Number(t.x), y: Number(t.y) })) : null;
+  } catch {
+    state.truth = null;
+  }
+  $("truth-toggle").hidden = !state.truth;
+  redraw();
+}
+
+// --- events
+function onEvent(type, data) {
+  state.lastContact = new Date();
+  if (type === "positions") {
+    setPositions(data);
+  } else if (type === "round") {
+    if (!state.round || data.id >= state.round.id) state.round = { ...(state.round && state.round.id === data.id ? state.round : {}), ...data };
+    if (data.state === "complete" && state.links) scheduleLinks(true);
+    redraw();
+  } else if (type === "node") {
+    const id = Number(data.id);
+    state.nodes.set(id, { ...(state.nodes.get(id) || {}), ...data });
+    redraw();
+  } else if (type === "link") {
+    const link = data.link ?? data.state;
+    state.linkUp = link === "up";
+    state.linkReason = data.reason || "";
+    redraw();
+  }
+}
+
+// --- controls
+async function act(action) {
+  state.busy = true;
+  $("round-error").textContent = "";
+  redraw();
+  try {
+    await action();
+    state.pendingAction = null;
+    $("token-box").hidden = !getToken();
+  } catch (error) {
+    if (error instanceof ApiError && error.status === 401) {
+      state.pendingAction = action;
+      $("token-box").hidden = false;
+      $("round-error").textContent = getToken()
+        ? "The daemon refused the API token: enter the right one."
+        : "This daemon needs an API token to change anything: enter it below.";
+      $("token").focus();
+    } else {
+      $("round-error").textContent = error.message || String(error);
+    }
+  } finally {
+    state.busy = false;
+    redraw();
+  }
+}
+
+async function startRound(event) {
+  event.preventDefault();
+  const polls = Number($("polls").value);
+  if (!Number.isInteger(polls) || polls < 1) {
+    $("round-error").textContent = "Polls per sensor must be a whole number of at least 1.";
+    $("polls").focus();
+    return;
+  }
+  await act(async () => {
+    const body = { polls };
+    if ($("continuous").checked) body.continuous = true;
+    const round = await postJson("rounds", body);
+    if (round && round.id !== undefined) {
+      state.round = { ...round };
+      state.links = new LinkAccumulator(round.id);
+      const fresh = await getJson(`rounds/${round.id}`);
+      if (fresh && state.round.id === fresh.id) state.round = { ...state.round, ...fresh };
+    }
+  });
+}
+
+async function stopRound() {
+  const round = state.round;
+  if (!round) return;
+  await act(async () => {
+    await postJson(`rounds/${round.id}/stop`, {});
+    const fresh = await getJson(`rounds/${round.id}`);
+    if (fresh && state.round && state.round.id === fresh.id) state.round = fresh;
+  });
+}
+
+function useToken() {
+  setToken($("token").value.trim());
+  const retry = state.pendingAction;
+  if (retry) act(retry);
+}
+
+async function copyCsv() {
+  const csv = toCsv(sortRows(tableRows(state), state.sort));
+  let copied = false;
+  try {
+    await navigator.clipboard.writeText(csv);
+    copied = true;
+  } catch {
+    // The clipboard API needs a secure context (localhost is one; a LAN address over http is not):
+    // fall back to selecting the text in a hidden textarea.
+    const area = document.createElement("textarea");
+    area.value = csv;
+    area.setAttribute("readonly", "");
+    area.style.position = "fixed";
+    area.style.opacity = "0";
+    document.body.appendChild(area);
+    area.select();
+    copied = document.execCommand("copy");
+    area.remove();
+  }
+  $("copy-state").textContent = copied ? "Copied." : "Could not copy: use Download CSV.";
+}
+
+function downloadCsv() {
+  const csv = toCsv(sortRows(tableRows(state), state.sort));
+  $("download-csv").href = `data:text/csv;charset=utf-8,${encodeURIComponent(csv)}`;
+}
+
+function wire() {
+  $("round-form").addEventListener("submit", startRound);
+  $("stop").addEventListener("click", stopRound);
+  $("token-save").addEventListener("click", useToken);
+  $("token").addEventListener("keydown", (e) => {
+    if (e.key === "Enter") useToken();
+  });
+  $("token").value = getToken();
+  $("token-box").hidden = !getToken();
+  $("copy-csv").addEventListener("click", copyCsv);
+  // The link's href is filled as it is activated, so it always holds the current rows.
+  $("download-csv").addEventListener("click", downloadCsv);
+  for (const input of document.querySelectorAll('input[name="links"], #show-ellipses, #show-truth')) {
+    input.addEventListener("change", redraw);
+  }
+  new ResizeObserver(redraw).observe($("map"));
+  connectLive({
+    onEvent,
+    onStream: (open) => {
+      state.streamUp = open;
+      if (open) {
+        state.lastContact = new Date();
+        loadAll();
+      }
+      redraw();
+    },
+    onHealth: (health) => {
+      state.daemonUp = health !== null;
+      if (health) {
+        state.lastContact = new Date();
+        if (health.link !== undefined) state.linkUp = health.link === "up";
+        loadTruth(health);
+        if (health.link === "up") state.linkReason = "";
+        else if (health.link_reason) state.linkReason = health.link_reason;
+      }
+      redraw();
+    },
+  });
+  loadAll();
+}
+
+wire();

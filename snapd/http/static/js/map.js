@@ -1,0 +1,162 @@
+// Draws the map into an <svg> from a view model built by main.js. Redraws everything each time:
+// a network has tens of sensors, so a full redraw costs well under a millisecond and keeps no
+// state that could drift from the data.
+import { boundingBox, ellipseExtent, fitView, scaleBar } from "./geometry.js";
+
+const SVG_NS = "http://www.w3.org/2000/svg";
+const MARGIN_PX = 36;
+
+function el(name, attrs, parent) {
+  const node = document.createElementNS(SVG_NS, name);
+  for (const [k, v] of Object.entries(attrs || {})) node.setAttribute(k, String(v));
+  if (parent) parent.appendChild(node);
+  return node;
+}
+
+function title(parent, text) {
+  const t = el("title", {}, parent);
+  t.textContent = text;
+}
+
+const fmt = (v, digits = 2) => (Number.isFinite(v) ? v.toFixed(digits) : "—");
+const STATUS_TEXT = { ok: "localized", unloc: "not localizable", outlier: "outlier", silent: "silent" };
+
+/** Stroke colour and width of a link in the chosen mode, or null to leave it out. */
+function linkStyle(link, mode, range, sigma) {
+  if (mode === "rssi") {
+    if (!Number.isFinite(link.rssi)) return null;
+    // Strongest link of the set: thick and dark; weakest: thin and pale.
+    const t = range.max > range.min ? (link.rssi - range.min) / (range.max - range.min) : 1;
+    return { color: `rgba(40, 60, 90, ${(0.25 + 0.6 * t).toFixed(2)})`, width: 1 + 4 * t };
+  }
+  if (mode === "residual") {
+    if (!Number.isFinite(link.residual)) return null;
+    // In units of the calibration's shadowing spread: |r| = 3 sigma is the widest stroke.
+    const z = Math.min(Math.abs(link.residual) / sigma, 3) / 3;
+    const color = link.residual >= 0 ? `rgba(201, 42, 42, ${(0.3 + 0.6 * z).toFixed(2)})` : `rgba(25, 113, 194, ${(0.3 + 0.6 * z).toFixed(2)})`;
+    return { color, width: 1 + 5 * z };
+  }
+  return null;
+}
+
+/**
+ * Redraws `svg` for `model`:
+ * {sensors: [{id, x, y, ellipse, status, anchor, active}], anchors: [{id, x, y}] (known positions,
+ *  drawn in the absolute frame only), truth: [{id, x, y}] or null, links: [{a, b, rssi, residual, n}],
+ *  frame, unit, sigma}; `options` = {links: "none" | "rssi" | "residual", ellipses, truth}.
+ * Returns false when there was nothing to draw.
+ */
+export function drawMap(svg, model, options) {
+  const width = svg.clientWidth || 600;
+  const height = svg.clientHeight || 400;
+  svg.setAttribute("viewBox", `0 0 ${width} ${height}`);
+  for (const child of [...svg.children]) if (child.tagName !== "desc") child.remove();
+
+  const points = model.sensors.map((s) => ({ x: s.x, y: s.y, ext: options.ellipses && s.ellipse ? ellipseExtent(s.ellipse) : null }));
+  const showAnchors = model.frame === "absolute";
+  if (showAnchors) points.push(...model.anchors);
+  if (options.truth && model.truth) points.push(...model.truth);
+  const box = boundingBox(points);
+  if (!box) return false;
+  const view = fitView(box, width, height, MARGIN_PX);
+  const byId = new Map(model.sensors.map((s) => [s.id, s]));
+
+  // Axes through the origin: in the relative frame they are the frame's definition (sensor 1 at
+  // the origin, sensor 2 on +x).
+  const axes = el("g", { class: "axes", "aria-hidden": "true" }, svg);
+  if (box.ymin <= 0 && box.ymax >= 0) el("line", { class: "axis", x1: 0, x2: width, y1: view.y(0), y2: view.y(0) }, axes);
+  if (box.xmin <= 0 && box.xmax >= 0) el("line", { class: "axis", y1: 0, y2: height, x1: view.x(0), x2: view.x(0) }, axes);
+
+  const links = el("g", { class: "links" }, svg);
+  const rssis = model.links.map((l) => l.rssi).filter(Number.isFinite);
+  const range = { min: Math.min(...rssis), max: Math.max(...rssis) };
+  for (const link of model.links) {
+    const style = linkStyle(link, options.links, range, model.sigma);
+    const a = byId.get(link.a);
+    const b = byId.get(link.b);
+    if (!style || !a || !b) continue;
+    const line = el("line", {
+      class: "link", x1: view.x(a.x), y1: view.y(a.y), x2: view.x(b.x), y2: view.y(b.y),
+      stroke: style.color, "stroke-width": style.width.toFixed(1), "data-link": `${link.a}-${link.b}`,
+    }, links);
+    const residual = Number.isFinite(link.residual) ? `, residual ${link.residual >= 0 ? "+" : ""}${fmt(link.residual, 1)} ${model.unit}` : "";
+    title(line, `link ${link.a}–${link.b}: mean RSSI ${fmt(link.rssi, 1)} ${model.unit}${residual} (${link.n} samples)`);
+  }
+
+  if (options.ellipses) {
+    const ells = el("g", { class: "ellipses", "aria-hidden": "true" }, svg);
+    for (const s of model.sensors) {
+      if (!s.ellipse || s.ellipse.major * view.scale < 0.5) continue;
+      const cx = view.x(s.x);
+      const cy = view.y(s.y);
+      // Screen y points down, so a counter-clockwise world angle is a negative SVG rotation.
+      el("ellipse", {
+        class: `ell ${s.status}`, cx, cy, rx: s.ellipse.major * view.scale, ry: s.ellipse.minor * view.scale,
+        transform: `rotate(${(-s.ellipse.angle * 180) / Math.PI} ${cx} ${cy})`, "data-id": s.id,
+      }, ells);
+    }
+  }
+
+  if (showAnchors) {
+    const known = el("g", { class: "anchors-known" }, svg);
+    for (const a of model.anchors) {
+      const g = el("g", { transform: `translate(${view.x(a.x)} ${view.y(a.y)})` }, known);
+      el("path", { class: "anchor-known", d: "M-7,0 L7,0 M0,-7 L0,7" }, g);
+      title(g, `anchor ${a.id}: known position (${fmt(a.x)}, ${fmt(a.y)}) m`);
+    }
+  }
+
+  if (options.truth && model.truth) {
+    const truth = el("g", { class: "truths" }, svg);
+    for (const t of model.truth) {
+      const s = byId.get(Number(t.id));
+      if (s) el("line", { class: "truth-line", x1: view.x(s.x), y1: view.y(s.y), x2: view.x(t.x), y2: view.y(t.y) }, truth);
+      const g = el("g", { class: "truth-mark", transform: `translate(${view.x(t.x)} ${view.y(t.y)})`, "data-id": t.id }, truth);
+      el("path", { class: "truth", d: "M-5,-5 L5,5 M-5,5 L5,-5" }, g);
+      const error = s ? `, estimate off by ${fmt(Math.hypot(s.x - t.x, s.y - t.y))} m` : "";
+      title(g, `sensor ${t.id}: true position (${fmt(t.x)}, ${fmt(t.y)}) m${error}`);
+    }
+  }
+
+  const sensors = el("g", { class: "sensors" }, svg);
+  for (const s of model.sensors) {
+    const classes = ["sensor", s.status];
+    if (s.active) classes.push("active");
+    const label = `sensor ${s.id}, ${STATUS_TEXT[s.status]}${s.anchor ? ", anchor" : ""}${s.active ? ", active" : ""}: x ${fmt(s.x)} m, y ${fmt(s.y)} m` + (s.ellipse ? `, 95 % ellipse ${fmt(s.ellipse.major)} by ${fmt(s.ellipse.minor)} m` : "");
+    const g = el("g", {
+      class: classes.join(" "), transform: `translate(${view.x(s.x).toFixed(1)} ${view.y(s.y).toFixed(1)})`,
+      "data-id": s.id, tabindex: 0, role: "img", "aria-label": label,
+    }, sensors);
+    title(g, label);
+    if (s.active) el("circle", { class: "active-ring", r: 11 }, g);
+    if (s.status === "outlier") el("path", { class: "mk outlier", d: "M0,-8 L8,0 L0,8 L-8,0 Z" }, g);
+    else el("circle", { class: `mk ${s.status}`, r: 6 }, g);
+    if (s.anchor) el("rect", { class: "mk anchor", x: -9, y: -9, width: 18, height: 18 }, g);
+    const text = el("text", { class: "label", x: 10, y: -9 }, g);
+    text.textContent = String(s.id);
+  }
+
+  // Scale bar, bottom left, at most a quarter of the width.
+  const bar = scaleBar(view.scale, Math.max(40, width / 4));
+  const sb = el("g", { class: "scalebar", transform: `translate(${MARGIN_PX / 2} ${height - 14})`, "aria-label": `scale bar ${bar.label}` }, svg);
+  el("line", { x1: 0, y1: 0, x2: bar.pixels, y2: 0 }, sb);
+  el("line", { x1: 0, y1: -5, x2: 0, y2: 5 }, sb);
+  el("line", { x1: bar.pixels, y1: -5, x2: bar.pixels, y2: 5 }, sb);
+  const label = el("text", { x: bar.pixels + 6, y: 4, id: "scale-label" }, sb);
+  label.textContent = bar.label;
+  return true;
+}
+
+/** The legend's entry for the link mode: {gradient (CSS), text}, or null when links are hidden. */
+export function linkLegend(mode, unit) {
+  if (mode === "rssi") {
+    return { gradient: "linear-gradient(90deg, rgba(40,60,90,.25), rgba(40,60,90,.85))", text: `link: weak → strong mean RSSI (${unit})` };
+  }
+  if (mode === "residual") {
+    return {
+      gradient: "linear-gradient(90deg, rgba(25,113,194,.9), rgba(25,113,194,.3), rgba(201,42,42,.3), rgba(201,42,42,.9))",
+      text: "link residual: weaker ← model → stronger than predicted (widest at 3σ)",
+    };
+  }
+  return null;
+}

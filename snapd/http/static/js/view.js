@@ -1,0 +1,96 @@
+// From the daemon's answers (held in main.js's state) to what the map and the table show. Pure.
+import { ellipse95, toRelativeFrame } from "./geometry.js";
+import { linksFor } from "./links.js";
+
+// Node states (GET /api/v1/nodes) and position flags that mean "no recent reports from it".
+const SILENT_STATES = new Set(["silent", "lost", "dead", "missing", "unreachable", "offline"]);
+
+/** "silent" | "outlier" | "unloc" | "ok": the one status a sensor is drawn with (worst first). */
+export function statusOf(position, node) {
+  const flags = (position && position.flags) || [];
+  if ((node && SILENT_STATES.has(String(node.state))) || flags.includes("silent")) return "silent";
+  if (flags.includes("outlier")) return "outlier";
+  if (position && position.localizable === false) return "unloc";
+  return "ok";
+}
+
+/** The id of the sensor active in `round`, or null when no round runs. */
+export function activeSensor(round) {
+  if (!round || (round.state !== "running" && round.state !== "pending")) return null;
+  const progress = round.progress || {};
+  const id = progress.active ?? progress.active_node ?? round.active ?? null;
+  return id === null || id === undefined ? null : Number(id);
+}
+
+/** A round's progress as a fraction in [0, 1], or null when its progress does not say. */
+export function progressFraction(round) {
+  const p = (round && round.progress) || {};
+  if (Number.isFinite(p.fraction)) return Math.min(1, Math.max(0, p.fraction));
+  const pairs = [["nodes_done", "nodes_total"], ["done", "total"], ["polls_done", "polls_total"], ["sensors_done", "sensors_total"], ["completed", "total"]];
+  for (const [done, total] of pairs) {
+    if (Number.isFinite(p[done]) && Number.isFinite(p[total]) && p[total] > 0) return Math.min(1, p[done] / p[total]);
+  }
+  return null;
+}
+
+/** The view model drawMap() takes, from the state main.js keeps. */
+export function mapModel(state) {
+  const positions = (state.positions && state.positions.nodes) || [];
+  const anchorIds = new Set(state.anchors.map((a) => Number(a.id)));
+  const active = activeSensor(state.round);
+  const sensors = positions
+    .filter((p) => Number.isFinite(p.x) && Number.isFinite(p.y))
+    .map((p) => ({
+      id: Number(p.id),
+      x: p.x,
+      y: p.y,
+      ellipse: ellipse95(p.cov),
+      status: statusOf(p, state.nodes.get(Number(p.id))),
+      anchor: anchorIds.has(Number(p.id)),
+      active: Number(p.id) === active,
+    }));
+  const frame = (state.positions && state.positions.frame) || "relative";
+  let truth = state.truth;
+  // The simulator's truth is in the scenario's own (absolute) coordinates; relative estimates
+  // follow the paper's convention, so the truth is brought into it before it is drawn.
+  if (truth && frame === "relative") truth = toRelativeFrame(truth);
+  const byId = new Map(sensors.map((s) => [s.id, s]));
+  const calibration = state.calibration;
+  return {
+    sensors,
+    anchors: state.anchors,
+    truth,
+    links: state.links ? linksFor(state.links, byId, calibration) : [],
+    frame,
+    unit: (calibration && calibration.unit) || "dBm",
+    sigma: Number(calibration && calibration.sigma_db) > 0 ? Number(calibration.sigma_db) : 4,
+  };
+}
+
+/** The table's rows: every positioned sensor, then every known node without a position. */
+export function tableRows(state) {
+  const model = mapModel(state);
+  const positions = new Map(((state.positions && state.positions.nodes) || []).map((p) => [Number(p.id), p]));
+  const ids = new Set([...positions.keys(), ...state.nodes.keys()]);
+  const anchorIds = new Set(state.anchors.map((a) => Number(a.id)));
+  const drawn = new Map(model.sensors.map((s) => [s.id, s]));
+  const names = { ok: "localized", unloc: "not localizable", outlier: "outlier", silent: "silent" };
+  return [...ids].map((id) => {
+    const p = positions.get(id);
+    const node = state.nodes.get(id);
+    const s = drawn.get(id);
+    return {
+      id,
+      x: p ? p.x : null,
+      y: p ? p.y : null,
+      major: s && s.ellipse ? s.ellipse.major : null,
+      minor: s && s.ellipse ? s.ellipse.minor : null,
+      status: p ? names[statusOf(p, node)] : node && SILENT_STATES.has(String(node.state)) ? "silent" : "no position",
+      flags: p && p.flags ? p.flags.join(" ") : "",
+      anchor: anchorIds.has(id) ? "yes" : "",
+      state: node && node.state !== undefined ? String(node.state) : "",
+      last_seen: node && node.last_seen ? String(node.last_seen) : "",
+      battery: node && Number.isFinite(node.battery_mv ?? node.battery) ? Number(node.battery_mv ?? node.battery) : null,
+    };
+  });
+}

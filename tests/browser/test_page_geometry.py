@@ -1,0 +1,105 @@
+"""The page's geometry module (static/js/geometry.js), run in the browser and checked against numpy."""
+
+from __future__ import annotations
+
+import math
+import random
+from typing import Any
+
+import numpy as np
+import pytest
+
+from tests.browser.canned import CannedDaemon
+from tests.browser.pages import open_page
+
+pytestmark = pytest.mark.browser
+
+CHI2_2DOF_95 = 5.991
+
+
+def random_covariances(count: int) -> list[list[list[float]]]:
+    rng = random.Random(6)
+    out = []
+    for _ in range(count):
+        m = np.array([[rng.gauss(0, 1), rng.gauss(0, 1)], [rng.gauss(0, 1), rng.gauss(0, 1)]])
+        cov = m @ m.T * rng.uniform(0.01, 4)
+        out.append(cov.tolist())
+    out.append([[0.0, 0.0], [0.0, 0.0]])  # sensor 1 in the relative frame
+    out.append([[0.09, 0.0], [0.0, 0.0]])  # sensor 2: known to be on the x axis
+    return out
+
+
+async def test_ellipse_matches_numpy_eigendecomposition(
+    browser: Any, canned: tuple[CannedDaemon, str]
+) -> None:
+    _, url = canned
+    page, _ = await open_page(browser, url)
+    covs = random_covariances(40)
+    got = await page.evaluate(
+        "async covs => { const g = await import('./static/js/geometry.js'); return covs.map(g.ellipse95); }",
+        covs,
+    )
+    for cov, e in zip(covs, got, strict=True):
+        values, vectors = np.linalg.eigh(np.array(cov))
+        assert e["major"] == pytest.approx(math.sqrt(CHI2_2DOF_95 * values[1]), rel=1e-9, abs=1e-9)
+        assert e["minor"] == pytest.approx(math.sqrt(CHI2_2DOF_95 * max(values[0], 0.0)), rel=1e-6, abs=1e-6)
+        if values[1] - values[0] > 1e-9:
+            # The major axis is the eigenvector of the largest eigenvalue (up to sign).
+            v = vectors[:, 1]
+            direction = np.array([math.cos(e["angle"]), math.sin(e["angle"])])
+            assert abs(float(direction @ v)) == pytest.approx(1.0, abs=1e-9)
+
+
+async def test_ellipse_rejects_what_is_not_a_covariance(
+    browser: Any, canned: tuple[CannedDaemon, str]
+) -> None:
+    _, url = canned
+    page, _ = await open_page(browser, url)
+    bad = [None, [], [[1, 0]], [[1, 0], [0, "x"]], [[-1, 0], [0, 1]], [[1, 2], [2, 1]]]
+    got = await page.evaluate(
+        "async covs => { const g = await import('./static/js/geometry.js'); return covs.map(g.ellipse95); }",
+        bad,
+    )
+    assert got == [None] * len(bad)
+
+
+async def test_truth_in_the_relative_frame_keeps_distances(
+    browser: Any, canned: tuple[CannedDaemon, str]
+) -> None:
+    _, url = canned
+    page, _ = await open_page(browser, url)
+    rng = random.Random(7)
+    points = [{"id": i, "x": rng.uniform(-10, 10), "y": rng.uniform(-10, 10)} for i in range(1, 8)]
+    got = await page.evaluate(
+        "async pts => { const g = await import('./static/js/geometry.js'); return g.toRelativeFrame(pts); }",
+        points,
+    )
+    by_id = {p["id"]: p for p in got}
+    assert by_id[1]["x"] == pytest.approx(0, abs=1e-12)
+    assert by_id[1]["y"] == pytest.approx(0, abs=1e-12)
+    assert by_id[2]["y"] == pytest.approx(0, abs=1e-12)
+    assert by_id[2]["x"] > 0
+    assert by_id[3]["y"] > 0
+    for a in points:
+        for b in points:
+            d_true = math.dist((a["x"], a["y"]), (b["x"], b["y"]))
+            ra, rb = by_id[a["id"]], by_id[b["id"]]
+            assert math.dist((ra["x"], ra["y"]), (rb["x"], rb["y"])) == pytest.approx(
+                d_true, rel=1e-9, abs=1e-9
+            )
+
+
+SCALE_BARS = [(80, 200, 2, "2 m"), (80, 450, 5, "5 m"), (400, 120, 0.2, "20 cm"), (8, 900, 100, "100 m")]
+
+
+async def test_scale_bar_is_a_round_length_that_fits(browser: Any, canned: tuple[CannedDaemon, str]) -> None:
+    _, url = canned
+    page, _ = await open_page(browser, url)
+    for scale, max_px, metres, label in SCALE_BARS:
+        got = await page.evaluate(
+            "async ([s, m]) => { const g = await import('./static/js/geometry.js'); return g.scaleBar(s, m); }",
+            [scale, max_px],
+        )
+        assert got["metres"] == pytest.approx(metres)
+        assert got["label"] == label
+        assert got["pixels"] <= max_px
