@@ -71,9 +71,9 @@ def positions_json(shift: float = 0.0) -> dict[str, Any]:
 
 
 NODES = [
-    {"id": i, "state": "active", "last_seen": "2026-12-12T08:30:00Z", "battery_mv": 2950 + i}
+    {"id": i, "state": "idle", "last_seen": "2026-12-12T08:30:00Z", "battery_mv": 2950 + i}
     for i in range(1, 6)
-] + [{"id": 6, "state": "silent", "last_seen": "2026-12-12T08:00:00Z", "battery_mv": 2400}]
+] + [{"id": 6, "state": "failed", "last_seen": "2026-12-12T08:00:00Z", "battery_mv": 2400}]
 
 CALIBRATION = {"unit": "dbm", "a": -23.0, "b": 1.0, "c": -37.7, "sigma_db": 3.9, "nodes": {"5": {"c": -41.0}}}
 

@@ -89,7 +89,7 @@ async def test_live_events_move_sensors_and_highlight_the_active_one(
     assert await page.eval_on_selector("#round-progress", "e => e.value") == pytest.approx(0.4)
     assert await page.is_disabled("#start")
     assert "streaming" in await page.inner_text("#stage")
-    daemon.publish("node", {"id": 2, "state": "silent"})
+    daemon.publish("node", {"id": 2, "state": "failed"})
     await page.wait_for_selector("#map g.sensor.silent[data-id='2']")
     daemon.publish("round", {"id": 2, "state": "complete", "progress": {"nodes_total": 5, "nodes_done": 5}})
     await page.wait_for_function("!document.querySelector('#map g.sensor.active')")

@@ -2,8 +2,9 @@
 import { ellipse95, toRelativeFrame } from "./geometry.js";
 import { linksFor } from "./links.js";
 
-// Node states (GET /api/v1/nodes) and position flags that mean "no recent reports from it".
-const SILENT_STATES = new Set(["silent", "lost", "dead", "missing", "unreachable", "offline"]);
+// Node states (GET /api/v1/nodes) that mean "it did not answer": the daemon marks a sensor that
+// never completed its turn "failed"; the others are spellings a future daemon may use.
+const SILENT_STATES = new Set(["failed", "silent", "lost", "dead", "missing", "unreachable", "offline"]);
 
 /** "silent" | "outlier" | "unloc" | "ok": the one status a sensor is drawn with (worst first). */
 export function statusOf(position, node) {
@@ -88,7 +89,7 @@ export function tableRows(state) {
       status: p ? names[statusOf(p, node)] : node && SILENT_STATES.has(String(node.state)) ? "silent" : "no position",
       flags: p && p.flags ? p.flags.join(" ") : "",
       anchor: anchorIds.has(id) ? "yes" : "",
-      state: node && node.state !== undefined ? String(node.state) : "",
+      state: node && node.state !== undefined ? `${node.state}${node.relay ? " (relay)" : ""}${node.warning ? `: ${node.warning}` : ""}` : "",
       last_seen: node && node.last_seen ? String(node.last_seen) : "",
       battery: node && Number.isFinite(node.battery_mv ?? node.battery) ? Number(node.battery_mv ?? node.battery) : null,
     };
