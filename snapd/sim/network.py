@@ -1,0 +1,420 @@
+"""The emulated motes: the relay's forwarding and every sensor's handling of the ten commands.
+
+PROTOCOL.md sections 2-4 and the edge cases of 3a. Frames between motes go over the simulated
+radio (``radio.py``); the relay hands frames for the SNAP to ``uplink`` (the serial side) and
+gets the SNAP's packets from ``from_host``. All delays are simulated seconds on a ``SimClock``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import random
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from snapd import messages as m
+from snapd.frames import BROADCAST, SNAP_ADDRESS, AmPacket
+from snapd.sim.faults import Biased, Dead, Dies, RadioLoss
+from snapd.sim.radio import BoolArray, IntArray, RadioChannel, pa_output_dbm
+from snapd.sim.scenario import NodeSpec, Scenario
+from snapd.sim.sweep import LinkState, SweepArgs, SweepPlan, plan_sweep
+from snapd.sim.timing import SimClock, airtime_s
+
+log = logging.getLogger(__name__)
+
+POWER_UP_INTERVAL_MS = 100
+POWER_UP_TIMEOUT_MS = 50
+_ACKED = (m.AmType.CONFIGURE, m.AmType.SET_ACTIVE, m.AmType.SET_PASSIVE)
+
+
+@dataclass
+class _Sweep:
+    command: m.SetActive
+    task: asyncio.Task[None]
+
+
+@dataclass
+class Mote:
+    """One sensor's state; the relay is one of them."""
+
+    spec: NodeSpec
+    index: int
+    channel: int
+    tx_power: int
+    poll_interval_ms: int = POWER_UP_INTERVAL_MS
+    reply_timeout_ms: int = POWER_UP_TIMEOUT_MS
+    sweep: _Sweep | None = None
+    last_command: m.SetActive | None = None
+    last_done: m.ActiveDone | None = None
+
+
+class SimNetwork:
+    """A relay and its sensors. ``uplink`` gets every packet the relay forwards to the SNAP."""
+
+    def __init__(
+        self, scenario: Scenario, clock: SimClock, uplink: Callable[[AmPacket], None], *, seed: int
+    ) -> None:
+        self.scenario = scenario
+        self.clock = clock
+        self.uplink = uplink
+        self.rng = np.random.default_rng(seed)
+        self.prng = random.Random(seed)
+        self.counts: Counter[str] = Counter()
+        ids = scenario.node_ids
+        self.index = {node_id: k for k, node_id in enumerate(ids)}
+        n = len(ids)
+        bias = np.zeros(n)
+        self.dead_at = np.full(n, math.inf)
+        self._loss: list[RadioLoss] = []
+        for f in scenario.faults:
+            if isinstance(f, Biased):
+                bias[self.index[f.node]] += f.tx_offset_db
+            elif isinstance(f, Dead):
+                self.dead_at[self.index[f.node]] = -math.inf
+            elif isinstance(f, Dies):
+                self.dead_at[self.index[f.node]] = f.at_s
+            elif isinstance(f, RadioLoss):
+                self._loss.append(f)
+        self.radio = RadioChannel(scenario.radio, n, self.rng, bias)
+        self.motes = [
+            Mote(spec=s, index=k, channel=scenario.channel, tx_power=s.tx_power)
+            for k, s in enumerate(scenario.nodes)
+        ]
+        self.relay = self.motes[self.index[scenario.relay]]
+        self._bad = np.zeros((n, n), dtype=bool)
+        self._medium_free_at = 0.0
+        self._timers: set[asyncio.TimerHandle] = set()
+        self._closed = False
+
+    # -- public ---------------------------------------------------------------------------
+
+    def kill(self, node_id: int, at_s: float | None = None) -> None:
+        """The sensor dies now (or at simulated time ``at_s``): it never answers again."""
+        self.dead_at[self.index[node_id]] = self.clock.now() if at_s is None else at_s
+
+    def alive(self, index: int, t: float | None = None) -> bool:
+        return bool((self.clock.now() if t is None else t) < self.dead_at[index])
+
+    def counters(self) -> dict[str, int]:
+        return dict(self.counts)
+
+    async def close(self) -> None:
+        self._closed = True
+        for h in self._timers:
+            h.cancel()
+        self._timers.clear()
+        tasks = [mote.sweep.task for mote in self.motes if mote.sweep is not None]
+        for t in tasks:
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+
+    def from_host(self, packet: AmPacket) -> None:
+        """A packet the relay took from the serial port (already ACKed on the serial line)."""
+        if packet.group != self.scenario.group:
+            self.counts["foreign_group"] += 1
+            return
+        relay = self.relay
+        if packet.dest in (relay.spec.id, BROADCAST):
+            self._later(self.scenario.timing.processing_ms / 1000.0, self._handle, relay, packet)
+        if packet.dest != relay.spec.id:
+            # PROTOCOL.md 2: every host frame not for the relay goes on the air, broadcast included.
+            if packet.dest == BROADCAST:
+                targets = [mo for mo in self.motes if mo is not relay]
+            else:
+                targets = [mo for mo in self.motes if mo.spec.id == packet.dest]
+            self.counts["radio_from_relay"] += 1
+            self._transmit(relay, targets, packet, unicast=packet.dest != BROADCAST)
+
+    # -- the radio ------------------------------------------------------------------------
+
+    def _later(self, delay_s: float, callback: Callable[..., object], *args: object) -> None:
+        if self._closed:
+            return
+        handle: asyncio.TimerHandle
+
+        def fire() -> None:
+            self._timers.discard(handle)
+            callback(*args)
+
+        handle = self.clock.call_at(self.clock.now() + delay_s, fire)
+        self._timers.add(handle)
+
+    def _frame_heard(self, src: Mote, dst: Mote, t: float) -> bool:
+        if not (self.alive(src.index, t) and self.alive(dst.index, t)):
+            return False
+        a = np.array([src.index])
+        b = np.array([dst.index])
+        pa = src.spec.positions(np.array([t]))
+        pb = dst.spec.positions(np.array([t]))
+        power = self.radio.mean_power(a, b, pa, pb, np.array([pa_output_dbm(src.tx_power)]))
+        power = power + self.radio.fading(src.index, b, np.array([[t]]))[0] + self.radio.noise((1,))
+        ok = bool(self.radio.received(power)[0])
+        if ok and self._loss:
+            ok = not bool(self._extra_loss(src.index, b, 1)[0, 0])
+        return ok
+
+    def _transmit(self, src: Mote, targets: list[Mote], packet: AmPacket, *, unicast: bool) -> None:
+        """Send ``packet`` over the air from ``src``; each target handles it if it hears it.
+
+        CSMA on one shared channel (version 1 is single hop: all motes hear the relay): the
+        frame starts after a random backoff once the channel is free. A unicast frame is resent
+        up to ``mac_retries`` times until the link-layer ACK comes back.
+        """
+        tm = self.scenario.timing
+        now = self.clock.now()
+        start = max(now + self.prng.uniform(0.0, tm.mac_backoff_ms / 1000.0), self._medium_free_at)
+        air = airtime_s(len(packet.payload))
+        attempts = 1 + (tm.mac_retries if unicast else 0)
+        end = start + air
+        for target in targets:
+            for attempt in range(attempts):
+                t = start + attempt * (air + airtime_s(0))
+                if self._frame_heard(src, target, t):
+                    end = max(end, t + air)
+                    self._later(t + air - now, self._arrive, target, src, packet)
+                    break
+                self.counts["radio_lost"] += 1
+                end = max(end, t + air + airtime_s(0))
+        self._medium_free_at = end
+
+    def _arrive(self, target: Mote, src: Mote, packet: AmPacket) -> None:
+        if target is self.relay and packet.dest == SNAP_ADDRESS:
+            self._forward(packet)
+            return
+        if packet.dest in (target.spec.id, BROADCAST):
+            self._later(self.scenario.timing.processing_ms / 1000.0, self._handle, target, packet)
+
+    def _forward(self, packet: AmPacket) -> None:
+        if not self.alive(self.relay.index):
+            return
+        self.counts["to_host"] += 1
+        self.uplink(packet)
+
+    def _to_host(self, mote: Mote, message: m.Message) -> None:
+        packet = m.to_packet(message, dest=SNAP_ADDRESS, src=mote.spec.id, group=self.scenario.group)
+        if mote is self.relay:
+            self._forward(packet)
+        else:
+            self._transmit(mote, [self.relay], packet, unicast=True)
+
+    def _extra_loss(self, a: int, peers: IntArray, n_polls: int) -> BoolArray:
+        """Gilbert-Elliott losses of a radio-loss fault, per link and frame (stateful)."""
+        lost = np.zeros((peers.size, n_polls), dtype=bool)
+        for f in self._loss:
+            applies = np.ones(peers.size, dtype=bool)
+            if f.node is not None:
+                k = self.index[f.node]
+                applies = (peers == k) | (a == k)
+            p_leave = 1.0 / f.burst
+            p_enter = min(1.0, f.prob * p_leave / (1.0 - f.prob))
+            bad = self._bad[a, peers].copy()
+            for k in range(n_polls):
+                u = self.rng.random(peers.size)
+                bad = np.where(bad, u >= p_leave, u < p_enter)
+                lost[:, k] |= bad & applies
+            self._bad[a, peers] = bad
+            self._bad[peers, a] = bad
+        return lost
+
+    # -- the commands ---------------------------------------------------------------------
+
+    def _ack(self, mote: Mote, packet: AmPacket, acked: m.AmType, round_id: int, status: m.AckStatus) -> None:
+        self.counts[f"ack_{status.name.lower()}"] += 1
+        delay = self.scenario.timing.processing_ms / 1000.0
+        if packet.dest == BROADCAST:
+            # PROTOCOL.md 3a: ACKs to a broadcast wait a random 0..20 ms so they rarely collide.
+            delay = self.prng.uniform(0.0, self.scenario.timing.ack_delay_max_ms / 1000.0)
+        ack = m.Ack(acked_type=int(acked), round=round_id, status=int(status))
+        self._later(delay, self._to_host, mote, ack)
+
+    def _handle(self, mote: Mote, packet: AmPacket) -> None:
+        if not self.alive(mote.index) or self._closed:
+            return
+        try:
+            am_type = m.AmType(packet.am_type)
+        except ValueError:
+            self.counts["unknown_am_type"] += 1
+            return
+        try:
+            message = m.decode_message(am_type, packet.payload)
+        except m.MessageError:
+            self.counts["bad_payload"] += 1
+            if am_type in _ACKED:
+                round_id = int.from_bytes(packet.payload[:2], "big") if len(packet.payload) >= 2 else 0
+                self._ack(
+                    mote,
+                    packet,
+                    am_type,
+                    round_id if am_type != m.AmType.CONFIGURE else 0,
+                    m.AckStatus.BAD_ARGUMENTS,
+                )
+            return
+        if isinstance(message, m.Discover):
+            delay = self.prng.uniform(0.0, message.backoff_ms / 1000.0)
+            self._later(delay, self._announce, mote, message.nonce)
+        elif isinstance(message, m.Configure):
+            self._configure(mote, packet, message)
+        elif isinstance(message, m.SetActive):
+            self._set_active(mote, packet, message)
+        elif isinstance(message, m.SetPassive):
+            self._set_passive(mote, packet, message)
+        else:
+            self.counts["unexpected_message"] += 1
+
+    def _announce(self, mote: Mote, nonce: int) -> None:
+        if not self.alive(mote.index):
+            return
+        kind = m.RssiKind.ADC if self.scenario.rssi_kind == "adc" else m.RssiKind.DBM
+        self._to_host(
+            mote,
+            m.Announce(
+                nonce=nonce,
+                fw_version=m.FW_VERSION,
+                rssi_kind=int(kind),
+                battery_mv=mote.spec.battery_mv,
+                tx_power=mote.tx_power,
+                flags=m.ANNOUNCE_FLAG_RELAY if mote is self.relay else 0,
+            ),
+        )
+
+    def _configure(self, mote: Mote, packet: AmPacket, c: m.Configure) -> None:
+        bad = c.reply_timeout_ms == 0 or c.tx_power == 0 or c.channel not in (0, mote.channel)
+        if bad:
+            self._ack(mote, packet, m.AmType.CONFIGURE, 0, m.AckStatus.BAD_ARGUMENTS)
+            return
+        mote.tx_power = c.tx_power
+        mote.poll_interval_ms = c.poll_interval_ms
+        mote.reply_timeout_ms = c.reply_timeout_ms
+        self._ack(mote, packet, m.AmType.CONFIGURE, 0, m.AckStatus.OK)
+
+    def _set_active(self, mote: Mote, packet: AmPacket, c: m.SetActive) -> None:
+        if c.round == 0 or c.polls == 0 or c.first > c.last:
+            self._ack(mote, packet, m.AmType.SET_ACTIVE, c.round, m.AckStatus.BAD_ARGUMENTS)
+            return
+        if mote.sweep is not None:
+            same = mote.sweep.command.round == c.round
+            self.counts["set_active_resend" if same else "set_active_busy"] += 1
+            self._ack(
+                mote, packet, m.AmType.SET_ACTIVE, c.round, m.AckStatus.OK if same else m.AckStatus.BUSY
+            )
+            return
+        self._ack(mote, packet, m.AmType.SET_ACTIVE, c.round, m.AckStatus.OK)
+        if c == mote.last_command and mote.last_done is not None:
+            # A resend that crossed the ACK, or a lost ACTIVE_DONE: the same ACTIVE_DONE again.
+            self.counts["active_done_repeat"] += 1
+            self._later(2 * self.scenario.timing.processing_ms / 1000.0, self._to_host, mote, mote.last_done)
+            return
+        mote.last_command = None
+        mote.last_done = None
+        task = asyncio.get_running_loop().create_task(
+            self._run_sweep(mote, c), name=f"sim-sweep-{mote.spec.id}"
+        )
+        mote.sweep = _Sweep(command=c, task=task)
+
+    def _set_passive(self, mote: Mote, packet: AmPacket, c: m.SetPassive) -> None:
+        sweep = mote.sweep
+        if sweep is not None and c.round not in (0, sweep.command.round):
+            self._ack(mote, packet, m.AmType.SET_PASSIVE, c.round, m.AckStatus.UNKNOWN_ROUND)
+            return
+        if sweep is not None:
+            # At once: the task is cancelled here, so nothing more of that sweep is sent.
+            sweep.task.cancel()
+            mote.sweep = None
+            self.counts["sweeps_aborted"] += 1
+        self._ack(mote, packet, m.AmType.SET_PASSIVE, c.round, m.AckStatus.OK)
+
+    # -- the sweep ------------------------------------------------------------------------
+
+    def _link_state(self) -> LinkState:
+        busy = np.array([mo.sweep is not None for mo in self.motes])
+        return LinkState(
+            specs=[mo.spec for mo in self.motes],
+            tx_power_dbm=np.array([pa_output_dbm(mo.tx_power) for mo in self.motes]),
+            battery_mv=np.array([mo.spec.battery_mv for mo in self.motes], dtype=np.int64),
+            dead_at=self.dead_at,
+            busy=busy,
+            rssi_kind=self.scenario.rssi_kind,
+            band_mhz=self.scenario.radio.band_mhz,
+            timing=self.scenario.timing,
+            extra_loss=self._extra_loss if self._loss else None,
+        )
+
+    def plan(self, mote: Mote, c: m.SetActive, t0: float) -> SweepPlan:
+        ids = [i for i in range(c.first, c.last + 1) if i != mote.spec.id] if c.last - c.first < 70000 else []
+        present = np.array([self.index[i] for i in ids if i in self.index], dtype=np.int64)
+        args = SweepArgs(
+            active=mote.index,
+            peers=present,
+            absent=len(ids) - present.size,
+            polls=c.polls,
+            give_up=c.give_up,
+            interval_s=mote.poll_interval_ms / 1000.0,
+            timeout_s=mote.reply_timeout_ms / 1000.0,
+        )
+        return plan_sweep(args, t0, self.radio, self._link_state())
+
+    async def _run_sweep(self, mote: Mote, c: m.SetActive) -> None:
+        try:
+            await self.clock.sleep(2 * self.scenario.timing.processing_ms / 1000.0)
+            plan = self.plan(mote, c, self.clock.now())
+            self.counts["sweeps"] += 1
+            self.counts["exchanges"] += plan.peer.size
+            sent = await self._emit_reports(mote, c.round, plan)
+            await self.clock.sleep_until(plan.t_end)
+            if sent is None or not self.alive(mote.index):
+                self.counts["sweeps_died"] += 1
+                return
+            reports, replies = sent
+            done = m.ActiveDone(round=c.round, polls_sent=plan.polls_sent, replies=replies, reports=reports)
+            self._to_host(mote, done)
+            mote.last_command = c
+            mote.last_done = done
+        finally:
+            if mote.sweep is not None and mote.sweep.task is asyncio.current_task():
+                mote.sweep = None
+
+    async def _emit_reports(self, mote: Mote, round_id: int, plan: SweepPlan) -> tuple[int, int] | None:
+        """Send the plan's exchanges, three to an RSSI_REPORT, each when its last reply is in.
+
+        Returns (reports, replies), or None if the active sensor died on the way.
+        """
+        batch: list[m.Exchange] = []
+        reports = 0
+        replies = 0
+        n = plan.peer.size
+
+        async def send(t: float) -> bool:
+            nonlocal reports, batch
+            await self.clock.sleep_until(t)
+            if not self.alive(mote.index):
+                return False
+            report = m.RssiReport(round=round_id, report_seq=reports % 256, exchanges=tuple(batch))
+            self._to_host(mote, report)
+            reports += 1
+            batch = []
+            return True
+
+        for k in range(n):
+            peer = int(plan.peer[k])
+            t = float(plan.t_reply[k])
+            if t >= self.dead_at[peer]:
+                continue  # the peer died (at run time) before this exchange
+            batch.append(
+                m.Exchange(
+                    peer=self.motes[peer].spec.id,
+                    seq=int(plan.seq[k]),
+                    rssi_at_active=int(plan.rssi_at_active[k]),
+                    rssi_at_peer=int(plan.rssi_at_peer[k]),
+                )
+            )
+            replies += 1
+            if len(batch) == m.MAX_EXCHANGES_PER_REPORT and not await send(t):
+                return None
+        if batch and not await send(plan.t_end):
+            return None
+        return reports, replies

@@ -1,0 +1,401 @@
+"""Scenario files: one simulated environment, its sensors, faults and calibration (TOML).
+
+A scenario is a TOML document with the tables ``[scenario]``, ``[radio]`` (and
+``[[radio.walls]]``), ``[timing]``, ``[[nodes]]`` or ``[generate]``, ``[[faults]]`` and
+``[calibration]`` (INTERFACE.md's calibration format). ``docs/simulator.md`` lists every key.
+Every problem raises ``InputFileError`` naming the file, the key and what is wrong.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from snapd.errors import InputFileError
+from snapd.estimator.calibration import Calibration
+from snapd.files import PositionRow, calibration_from_dict
+from snapd.sim.faults import Fault, parse_faults
+from snapd.sim.radio import RadioParams, Wall
+
+RSSI_KINDS = ("dbm", "adc")
+
+
+@dataclass(frozen=True, slots=True)
+class NodeSpec:
+    """One sensor: where it is (or the path it walks), its battery and its radio power."""
+
+    id: int
+    x: float
+    y: float
+    battery_mv: int = 3000
+    tx_power: int = 0x80
+    path: tuple[tuple[float, float, float], ...] = ()
+    """Way points (t, x, y), t ascending in simulated seconds; linear in between."""
+    loop: bool = False
+    """Walk the path again and again (else stay at its last point)."""
+
+    def position(self, t: float) -> tuple[float, float]:
+        x, y = self.positions(np.array([t]))[0]
+        return (float(x), float(y))
+
+    def positions(self, t: np.ndarray[Any, np.dtype[np.float64]]) -> np.ndarray[Any, np.dtype[np.float64]]:
+        """Positions at the times ``t`` (any shape), shape ``t.shape + (2,)``."""
+        if not self.path:
+            out = np.empty((*t.shape, 2))
+            out[..., 0] = self.x
+            out[..., 1] = self.y
+            return out
+        ts = np.array([p[0] for p in self.path])
+        tt = t
+        if self.loop and ts[-1] > ts[0]:
+            tt = ts[0] + np.mod(t - ts[0], ts[-1] - ts[0])
+        xs = np.interp(tt, ts, [p[1] for p in self.path])
+        ys = np.interp(tt, ts, [p[2] for p in self.path])
+        return np.stack([xs, ys], axis=-1)
+
+
+@dataclass(frozen=True, slots=True)
+class Timing:
+    """Delays inside the motes (milliseconds) and their queues."""
+
+    processing_ms: float = 1.0
+    """From a frame's arrival to the answer being ready."""
+    turnaround_ms: float = 1.5
+    """A passive sensor's time from a POLL to starting its POLL_REPLY."""
+    mac_backoff_ms: float = 5.0
+    """CSMA: a random wait of 0..this before a transmission starts."""
+    ack_delay_max_ms: float = 20.0
+    """ACKs to a broadcast wait a random 0..this (PROTOCOL.md 3a)."""
+    mac_retries: int = 3
+    """Link-layer resends of a unicast radio frame that was not acknowledged."""
+    uplink_queue: int = 64
+    """Frames the relay buffers for the serial port; more are dropped (and counted)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    name: str
+    source: str
+    description: str
+    relay: int
+    rssi_kind: str
+    seed: int
+    time_scale: float
+    baudrate: int
+    group: int
+    channel: int
+    area: tuple[float, float]
+    offline: bool
+    """True for fields too large for the single-hop protocol: measurements only."""
+    nodes: tuple[NodeSpec, ...]
+    radio: RadioParams
+    timing: Timing
+    faults: tuple[Fault, ...]
+    calibration: Calibration
+
+    @property
+    def node_ids(self) -> list[int]:
+        return [n.id for n in self.nodes]
+
+    def node(self, node_id: int) -> NodeSpec:
+        for n in self.nodes:
+            if n.id == node_id:
+                return n
+        raise KeyError(node_id)
+
+    def truth(self, t: float = 0.0) -> dict[int, tuple[float, float]]:
+        """True positions at simulated time ``t``."""
+        return {n.id: n.position(t) for n in self.nodes}
+
+    def truth_rows(self, step_s: float = 1.0, until_s: float | None = None) -> list[PositionRow]:
+        """Positions CSV rows: one per static sensor; moving ones every ``step_s`` along their path."""
+        rows: list[PositionRow] = []
+        moving = [n for n in self.nodes if n.path]
+        for n in self.nodes:
+            if not n.path:
+                rows.append(PositionRow(id=n.id, x=n.x, y=n.y, t=0.0 if moving else None))
+                continue
+            end = until_s if until_s is not None else n.path[-1][0]
+            for t in np.arange(0.0, end + step_s / 2, step_s):
+                x, y = n.position(float(t))
+                rows.append(PositionRow(id=n.id, x=x, y=y, t=round(float(t), 6)))
+        return rows
+
+
+_TOP = {"scenario", "radio", "timing", "nodes", "generate", "faults", "calibration"}
+_SCENARIO_KEYS = {
+    "name", "description", "relay", "rssi_kind", "seed", "time_scale", "baudrate", "group", "channel",
+    "area", "offline",
+}  # fmt: skip
+_NODE_KEYS = {"id", "x", "y", "battery_mv", "tx_power", "path", "loop"}
+_GENERATE_KEYS = {"count", "width", "height", "min_spacing", "battery_mv", "tx_power"}
+_WALL_KEYS = {"x1", "y1", "x2", "y2", "loss_db"}
+
+
+class _Reader:
+    """Typed reads from one TOML table, naming ``table.key`` in every error."""
+
+    def __init__(self, source: str, prefix: str, table: Any, allowed: set[str]) -> None:
+        self.source = source
+        self.prefix = prefix
+        if not isinstance(table, Mapping):
+            raise InputFileError(source, "must be a table", field=prefix)
+        self.table: Mapping[str, Any] = table
+        unknown = set(table) - allowed
+        if unknown:
+            raise InputFileError(source, f"unknown key(s) {', '.join(sorted(unknown))}", field=prefix)
+
+    def fail(self, key: str, problem: str) -> InputFileError:
+        return InputFileError(self.source, problem, field=f"{self.prefix}.{key}")
+
+    def has(self, key: str) -> bool:
+        return key in self.table
+
+    def number(self, key: str, default: float, *, lo: float = -math.inf, hi: float = math.inf) -> float:
+        value = self.table.get(key, default)
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            raise self.fail(key, f"must be a finite number, not {value!r}")
+        if not lo <= value <= hi:
+            raise self.fail(key, f"{value} is outside {lo}..{hi}")
+        return float(value)
+
+    def integer(self, key: str, default: int | None, *, lo: int = 0, hi: int = 2**31) -> int:
+        value = self.table.get(key, default)
+        if value is None:
+            raise self.fail(key, "is required")
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.fail(key, f"must be a whole number, not {value!r}")
+        if not lo <= value <= hi:
+            raise self.fail(key, f"{value} is outside {lo}..{hi}")
+        return value
+
+    def string(self, key: str, default: str, choices: tuple[str, ...] | None = None) -> str:
+        value = self.table.get(key, default)
+        if not isinstance(value, str):
+            raise self.fail(key, f"must be a string, not {value!r}")
+        if choices is not None and value not in choices:
+            raise self.fail(key, f"{value!r} is not one of {', '.join(choices)}")
+        return value
+
+    def boolean(self, key: str, default: bool) -> bool:
+        value = self.table.get(key, default)
+        if not isinstance(value, bool):
+            raise self.fail(key, f"must be true or false, not {value!r}")
+        return value
+
+
+def _radio(source: str, raw: Any) -> RadioParams:
+    allowed = {f.name for f in fields(RadioParams)}
+    r = _Reader(source, "radio", raw, allowed)
+    defaults = RadioParams()
+    values: dict[str, Any] = {}
+    for f in fields(RadioParams):
+        if f.name == "walls" or not r.has(f.name):
+            continue
+        default = getattr(defaults, f.name)
+        if isinstance(default, int):
+            values[f.name] = r.integer(f.name, default, lo=0, hi=1000)
+        else:
+            lo = 0.0 if f.name.endswith(("_db", "_s")) or f.name == "n_p" else -math.inf
+            values[f.name] = r.number(f.name, default, lo=lo)
+    for key in ("fading_tau_s", "drift_tau_s", "loss_width_db", "n_p"):
+        if key in values and values[key] <= 0.0:
+            raise r.fail(key, "must be positive")
+    walls = raw.get("walls", [])
+    if not isinstance(walls, list):
+        raise r.fail("walls", "must be an array of tables ([[radio.walls]])")
+    wall_list: list[Wall] = []
+    for k, w in enumerate(walls):
+        wr = _Reader(source, f"radio.walls[{k}]", w, _WALL_KEYS)
+        wall_list.append(
+            Wall(
+                x1=wr.number("x1", math.nan),
+                y1=wr.number("y1", math.nan),
+                x2=wr.number("x2", math.nan),
+                y2=wr.number("y2", math.nan),
+                loss_db=wr.number("loss_db", 6.0, lo=0),
+            )
+        )
+    return RadioParams(**values, walls=tuple(wall_list))
+
+
+def _path(r: _Reader) -> tuple[tuple[float, float, float], ...]:
+    raw = r.table.get("path", [])
+    if not isinstance(raw, list):
+        raise r.fail("path", "must be an array of [t, x, y] points")
+    points: list[tuple[float, float, float]] = []
+    for k, p in enumerate(raw):
+        ok = isinstance(p, list) and len(p) == 3
+        ok = ok and all(
+            isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in p
+        )
+        if not ok:
+            raise r.fail("path", f"point {k} must be [t, x, y] in numbers, not {p!r}")
+        if points and p[0] <= points[-1][0]:
+            raise r.fail("path", f"point {k}: t = {p[0]} does not come after t = {points[-1][0]}")
+        points.append((float(p[0]), float(p[1]), float(p[2])))
+    return tuple(points)
+
+
+def _nodes(source: str, raw: Any) -> list[NodeSpec]:
+    if not isinstance(raw, list):
+        raise InputFileError(source, "must be an array of tables ([[nodes]])", field="nodes")
+    out: list[NodeSpec] = []
+    for k, table in enumerate(raw):
+        r = _Reader(source, f"nodes[{k}]", table, _NODE_KEYS)
+        path = _path(r)
+        first = (path[0][1], path[0][2]) if path else (math.nan, math.nan)
+        x = r.number("x", first[0]) if (r.has("x") or not path) else first[0]
+        y = r.number("y", first[1]) if (r.has("y") or not path) else first[1]
+        out.append(
+            NodeSpec(
+                id=r.integer("id", None, lo=1, hi=0xFFFE),
+                x=x,
+                y=y,
+                battery_mv=r.integer("battery_mv", 3000, lo=1800, hi=3600),
+                tx_power=r.integer("tx_power", 0x80, lo=1, hi=255),
+                path=path,
+                loop=r.boolean("loop", False),
+            )
+        )
+    return out
+
+
+def _generate(source: str, raw: Any, seed: int) -> list[NodeSpec]:
+    """Sensors scattered at random (seeded), at least ``min_spacing`` apart (by rejection)."""
+    r = _Reader(source, "generate", raw, _GENERATE_KEYS)
+    count = r.integer("count", None, lo=1, hi=65534)
+    width = r.number("width", math.nan, lo=0.1)
+    height = r.number("height", math.nan, lo=0.1)
+    spacing = r.number("min_spacing", 0.0, lo=0.0)
+    battery = r.integer("battery_mv", 3000, lo=1800, hi=3600)
+    power = r.integer("tx_power", 0x80, lo=1, hi=255)
+    rng = np.random.default_rng(seed)
+    pts: list[tuple[float, float]] = []
+    attempts = 0
+    cell = np.empty((0, 2))
+    while len(pts) < count:
+        attempts += 1
+        if attempts > 200 * count:
+            raise r.fail(
+                "min_spacing", f"cannot place {count} sensors {spacing} m apart in {width} x {height} m"
+            )
+        p = (float(rng.uniform(0, width)), float(rng.uniform(0, height)))
+        if spacing > 0 and cell.size and np.min(np.hypot(*(cell - p).T)) < spacing:
+            continue
+        pts.append(p)
+        cell = np.array(pts)
+    return [NodeSpec(id=k + 1, x=x, y=y, battery_mv=battery, tx_power=power) for k, (x, y) in enumerate(pts)]
+
+
+def parse_scenario(doc: Mapping[str, Any], source: str) -> Scenario:
+    """A Scenario from a parsed TOML document; ``source`` names it in errors."""
+    unknown = set(doc) - _TOP
+    if unknown:
+        raise InputFileError(
+            source, f"unknown table(s) {', '.join(sorted(unknown))}", field=sorted(unknown)[0]
+        )
+    s = _Reader(source, "scenario", doc.get("scenario", {}), _SCENARIO_KEYS)
+    seed = s.integer("seed", 1, lo=0)
+    if ("nodes" in doc) == ("generate" in doc):
+        raise InputFileError(source, "give exactly one of [[nodes]] and [generate]", field="nodes")
+    nodes = _nodes(source, doc["nodes"]) if "nodes" in doc else _generate(source, doc["generate"], seed)
+    ids = [n.id for n in nodes]
+    dup = sorted({i for i in ids if ids.count(i) > 1}) if len(set(ids)) != len(ids) else []
+    if dup:
+        raise InputFileError(source, f"sensor id {dup[0]} appears twice", field="nodes")
+    relay = s.integer("relay", min(ids), lo=1)
+    if relay not in ids:
+        raise s.fail("relay", f"sensor {relay} is not among the nodes")
+    area = s.table.get("area", [0.0, 0.0])
+    if not (isinstance(area, list) and len(area) == 2 and all(isinstance(v, int | float) for v in area)):
+        raise s.fail("area", f"must be [width, height] in metres, not {area!r}")
+    faults = parse_faults(source, doc.get("faults", []))
+    for f in faults:
+        node = getattr(f, "node", None)
+        if node is not None and node not in ids:
+            raise InputFileError(
+                source, f"fault names sensor {node}, which is not among the nodes", field="faults"
+            )
+    if "calibration" not in doc:
+        raise InputFileError(
+            source, "no [calibration] table: a scenario carries its calibration", field="calibration"
+        )
+    return Scenario(
+        name=s.string("name", Path(source).stem),
+        source=source,
+        description=s.string("description", ""),
+        relay=relay,
+        rssi_kind=s.string("rssi_kind", "dbm", RSSI_KINDS),
+        seed=seed,
+        time_scale=s.number("time_scale", 1.0, lo=1e-3, hi=1e6),
+        baudrate=s.integer("baudrate", 57600, lo=300, hi=4_000_000),
+        group=s.integer("group", 0x22, hi=255),
+        channel=s.integer("channel", 1, lo=1, hi=255),
+        area=(float(area[0]), float(area[1])),
+        offline=s.boolean("offline", False),
+        nodes=tuple(nodes),
+        radio=_radio(source, doc.get("radio", {})),
+        timing=_timing(source, doc.get("timing", {})),
+        faults=faults,
+        calibration=calibration_from_dict(_table(source, doc["calibration"], "calibration"), source),
+    )
+
+
+def _table(source: str, raw: Any, name: str) -> Mapping[str, Any]:
+    if not isinstance(raw, Mapping):
+        raise InputFileError(source, "must be a table", field=name)
+    return raw
+
+
+def _timing(source: str, raw: Any) -> Timing:
+    r = _Reader(source, "timing", raw, {f.name for f in fields(Timing)})
+    d = Timing()
+    return Timing(
+        processing_ms=r.number("processing_ms", d.processing_ms, lo=0.0),
+        turnaround_ms=r.number("turnaround_ms", d.turnaround_ms, lo=0.0),
+        mac_backoff_ms=r.number("mac_backoff_ms", d.mac_backoff_ms, lo=0.0),
+        ack_delay_max_ms=r.number("ack_delay_max_ms", d.ack_delay_max_ms, lo=0.0),
+        mac_retries=r.integer("mac_retries", d.mac_retries, hi=15),
+        uplink_queue=r.integer("uplink_queue", d.uplink_queue, lo=1, hi=100_000),
+    )
+
+
+def _builtin_dir() -> Path:
+    return Path(str(resources.files("snapd") / "data" / "scenarios"))
+
+
+def builtin_scenarios() -> list[str]:
+    """The names of the scenarios that ship with snapd."""
+    return sorted(p.stem for p in _builtin_dir().glob("*.toml"))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """A built-in scenario by name, or a scenario TOML file by path."""
+    text_name = str(name_or_path)
+    path = Path(text_name)
+    if not (text_name.endswith(".toml") or path.exists() or "/" in text_name):
+        if text_name not in builtin_scenarios():
+            raise InputFileError(
+                text_name,
+                f"no such scenario (built in: {', '.join(builtin_scenarios())}; or give a .toml path)",
+            )
+        path = _builtin_dir() / f"{text_name}.toml"
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputFileError(str(path), "no such file") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise InputFileError(str(path), f"cannot read it: {err}") from None
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise InputFileError(str(path), f"not valid TOML: {err}") from None
+    return parse_scenario(doc, str(path))
