@@ -239,6 +239,10 @@ class Service(Protocol):
         leaving the block unsubscribes."""
         ...
 
+    async def truth(self) -> Sequence[Anchor] | None:
+        """The simulated network's true positions (for the map page); None on a real network."""
+        ...
+
     async def metrics(self) -> Sequence[Metric]:
         """The daemon's counters and gauges (link, frames, rounds, estimator timings)."""
         ...
