@@ -75,7 +75,14 @@ NODES = [
     for i in range(1, 6)
 ] + [{"id": 6, "state": "failed", "last_seen": "2026-12-12T08:00:00Z", "battery_mv": 2400}]
 
-CALIBRATION = {"unit": "dbm", "a": -23.0, "b": 1.0, "c": -37.7, "sigma_db": 3.9, "nodes": {"5": {"c": -41.0}}}
+CALIBRATION = {
+    "unit": "dbm",
+    "a": -23.0,
+    "b": 1.0,
+    "c": -37.7,
+    "sigma_db": 3.9,
+    "nodes": {"5": {"a": None, "b": None, "c": -41.0, "tx_offset_db": 0.0}},
+}
 
 
 def samples() -> list[dict[str, Any]]:

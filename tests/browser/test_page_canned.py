@@ -40,7 +40,10 @@ async def test_page_shows_every_sensor_its_status_and_the_frame(
     assert "sensor 6: silent" in await page.inner_text("#off-map")
     rows = await page.eval_on_selector_all("#table tbody tr", "els => els.map(e => Number(e.dataset.id))")
     assert rows == [1, 2, 3, 4, 5, 6]
-    assert "-37.7" in await page.inner_text("#calibration")
+    calibration = await page.inner_text("#calibration")
+    assert "-37.7" in calibration
+    assert "c -41" in calibration
+    assert "null" not in calibration
     assert "relative frame" in await page.inner_text("#anchors")
     assert await page.get_attribute("#link-state", "data-state") == "up"
     assert await page.is_hidden("#banner")

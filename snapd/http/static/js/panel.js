@@ -90,7 +90,9 @@ export function drawCalibration(calibration) {
     if (calibration[key] !== undefined) entries.push([key, String(calibration[key])]);
   }
   for (const [id, own] of Object.entries(calibration.nodes || {})) {
-    entries.push([`sensor ${id}`, Object.entries(own).map(([k, v]) => `${k} ${v}`).join(", ")]);
+    // The API lists every key of a per-sensor entry; only those that differ from the network's matter.
+    const set = Object.entries(own).filter(([k, v]) => v !== null && !(k === "tx_offset_db" && Number(v) === 0));
+    if (set.length) entries.push([`sensor ${id}`, set.map(([k, v]) => `${k} ${v}`).join(", ")]);
   }
   box.replaceChildren(definitionList(entries));
 }
