@@ -145,6 +145,14 @@ class SerialLink:
     def state(self) -> LinkState:
         return self._state
 
+    @property
+    def running(self) -> bool:
+        """True while the supervisor task runs (started and not dead): the watchdog's check.
+
+        A link that is down but reconnecting is running; a pulled cable is not a failure."""
+        task = self._supervisor
+        return task is not None and not task.done()
+
     async def start(self) -> None:
         """Start the supervisor (open, read, reconnect); returns at once, the link comes up later."""
         if self._supervisor is None:
