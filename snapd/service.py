@@ -236,7 +236,7 @@ class Service(Protocol):
 
     def subscribe_events(self) -> contextlib.AbstractAsyncContextManager[AsyncIterator[Event]]:
         """``async with service.subscribe_events() as events: async for event in events: ...``;
-        leaving the block unsubscribes."""
+        leaving the block unsubscribes. ``EventHub.subscribe`` is a ready implementation."""
         ...
 
     async def truth(self) -> Sequence[Anchor] | None:
@@ -274,11 +274,20 @@ class EventHub:
         queue: asyncio.Queue[Event] = asyncio.Queue(maxsize=self._queue_size)
         self._queues.add(queue)
         try:
-            yield _drain(queue)
+            yield _Subscription(queue)
         finally:
             self._queues.discard(queue)
 
 
-async def _drain(queue: asyncio.Queue[Event]) -> AsyncIterator[Event]:
-    while True:
-        yield await queue.get()
+class _Subscription:
+    """An endless async iterator over one queue. Unlike an async generator it survives a
+    cancelled ``__anext__`` (a reader waiting with a timeout), which loses no event."""
+
+    def __init__(self, queue: asyncio.Queue[Event]) -> None:
+        self._queue = queue
+
+    def __aiter__(self) -> _Subscription:
+        return self
+
+    async def __anext__(self) -> Event:
+        return await self._queue.get()

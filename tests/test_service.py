@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+
 from snapd.service import Event, EventHub, LinkStatus, RoundState
 
 
@@ -28,3 +31,15 @@ async def test_a_slow_subscriber_loses_the_oldest_events() -> None:
 
 def test_final_states() -> None:
     assert {s for s in RoundState if s.final} == {RoundState.COMPLETE, RoundState.STOPPED, RoundState.FAILED}
+
+
+async def test_a_cancelled_wait_loses_no_event() -> None:
+    hub = EventHub()
+    async with hub.subscribe() as events:
+        waiting = asyncio.ensure_future(anext(events))
+        await asyncio.sleep(0)
+        waiting.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await waiting
+        hub.publish(Event("link", LinkStatus("up", "after")))
+        assert (await anext(events)).data == LinkStatus("up", "after")
