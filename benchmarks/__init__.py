@@ -1,0 +1,1 @@
+"""Benchmarks: one plain script per figure, run as ``python -m benchmarks.<name>``."""
