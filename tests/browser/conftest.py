@@ -8,8 +8,11 @@ from collections.abc import AsyncIterator
 from typing import Any
 
 import pytest
+import pytest_asyncio
+from aiohttp import web
 
 from tests.browser.canned import CannedDaemon
+from tests.browser.pages import PageOpener
 
 CHROMIUM = os.environ.get("SNAPD_CHROMIUM", "/usr/bin/chromium")
 # Flags for a quiet, offline, sandbox-less headless run (the tests run as root in CI containers).
@@ -33,9 +36,13 @@ def browser_missing() -> str | None:
     return None
 
 
-@pytest.fixture
+@pytest_asyncio.fixture(scope="session", loop_scope="session")
 async def browser() -> AsyncIterator[Any]:
-    """A headless Chromium (never downloaded: Debian's /usr/bin/chromium), closed after the test."""
+    """One headless Chromium for the session (never downloaded: Debian's /usr/bin/chromium).
+
+    Shared because launching it costs about a second on a loaded machine; every test still gets
+    a fresh browser context (open_page), so no cookies, storage or permissions leak between tests.
+    """
     reason = browser_missing()
     if reason is not None:
         pytest.skip(reason)
@@ -49,9 +56,25 @@ async def browser() -> AsyncIterator[Any]:
             await instance.close()
 
 
-@pytest.fixture
-async def canned(aiohttp_server: Any) -> tuple[CannedDaemon, str]:
-    """A canned daemon on 127.0.0.1 (aiohttp_server closes it) and the page's URL."""
+@pytest_asyncio.fixture(loop_scope="session")
+async def open_page(browser: Any) -> AsyncIterator[PageOpener]:
+    """`await open_page(url)` -> (page, its console log), in a fresh context closed after the test."""
+    opener = PageOpener(browser)
+    try:
+        yield opener
+    finally:
+        await opener.close()
+
+
+@pytest_asyncio.fixture(loop_scope="session")
+async def canned() -> AsyncIterator[tuple[CannedDaemon, str]]:
+    """A fresh canned daemon on a free 127.0.0.1 port, and the page's URL."""
     daemon = CannedDaemon()
-    server = await aiohttp_server(daemon.app(), host="127.0.0.1")
-    return daemon, str(server.make_url("/"))
+    runner = web.AppRunner(daemon.app())
+    await runner.setup()
+    try:
+        site = web.TCPSite(runner, "127.0.0.1", 0)
+        await site.start()
+        yield daemon, f"http://127.0.0.1:{runner.addresses[0][1]}/"
+    finally:
+        await runner.cleanup()

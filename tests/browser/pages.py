@@ -21,18 +21,31 @@ class PageLog:
         self.errors.append(f"uncaught: {error}")
 
 
-async def open_page(browser: Any, url: str, *, width: int = 1280, height: int = 900) -> tuple[Any, PageLog]:
-    """Opens `url` in a fresh context (clipboard allowed) and waits for the page's first full draw."""
-    context = await browser.new_context(viewport={"width": width, "height": height})
-    parts = urlsplit(url)
-    await context.grant_permissions(
-        ["clipboard-read", "clipboard-write"], origin=f"{parts.scheme}://{parts.netloc}"
-    )
-    page = await context.new_page()
-    log = PageLog()
-    page.on("console", log.record_console)
-    page.on("pageerror", log.record_exception)
-    page.set_default_timeout(15_000)
-    await page.goto(url)
-    await page.wait_for_selector("body[data-ready='true']")
-    return page, log
+class PageOpener:
+    """Opens pages in fresh browser contexts and closes them all at the end of the test."""
+
+    def __init__(self, browser: Any) -> None:
+        self.browser = browser
+        self.contexts: list[Any] = []
+
+    async def __call__(self, url: str, *, width: int = 1280, height: int = 900) -> tuple[Any, PageLog]:
+        """Opens `url` (clipboard allowed) and waits for the page's first full draw."""
+        context = await self.browser.new_context(viewport={"width": width, "height": height})
+        self.contexts.append(context)
+        parts = urlsplit(url)
+        await context.grant_permissions(
+            ["clipboard-read", "clipboard-write"], origin=f"{parts.scheme}://{parts.netloc}"
+        )
+        page = await context.new_page()
+        log = PageLog()
+        page.on("console", log.record_console)
+        page.on("pageerror", log.record_exception)
+        page.set_default_timeout(15_000)
+        await page.goto(url)
+        await page.wait_for_selector("body[data-ready='true']")
+        return page, log
+
+    async def close(self) -> None:
+        for context in self.contexts:
+            await context.close()
+        self.contexts.clear()

@@ -8,9 +8,10 @@ from typing import Any
 import pytest
 
 from tests.browser.canned import CannedDaemon, positions_json
-from tests.browser.pages import open_page
+from tests.browser.pages import PageOpener
 
-pytestmark = pytest.mark.browser
+# One event loop for the module's tests, so that they share the session's browser.
+pytestmark = [pytest.mark.browser, pytest.mark.asyncio(loop_scope="session")]
 
 
 async def sensor_ids(page: Any) -> list[int]:
@@ -19,10 +20,10 @@ async def sensor_ids(page: Any) -> list[int]:
 
 
 async def test_page_shows_every_sensor_its_status_and_the_frame(
-    browser: Any, canned: tuple[CannedDaemon, str]
+    open_page: PageOpener, canned: tuple[CannedDaemon, str]
 ) -> None:
     _, url = canned
-    page, log = await open_page(browser, url)
+    page, log = await open_page(url)
     await page.wait_for_selector("#map g.sensor[data-id='5']")
     assert await sensor_ids(page) == [1, 2, 3, 4, 5]
     # Each flag is drawn apart: not localizable, outlier; a localized sensor is plain.
@@ -50,9 +51,9 @@ async def test_page_shows_every_sensor_its_status_and_the_frame(
     assert log.errors == []
 
 
-async def test_links_by_rssi_and_by_residual(browser: Any, canned: tuple[CannedDaemon, str]) -> None:
+async def test_links_by_rssi_and_by_residual(open_page: PageOpener, canned: tuple[CannedDaemon, str]) -> None:
     _, url = canned
-    page, log = await open_page(browser, url)
+    page, log = await open_page(url)
     await page.wait_for_selector("#map line.link", state="attached")
     links = await page.eval_on_selector_all("#map line.link", "els => els.map(e => e.dataset.link)")
     assert sorted(links) == sorted(f"{a}-{b}" for a in range(1, 6) for b in range(a + 1, 6))
@@ -71,10 +72,10 @@ async def test_links_by_rssi_and_by_residual(browser: Any, canned: tuple[CannedD
 
 
 async def test_live_events_move_sensors_and_highlight_the_active_one(
-    browser: Any, canned: tuple[CannedDaemon, str]
+    open_page: PageOpener, canned: tuple[CannedDaemon, str]
 ) -> None:
     daemon, url = canned
-    page, log = await open_page(browser, url)
+    page, log = await open_page(url)
     await daemon.wait_subscribed()
     before = await page.get_attribute("#map g.sensor[data-id='3']", "transform")
     daemon.publish(
@@ -100,10 +101,12 @@ async def test_live_events_move_sensors_and_highlight_the_active_one(
     assert log.errors == []
 
 
-async def test_start_and_stop_a_round_with_a_token(browser: Any, canned: tuple[CannedDaemon, str]) -> None:
+async def test_start_and_stop_a_round_with_a_token(
+    open_page: PageOpener, canned: tuple[CannedDaemon, str]
+) -> None:
     daemon, url = canned
     daemon.token = "s3cret"
-    page, log = await open_page(browser, url)
+    page, log = await open_page(url)
     await page.fill("#polls", "7")
     await page.click("#start")
     # 401: the page asks for the token, keeps it for the tab, and retries the start.
@@ -124,10 +127,10 @@ async def test_start_and_stop_a_round_with_a_token(browser: Any, canned: tuple[C
     assert all("401" in e for e in log.errors), log.errors
 
 
-async def test_a_refused_start_says_why(browser: Any, canned: tuple[CannedDaemon, str]) -> None:
+async def test_a_refused_start_says_why(open_page: PageOpener, canned: tuple[CannedDaemon, str]) -> None:
     daemon, url = canned
     daemon.rounds.append({"id": 1, "state": "complete", "progress": {}})
-    page, log = await open_page(browser, url)
+    page, log = await open_page(url)
     daemon.rounds.append({"id": 2, "state": "running", "progress": {}})
     await page.click("#start")
     await page.wait_for_function(
@@ -138,10 +141,10 @@ async def test_a_refused_start_says_why(browser: Any, canned: tuple[CannedDaemon
 
 @pytest.mark.slow
 async def test_link_down_and_daemon_unreachable_are_shown(
-    browser: Any, canned: tuple[CannedDaemon, str], aiohttp_server: Any
+    open_page: PageOpener, canned: tuple[CannedDaemon, str]
 ) -> None:
     daemon, url = canned
-    page, _ = await open_page(browser, url)
+    page, _ = await open_page(url)
     await daemon.wait_subscribed()
     daemon.publish("link", {"state": "down", "reason": "EOF"})
     await page.wait_for_selector("#banner[data-kind='link']")
@@ -159,10 +162,10 @@ async def test_link_down_and_daemon_unreachable_are_shown(
 
 
 async def test_truth_overlay_toggles_and_hides_without_a_simulator(
-    browser: Any, canned: tuple[CannedDaemon, str]
+    open_page: PageOpener, canned: tuple[CannedDaemon, str]
 ) -> None:
     daemon, url = canned
-    page, log = await open_page(browser, url)
+    page, log = await open_page(url)
     await page.wait_for_selector("#truth-toggle:not([hidden])")
     assert await page.locator("#map .truth-mark").count() == 0
     await page.check("#show-truth")
@@ -179,16 +182,16 @@ async def test_truth_overlay_toggles_and_hides_without_a_simulator(
     await page.uncheck("#show-truth")
     await page.wait_for_function("document.querySelectorAll('#map .truth-mark').length === 0")
     daemon.truth = False
-    page2, log2 = await open_page(browser, url)
+    page2, log2 = await open_page(url)
     await page2.wait_for_selector("#map g.sensor")
     assert await page2.is_hidden("#truth-toggle")
     assert log.errors == []
     assert log2.errors == []
 
 
-async def test_table_sorts_and_copies_as_csv(browser: Any, canned: tuple[CannedDaemon, str]) -> None:
+async def test_table_sorts_and_copies_as_csv(open_page: PageOpener, canned: tuple[CannedDaemon, str]) -> None:
     _, url = canned
-    page, log = await open_page(browser, url)
+    page, log = await open_page(url)
     await page.wait_for_selector("#table tbody tr[data-id='5']")
     await page.click("#table th[data-key='x'] button")
     await page.wait_for_selector("#table th[data-key='x'][aria-sort='ascending']")
@@ -209,9 +212,9 @@ async def test_table_sorts_and_copies_as_csv(browser: Any, canned: tuple[CannedD
     assert log.errors == []
 
 
-async def test_keyboard_and_phone_width(browser: Any, canned: tuple[CannedDaemon, str]) -> None:
+async def test_keyboard_and_phone_width(open_page: PageOpener, canned: tuple[CannedDaemon, str]) -> None:
     _, url = canned
-    page, log = await open_page(browser, url, width=390, height=844)
+    page, log = await open_page(url, width=390, height=844)
     await page.wait_for_selector("#map g.sensor")
     # Nothing wider than the phone: no sideways scrolling of the page itself.
     assert await page.evaluate("document.documentElement.scrollWidth <= window.innerWidth")

@@ -4,15 +4,15 @@ from __future__ import annotations
 
 import math
 import random
-from typing import Any
 
 import numpy as np
 import pytest
 
 from tests.browser.canned import CannedDaemon
-from tests.browser.pages import open_page
+from tests.browser.pages import PageOpener
 
-pytestmark = pytest.mark.browser
+# One event loop for the module's tests, so that they share the session's browser.
+pytestmark = [pytest.mark.browser, pytest.mark.asyncio(loop_scope="session")]
 
 CHI2_2DOF_95 = 5.991
 
@@ -30,10 +30,10 @@ def random_covariances(count: int) -> list[list[list[float]]]:
 
 
 async def test_ellipse_matches_numpy_eigendecomposition(
-    browser: Any, canned: tuple[CannedDaemon, str]
+    open_page: PageOpener, canned: tuple[CannedDaemon, str]
 ) -> None:
     _, url = canned
-    page, _ = await open_page(browser, url)
+    page, _ = await open_page(url)
     covs = random_covariances(40)
     got = await page.evaluate(
         "async covs => { const g = await import('./static/js/geometry.js'); return covs.map(g.ellipse95); }",
@@ -51,10 +51,10 @@ async def test_ellipse_matches_numpy_eigendecomposition(
 
 
 async def test_ellipse_rejects_what_is_not_a_covariance(
-    browser: Any, canned: tuple[CannedDaemon, str]
+    open_page: PageOpener, canned: tuple[CannedDaemon, str]
 ) -> None:
     _, url = canned
-    page, _ = await open_page(browser, url)
+    page, _ = await open_page(url)
     bad = [None, [], [[1, 0]], [[1, 0], [0, "x"]], [[-1, 0], [0, 1]], [[1, 2], [2, 1]]]
     got = await page.evaluate(
         "async covs => { const g = await import('./static/js/geometry.js'); return covs.map(g.ellipse95); }",
@@ -64,10 +64,10 @@ async def test_ellipse_rejects_what_is_not_a_covariance(
 
 
 async def test_truth_in_the_relative_frame_keeps_distances(
-    browser: Any, canned: tuple[CannedDaemon, str]
+    open_page: PageOpener, canned: tuple[CannedDaemon, str]
 ) -> None:
     _, url = canned
-    page, _ = await open_page(browser, url)
+    page, _ = await open_page(url)
     rng = random.Random(7)
     points = [{"id": i, "x": rng.uniform(-10, 10), "y": rng.uniform(-10, 10)} for i in range(1, 8)]
     got = await page.evaluate(
@@ -92,9 +92,11 @@ async def test_truth_in_the_relative_frame_keeps_distances(
 SCALE_BARS = [(80, 200, 2, "2 m"), (80, 450, 5, "5 m"), (400, 120, 0.2, "20 cm"), (8, 900, 100, "100 m")]
 
 
-async def test_scale_bar_is_a_round_length_that_fits(browser: Any, canned: tuple[CannedDaemon, str]) -> None:
+async def test_scale_bar_is_a_round_length_that_fits(
+    open_page: PageOpener, canned: tuple[CannedDaemon, str]
+) -> None:
     _, url = canned
-    page, _ = await open_page(browser, url)
+    page, _ = await open_page(url)
     for scale, max_px, metres, label in SCALE_BARS:
         got = await page.evaluate(
             "async ([s, m]) => { const g = await import('./static/js/geometry.js'); return g.scaleBar(s, m); }",
