@@ -121,8 +121,9 @@ class LinkWatch(Protocol):
 class RoundObserver(Protocol):
     """The round's owner: persists what the round produces, in the order it is produced."""
 
-    async def samples(self, number: int, samples: Sequence[Sample]) -> None:
-        """New samples, never a duplicate; the round awaits this, so a commit here comes first."""
+    async def samples(self, number: int, active: int, samples: Sequence[Sample]) -> None:
+        """New samples of one report from sensor ``active``, never a duplicate; the round
+        awaits this, so a commit here comes before anything else happens."""
 
     def progress(self, number: int, phase: Phase, progress: RoundProgress) -> None:
         """The round's progress changed (called on the event loop; must not block)."""
@@ -304,7 +305,6 @@ class Rotation:
         self._number = number
         self._round_id = wire_round_id(number)
         self._seen = set()
-        self._stop.clear()
         tally = _Tally(number, observer, self.counters)
         self.counters["rounds_started"] += 1
         unsubscribe = self._relay.subscribe(self._on_message)
@@ -326,6 +326,7 @@ class Rotation:
             unsubscribe()
             unwatch()
             self._sweep = None
+            self._stop.clear()  # a stop asked before the round began still stops it
         self.counters[_OUTCOME_COUNTER[state]] += 1
         tally.phase, tally.active = Phase.ENDED, None
         return RoundOutcome(state=state, reason=reason, detail=detail, progress=tally.publish())
@@ -463,7 +464,7 @@ class Rotation:
                 if new:
                     tally.samples += len(new)
                     self.counters["samples"] += len(new)
-                    await tally.observer.samples(tally.number, new)
+                    await tally.observer.samples(tally.number, sweep.node, new)
             tally.publish()
         return True
 

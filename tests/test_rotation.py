@@ -45,7 +45,7 @@ class Observer:
         self.samples_seen: list[Sample] = []
         self.progress_seen: list[tuple[Phase, RoundProgress]] = []
 
-    async def samples(self, number: int, samples: Sequence[Sample]) -> None:
+    async def samples(self, number: int, active: int, samples: Sequence[Sample]) -> None:
         self.samples_seen.extend(samples)
 
     def progress(self, number: int, phase: Phase, progress: RoundProgress) -> None:
@@ -210,8 +210,8 @@ async def test_a_sensor_of_another_protocol_version_is_listed_and_left_out(rig: 
 
 async def test_stop_mid_round_sends_set_passive(rig: Rig) -> None:
     class Stopper(Observer):
-        async def samples(self, number: int, samples: Sequence[Sample]) -> None:
-            await super().samples(number, samples)
+        async def samples(self, number: int, active: int, samples: Sequence[Sample]) -> None:
+            await super().samples(number, active, samples)
             rig.rotation.request_stop()
 
     outcome = await rig.rotation.run_round(3, RoundPlan(polls=2, give_up=0), Stopper())
