@@ -1,16 +1,110 @@
-"""`snapd sim` (not built yet: see the issue tracker)."""
+"""`snapd sim`: only the simulated sensor network, behind a pty or a TCP port, or as files.
+
+snapd sim [SCENARIO] (--pty | --tcp HOST:PORT) [--truth FILE] [--seed N] [--time-scale X]
+snapd sim SCENARIO --measurements OUT.csv [--truth FILE]      # offline (e.g. the large field)
+snapd sim SCENARIO --calibration-session DIR                   # the paper's calibration phase
+snapd sim --list
+"""
 
 from __future__ import annotations
 
 import argparse
+import asyncio
+import contextlib
+import signal
+import sys
+from pathlib import Path
 
-from snapd.errors import SnapdError
+from snapd.errors import UsageError
+from snapd.files import write_measurements_csv, write_positions_csv
+from snapd.sim import EmbeddedSimulator, builtin_scenarios, load_scenario, serve_tcp
+from snapd.sim.offline import calibration_session, field_samples, round_samples
+from snapd.sim.scenario import Scenario
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    del parser
+    parser.add_argument("scenario", nargs="?", default="paper-exp1", help="a built-in name or a TOML file")
+    mode = parser.add_mutually_exclusive_group()
+    mode.add_argument("--pty", action="store_true", help="serve on a pseudo-terminal (prints its path first)")
+    mode.add_argument("--tcp", metavar="HOST:PORT", help="serve on a TCP port, like ser2net")
+    mode.add_argument("--measurements", metavar="OUT.csv", help="write one round's measurements, no protocol")
+    mode.add_argument("--calibration-session", metavar="DIR", help="write measurements.csv and positions.csv")
+    mode.add_argument("--list", action="store_true", help="list the built-in scenarios")
+    parser.add_argument("--truth", metavar="FILE", help="write the true positions as positions CSV")
+    parser.add_argument("--seed", type=int, help="random seed (default: the scenario's)")
+    parser.add_argument(
+        "--time-scale", type=float, help="simulated seconds per wall second (default: the scenario's)"
+    )
+    parser.add_argument("--baud", type=int, help="serial baud rate (default: the scenario's, 57600)")
+    parser.add_argument(
+        "--polls", type=int, default=20, help="polls per link for --measurements (default 20)"
+    )
+    parser.add_argument("--link-dir", metavar="DIR", help="where the stable symlink to the pty goes")
+    parser.add_argument("--run-for", type=float, metavar="SECONDS", help="stop after this many wall seconds")
 
 
 def execute(args: argparse.Namespace) -> int:
-    del args
-    raise SnapdError("'snapd sim' is not built yet")
+    if args.list:
+        for name in builtin_scenarios():
+            sc = load_scenario(name)
+            print(f"{name:12s} {len(sc.nodes):5d} sensors  {sc.description}")
+        return 0
+    if args.time_scale is not None and not 0.0 < args.time_scale <= 1e6:
+        raise UsageError(f"--time-scale must be in (0, 1e6], not {args.time_scale}")
+    if args.polls < 1:
+        raise UsageError(f"--polls must be at least 1, not {args.polls}")
+    scenario = load_scenario(args.scenario)
+    if args.truth:
+        write_positions_csv(args.truth, scenario.truth_rows())
+    if args.measurements:
+        samples = (
+            field_samples(scenario, polls=args.polls, seed=args.seed)
+            if scenario.offline
+            else round_samples(scenario, polls=args.polls, seed=args.seed)
+        )
+        write_measurements_csv(args.measurements, samples)
+        return 0
+    if args.calibration_session:
+        out = Path(args.calibration_session)
+        out.mkdir(parents=True, exist_ok=True)
+        samples, rows = calibration_session(scenario, polls=args.polls, seed=args.seed)
+        write_measurements_csv(out / "measurements.csv", samples)
+        write_positions_csv(out / "positions.csv", rows)
+        print(out / "measurements.csv")
+        print(out / "positions.csv")
+        return 0
+    if not (args.pty or args.tcp):
+        raise UsageError("say where to serve: --pty or --tcp HOST:PORT (or --measurements, --list)")
+    return asyncio.run(_serve(args, scenario))
+
+
+def _host_port(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise UsageError(f"--tcp wants HOST:PORT (e.g. 127.0.0.1:2001), not {text!r}")
+    return host, int(port)
+
+
+async def _serve(args: argparse.Namespace, scenario: Scenario) -> int:
+    options = {"seed": args.seed, "time_scale": args.time_scale, "baudrate": args.baud}
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    if args.tcp:
+        host, port = _host_port(args.tcp)
+        tcp = await serve_tcp(scenario, host, port, **options)
+        print(f"socket://{host}:{tcp.port}", flush=True)
+        closer = tcp.close
+    else:
+        sim = await EmbeddedSimulator.start(scenario, link_dir=args.link_dir, **options)
+        print(sim.device_path, flush=True)
+        closer = sim.close
+    sys.stderr.write(f"snapd sim: {scenario.name} ({len(scenario.nodes)} sensors); Ctrl-C stops\n")
+    try:
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(args.run_for):
+                await stop.wait()
+    finally:
+        await closer()
+    return 0

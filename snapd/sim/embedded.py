@@ -23,7 +23,7 @@ from types import TracebackType
 from typing import Any, Self
 from urllib.parse import parse_qsl, urlsplit
 
-from snapd.errors import ConfigError, SnapdError
+from snapd.errors import ConfigError, SnapdError, UsageError
 from snapd.estimator.calibration import Calibration
 from snapd.frames import AmPacket
 from snapd.sim.faults import Unplug
@@ -83,7 +83,7 @@ def resolve_scenario(
         scenario = url.scenario
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     if sc.offline:
-        raise SnapdError(
+        raise UsageError(
             f"scenario {sc.name!r} is offline only (too large for the single-hop protocol): "
             "use 'snapd sim SCENARIO --measurements OUT.csv'"
         )
