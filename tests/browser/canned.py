@@ -175,7 +175,7 @@ class CannedDaemon:
                 {"error": "unauthorized", "detail": "a bearer token is needed"}, status=401
             )
         if any(r["state"] in ("pending", "running") for r in self.rounds):
-            return web.json_response({"error": "a round is running"}, status=409)
+            return web.json_response({"error": "conflict", "detail": "a round is running"}, status=409)
         nodes = len(self.positions["nodes"])
         r = {
             "id": len(self.rounds) + 1,

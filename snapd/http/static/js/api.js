@@ -34,11 +34,10 @@ async function errorOf(response) {
   let message = `${response.status} ${response.statusText}`;
   try {
     const body = await response.json();
-    if (body && body.error) {
-      message = body.error;
-      if (body.detail !== undefined && body.detail !== null) {
-        message += `: ${typeof body.detail === "string" ? body.detail : JSON.stringify(body.detail)}`;
-      }
+    // `error` is a short code (conflict, unauthorized); `detail`, when it is text, says it for a person.
+    if (body && typeof body.detail === "string" && body.detail) message = body.detail;
+    else if (body && body.error) {
+      message = body.detail ? `${body.error}: ${JSON.stringify(body.detail)}` : body.error;
     }
   } catch {
     // not JSON: keep the status line
