@@ -1,0 +1,105 @@
+"""Eq. 11-14 as pure functions: sequential == batch, the column form and the low-rank covariance
+equal the dense equations."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from snapd.estimator.recursive import LowRankCovariance, iterated_update, predict, update, update_columns
+
+
+def _spd(n: int, rng: np.random.Generator) -> np.ndarray:
+    A = rng.normal(size=(n, n))
+    return A @ A.T / n + np.eye(n)
+
+
+def test_sequential_linear_updates_equal_the_batch_solve() -> None:
+    rng = np.random.default_rng(1)
+    n, m = 8, 30
+    x0 = rng.normal(size=n)
+    P0 = _spd(n, rng)
+    H = rng.normal(size=(m, n))
+    r = rng.uniform(0.5, 2.0, size=m)
+    z = H @ rng.normal(size=n) + rng.normal(size=m) * np.sqrt(r)
+    x, P = x0, P0
+    for k in range(0, m, 3):  # three measurements per update, like one RSSI_REPORT
+        sl = slice(k, k + 3)
+        x, P = update(x, P, z[sl], np.diag(r[sl]), H[sl])
+    info = np.linalg.inv(P0) + H.T @ np.diag(1 / r) @ H
+    P_batch = np.linalg.inv(info)
+    x_batch = P_batch @ (np.linalg.inv(P0) @ x0 + H.T @ (z / r))
+    np.testing.assert_allclose(x, x_batch, atol=1e-9)
+    np.testing.assert_allclose(P, P_batch, atol=1e-9)
+
+
+def test_iterated_update_with_one_iteration_is_update_and_converges_on_a_nonlinear_model() -> None:
+    rng = np.random.default_rng(2)
+    P = _spd(4, rng)
+    x = rng.normal(size=4)
+    H = rng.normal(size=(2, 4))
+    z = rng.normal(size=2)
+    R = np.eye(2) * 0.3
+    a = update(x, P, z, R, H)
+    b = iterated_update(x, P, z, R, lambda s: (H @ s, H), iterations=1)
+    np.testing.assert_allclose(a[0], b[0], atol=1e-12)
+    np.testing.assert_allclose(a[1], b[1], atol=1e-12)
+
+    # A range to a known point: the iterated form reaches the maximum a posteriori point.
+    target = np.array([3.0, 4.0])
+
+    def rng_model(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        d = float(np.hypot(*(s - target)))
+        return np.array([d]), ((s - target) / d).reshape(1, 2)
+
+    s0, P0, zr, Rr = np.array([0.5, 0.0]), np.diag([4.0, 0.5]), np.array([2.0]), np.eye(1) * 0.01
+    s_it, _ = iterated_update(s0, P0, zr, Rr, rng_model, iterations=200)
+
+    def gradient(s: np.ndarray) -> np.ndarray:
+        h, J = rng_model(s)
+        return np.asarray(np.linalg.inv(P0) @ (s - s0) - J.T @ np.linalg.inv(Rr) @ (zr - h))
+
+    s_one, _ = iterated_update(s0, P0, zr, Rr, rng_model, iterations=1)
+    # Far from the prior, one EKF step overshoots (gradient ~150); the damped iteration gets there.
+    assert np.linalg.norm(gradient(s_one)) > 100.0
+    assert np.linalg.norm(gradient(s_it)) < 0.05
+
+
+def test_column_form_and_low_rank_covariance_equal_the_dense_update() -> None:
+    rng = np.random.default_rng(3)
+    n = 40
+    P_dense = _spd(n, rng)
+    x_dense = rng.normal(size=n)
+    lazy = LowRankCovariance(P_dense, max_rank=7)  # small: forces several folds
+    x_cols = x_dense.copy()
+    for _ in range(25):
+        cols = np.sort(rng.choice(n, size=6, replace=False)).astype(np.intp)
+        Hc = rng.normal(size=(3, 6))
+        H = np.zeros((3, n))
+        H[:, cols] = Hc
+        z = rng.normal(size=3)
+        R = np.diag(rng.uniform(0.5, 2.0, size=3))
+        x_dense, P_dense = update(x_dense, P_dense, z, R, H)
+        x_cols = update_columns(x_cols, lazy, cols, lambda xc, Hc=Hc: (Hc @ xc, Hc), z, R)
+        np.testing.assert_allclose(lazy.columns(cols), P_dense[:, cols], atol=1e-10)
+    np.testing.assert_allclose(x_cols, x_dense, atol=1e-10)
+    np.testing.assert_allclose(lazy.dense(), P_dense, atol=1e-10)
+
+
+def test_predict_adds_process_noise_only() -> None:
+    x, P = np.ones(2), np.eye(2)
+    x2, P2 = predict(x, P, np.eye(2) * 0.5)
+    np.testing.assert_array_equal(x2, x)
+    np.testing.assert_array_equal(P2, np.eye(2) * 1.5)
+    lazy = LowRankCovariance(np.eye(4))
+    lazy.add_diagonal(np.array([1, 2], dtype=np.intp), np.array([0.5, 0.25]))
+    np.testing.assert_array_equal(np.diag(lazy.dense()), [1.0, 1.5, 1.25, 1.0])
+
+
+def test_update_keeps_the_covariance_symmetric_positive_definite() -> None:
+    rng = np.random.default_rng(4)
+    x, P = np.zeros(6), np.eye(6) * 100.0
+    for _ in range(200):
+        H = rng.normal(size=(3, 6))
+        x, P = update(x, P, rng.normal(size=3), np.eye(3) * 1e-3, H)
+    assert np.allclose(P, P.T)
+    assert np.linalg.eigvalsh(P).min() > 0.0
