@@ -12,10 +12,14 @@ class PageLog:
     """What the page said on its console: errors (console.error and uncaught exceptions)."""
 
     errors: list[str] = field(default_factory=list)
+    requests: list[str] = field(default_factory=list)  # every URL the page asked for
 
     def record_console(self, message: Any) -> None:
         if message.type == "error":
             self.errors.append(f"console.error: {message.text}")
+
+    def record_request(self, request: Any) -> None:
+        self.requests.append(request.url)
 
     def record_exception(self, error: Any) -> None:
         self.errors.append(f"uncaught: {error}")
@@ -40,6 +44,7 @@ class PageOpener:
         log = PageLog()
         page.on("console", log.record_console)
         page.on("pageerror", log.record_exception)
+        page.on("request", log.record_request)
         page.set_default_timeout(15_000)
         await page.goto(url)
         await page.wait_for_selector("body[data-ready='true']")

@@ -48,6 +48,9 @@ async def test_page_shows_every_sensor_its_status_and_the_frame(
     assert "relative frame" in await page.inner_text("#anchors")
     assert await page.get_attribute("#link-state", "data-state") == "up"
     assert await page.is_hidden("#banner")
+    # Offline by construction: every request goes to the daemon itself (or is inline data).
+    assert log.requests
+    assert [u for u in log.requests if not (u.startswith(url) or u.startswith("data:"))] == []
     assert log.errors == []
 
 
