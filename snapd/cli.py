@@ -22,6 +22,7 @@ COMMANDS: dict[str, str] = {
     "locate": "offline localization of recorded measurements -> positions JSON",
     "calibrate": "fit the RSSI-to-distance calibration from measurements with known positions",
     "export": "a stored round as measurements CSV",
+    "capture": "record a serial port's raw traffic to JSON lines, or replay a recording",
 }
 
 
