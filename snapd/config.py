@@ -89,7 +89,7 @@ class DiscoverySettings(_Section):
 class RoundSettings(_Section):
     polls: int = Field(default=20, ge=1, le=65535)
     give_up: U8 = 5
-    tx_power: U8 = 255
+    tx_power: U8 = 0  # 0 = keep the power each sensor announces (the one its calibration was fit at)
     channel: U8 = 0
     poll_interval_ms: U16Ms = 100
     reply_timeout_ms: U16Ms = 50
