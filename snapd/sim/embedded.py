@@ -191,6 +191,11 @@ class EmbeddedSimulator:
         return self.scenario.calibration
 
     @property
+    def time_scale(self) -> float:
+        """Simulated seconds per wall second."""
+        return self.core.clock.time_scale
+
+    @property
     def plugged(self) -> bool:
         return self._master is not None
 

@@ -20,7 +20,7 @@ import numpy as np
 from snapd import messages as m
 from snapd.frames import BROADCAST, SNAP_ADDRESS, AmPacket
 from snapd.sim.faults import Biased, Dead, Dies, RadioLoss
-from snapd.sim.radio import BoolArray, IntArray, RadioChannel, pa_output_dbm
+from snapd.sim.radio import BoolArray, BurstLoss, IntArray, RadioChannel, pa_output_dbm
 from snapd.sim.scenario import NodeSpec, Scenario
 from snapd.sim.sweep import LinkState, SweepArgs, SweepPlan, plan_sweep
 from snapd.sim.timing import SimClock, airtime_s
@@ -70,7 +70,7 @@ class SimNetwork:
         n = len(ids)
         bias = np.zeros(n)
         self.dead_at = np.full(n, math.inf)
-        self._loss: list[RadioLoss] = []
+        loss_faults: list[RadioLoss] = []
         for f in scenario.faults:
             if isinstance(f, Biased):
                 bias[self.index[f.node]] += f.tx_offset_db
@@ -79,14 +79,17 @@ class SimNetwork:
             elif isinstance(f, Dies):
                 self.dead_at[self.index[f.node]] = f.at_s
             elif isinstance(f, RadioLoss):
-                self._loss.append(f)
+                loss_faults.append(f)
         self.radio = RadioChannel(scenario.radio, n, self.rng, bias)
+        self._loss = [
+            BurstLoss(n, f.prob, f.burst, self.rng, None if f.node is None else self.index[f.node])
+            for f in loss_faults
+        ]
         self.motes = [
             Mote(spec=s, index=k, channel=scenario.channel, tx_power=s.tx_power)
             for k, s in enumerate(scenario.nodes)
         ]
         self.relay = self.motes[self.index[scenario.relay]]
-        self._bad = np.zeros((n, n), dtype=bool)
         self._medium_free_at = 0.0
         self._timers: set[asyncio.TimerHandle] = set()
         self._closed = False
@@ -203,22 +206,10 @@ class SimNetwork:
             self._transmit(mote, [self.relay], packet, unicast=True)
 
     def _extra_loss(self, a: int, peers: IntArray, n_polls: int) -> BoolArray:
-        """Gilbert-Elliott losses of a radio-loss fault, per link and frame (stateful)."""
+        """Losses of the scenario's radio-loss faults, per link and frame."""
         lost = np.zeros((peers.size, n_polls), dtype=bool)
-        for f in self._loss:
-            applies = np.ones(peers.size, dtype=bool)
-            if f.node is not None:
-                k = self.index[f.node]
-                applies = (peers == k) | (a == k)
-            p_leave = 1.0 / f.burst
-            p_enter = min(1.0, f.prob * p_leave / (1.0 - f.prob))
-            bad = self._bad[a, peers].copy()
-            for k in range(n_polls):
-                u = self.rng.random(peers.size)
-                bad = np.where(bad, u >= p_leave, u < p_enter)
-                lost[:, k] |= bad & applies
-            self._bad[a, peers] = bad
-            self._bad[peers, a] = bad
+        for burst in self._loss:
+            lost |= burst.step(a, peers, n_polls)
         return lost
 
     # -- the commands ---------------------------------------------------------------------

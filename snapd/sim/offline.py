@@ -84,13 +84,19 @@ def round_samples(
 
 def calibration_layout(scenario: Scenario, *, longest_m: float | None = None) -> Scenario:
     """The scenario's first sensors (up to 8) on a line at Golomb-ruler marks: every pair at a
-    different, known distance, from ``longest_m / last mark`` up to ``longest_m`` (default: the
-    scenario's area diagonal, or 10 m)."""
+    different, known distance, from ``longest_m / last mark`` up to ``longest_m``.
+
+    The default is the scenario's area diagonal (10 m without an area), but no further than
+    where a link's mean power is still 2 sigma + 6 dB above the sensitivity floor, so that
+    the fit is not biased by the links that fade out."""
     count = min(len(scenario.nodes), max(GOLOMB_MARKS))
     if count < 2:
         raise ValueError("a calibration session needs at least two sensors")
     marks = GOLOMB_MARKS[count]
-    longest = longest_m if longest_m is not None else (math.hypot(*scenario.area) or 10.0)
+    prm = scenario.radio
+    margin_db = prm.p0_dbm - prm.sensitivity_dbm - 2.0 * prm.static_sigma_db - 6.0
+    reach = 10.0 ** (margin_db / (10.0 * prm.n_p))
+    longest = longest_m if longest_m is not None else min(math.hypot(*scenario.area) or 10.0, reach)
     unit = longest / marks[-1]
     nodes = tuple(
         dataclasses.replace(spec, x=round(mark * unit, 4), y=0.0, path=())

@@ -221,3 +221,38 @@ class _Ar1:
         self.time[a, peers] = last
         self.time[peers, a] = last
         return out
+
+
+class BurstLoss:
+    """Extra loss in bursts: a two-state (Gilbert-Elliott) chain per undirected link.
+
+    In the bad state every frame is lost, in the good state none; the chain leaves the bad
+    state with probability 1 / ``burst`` per frame and enters it so that the long-run lost
+    fraction is ``prob``. ``only`` restricts it to the links of one node index.
+    """
+
+    def __init__(
+        self, n: int, prob: float, burst: float, rng: np.random.Generator, only: int | None = None
+    ) -> None:
+        if not 0.0 <= prob < 1.0 or burst < 1.0:
+            raise ValueError(f"need 0 <= prob < 1 and burst >= 1, not {prob}, {burst}")
+        self.p_leave = 1.0 / burst
+        self.p_enter = min(1.0, prob * self.p_leave / (1.0 - prob))
+        self.only = only
+        self.rng = rng
+        self.bad = np.zeros((n, n), dtype=bool)
+
+    def step(self, a: int, peers: IntArray, frames: int) -> BoolArray:
+        """Lost[peer, frame] for ``frames`` consecutive frames on each link a-peer."""
+        lost = np.zeros((peers.size, frames), dtype=bool)
+        applies = np.ones(peers.size, dtype=bool)
+        if self.only is not None:
+            applies = (peers == self.only) | (a == self.only)
+        bad = self.bad[a, peers].copy()
+        for k in range(frames):
+            u = self.rng.random(peers.size)
+            bad = np.where(bad, u >= self.p_leave, u < self.p_enter) & applies
+            lost[:, k] = bad
+        self.bad[a, peers] = bad
+        self.bad[peers, a] = bad
+        return lost
