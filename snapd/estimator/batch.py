@@ -1,0 +1,418 @@
+"""Batch maximum likelihood: the paper's eq. 4-10, generalized (ESTIMATION.md section 2).
+
+Default ("ml"): positions (and per-node transmit / receive offsets) fitted to the RSSI itself,
+residual ``s_l - (c_l + t_i + r_j + a_l log10 d_ij)`` whitened by each link's standard deviation,
+a Huber loss on the whitened residual, Levenberg-Marquardt steps on the sparse normal equations.
+Options: "ranges" (distances from RSSI, std proportional to distance) and "gauss-newton" (the
+paper as written: ranges with equal weights R = sigma² I, undamped eq. 10 steps).
+
+The solver minimizes ``sum rho(e_l) + priors`` where ``e_l`` are whitened residuals and the priors
+(anchors, offsets, the offset gauge) are Gaussian rows appended to the system.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from snapd.estimator.model import (
+    LN10,
+    MIN_DISTANCE_M,
+    Channel,
+    FloatArray,
+    IntArray,
+    Links,
+    distances,
+    predict_rssi,
+    rssi_jacobian,
+)
+
+Domain = Literal["rss", "range"]
+HUBER_K = 1.345
+# Above this many unknowns the normal equations are solved sparse (LU), below dense.
+DENSE_LIMIT = 600
+
+
+@dataclass(frozen=True, slots=True)
+class Problem:
+    """One batch problem.
+
+    Attributes
+    ----------
+    links, channel : the aggregated data and its eq. 1 parameters per link
+    sigma : (m,) std of each link's mean RSSI, dB (static shadowing plus fast fading / k)
+    domain : "rss" (maximum likelihood in dB) or "range" (distances, std ``range_sigma``)
+    range_sigma : (m,) std of each link's range, m (domain "range" only)
+    huber_k : Huber threshold on whitened residuals, None for plain least squares
+    offsets : estimate per-node transmit and receive offsets (domain "rss" only)
+    offset_sigma_db : std of the zero-mean prior on each offset
+    offset_huber : robust (Huber) prior on offsets: a few strongly biased sensors, most unbiased
+    offset_huber_k : its threshold in units of ``offset_sigma_db``
+    offset_gauge : pin the sum of all offsets to zero (a common offset is a change of ``c``, i.e.
+        of the network's scale). Off by default: the robust prior alone then fixes the common
+        part near the offsets' robust centre, so one biased sensor does not rescale the network
+        as it does under a hard sum-to-zero gauge
+    anchor_idx, anchor_xy, anchor_sigma_m : positions known a priori (priors in the solve)
+    """
+
+    links: Links
+    channel: Channel
+    sigma: FloatArray
+    domain: Domain = "rss"
+    range_sigma: FloatArray | None = None
+    huber_k: float | None = HUBER_K
+    offsets: bool = False
+    offset_sigma_db: float = 2.0
+    offset_huber: bool = True
+    offset_huber_k: float = 0.5
+    offset_gauge: bool = False
+    anchor_idx: IntArray | None = None
+    anchor_xy: FloatArray | None = None
+    anchor_sigma_m: float = 0.01
+
+    @property
+    def n_nodes(self) -> int:
+        return self.links.n_nodes
+
+    @property
+    def n_state(self) -> int:
+        return 4 * self.n_nodes if self.offsets else 2 * self.n_nodes
+
+
+@dataclass(frozen=True, slots=True)
+class BatchResult:
+    """The solve's outcome: state, its cost and the information at the optimum."""
+
+    positions: FloatArray
+    tx_offset: FloatArray
+    rx_offset: FloatArray
+    cost: float
+    iterations: int
+    converged: bool
+    residuals: FloatArray  # (m,) whitened link residuals at the optimum
+    information: sp.csr_matrix  # (n_state, n_state) J' W J + priors at the optimum (no damping)
+
+
+def range_measurements(links: Links, channel: Channel) -> FloatArray:
+    """Eq. 1 inverted per link: ``d = 10 ** ((s - c) / a)``."""
+    return np.asarray(10.0 ** ((links.mean - channel.c) / channel.a), dtype=np.float64)
+
+
+def _split(p: Problem, v: FloatArray) -> tuple[FloatArray, FloatArray | None, FloatArray | None]:
+    n = p.n_nodes
+    pos = v[: 2 * n].reshape(n, 2)
+    if p.offsets:
+        return pos, v[2 * n : 3 * n], v[3 * n :]
+    return pos, None, None
+
+
+def _range_jacobian(pos: FloatArray, links: Links, n_state: int) -> sp.csr_matrix:
+    diff = pos[links.tx] - pos[links.rx]
+    d = np.maximum(np.hypot(diff[:, 0], diff[:, 1]), MIN_DISTANCE_M)
+    u = diff / d[:, None]
+    m = links.size
+    rows = np.repeat(np.arange(m), 4)
+    ti, rj = links.tx, links.rx
+    cols = np.stack([2 * ti, 2 * ti + 1, 2 * rj, 2 * rj + 1], axis=1).reshape(-1)
+    vals = np.stack([u[:, 0], u[:, 1], -u[:, 0], -u[:, 1]], axis=1).reshape(-1)
+    return sp.csr_matrix((vals, (rows, cols)), shape=(m, n_state))
+
+
+def link_residuals(p: Problem, v: FloatArray) -> tuple[FloatArray, sp.csr_matrix]:
+    """Whitened residuals ``e = (z - h(v)) / sigma`` and the whitened Jacobian of ``h``, (m, n_state)."""
+    pos, t, r = _split(p, v)
+    if p.domain == "rss":
+        e = (p.links.mean - predict_rssi(pos, p.links, p.channel, t, r)) / p.sigma
+        H = rssi_jacobian(pos, p.links, p.channel, with_offsets=p.offsets)
+        return e, sp.csr_matrix(sp.diags(1.0 / p.sigma) @ H)
+    assert p.range_sigma is not None
+    z = range_measurements(p.links, p.channel)
+    e = (z - np.maximum(distances(pos, p.links.tx, p.links.rx), MIN_DISTANCE_M)) / p.range_sigma
+    H = _range_jacobian(pos, p.links, p.n_state)
+    return e, sp.csr_matrix(sp.diags(1.0 / p.range_sigma) @ H)
+
+
+def prior_rows(p: Problem, v: FloatArray) -> tuple[FloatArray, sp.csr_matrix, FloatArray]:
+    """Prior residuals, their Jacobian and a robust flag per row (1 = Huber applies, 0 = Gaussian)."""
+    n = p.n_nodes
+    res: list[FloatArray] = []
+    rows: list[sp.csr_matrix] = []
+    robust: list[FloatArray] = []
+    if p.anchor_idx is not None and p.anchor_xy is not None and p.anchor_idx.shape[0]:
+        k = p.anchor_idx.shape[0]
+        cols = np.stack([2 * p.anchor_idx, 2 * p.anchor_idx + 1], axis=1).reshape(-1)
+        e = (p.anchor_xy.reshape(-1) - v[cols]) / p.anchor_sigma_m
+        J = sp.csr_matrix(
+            (np.full(2 * k, 1.0 / p.anchor_sigma_m), (np.arange(2 * k), cols)), shape=(2 * k, p.n_state)
+        )
+        res.append(e)
+        rows.append(J)
+        robust.append(np.zeros(2 * k))
+    if p.offsets:
+        cols = np.arange(2 * n, 4 * n)
+        e = -v[cols] / p.offset_sigma_db
+        J = sp.csr_matrix(
+            (np.full(2 * n, 1.0 / p.offset_sigma_db), (np.arange(2 * n), cols)), shape=(2 * n, p.n_state)
+        )
+        res.append(e)
+        rows.append(J)
+        robust.append(np.full(2 * n, 1.0 if p.offset_huber else 0.0))
+        if not p.offset_gauge:
+            return np.concatenate(res), sp.csr_matrix(sp.vstack(rows)), np.concatenate(robust)
+        # Gauge: a common offset is the calibration's c (and so the network's scale): sum = 0.
+        gauge_sigma = 1e-3 * math.sqrt(2 * n)
+        res.append(np.array([-v[cols].sum() / gauge_sigma]))
+        rows.append(
+            sp.csr_matrix(
+                (np.full(2 * n, 1.0 / gauge_sigma), (np.zeros(2 * n, dtype=np.intp), cols)),
+                shape=(1, p.n_state),
+            )
+        )
+        robust.append(np.zeros(1))
+    if not res:
+        return np.zeros(0), sp.csr_matrix((0, p.n_state)), np.zeros(0)
+    return np.concatenate(res), sp.csr_matrix(sp.vstack(rows)), np.concatenate(robust)
+
+
+def huber_cost(e: FloatArray, k: float | None) -> float:
+    """``sum rho(e)``: e²/2 inside ±k, k|e| - k²/2 outside (plain least squares with k None)."""
+    if k is None:
+        return float(0.5 * (e * e).sum())
+    a = np.abs(e)
+    return float(np.where(a <= k, 0.5 * e * e, k * a - 0.5 * k * k).sum())
+
+
+def huber_weights(e: FloatArray, k: float | None) -> FloatArray:
+    """IRLS weights of the Huber loss: 1 inside ±k, k/|e| outside."""
+    if k is None:
+        return np.ones_like(e)
+    a = np.abs(e)
+    return np.asarray(np.where(a <= k, 1.0, k / np.maximum(a, 1e-300)), dtype=np.float64)
+
+
+def total_cost(p: Problem, v: FloatArray) -> float:
+    """The objective: robust link cost plus prior cost."""
+    e, _ = link_residuals(p, v)
+    pe, _, robust = prior_rows(p, v)
+    prior = huber_cost(pe[robust > 0], p.offset_huber_k) + huber_cost(pe[robust == 0], None)
+    return huber_cost(e, p.huber_k) + prior
+
+
+def _curvature(p: Problem, v: FloatArray, dcost: FloatArray) -> sp.csr_matrix:
+    """Second-order term of the cost's Hessian: ``-sum rho'(e_l) / sigma_l * hess h_l``.
+
+    Gauss-Newton drops it; on RSS data it is not small (large residuals, a strongly curved
+    log-distance model at short range) and without it the iterations creep linearly.
+    ``hess h`` on ``q = p_i - p_j``: ``a/ln10 (I/d² - 2 q q'/d⁴)`` (RSS) or ``(I - q q'/d²)/d`` (range).
+    """
+    pos = v[: 2 * p.n_nodes].reshape(p.n_nodes, 2)
+    links = p.links
+    q = pos[links.tx] - pos[links.rx]
+    d2 = np.maximum((q * q).sum(axis=1), MIN_DISTANCE_M**2)
+    if p.domain == "rss":
+        alpha = p.channel.a / LN10
+        H11 = alpha * (1.0 / d2 - 2.0 * q[:, 0] ** 2 / d2**2)
+        H22 = alpha * (1.0 / d2 - 2.0 * q[:, 1] ** 2 / d2**2)
+        H12 = alpha * (-2.0 * q[:, 0] * q[:, 1] / d2**2)
+        sigma = p.sigma
+    else:
+        assert p.range_sigma is not None
+        d = np.sqrt(d2)
+        H11 = (1.0 - q[:, 0] ** 2 / d2) / d
+        H22 = (1.0 - q[:, 1] ** 2 / d2) / d
+        H12 = -q[:, 0] * q[:, 1] / d2 / d
+        sigma = p.range_sigma
+    scale = -dcost / sigma
+    blocks = np.stack([H11, H12, H12, H22], axis=1) * scale[:, None]  # (m, 4) row-major 2x2
+    i, j = links.tx, links.rx
+    rows_l, cols_l, vals_l = [], [], []
+    for a_node, b_node, sign in ((i, i, 1.0), (j, j, 1.0), (i, j, -1.0), (j, i, -1.0)):
+        for r_ax in (0, 1):
+            for c_ax in (0, 1):
+                rows_l.append(2 * a_node + r_ax)
+                cols_l.append(2 * b_node + c_ax)
+                vals_l.append(sign * blocks[:, 2 * r_ax + c_ax])
+    rows = np.concatenate(rows_l)
+    cols = np.concatenate(cols_l)
+    vals = np.concatenate(vals_l)
+    return sp.csr_matrix((vals, (rows, cols)), shape=(p.n_state, p.n_state))
+
+
+def _normal(
+    p: Problem, v: FloatArray, *, second_order: bool = False
+) -> tuple[sp.csr_matrix, FloatArray, FloatArray, float]:
+    e, J = link_residuals(p, v)
+    pe, PJ, robust = prior_rows(p, v)
+    w = huber_weights(e, p.huber_k)
+    pw = np.where(robust > 0, huber_weights(pe, p.offset_huber_k), 1.0)
+    A = sp.csr_matrix(J.T @ sp.diags(w) @ J + PJ.T @ sp.diags(pw) @ PJ)
+    if second_order:
+        A = sp.csr_matrix(A + _curvature(p, v, w * e))
+    g = J.T @ (w * e) + PJ.T @ (pw * pe)
+    cost = (
+        huber_cost(e, p.huber_k)
+        + huber_cost(pe[robust > 0], p.offset_huber_k)
+        + huber_cost(pe[robust == 0], None)
+    )
+    return A, np.asarray(g, dtype=np.float64), e, cost
+
+
+def _solve(A: sp.csr_matrix, g: FloatArray) -> FloatArray:
+    if A.shape[0] <= DENSE_LIMIT:
+        return np.asarray(np.linalg.solve(A.toarray(), g), dtype=np.float64)
+    return np.asarray(spla.splu(sp.csc_matrix(A), permc_spec="COLAMD").solve(g), dtype=np.float64)
+
+
+def initial_state(p: Problem, positions: FloatArray) -> FloatArray:
+    """State vector from positions (offsets zero)."""
+    v = np.zeros(p.n_state)
+    v[: 2 * p.n_nodes] = positions.reshape(-1)
+    return v
+
+
+def levenberg_marquardt(
+    p: Problem,
+    positions: FloatArray,
+    *,
+    max_iterations: int = 100,
+    tol: float = 1e-9,
+    state: FloatArray | None = None,
+) -> BatchResult:
+    """Robust Levenberg-Marquardt (IRLS Huber weights re-evaluated every step).
+
+    Gauss-Newton normal equations far from the optimum; once steps only lower the cost by less
+    than 1e-3 relative, the second-order term of the Hessian is added (``_curvature``), which turns
+    the linear creep of Gauss-Newton on these large-residual problems into Newton convergence. A
+    Newton step that does not descend falls back to Gauss-Newton. Damping ``lambda * diag`` (of
+    the Gauss-Newton matrix) with Nielsen's update; it also regularizes the anchor-free gauge.
+    The returned information matrix has no damping. Stops when a step lowers the cost by less
+    than ``tol`` relative.
+    """
+    v = initial_state(p, positions) if state is None else state.copy()
+    A, g, e, cost = _normal(p, v)
+    lam = 1e-4
+    nu = 2.0
+    newton = False
+    converged = False
+    it = 0
+    while it < max_iterations:
+        it += 1
+        diag = A.diagonal()
+        D = sp.diags(lam * (diag + 1e-9 * max(float(diag.mean()), 1e-12)))
+        H = A
+        if newton:
+            H = sp.csr_matrix(A + _curvature(p, v, huber_weights(e, p.huber_k) * e))
+        try:
+            step = _solve(sp.csr_matrix(H + D), g)
+            ok = bool(np.all(np.isfinite(step)))
+        except (np.linalg.LinAlgError, RuntimeError):
+            ok = False
+        predicted = float(step @ g - 0.5 * step @ (H @ step)) if ok else -1.0
+        if not ok or predicted <= 0.0:
+            if newton:
+                newton = False
+                continue
+            lam *= nu
+            nu *= 2.0
+            continue
+        v_new = v + step
+        A_new, g_new, e_new, cost_new = _normal(p, v_new)
+        actual = cost - cost_new
+        if actual >= 0.0:
+            rho = actual / predicted
+            v, A, g, e, cost = v_new, A_new, g_new, e_new, cost_new
+            lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-12)
+            nu = 2.0
+            rel = actual / max(cost, 1e-300)
+            if rel <= tol:
+                converged = True
+                break
+            if rel < 1e-3:
+                newton = True
+        elif newton:
+            newton = False
+        else:
+            lam *= nu
+            nu *= 2.0
+            if lam > 1e12:
+                converged = True  # no descent direction left: a (possibly flat) minimum
+                break
+    return _result(p, v, cost, it, converged)
+
+
+def gauss_newton(p: Problem, positions: FloatArray, *, iterations: int = 20) -> BatchResult:
+    """The paper's eq. 10 as written: ``ds = (H' R^-1 H)^+ H' R^-1 dz``, no damping, no robust loss.
+
+    The pseudo-inverse takes the minimum-norm step in the anchor-free gauge. Dense: for the
+    paper's small networks.
+    """
+    v = initial_state(p, positions)
+    cost = total_cost(p, v)
+    it = 0
+    while it < iterations:
+        it += 1
+        e, J = link_residuals(p, v)
+        pe, PJ, _ = prior_rows(p, v)
+        M = sp.vstack([J, PJ]).toarray()
+        step, *_ = np.linalg.lstsq(M, np.concatenate([e, pe]), rcond=None)
+        v = v + step
+        new = total_cost(p, v)
+        if abs(cost - new) <= 1e-12 * max(cost, 1.0):
+            cost = new
+            break
+        cost = new
+    return _result(p, v, cost, it, bool(np.isfinite(cost)))
+
+
+def _result(p: Problem, v: FloatArray, cost: float, iterations: int, converged: bool) -> BatchResult:
+    e, J = link_residuals(p, v)
+    _, PJ, _ = prior_rows(p, v)
+    info = sp.csr_matrix(J.T @ J + PJ.T @ PJ)
+    pos, t, r = _split(p, v)
+    n = p.n_nodes
+    return BatchResult(
+        positions=np.array(pos, dtype=np.float64),
+        tx_offset=np.array(t) if t is not None else np.zeros(n),
+        rx_offset=np.array(r) if r is not None else np.zeros(n),
+        cost=cost,
+        iterations=iterations,
+        converged=converged,
+        residuals=e,
+        information=info,
+    )
+
+
+def rss_sigma(links: Links, sigma_static_db: float, *, separate_pairs: bool = False) -> FloatArray:
+    """Honest std of each link's mean RSSI: ``sqrt(sigma_static² + sigma_fast² / k)``.
+
+    Static shadowing does not average out over repeated samples of one link; only the fast part
+    (pooled within-link variance) shrinks with the count k. With ``separate_pairs``, a pair
+    measured in both directions shares its static shadowing, so each direction carries it twice
+    (the two together then inform like one link, not two independent ones).
+    """
+    fast = links.pooled_fast_variance()
+    static = np.full(links.size, sigma_static_db**2)
+    if separate_pairs:
+        n = links.n_nodes
+        key = np.minimum(links.tx, links.rx).astype(np.int64) * n + np.maximum(links.tx, links.rx)
+        _, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
+        static = static * counts[inv]
+    return np.asarray(np.sqrt(static + fast / links.count), dtype=np.float64)
+
+
+def range_sigma(links: Links, channel: Channel, sigma_db: FloatArray, *, proportional: bool) -> FloatArray:
+    """Std of each link's range from RSSI: ``d sigma_dB ln10 / (10 n_p)`` (proportional) or constant.
+
+    The constant form is the paper's ``R = sigma² I``: one std for every link, the mean of the
+    proportional ones (it only scales the covariance; the estimate does not depend on it).
+    """
+    d = range_measurements(links, channel)
+    prop = d * sigma_db * LN10 / np.abs(channel.a)
+    if proportional:
+        return np.asarray(prop, dtype=np.float64)
+    return np.full(links.size, float(prop.mean()))

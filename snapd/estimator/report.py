@@ -1,0 +1,221 @@
+"""From a solve to ``Positions``: the reported frame, covariances, bounds and trust flags."""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Literal
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.csgraph as csgraph
+
+from snapd.estimator import trust, uncertainty
+from snapd.estimator.api import Ellipse, LocateOptions, NodePosition, Positions
+from snapd.estimator.coordinates import RigidMap, frame_nodes, relative_frame
+from snapd.estimator.model import FloatArray, IntArray, Measurements, predict_rssi
+from snapd.estimator.solve import Fit
+
+# Dense covariances, bounds and rigidity up to this many nodes; above, covariances come from the
+# sparse factorization and the bound is skipped (it needs a pseudo-inverse).
+BOUND_LIMIT = 2000
+
+
+def _frame(fit: Fit, meas: Measurements, pos: FloatArray) -> tuple[RigidMap, tuple[int, int, int] | None]:
+    if fit.absolute:
+        return RigidMap(R=np.eye(2), t=np.zeros(2)), None
+    deg = fit.problem.links.degree()
+    try:
+        trio = frame_nodes(meas.node_ids, deg)
+    except ValueError:
+        return RigidMap(R=np.eye(2), t=np.zeros(2)), None
+    return relative_frame(pos, *trio), trio
+
+
+def _components(fit: Fit) -> IntArray:
+    links = fit.problem.links
+    n = links.n_nodes
+    G = sp.coo_matrix((np.ones(links.size), (links.tx, links.rx)), shape=(n, n))
+    _, labels = csgraph.connected_components(G, directed=False)
+    return np.asarray(labels, dtype=np.intp)
+
+
+def build(meas: Measurements, fit: Fit, opts: LocateOptions) -> Positions:
+    """Positions in the reported frame with covariances, ellipses, bounds and flags."""
+    p = fit.problem
+    res = fit.result
+    links = p.links
+    n = meas.n_nodes
+    active = fit.active
+    pos = res.positions.copy()
+    inactive = np.setdiff1d(np.arange(n), active)
+    if active.shape[0]:
+        pos[inactive] = pos[active].mean(axis=0)
+    rigid, trio = _frame(fit, meas, pos)
+    out_pos = rigid.apply(pos)
+    degree = links.degree()
+    flags: list[list[str]] = [[] for _ in range(n)]
+    for k in inactive:
+        flags[k].append("no_links")
+    for k in active:
+        if degree[k] < 3:
+            flags[k].append("too_few_links")
+
+    # Nodes outside the frame's (or the anchors') connected part have no relation to it.
+    labels = _components(fit)
+    ref = trio[0] if trio is not None else (int(fit.anchor_idx[0]) if fit.anchor_idx.size else None)
+    if ref is not None:
+        for k in active:
+            if labels[k] != labels[ref]:
+                flags[k].append("disconnected")
+
+    # Rigidity (exact rank at a generic realization) for networks small enough for a dense SVD.
+    info: dict[str, Any] = {}
+    if active.shape[0] <= trust.RIGIDITY_RANK_LIMIT and active.shape[0] >= 3:
+        rank, moving = trust.non_rigid_nodes(pos, links.tx, links.rx, active, seed=opts.seed)
+        info["rigidity_rank"] = rank
+        info["rigid"] = bool(rank == 2 * active.shape[0] - 3)
+        for k in moving:
+            if "too_few_links" not in flags[k] and "disconnected" not in flags[k]:
+                flags[k].append("not_rigid")
+
+    # RSS-domain residuals for flip tests and outlier checks (whatever the solver's domain).
+    t_off, r_off = (res.tx_offset, res.rx_offset) if p.offsets else (None, None)
+    e_rss = (links.mean - predict_rssi(pos, links, p.channel, t_off, r_off)) / p.sigma
+    gain = p.channel.a / p.sigma
+    for k in active:
+        if degree[k] >= 3 and not flags[k] and trust.flip_ambiguous(pos, links, e_rss, gain, int(k)):
+            flags[k].append("flip_ambiguous")
+    bad_links = trust.outlier_links(e_rss)
+    for k in trust.outlier_nodes(links, e_rss):
+        flags[k].append("outlier")
+    ss, kcount = trust.node_residuals(links, e_rss)
+
+    covs = np.zeros((n, 2, 2))
+    cov_method = "none"
+    offset_std = np.full(n, np.inf)
+    if opts.covariance and active.shape[0] >= 2:
+        covs, cov_method = _covariances(fit, rigid, trio, active)
+        if p.offsets:
+            diag = res.information.diagonal()[2 * n :]
+            # Conditional std of each offset (positions held): a lower bound, fine for a z-test.
+            std_t = 1.0 / np.sqrt(np.maximum(diag[:n], 1e-300))
+            offset_std = std_t / math.sqrt(2.0)
+    if p.offsets:
+        total_offset = res.tx_offset + res.rx_offset
+        for k in trust.biased_nodes(total_offset, offset_std):
+            if k in set(active.tolist()):
+                flags[k].append("biased")
+    extent = float(np.ptp(out_pos[active], axis=0).max()) if active.shape[0] > 1 else 1.0
+    big = max(extent, 1.0) ** 2
+    for k in range(n):
+        if not np.all(np.isfinite(covs[k])) or covs[k].trace() > 1e4 * big:
+            covs[k] = np.eye(2) * 1e4 * big
+            if "not_rigid" not in flags[k] and (flags[k] or cov_method != "none"):
+                flags[k].append("not_rigid") if k in set(active.tolist()) else None
+    for k in inactive:
+        covs[k] = np.eye(2) * big
+
+    bounds = _bounds(fit, active) if opts.covariance else None
+
+    not_localizable = {"no_links", "too_few_links", "not_rigid", "flip_ambiguous", "disconnected"}
+    nodes: list[NodePosition] = []
+    for k in range(n):
+        c = covs[k]
+        ell = None
+        if cov_method != "none" and k in set(active.tolist()):
+            major, minor, angle = uncertainty.ellipse(c)
+            ell = Ellipse(major, minor, angle)
+        nodes.append(
+            NodePosition(
+                id=int(meas.node_ids[k]),
+                x=float(out_pos[k, 0]),
+                y=float(out_pos[k, 1]),
+                cov=((float(c[0, 0]), float(c[0, 1])), (float(c[1, 0]), float(c[1, 1]))),
+                localizable=not (set(flags[k]) & not_localizable),
+                flags=tuple(flags[k]),
+                ellipse=ell,
+                crb_m=float(bounds[k]) if bounds is not None and math.isfinite(bounds[k]) else None,
+                offset_db=float(res.tx_offset[k] + res.rx_offset[k]) if p.offsets else None,
+                tx_offset_db=float(res.tx_offset[k])
+                if p.offsets and opts.bidirectional == "separate"
+                else None,
+                rx_offset_db=float(res.rx_offset[k])
+                if p.offsets and opts.bidirectional == "separate"
+                else None,
+                residual_rms=float(math.sqrt(ss[k] / kcount[k])) if kcount[k] else None,
+                links=int(degree[k]),
+            )
+        )
+    frame: Literal["relative", "absolute"] = "absolute" if fit.absolute else "relative"
+    info.update(
+        {
+            "solver": opts.solver,
+            "start": fit.start,
+            "starts_tried": [{"start": s, "cost": c} for s, c in fit.tried],
+            "bidirectional": opts.bidirectional,
+            "offsets": p.offsets,
+            "huber_k": p.huber_k,
+            "cost": res.cost,
+            "iterations": res.iterations,
+            "converged": res.converged,
+            "links": links.size,
+            "covariance": cov_method,
+            "outlier_links": [
+                {
+                    "tx": int(meas.node_ids[links.tx[i]]),
+                    "rx": int(meas.node_ids[links.rx[i]]),
+                    "z": float(e_rss[i]),
+                }
+                for i in bad_links
+            ],
+            "duplicates_dropped": meas.duplicates,
+        }
+    )
+    if trio is not None:
+        info["frame_nodes"] = [int(meas.node_ids[k]) for k in trio]
+    if bounds is not None:
+        finite = bounds[active][np.isfinite(bounds[active])]
+        if finite.size:
+            info["crb_rms_m"] = float(np.sqrt((finite**2).mean()))
+    return Positions(frame=frame, nodes=tuple(nodes), info=info)
+
+
+def _covariances(
+    fit: Fit, rigid: RigidMap, trio: tuple[int, int, int] | None, active: IntArray
+) -> tuple[FloatArray, str]:
+    n = fit.problem.n_nodes
+    F = uncertainty.schur_positions(fit.result.information, n)
+    F = rigid.information(F, n)
+    coords = np.stack([2 * active, 2 * active + 1], axis=1).reshape(-1)
+    Fa = sp.csr_matrix(F)[coords][:, coords]
+    local = {int(k): i for i, k in enumerate(active)}
+    fixed: list[int] = []
+    if trio is not None:
+        first, second = local[trio[0]], local[trio[1]]
+        fixed = [2 * first, 2 * first + 1, 2 * second + 1]
+    C = uncertainty.node_covariances(Fa, fixed)
+    out = np.zeros((n, 2, 2))
+    out[active] = C
+    return out, "dense" if 2 * active.shape[0] <= uncertainty.DENSE_COV_LIMIT else "sparse"
+
+
+def _bounds(fit: Fit, active: IntArray) -> FloatArray | None:
+    """Per-node Cramér-Rao bound at the estimated layout (known channel, no offsets)."""
+    if active.shape[0] > BOUND_LIMIT or active.shape[0] < 3:
+        return None
+    p = fit.problem
+    pos = fit.result.positions
+    n = p.n_nodes
+    F = uncertainty.fisher_information(pos, p.links.tx, p.links.rx, p.channel.a, p.sigma)
+    coords = np.stack([2 * active, 2 * active + 1], axis=1).reshape(-1)
+    Fa = sp.csr_matrix(F)[coords][:, coords]
+    out = np.full(n, np.nan)
+    if fit.absolute and fit.anchor_idx.size >= 3:
+        local = {int(k): i for i, k in enumerate(active)}
+        fixed = [c for a in fit.anchor_idx for c in (2 * local[int(a)], 2 * local[int(a)] + 1)]
+        C = uncertainty.node_covariances(Fa, fixed)
+        b = np.sqrt(np.maximum(C[:, 0, 0] + C[:, 1, 1], 0.0))
+    else:
+        b = uncertainty.relative_bound(Fa)
+    out[active] = b
+    return out

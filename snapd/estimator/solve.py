@@ -1,0 +1,213 @@
+"""The batch pipeline behind ``api.locate``: links, starts, the solve, the best of several starts.
+
+``fit`` returns the raw solve (node index order, the solver's own frame or the anchors' frame);
+``run`` adds the frame, uncertainty and trust (``report.build``) and returns ``Positions``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from snapd.estimator import batch, starts
+from snapd.estimator.api import LocateOptions, Positions
+from snapd.estimator.bidirectional import links_for
+from snapd.estimator.calibration import Calibration
+from snapd.estimator.coordinates import procrustes
+from snapd.estimator.model import (
+    Channel,
+    FloatArray,
+    IntArray,
+    Links,
+    MeasurementError,
+    Measurements,
+    link_channel,
+)
+
+# With more nodes than this, only the MDS-MAP start (and one short SMACOF) is tried: each extra
+# start is another full solve.
+MULTI_START_LIMIT = 1000
+
+
+@dataclass(frozen=True, slots=True)
+class Fit:
+    """A solved problem and how it was solved."""
+
+    problem: batch.Problem
+    result: batch.BatchResult
+    start: str
+    tried: tuple[tuple[str, float], ...]  # (start, final cost) of every start tried
+    active: IntArray  # node indices with at least one link
+    anchor_idx: IntArray
+    absolute: bool
+
+
+def validate(
+    meas: Measurements, calibration: Calibration, anchors: Mapping[int, tuple[float, float]]
+) -> None:
+    """Raise MeasurementError for input no solve can use."""
+    if meas.rssi.shape[0] == 0:
+        raise MeasurementError("no measurements: at least one RSSI sample is needed")
+    if calibration.a == 0.0 or not math.isfinite(calibration.a):
+        raise MeasurementError("calibration a = 0 means RSSI does not depend on distance")
+    if not (calibration.sigma_db > 0.0 and math.isfinite(calibration.sigma_db)):
+        raise MeasurementError("calibration sigma_db must be a positive number")
+    for node_id, xy in anchors.items():
+        meas.index_of(int(node_id))
+        if len(xy) != 2 or not all(math.isfinite(float(v)) for v in xy):
+            raise MeasurementError(f"anchor {node_id}: position {xy!r} is not two finite numbers")
+
+
+def _start_positions(
+    name: str, ranges: starts.PairRanges, start_ranges: starts.PairRanges, seed: int
+) -> FloatArray:
+    if name == "trilateration":
+        return starts.trilateration(start_ranges)
+    base = starts.mds_map(ranges, seed=seed)
+    if name in ("mds", "mds-map"):
+        return base
+    if name == "smacof":
+        return starts.smacof(ranges, base, weight_power=2.0)
+    if name == "smacof-unweighted":
+        return starts.smacof(ranges, base, weight_power=0.0)
+    if name == "smacof-short":
+        return starts.smacof(ranges, base, weight_power=2.0, iterations=30)
+    raise ValueError(name)
+
+
+def start_names(option: str, n_nodes: int) -> tuple[str, ...]:
+    """The starts that an option tries, in order (the best final likelihood wins)."""
+    if option == "auto":
+        if n_nodes > MULTI_START_LIMIT:
+            return ("mds-map",)
+        return ("mds-map", "smacof", "smacof-unweighted")
+    if option == "multi":
+        return ("mds-map", "smacof", "smacof-unweighted", "trilateration")
+    return (option,)
+
+
+def make_problem(
+    links: Links,
+    channel: Channel,
+    calibration: Calibration,
+    opts: LocateOptions,
+    anchor_idx: IntArray,
+    anchor_xy: FloatArray,
+    offsets: bool,
+) -> batch.Problem:
+    sigma = batch.rss_sigma(links, calibration.sigma_db, separate_pairs=opts.bidirectional == "separate")
+    common = {
+        "anchor_idx": anchor_idx,
+        "anchor_xy": anchor_xy,
+        "anchor_sigma_m": opts.anchor_sigma_m,
+    }
+    if opts.solver == "ml":
+        return batch.Problem(
+            links,
+            channel,
+            sigma,
+            huber_k=opts.huber_k,
+            offsets=offsets,
+            offset_sigma_db=opts.offset_sigma_db,
+            **common,  # type: ignore[arg-type]
+        )
+    proportional = opts.solver == "ranges"
+    rs = batch.range_sigma(links, channel, sigma, proportional=proportional)
+    return batch.Problem(
+        links,
+        channel,
+        sigma,
+        domain="range",
+        range_sigma=rs,
+        huber_k=opts.huber_k if proportional else None,
+        **common,  # type: ignore[arg-type]
+    )
+
+
+def use_offsets(opts: LocateOptions, links: Links, active: IntArray) -> bool:
+    """Offsets are estimated when asked, or ("auto") when the network is redundant enough.
+
+    Enough: every active node has at least three neighbours and there are more pairs than
+    position and offset unknowns together (about 3n), so offsets cannot absorb the geometry.
+    """
+    if opts.solver != "ml" or opts.offsets == "off":
+        return False
+    if opts.offsets == "on":
+        return True
+    deg = links.degree()[active]
+    pairs = int(
+        np.unique(np.minimum(links.tx, links.rx) * links.n_nodes + np.maximum(links.tx, links.rx)).size
+    )
+    n = active.shape[0]
+    return bool(n > 0 and deg.min() >= 3 and pairs >= 3 * n)
+
+
+def fit(
+    meas: Measurements,
+    calibration: Calibration,
+    anchors: Mapping[int, tuple[float, float]],
+    opts: LocateOptions,
+) -> Fit:
+    """Solve from every start the options ask for and keep the lowest cost."""
+    validate(meas, calibration, anchors)
+    links = links_for(meas, opts.bidirectional)
+    channel = link_channel(links, calibration, meas.node_ids)
+    degree = links.degree()
+    active = np.flatnonzero(degree > 0).astype(np.intp)
+    absolute = opts.frame == "absolute" or (opts.frame == "auto" and len(anchors) >= 3)
+    if absolute and len(anchors) < 3:
+        raise MeasurementError(
+            f"the absolute frame needs at least 3 anchors with known positions, got {len(anchors)}"
+        )
+    if absolute:
+        ids = sorted(int(k) for k in anchors)
+        anchor_idx = np.array([meas.index_of(k) for k in ids], dtype=np.intp)
+        anchor_xy = np.array([anchors[k] for k in ids], dtype=np.float64).reshape(-1, 2)
+    else:
+        anchor_idx = np.zeros(0, dtype=np.intp)
+        anchor_xy = np.zeros((0, 2))
+    problem = make_problem(
+        links, channel, calibration, opts, anchor_idx, anchor_xy, use_offsets(opts, links, active)
+    )
+    ranges = starts.pair_ranges(links, channel)
+    start_ranges = ranges
+    if opts.first_readings is not None:
+        early = links_for(meas, opts.bidirectional, first=opts.first_readings)
+        start_ranges = starts.pair_ranges(early, link_channel(early, calibration, meas.node_ids))
+    best: tuple[str, batch.BatchResult] | None = None
+    tried: list[tuple[str, float]] = []
+    for name in start_names(opts.start, active.shape[0]):
+        x0 = _start_positions(name, ranges, start_ranges, opts.seed)
+        if absolute:
+            m = procrustes(x0[anchor_idx], anchor_xy)
+            x0 = m.apply(x0)
+        if opts.solver == "gauss-newton":
+            res = batch.gauss_newton(problem, x0, iterations=opts.max_iterations)
+        else:
+            res = batch.levenberg_marquardt(problem, x0, max_iterations=opts.max_iterations)
+        tried.append((name, res.cost))
+        if best is None or (math.isfinite(res.cost) and res.cost < best[1].cost):
+            best = (name, res)
+    assert best is not None
+    return Fit(problem, best[1], best[0], tuple(tried), active, anchor_idx, absolute)
+
+
+def run(
+    meas: Measurements,
+    calibration: Calibration,
+    anchors: Mapping[int, tuple[float, float]],
+    opts: LocateOptions,
+) -> Positions:
+    """``api.locate`` without its argument conversion."""
+    from snapd.estimator.report import build
+
+    result = fit(meas, calibration, anchors, opts)
+    return build(meas, result, opts)
+
+
+def with_start(opts: LocateOptions, start: str) -> LocateOptions:
+    """A copy of the options with another start (used by benchmarks and tests)."""
+    return replace(opts, start=start)  # type: ignore[arg-type]

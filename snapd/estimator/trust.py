@@ -1,0 +1,169 @@
+"""How far to trust each position: rigidity, flip ambiguity, outlier links and nodes, biased sensors.
+
+A 2-D node with fewer than three distinct neighbours, or a part of the graph that can move
+without changing any measured distance, has no unique position (ESTIMATION.md section 2). Such
+nodes keep their best estimate but are reported as not localizable, with the reason as a flag.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+import scipy.sparse as sp
+from scipy import stats
+
+from snapd.estimator.model import FloatArray, IntArray, Links
+
+# A whitened link residual beyond this is an outlier link (two-sided Gaussian p ~ 5e-4).
+OUTLIER_LINK_SIGMA = 3.5
+# A node whose links' whitened residuals fail a chi-square test at this level is an outlier node.
+OUTLIER_NODE_P = 1e-3
+# An offset this many of its standard deviations from zero (and at least BIASED_MIN_DB) is a bias.
+BIASED_Z = 3.0
+BIASED_MIN_DB = 3.0
+# A mirror image nearer than this share of the median neighbour distance is not a second place.
+FLIP_MIN_MOVE = 0.25
+# Above this many nodes the exact rigidity-matrix rank is not computed (dense SVD cost).
+RIGIDITY_RANK_LIMIT = 400
+
+
+def neighbour_counts(links: Links) -> IntArray:
+    return np.asarray(links.degree(), dtype=np.intp)
+
+
+def rigidity_matrix(positions: FloatArray, i: IntArray, j: IntArray) -> sp.csr_matrix:
+    """Rows ``(p_i - p_j)`` at i's columns and ``(p_j - p_i)`` at j's, one per distinct pair."""
+    n = positions.shape[0]
+    diff = positions[i] - positions[j]
+    m = diff.shape[0]
+    rows = np.repeat(np.arange(m), 4)
+    cols = np.stack([2 * i, 2 * i + 1, 2 * j, 2 * j + 1], axis=1).reshape(-1)
+    vals = np.stack([diff[:, 0], diff[:, 1], -diff[:, 0], -diff[:, 1]], axis=1).reshape(-1)
+    return sp.csr_matrix((vals, (rows, cols)), shape=(m, 2 * n))
+
+
+def non_rigid_nodes(
+    positions: FloatArray, i: IntArray, j: IntArray, active: IntArray, *, seed: int = 0
+) -> tuple[int, IntArray]:
+    """Rank of the rigidity matrix and the nodes that move in its non-trivial flexes.
+
+    Evaluated at a generic realization (the estimate plus a small random perturbation, so that
+    accidental collinearity does not count), over the ``active`` nodes only. Rigid iff
+    rank = 2n - 3. Flexes are the null vectors orthogonal to translations and rotation; a node
+    moves when its share of some flex is non-negligible.
+    """
+    n = active.shape[0]
+    if n < 2:
+        return 0, np.zeros(0, dtype=np.intp)
+    local = np.full(positions.shape[0], -1, dtype=np.intp)
+    local[active] = np.arange(n)
+    keep = (local[i] >= 0) & (local[j] >= 0)
+    li, lj = local[i[keep]], local[j[keep]]
+    pair = np.unique(np.minimum(li, lj).astype(np.int64) * n + np.maximum(li, lj))
+    li, lj = (pair // n).astype(np.intp), (pair % n).astype(np.intp)
+    p = positions[active]
+    scale = max(float(np.ptp(p, axis=0).max()), 1.0)
+    rng = np.random.default_rng(seed)
+    p = p + rng.normal(0.0, 1e-3 * scale, p.shape)
+    M = rigidity_matrix(p, li, lj).toarray() / scale
+    _, s, Vt = np.linalg.svd(M, full_matrices=True)
+    tol = 1e-8 * max(float(s[0]) if s.size else 1.0, 1e-12)
+    rank = int((s > tol).sum())
+    null = Vt[rank:]
+    # Remove the trivial motions (x, y translation and rotation about the centroid).
+    c = p - p.mean(axis=0)
+    trivial = np.stack(
+        [np.tile([1.0, 0.0], n), np.tile([0.0, 1.0], n), np.column_stack([-c[:, 1], c[:, 0]]).reshape(-1)]
+    )
+    Q, _ = np.linalg.qr(trivial.T)
+    flex = null - (null @ Q) @ Q.T
+    moving = np.zeros(n, dtype=bool)
+    if flex.size:
+        U, sv, _ = np.linalg.svd(flex.T, full_matrices=False)
+        for f in U[:, sv > 1e-6].T:
+            moving |= _moving_part(f, trivial)
+    return rank, active[moving]
+
+
+def _moving_part(flex: FloatArray, trivial: FloatArray) -> npt.NDArray[np.bool_]:
+    """Nodes that move in a flex relative to the largest part that moves rigidly.
+
+    A flex is defined up to a trivial motion; the one that leaves the most nodes still is found
+    by refitting the trivial motion to the half of the nodes that move least, a few times.
+    """
+    n = flex.shape[0] // 2
+    resid = flex.copy()
+    for _ in range(6):
+        norms = np.hypot(resid[0::2], resid[1::2])
+        still = norms <= np.median(norms)
+        rows = np.repeat(still, 2)
+        coef, *_ = np.linalg.lstsq(trivial.T[rows], flex[rows], rcond=None)
+        resid = flex - trivial.T @ coef
+    norms = np.hypot(resid[0::2], resid[1::2])
+    peak = float(norms.max()) if n else 0.0
+    return (
+        np.asarray(norms > 1e-4 * max(peak, 1e-300), dtype=np.bool_)
+        if peak > 1e-9
+        else np.zeros(n, dtype=np.bool_)
+    )
+
+
+def flip_ambiguous(
+    positions: FloatArray, links: Links, residuals: FloatArray, gain: FloatArray, node: int
+) -> bool:
+    """Whether ``node`` can be mirrored across the line through its neighbours at little cost.
+
+    The node's position is reflected across the least-squares line through its neighbours; if its
+    links' squared whitened residuals grow by less than 4 (a 2-sigma change), the data cannot tell
+    the two places apart. ``residuals`` are the RSS-domain whitened residuals and ``gain`` is
+    ``a_l / sigma_l`` per link (a change of log10 d moves the whitened prediction by ``gain``).
+    """
+    sel = np.flatnonzero((links.tx == node) | (links.rx == node))
+    if sel.shape[0] == 0:
+        return False
+    other = np.where(links.tx[sel] == node, links.rx[sel], links.tx[sel])
+    nb = positions[np.unique(other)]
+    if nb.shape[0] < 2:
+        return True
+    centre = nb.mean(axis=0)
+    _, _, Vt = np.linalg.svd(nb - centre)
+    direction = Vt[0]
+    p = positions[node] - centre
+    mirrored = centre + 2.0 * (p @ direction) * direction - p
+    # A mirror image close to the node itself is the same place, not an ambiguity.
+    if float(np.hypot(*(mirrored - positions[node]))) < FLIP_MIN_MOVE * float(
+        np.median(np.hypot(*(nb - positions[node]).T))
+    ):
+        return False
+    d_now = np.hypot(*(positions[node] - positions[other]).T)
+    d_flip = np.hypot(*(mirrored - positions[other]).T)
+    # Linearized in log-distance: the residual changes by sigma_cost * log10 ratio.
+    change = residuals[sel] - gain[sel] * np.log10(np.maximum(d_flip, 1e-6) / np.maximum(d_now, 1e-6))
+    return float((change**2).sum() - (residuals[sel] ** 2).sum()) < 4.0
+
+
+def outlier_links(residuals: FloatArray) -> IntArray:
+    """Indices of links whose whitened residual exceeds OUTLIER_LINK_SIGMA."""
+    return np.flatnonzero(np.abs(residuals) > OUTLIER_LINK_SIGMA).astype(np.intp)
+
+
+def node_residuals(links: Links, residuals: FloatArray) -> tuple[FloatArray, IntArray]:
+    """Per node: sum of squared whitened residuals of its links, and the number of its links."""
+    n = links.n_nodes
+    sq = residuals * residuals
+    ss = np.bincount(links.tx, weights=sq, minlength=n) + np.bincount(links.rx, weights=sq, minlength=n)
+    k = np.bincount(links.tx, minlength=n) + np.bincount(links.rx, minlength=n)
+    return ss.astype(np.float64), k.astype(np.intp)
+
+
+def outlier_nodes(links: Links, residuals: FloatArray) -> IntArray:
+    """Nodes whose links' squared residuals fail a chi-square test (p < OUTLIER_NODE_P)."""
+    ss, k = node_residuals(links, residuals)
+    limit = stats.chi2.isf(OUTLIER_NODE_P, np.maximum(k, 1))
+    return np.flatnonzero((k > 0) & (ss > limit)).astype(np.intp)
+
+
+def biased_nodes(offset: FloatArray, offset_std: FloatArray) -> IntArray:
+    """Nodes whose estimated offset is significant and at least BIASED_MIN_DB."""
+    z = np.abs(offset) / np.maximum(offset_std, 1e-12)
+    return np.flatnonzero((z > BIASED_Z) & (np.abs(offset) >= BIASED_MIN_DB)).astype(np.intp)

@@ -1,0 +1,172 @@
+"""Covariances, 95 % ellipses and the Cramér-Rao bound (ESTIMATION.md section 3).
+
+Information matrices are over node-interleaved positions ``[x_1, y_1, x_2, ...]`` (offsets, when
+estimated, are eliminated by the Schur complement first). A covariance is only meaningful in a
+stated frame: in the paper's relative frame the three coordinates that define it (sensor 1's x, y
+and sensor 2's y) are fixed, and the covariance is the inverse of the remaining information; the
+error after best alignment belongs to the pseudo-inverse.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from snapd.estimator.calibration import Calibration
+from snapd.estimator.model import LN10, MIN_DISTANCE_M, FloatArray, IntArray
+
+CHI2_2_95 = -2.0 * math.log(0.05)
+# Above this many position coordinates, covariances are computed from the sparse factorization
+# node by node in blocks of right-hand sides instead of one dense inverse.
+DENSE_COV_LIMIT = 4000
+
+
+def schur_positions(info: sp.spmatrix, n_nodes: int) -> sp.csr_matrix:
+    """Position information with the offsets eliminated: ``F_pp - F_po F_oo^-1 F_op``."""
+    size = info.shape[0]
+    F = sp.csr_matrix(info)
+    if size == 2 * n_nodes:
+        return F
+    p = 2 * n_nodes
+    Fpp = F[:p, :p]
+    Fpo = F[:p, p:]
+    Foo = sp.csc_matrix(F[p:, p:])
+    # The offset block is small-bandwidth and well conditioned (priors on every offset).
+    if Foo.shape[0] <= 2000:
+        X = np.linalg.solve(Foo.toarray(), Fpo.T.toarray())
+        return sp.csr_matrix(Fpp - Fpo @ X)
+    X = spla.splu(Foo).solve(Fpo.T.toarray())
+    return sp.csr_matrix(Fpp - Fpo @ X)
+
+
+def node_covariances(info: sp.spmatrix, fixed: Sequence[int] = ()) -> FloatArray:
+    """(n, 2, 2) per-node covariance: inverse of the position information with ``fixed`` coords removed.
+
+    Fixed coordinates get zero variance. A singular remainder (a network that is not rigid) is
+    regularized by a ridge of 1e-9 of the mean diagonal: the non-rigid directions then show up as
+    huge variances rather than as an error.
+    """
+    size = info.shape[0]
+    n = size // 2
+    keep = np.setdiff1d(np.arange(size), np.asarray(fixed, dtype=np.intp))
+    F = sp.csr_matrix(info)[keep][:, keep]
+    ridge = 1e-9 * max(float(F.diagonal().mean()), 1e-12)
+    full = np.zeros((size, size)) if size <= DENSE_COV_LIMIT else None
+    out = np.zeros((n, 2, 2))
+    if full is not None:
+        Fd = F.toarray() + ridge * np.eye(keep.shape[0])
+        try:
+            C = np.linalg.inv(Fd)
+        except np.linalg.LinAlgError:
+            C = np.linalg.pinv(Fd)
+        full[np.ix_(keep, keep)] = C
+        for k in range(n):
+            out[k] = full[2 * k : 2 * k + 2, 2 * k : 2 * k + 2]
+        return out
+    lu = spla.splu(sp.csc_matrix(F + ridge * sp.identity(keep.shape[0])), permc_spec="COLAMD")
+    pos_in_keep = np.full(size, -1, dtype=np.intp)
+    pos_in_keep[keep] = np.arange(keep.shape[0])
+    block = 512
+    cols = np.arange(keep.shape[0])
+    for start in range(0, cols.shape[0], block):
+        c = cols[start : start + block]
+        rhs = np.zeros((keep.shape[0], c.shape[0]))
+        rhs[c, np.arange(c.shape[0])] = 1.0
+        sol = lu.solve(rhs)
+        for col_pos, kc in enumerate(c):
+            coord = int(keep[kc])
+            node, axis = divmod(coord, 2)
+            for other in (2 * node, 2 * node + 1):
+                ko = pos_in_keep[other]
+                if ko >= 0:
+                    out[node, axis, other - 2 * node] = sol[ko, col_pos]
+    return out
+
+
+def pinv_node_covariances(info: sp.spmatrix) -> FloatArray:
+    """(n, 2, 2) blocks of the pseudo-inverse: the covariance after best rigid alignment (dense)."""
+    F = sp.csr_matrix(info).toarray()
+    n = F.shape[0] // 2
+    C = np.linalg.pinv(F, rcond=1e-10, hermitian=True)
+    return np.stack([C[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] for k in range(n)])
+
+
+def ellipse(cov: FloatArray, chi2: float = CHI2_2_95) -> tuple[float, float, float]:
+    """Semi-axes (major, minor) in metres and the major axis's angle in degrees of a 2x2 covariance."""
+    w, V = np.linalg.eigh(0.5 * (cov + cov.T))
+    w = np.maximum(w, 0.0)
+    major = V[:, 1]
+    return (
+        float(math.sqrt(chi2 * w[1])),
+        float(math.sqrt(chi2 * w[0])),
+        float(math.degrees(math.atan2(major[1], major[0]))),
+    )
+
+
+def inside_ellipse(error: FloatArray, cov: FloatArray, chi2: float = CHI2_2_95) -> bool:
+    """Whether an error vector lies inside the covariance's ellipse (Mahalanobis² <= chi2)."""
+    try:
+        m2 = float(error @ np.linalg.solve(cov, error))
+    except np.linalg.LinAlgError:
+        return bool(np.allclose(error, 0.0))
+    return m2 <= chi2
+
+
+def fisher_information(
+    positions: FloatArray, i: IntArray, j: IntArray, a: FloatArray | float, sigma_db: FloatArray | float
+) -> sp.csr_matrix:
+    """Fisher information of RSS links (log-normal shadowing): ``b / d⁴ u u'`` on p_i - p_j.
+
+    ``b = (a / (sigma ln10))²`` with ``a = -10 n_p`` (Patwari et al. 2003). Positions only.
+    """
+    n = positions.shape[0]
+    diff = positions[i] - positions[j]
+    d2 = np.maximum((diff * diff).sum(axis=1), MIN_DISTANCE_M**2)
+    g = diff * (np.asarray(a) / (np.asarray(sigma_db) * LN10) / d2)[:, None]
+    m = diff.shape[0]
+    rows = np.repeat(np.arange(m), 4)
+    cols = np.stack([2 * i, 2 * i + 1, 2 * j, 2 * j + 1], axis=1).reshape(-1)
+    vals = np.stack([g[:, 0], g[:, 1], -g[:, 0], -g[:, 1]], axis=1).reshape(-1)
+    J = sp.csr_matrix((vals, (rows, cols)), shape=(m, 2 * n))
+    return sp.csr_matrix(J.T @ J)
+
+
+def relative_bound(info: sp.spmatrix) -> FloatArray:
+    """Per-node relative Cramér-Rao bound (m): ``sqrt(trace(pinv(F)_ii))`` (anchor-free, aligned)."""
+    C = pinv_node_covariances(info)
+    return np.sqrt(np.maximum(C[:, 0, 0] + C[:, 1, 1], 0.0))
+
+
+def predict_bound(
+    layout: Mapping[int, tuple[float, float]],
+    calibration: Calibration,
+    *,
+    max_range_m: float | None = None,
+    anchors: Sequence[int] = (),
+) -> dict[int, float]:
+    """Per-sensor RMS bound (m) for a planned layout: what an efficient estimator can reach.
+
+    Every pair within ``max_range_m`` (all pairs when None) is a link with the calibration's
+    ``a`` and ``sigma_db``. Anchor-free it is the relative bound (after best rigid alignment);
+    with three or more ``anchors`` (ids of the layout) it is the absolute bound of the others.
+    """
+    ids = sorted(layout)
+    pos = np.array([layout[k] for k in ids], dtype=np.float64)
+    n = len(ids)
+    ii, jj = np.triu_indices(n, 1)
+    if max_range_m is not None:
+        keep = np.hypot(*(pos[ii] - pos[jj]).T) <= max_range_m
+        ii, jj = ii[keep], jj[keep]
+    F = fisher_information(pos, ii.astype(np.intp), jj.astype(np.intp), calibration.a, calibration.sigma_db)
+    if len(anchors) >= 3:
+        index = {k: n_ for n_, k in enumerate(ids)}
+        fixed = [c for a in anchors for c in (2 * index[a], 2 * index[a] + 1)]
+        C = node_covariances(F, fixed)
+        bound = np.sqrt(C[:, 0, 0] + C[:, 1, 1])
+    else:
+        bound = relative_bound(F)
+    return {k: float(bound[n_]) for n_, k in enumerate(ids)}
