@@ -20,7 +20,7 @@ from typing import TypeVar
 
 from snapd import frames
 from snapd.errors import SnapdError
-from snapd.transport import Connection, Opener, open_serial
+from snapd.transport import Connection, Opener, open_serial, parse_serial_url
 
 TRACE = 5
 """A logging level below DEBUG: every raw byte in and out."""
@@ -89,6 +89,7 @@ class SerialLink:
     ) -> None:
         if isinstance(opener, str):
             url = opener
+            parse_serial_url(url)  # a bad URL is a ConfigError now, not a reconnect loop later
             self.name = url
 
             async def open_url() -> Connection:
@@ -138,6 +139,7 @@ class SerialLink:
         self._subscribers: list[Callable[[frames.AmPacket], None]] = []
         self._state_listeners: list[Callable[[LinkEvent], None]] = []
         self._supervisor: asyncio.Task[None] | None = None
+        self._first: Connection | None = None
 
     # -- public surface -------------------------------------------------------------------------
 
@@ -153,10 +155,17 @@ class SerialLink:
         task = self._supervisor
         return task is not None and not task.done()
 
-    async def start(self) -> None:
-        """Start the supervisor (open, read, reconnect); returns at once, the link comes up later."""
-        if self._supervisor is None:
-            self._supervisor = asyncio.create_task(self._supervise(), name=f"link {self.name}")
+    async def start(self, *, fail_fast: bool = False) -> None:
+        """Start the supervisor (open, read, reconnect).
+
+        By default this returns at once and the link comes up when the port can be opened. With
+        ``fail_fast``, the first open happens here and its error is raised (PortBusy: another
+        snapd has the port; PortUnavailable: no such device); later failures are retried.
+        """
+        if self._supervisor is not None:
+            return
+        self._first = await self._opener() if fail_fast else None
+        self._supervisor = asyncio.create_task(self._supervise(), name=f"link {self.name}")
 
     async def stop(self) -> None:
         """Stop the supervisor and close the port; a pending send fails with LinkDown."""
@@ -165,6 +174,9 @@ class SerialLink:
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await task
+        first, self._first = self._first, None
+        if first is not None:  # opened by start(fail_fast=True), stopped before the supervisor ran
+            await first.close()
         await self._go_down("stopped")
 
     async def wait_up(self, timeout_s: float | None = None) -> None:
@@ -259,7 +271,10 @@ class SerialLink:
         failures = 0
         while True:
             try:
-                conn = await self._opener()
+                if self._first is not None:
+                    conn, self._first = self._first, None
+                else:
+                    conn = await self._opener()
             except asyncio.CancelledError:
                 raise
             except Exception as err:  # noqa: BLE001 - whatever an opener raises, log it and keep trying

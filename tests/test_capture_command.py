@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import argparse
 import os
+import re
 import threading
 import tty
 from pathlib import Path
@@ -12,12 +14,20 @@ import pytest
 from snapd import frames
 from snapd import messages as m
 from snapd.capture import replay
-from snapd.cli import main
+from snapd.commands import capture as command
+from snapd.errors import EXIT_USAGE, SnapdError
 from tests.fakes.sessions import CAPTURES
 
 
+def run(argv: list[str]) -> int:
+    """The subcommand as ``snapd capture ARGV`` runs it (without building every other command)."""
+    parser = argparse.ArgumentParser(prog="snapd capture")
+    command.configure(parser)
+    return command.execute(parser.parse_args(argv))
+
+
 def test_replay_prints_frames_drops_and_counters(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["capture", "--replay", str(CAPTURES / "corrupted.jsonl")]) == 0
+    assert run(["--replay", str(CAPTURES / "corrupted.jsonl")]) == 0
     out = capsys.readouterr().out.splitlines()
     assert any(" rx DROP bad CRC: expected 0x" in line for line in out)
     assert any(" rx DROP frame too long" in line for line in out)
@@ -44,7 +54,7 @@ def test_recording_a_pty(tmp_path: Path) -> None:
     talker.start()
     out = tmp_path / "rec.jsonl"
     try:
-        assert main(["capture", os.ttyname(slave), "-o", str(out), "--duration", "0.3"]) == 0
+        assert run([os.ttyname(slave), "-o", str(out), "--duration", "0.3"]) == 0
     finally:
         stop.set()
         talker.join()
@@ -62,17 +72,29 @@ def test_recording_a_pty(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["capture"], "needs a serial URL and --output"),
-        (["capture", "/dev/null"], "needs a serial URL and --output"),
-        (["capture", "--replay", "x.jsonl", "-o", "y"], "--replay takes only the capture file"),
-        (["capture", "/dev/x", "-o", "y", "--duration", "0"], "--duration must be positive"),
-        (["capture", "--replay", "/nonexistent/cap.jsonl"], "/nonexistent/cap.jsonl: cannot read capture"),
+        ([], "needs a serial URL and --output"),
+        (["/dev/null"], "needs a serial URL and --output"),
+        (["--replay", "x.jsonl", "-o", "y"], "--replay takes only the capture file"),
+        (["/dev/x", "-o", "y", "--duration", "0"], "--duration must be positive"),
+        (["--replay", "/nonexistent/cap.jsonl"], "/nonexistent/cap.jsonl: cannot read capture"),
+        (
+            ["serial@/dev/x:mica9", "-o", "/nonexistent/dir/out.jsonl"],
+            "/nonexistent/dir/out.jsonl: cannot write",
+        ),
     ],
 )
-def test_usage_errors_exit_2_with_one_line(
-    argv: list[str], message: str, capsys: pytest.CaptureFixture[str]
-) -> None:
-    assert main(argv) == 2
-    err = capsys.readouterr().err
-    assert message in err
-    assert "Traceback" not in err
+def test_usage_errors_are_user_errors_with_exit_2(argv: list[str], message: str) -> None:
+    with pytest.raises(SnapdError, match=re.escape(message)) as info:
+        run(argv)
+    assert info.value.exit_code == EXIT_USAGE
+
+
+def test_the_command_is_registered() -> None:
+    from snapd.cli import COMMANDS
+
+    assert "capture" in COMMANDS
+
+
+def test_recording_a_missing_device_fails_naming_it(tmp_path: Path) -> None:
+    with pytest.raises(SnapdError, match=r"cannot open serial port .*ttyGONE"):
+        run([str(tmp_path / "ttyGONE"), "-o", str(tmp_path / "out.jsonl"), "--duration", "1"])

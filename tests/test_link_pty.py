@@ -11,8 +11,10 @@ import pytest
 
 from snapd import frames
 from snapd import messages as m
+from snapd.errors import ConfigError
 from snapd.link import LinkEvent, LinkState, SerialLink
 from snapd.relay import RelayClient
+from snapd.transport import PortBusy, PortUnavailable
 from tests.fakes.harness import wait_until
 from tests.fakes.pty import PtyRelay
 
@@ -108,3 +110,27 @@ async def test_a_second_link_on_the_same_port_never_comes_up(pty_relay: PtyRelay
     finally:
         await second.stop()
         await first.stop()
+
+
+async def test_fail_fast_start_names_the_busy_port(pty_relay: PtyRelay) -> None:
+    first = SerialLink(str(pty_relay.path))
+    await first.start(fail_fast=True)
+    try:
+        second = SerialLink(str(pty_relay.path))
+        with pytest.raises(PortBusy, match=f"serial port {pty_relay.path} is in use"):
+            await second.start(fail_fast=True)
+        assert second.state is LinkState.DOWN
+        await second.stop()
+    finally:
+        await first.stop()
+
+
+async def test_fail_fast_start_names_a_missing_device(tmp_path: Path) -> None:
+    link = SerialLink(str(tmp_path / "ttyGONE"))
+    with pytest.raises(PortUnavailable, match="ttyGONE"):
+        await link.start(fail_fast=True)
+
+
+def test_a_bad_url_is_a_config_error_at_construction() -> None:
+    with pytest.raises(ConfigError, match="serial URL 'serial@/dev/ttyUSB0:mica9'"):
+        SerialLink("serial@/dev/ttyUSB0:mica9")
