@@ -265,12 +265,15 @@ class FrameDecoder:
         self._buf = bytearray()
         self._synced = False
         self._overflow = False
+        self._skipped = 0
+        """Bytes discarded while waiting for a sync: a resync once the sync comes."""
 
     def reset(self) -> None:
-        """Forget any partial frame (after a reconnect, say)."""
+        """Forget any partial frame (after a reconnect, say); the counters are kept."""
         self._buf.clear()
         self._synced = False
         self._overflow = False
+        self._skipped = 0
 
     def feed(self, data: bytes) -> list[Frame]:
         self.stats.bytes_in += len(data)
@@ -292,6 +295,7 @@ class FrameDecoder:
             return
         if not self._synced:
             self.stats.bytes_dropped += len(chunk)
+            self._skipped += len(chunk)
             return
         if self._overflow:
             self.stats.bytes_dropped += len(chunk)
@@ -306,8 +310,9 @@ class FrameDecoder:
     def _close_frame(self, frames: list[Frame]) -> None:
         """A sync byte arrived: whatever sits in the buffer is one frame."""
         if not self._synced:
-            if self.stats.bytes_dropped:
+            if self._skipped:
                 self.stats.resyncs += 1
+                self._skipped = 0
             self._synced = True
             return
         if self._overflow:

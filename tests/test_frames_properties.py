@@ -87,3 +87,19 @@ def test_malformed_frames_raise_errors_naming_the_fault(
     decoder = f.FrameDecoder()
     assert decoder.feed(b"\x7e" + f.escape(raw) + b"\x7e") == []
     assert decoder.stats.dropped == {error.reason: 1}
+
+
+def test_a_reset_starts_over_without_counting_a_resync_for_clean_starts() -> None:
+    decoder = f.FrameDecoder()
+    ack = f.encode_frame(f.AckFrame(9))
+    assert decoder.feed(b"junk" + ack) == [f.AckFrame(9)]
+    assert decoder.stats.resyncs == 1
+    decoder.feed(ack[:3])  # a frame cut off by an unplug
+    decoder.reset()
+    assert decoder.feed(ack) == [f.AckFrame(9)]  # the new connection starts clean
+    assert decoder.stats.resyncs == 1
+    assert decoder.stats.dropped == {}
+    assert decoder.feed(b"\x01\x02") == []
+    decoder.reset()
+    assert decoder.feed(b"\x03" + ack) == [f.AckFrame(9)]
+    assert decoder.stats.resyncs == 2
