@@ -1,0 +1,416 @@
+"""The daemon's recursive estimator: eq. 11-14 after every RSSI_REPORT, as samples stream in.
+
+State: the positions of the sensors localized so far (``[x_1, y_1, x_2, ...]`` in admission order)
+and their joint covariance. The frame is the paper's (the three lowest ids of the first localized
+group: the first at the origin, the second on +x, the third at y > 0; their fixed coordinates have
+zero variance) or, with three or more anchors, absolute (anchors as priors).
+
+**No false confidence from repeated samples.** Shadowing is static per link (ESTIMATION.md 2):
+after k samples a link's mean has variance ``sigma_static^2 + sigma_fast^2 / k``, never less than
+``sigma_static^2``. Each link keeps its running mean and count; a new sample is applied as the
+*increment* from (k-1 samples, old mean) to (k samples, new mean): a pseudo-measurement with
+weight ``w_k - w_{k-1}`` (``w_k = 1 / var_k``) and value ``(w_k mean_k - w_{k-1} mean_{k-1}) /
+(w_k - w_{k-1})``. In the linear case these increments telescope: after any number of samples
+the filter equals the batch solve with each link's mean at its honest variance. Modelling each
+link's shadowing as a state would be exact too, but adds a state per link (six per sensor at
+degree 12) to a covariance that is already O(n^2). The price: a sensor that moves changes its
+links' shadowing, so links of sensors declared moving are not pooled (each report is a fresh
+measurement at the full variance) and their positions get process noise.
+
+**Relinearization.** Each update is an iterated EKF step (``relinearize="iterated"``); every
+``max(relinearize_every, n)`` reports the whole state is re-solved by Gauss-Newton from the link
+means (the sufficient statistics, not the raw samples) and the priors, which also restores the
+covariance to the inverse information at the new linearization point.
+
+**Nodes mid-stream.** A sensor is admitted once it has links to ``min_links`` localized sensors
+(three in 2-D: two leave a flip); it starts at the multilaterated position with a broad prior,
+and its links are then applied as measurements (never used twice). Until then it is reported at
+its neighbours' centroid, ``localizable: false`` with the flag ``too_few_links``.
+
+**Bootstrap.** Samples are kept until some group of sensors can be laid out: a triangle grown by
+sensors with three links into it. The start is the core estimator's MDS-MAP, put into the frame,
+followed by a Gauss-Newton solve.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from snapd.estimator.api import Positions
+from snapd.estimator.calibration import Calibration
+from snapd.estimator.coordinates import procrustes, relative_frame
+from snapd.estimator.model import (
+    LN10,
+    MIN_DISTANCE_M,
+    FloatArray,
+    IntArray,
+    MeasurementError,
+    Measurements,
+    SampleLike,
+)
+from snapd.estimator.recursive import LowRankCovariance, update_columns
+from snapd.estimator.starts import PairRanges, mds_map
+from snapd.estimator.streaming_links import LinkBook, LinkKey, core_group, flatness, multilaterate
+from snapd.estimator.streaming_report import streaming_positions
+from snapd.estimator.streaming_solve import gauss_newton
+
+LinkMode = Literal["merge", "separate"]
+# Below this flatness (smallest / largest spread) a start or a set of peers counts as collinear.
+FLAT_LIMIT = 0.05
+Relinearize = Literal["never", "ekf", "iterated"]
+
+
+@dataclass(frozen=True, slots=True)
+class RecursiveOptions:
+    """How the recursive estimator works.
+
+    Attributes
+    ----------
+    link_mode : "merge" (both directions of a pair pool into one link: they share its shadowing) or
+        "separate" (each direction its own link, each carrying the pair's static variance twice)
+    sigma_fast_db : std of one sample around its link's mean (fast fading), dB
+    relinearize : "iterated" (iterated EKF per update), "ekf" (one linearization per update),
+        "never" (linearized once at the start: the linear RLS of eq. 11-14)
+    iterations : iterations of the iterated update
+    relinearize_every : a Gauss-Newton re-solve from the link means every max(this, n) reports; 0: never
+    process_noise_m2_per_s : random-walk variance growth of moving sensors, m^2/s per axis
+    start_sigma_m : std of the prior on a start position (default: the median range, at least 1 m)
+    anchor_sigma_m : std of the anchor priors
+    min_links : links to localized sensors before a sensor is admitted
+    min_bootstrap : sensors in the first group before the filter starts (a noisy triangle can be
+        laid out flat, and a flat start is a saddle the solve cannot leave)
+    max_rank : down-dates buffered before they are folded into the covariance
+    """
+
+    link_mode: LinkMode = "merge"
+    sigma_fast_db: float = 1.5
+    relinearize: Relinearize = "iterated"
+    iterations: int = 5
+    relinearize_every: int = 20
+    process_noise_m2_per_s: float = 0.05
+    start_sigma_m: float | None = None
+    anchor_sigma_m: float = 0.01
+    min_links: int = 3
+    min_bootstrap: int = 4
+    max_rank: int = 48
+
+    def __post_init__(self) -> None:
+        if self.link_mode not in ("merge", "separate"):
+            raise MeasurementError(f"link_mode {self.link_mode!r} is not merge or separate")
+        if self.relinearize not in ("never", "ekf", "iterated"):
+            raise MeasurementError(f"relinearize {self.relinearize!r} is not never, ekf or iterated")
+        if not self.sigma_fast_db >= 0.0 or self.iterations < 1 or self.min_links < 2:
+            raise MeasurementError("sigma_fast_db >= 0, iterations >= 1 and min_links >= 2 are needed")
+        if self.process_noise_m2_per_s < 0.0 or not self.anchor_sigma_m > 0.0:
+            raise MeasurementError("process noise must be >= 0 and anchor_sigma_m > 0")
+
+
+class RecursiveEstimator:
+    """Positions updated after every report; see the module docstring for the model.
+
+    ``update(samples, t=...)`` after each RSSI_REPORT (its exchanges as samples, both directions);
+    ``positions()`` at any time (stage "streaming"); ``relinearize()`` on demand.
+    """
+
+    def __init__(
+        self,
+        calibration: Calibration,
+        *,
+        anchors: Mapping[int, tuple[float, float]] | None = None,
+        moving: Iterable[int] = (),
+        options: RecursiveOptions | None = None,
+    ) -> None:
+        self.calibration = calibration
+        self.options = options if options is not None else RecursiveOptions()
+        self.anchors = dict(anchors or {})
+        self.absolute = len(self.anchors) >= 3
+        self.moving: set[int] = set(moving)
+        static_var = calibration.sigma_db**2 * (2.0 if self.options.link_mode == "separate" else 1.0)
+        self.book = LinkBook(
+            calibration,
+            symmetric=self.options.link_mode == "merge",
+            static_var=static_var,
+            fast_var=self.options.sigma_fast_db**2,
+        )
+        self.ids: list[int] = []
+        self.index: dict[int, int] = {}
+        self.x = np.zeros(0)
+        self.P: LowRankCovariance | None = None
+        self.fixed = np.zeros(0, dtype=bool)
+        self.prior_mean = np.zeros(0)
+        self.prior_var = np.zeros(0)
+        self.x_lin = np.zeros(0)
+        self.frame_ids: tuple[int, ...] = ()
+        self.reports = 0
+        self.relinearizations = 0
+        self._since_relin = 0
+        self._t_last: float | None = None
+
+    # -- construction from a known start (tests, warm restarts) ---------------------------------
+
+    @classmethod
+    def from_start(
+        cls,
+        calibration: Calibration,
+        start: Mapping[int, tuple[float, float]],
+        *,
+        sigma_m: float,
+        fixed: Iterable[tuple[int, int]] = (),
+        options: RecursiveOptions | None = None,
+    ) -> RecursiveEstimator:
+        """A filter already holding ``start`` with prior std ``sigma_m``; ``fixed`` lists (id, axis) held."""
+        est = cls(calibration, options=options)
+        est._set_state(list(start), np.array([start[i] for i in start], dtype=np.float64), sigma_m)
+        for node_id, axis in fixed:
+            est.fixed[2 * est.index[node_id] + axis] = True
+        est.prior_var[est.fixed] = 0.0
+        est.P = LowRankCovariance(np.diag(est.prior_var), max_rank=est.options.max_rank)
+        est.frame_ids = tuple(sorted(start))[:3]
+        return est
+
+    def _set_state(self, ids: list[int], pos: FloatArray, sigma_m: float) -> None:
+        self.ids = list(ids)
+        self.index = {node_id: k for k, node_id in enumerate(ids)}
+        self.x = pos.reshape(-1).astype(np.float64).copy()
+        self.x_lin = self.x.copy()
+        self.fixed = np.zeros(self.x.shape[0], dtype=bool)
+        self.prior_mean = self.x.copy()
+        self.prior_var = np.full(self.x.shape[0], sigma_m**2)
+
+    # -- the stream --------------------------------------------------------------------------------
+
+    def update(self, samples: Iterable[SampleLike], *, t: float | None = None) -> int:
+        """Feed one report's samples (any number); returns how many link measurements were applied."""
+        batch = list(samples)
+        if not batch:
+            return 0
+        meas = Measurements.from_samples(batch, self.calibration)
+        ids = meas.node_ids
+        self._predict(t)
+        touched: dict[LinkKey, None] = {}
+        moving_values: dict[LinkKey, list[float]] = {}
+        for k in range(meas.rssi.shape[0]):
+            tx, rx = int(ids[meas.tx[k]]), int(ids[meas.rx[k]])
+            key = self.book.key(tx, rx)
+            if tx in self.moving or rx in self.moving:
+                self.book.see(tx, rx)
+                moving_values.setdefault(key, []).append(float(meas.rssi[k]))
+            else:
+                self.book.add(key, float(meas.rssi[k]), tx, rx)
+                touched[key] = None
+        for key, values in moving_values.items():
+            self.book.latest(key, float(np.mean(values)))
+        self.reports += 1
+        if self.P is None:
+            self._bootstrap()
+            return 0
+        applied = self._admit_pending()
+        rows: list[tuple[LinkKey, float, float]] = []
+        for key in touched:
+            if key[0] in self.index and key[1] in self.index:
+                inc = self.book.increment(key)
+                if inc is not None:
+                    rows.append((key, *inc))
+        for key, values in moving_values.items():
+            if key[0] in self.index and key[1] in self.index:
+                var = self.book.static_var + self.book.fast_var / len(values)
+                rows.append((key, float(np.mean(values)), var))
+        self._apply(rows)
+        applied += len(rows)
+        self._since_relin += 1
+        every = self.options.relinearize_every
+        if every and self.options.relinearize != "never" and self._since_relin >= max(every, len(self.ids)):
+            self.relinearize()
+        return applied
+
+    def _predict(self, t: float | None) -> None:
+        if t is None:
+            return
+        if self._t_last is not None and self.P is not None and t > self._t_last:
+            q = self.options.process_noise_m2_per_s * (t - self._t_last)
+            idx = [2 * self.index[i] + a for i in self.moving if i in self.index for a in (0, 1)]
+            if idx and q > 0.0:
+                self.P.add_diagonal(np.asarray(idx, dtype=np.intp), np.full(len(idx), q))
+        self._t_last = t if self._t_last is None else max(t, self._t_last)
+
+    def _link_model(
+        self, keys: list[LinkKey], cols: IntArray, xc: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """Eq. 1 and its Jacobian for these links, on the state restricted to ``cols`` (same model as
+        ``model.predict_rssi`` / ``model.rssi_jacobian``, without building sparse matrices)."""
+        where = {int(c): k for k, c in enumerate(cols)}
+        h = np.zeros(len(keys))
+        H = np.zeros((len(keys), cols.shape[0]))
+        for r, key in enumerate(keys):
+            a, c = self.book.channel(key)
+            u, v = 2 * self.index[key[0]], 2 * self.index[key[1]]
+            cu, cv = where[u], where[v]
+            diff = xc[cu : cu + 2] - xc[cv : cv + 2]
+            d2 = float(diff @ diff)
+            if d2 < MIN_DISTANCE_M**2:
+                h[r] = c + a * math.log10(MIN_DISTANCE_M)
+                continue
+            h[r] = c + a * 0.5 * math.log10(d2)
+            g = a / LN10 * diff / d2
+            H[r, cu : cu + 2] = g
+            H[r, cv : cv + 2] = -g
+        return h, H
+
+    def _apply(self, rows: list[tuple[LinkKey, float, float]]) -> None:
+        if not rows or self.P is None:
+            return
+        keys = [r[0] for r in rows]
+        z = np.array([r[1] for r in rows])
+        R = np.diag([r[2] for r in rows])
+        nodes = sorted({self.index[i] for key in keys for i in key})
+        cols = np.array([2 * k + a for k in nodes for a in (0, 1)], dtype=np.intp)
+        mode = self.options.relinearize
+        if mode == "never":
+            h0, H0 = self._link_model(keys, cols, self.x_lin[cols])
+            x0 = self.x_lin[cols]
+
+            def model(xc: FloatArray) -> tuple[FloatArray, FloatArray]:
+                return h0 + H0 @ (xc - x0), H0
+
+        else:
+
+            def model(xc: FloatArray) -> tuple[FloatArray, FloatArray]:
+                return self._link_model(keys, cols, xc)
+
+        iterations = self.options.iterations if mode == "iterated" else 1
+        self.x = update_columns(self.x, self.P, cols, model, z, R, iterations=iterations)
+
+    # -- bootstrap, admission, relinearization -------------------------------------------------------
+
+    def _bootstrap(self) -> None:
+        candidates = sorted(self.book.nodes - self.moving)
+        core = core_group(candidates, self.book.neighbours, self.options.min_links)
+        if len(core) < max(3, self.options.min_bootstrap):
+            return
+        if self.absolute and sum(1 for i in core if i in self.anchors) < 3:
+            return
+        local = {node_id: k for k, node_id in enumerate(core)}
+        pairs = [
+            (local[u], local[v], d) for (u, v), d in self.book.ranges().items() if u in local and v in local
+        ]
+        ranges = PairRanges(
+            n_nodes=len(core),
+            i=np.array([p[0] for p in pairs], dtype=np.intp),
+            j=np.array([p[1] for p in pairs], dtype=np.intp),
+            d=np.array([p[2] for p in pairs], dtype=np.float64),
+        )
+        start = mds_map(ranges)
+        if flatness(start) < FLAT_LIMIT:
+            return  # wait for more sensors: a flat layout cannot be bent into 2-D by the solve
+        sigma = self.options.start_sigma_m or max(1.0, float(np.median(ranges.d)))
+        if self.absolute:
+            anchor_ids = [i for i in core if i in self.anchors]
+            fit = procrustes(
+                start[[local[i] for i in anchor_ids]], np.array([self.anchors[i] for i in anchor_ids])
+            )
+            start = fit.apply(start)
+        else:
+            first, second, third = sorted(core)[:3]
+            start = relative_frame(start, local[first], local[second], local[third]).apply(start)
+            start[local[first]] = 0.0
+            start[local[second], 1] = 0.0
+            self.frame_ids = (first, second, third)
+        self._set_state(core, start, sigma)
+        self._set_gauge()
+        self.P = LowRankCovariance(np.diag(self.prior_var), max_rank=self.options.max_rank)
+        self.relinearize()
+        self.x_lin = self.x.copy()
+        self._admit_pending()
+
+    def _set_gauge(self) -> None:
+        """Fixed coordinates (relative frame) or anchor priors (absolute frame)."""
+        if self.absolute:
+            for node_id, xy in self.anchors.items():
+                if node_id in self.index:
+                    k = 2 * self.index[node_id]
+                    self.prior_mean[k : k + 2] = xy
+                    self.prior_var[k : k + 2] = self.options.anchor_sigma_m**2
+            return
+        first, second = self.frame_ids[0], self.frame_ids[1]
+        self.fixed[2 * self.index[first] : 2 * self.index[first] + 2] = True
+        self.fixed[2 * self.index[second] + 1] = True
+        self.prior_var[self.fixed] = 0.0
+
+    def _admit_pending(self) -> int:
+        """Admit every sensor with enough links into the state; returns the measurements applied."""
+        applied = 0
+        progress = True
+        while progress:
+            progress = False
+            for node_id in sorted(self.book.nodes - set(self.index)):
+                peers = [p for p in self.book.neighbours(node_id) if p in self.index]
+                if len(peers) < self.options.min_links:
+                    continue
+                pts = self.x.reshape(-1, 2)[[self.index[p] for p in peers]]
+                if flatness(pts) < FLAT_LIMIT:
+                    continue  # collinear peers leave a mirror ambiguity: wait for another
+                applied += self._admit(node_id, peers)
+                progress = True
+        return applied
+
+    def _admit(self, node_id: int, peers: list[int]) -> int:
+        assert self.P is not None
+        ranges = self.book.ranges()
+        pts = np.array([self.x[2 * self.index[p] : 2 * self.index[p] + 2] for p in peers])
+        d = np.array([ranges[self.book.pair(node_id, p)] for p in peers])
+        guess = multilaterate(pts, d)
+        sigma = self.options.start_sigma_m or max(1.0, float(np.median(d)))
+        dense = self.P.dense()
+        n = dense.shape[0]
+        grown = np.zeros((n + 2, n + 2))
+        grown[:n, :n] = dense
+        grown[n:, n:] = np.eye(2) * sigma**2
+        self.P.replace(grown)
+        self.ids.append(node_id)
+        self.index[node_id] = len(self.ids) - 1
+        self.x = np.concatenate([self.x, guess])
+        self.x_lin = np.concatenate([self.x_lin, guess])
+        self.fixed = np.concatenate([self.fixed, [False, False]])
+        self.prior_mean = np.concatenate([self.prior_mean, guess])
+        self.prior_var = np.concatenate([self.prior_var, [sigma**2, sigma**2]])
+        if self.absolute and node_id in self.anchors:
+            self.prior_mean[-2:] = self.anchors[node_id]
+            self.prior_var[-2:] = self.options.anchor_sigma_m**2
+            grown[n:, n:] = np.eye(2) * self.options.anchor_sigma_m**2
+            self.x[-2:] = self.anchors[node_id]
+            self.P.replace(grown)
+        rows = []
+        for p in peers:
+            key = self.book.pair(node_id, p)
+            for k in self.book.keys_of_pair(key):
+                inc = self.book.increment(k)
+                if inc is not None:
+                    rows.append((k, *inc))
+        self._apply(rows)
+        return len(rows)
+
+    def relinearize(self) -> None:
+        """Gauss-Newton from the link means and the priors; the covariance from the new information."""
+        if self.P is None:
+            return
+        moving_idx = [self.index[i] for i in self.moving if i in self.index]
+        x, P = gauss_newton(self, self.P.dense(), moving_idx)
+        self.x = x
+        self.P.replace(P)
+        self.relinearizations += 1
+        self._since_relin = 0
+
+    # -- results -----------------------------------------------------------------------------------
+
+    def covariance(self) -> FloatArray:
+        """The full state covariance, (2n, 2n), in state order (``ids``)."""
+        return self.P.dense() if self.P is not None else np.zeros((0, 0))
+
+    def positions(self) -> Positions:
+        """The current estimate as the core's ``Positions`` (stage "streaming")."""
+        return streaming_positions(self)

@@ -1,0 +1,188 @@
+"""Per-link running statistics for the recursive estimator, and the small geometric helpers it needs.
+
+A ``LinkBook`` keeps, for every link, the running mean of its samples (in dB), their count, and
+what the filter has already been told about it (``used_count``, ``used_mean``). ``increment``
+turns the difference into one pseudo-measurement so that the filter, summed over increments,
+holds each link at ``var_k = static_var + fast_var / k`` (see ``snapd.estimator.streaming``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from snapd.estimator.calibration import Calibration
+from snapd.estimator.model import FloatArray, Links, link_channel
+
+LinkKey = tuple[int, int]
+
+
+@dataclass(slots=True)
+class LinkStat:
+    count: int = 0
+    mean: float = 0.0
+    used_count: int = 0
+    used_mean: float = 0.0
+    latest: float = 0.0  # the last value (links of moving sensors are not pooled)
+
+
+class LinkBook:
+    """Running statistics per link, adjacency, and eq. 1's channel per link (cached)."""
+
+    def __init__(
+        self, calibration: Calibration, *, symmetric: bool, static_var: float, fast_var: float
+    ) -> None:
+        self.calibration = calibration
+        self.symmetric = symmetric
+        self.static_var = static_var
+        self.fast_var = fast_var
+        self.nodes: set[int] = set()
+        self._adj: dict[int, set[int]] = {}
+        self._stats: dict[LinkKey, LinkStat] = {}
+        self._channels: dict[LinkKey, tuple[float, float]] = {}
+
+    def key(self, tx: int, rx: int) -> LinkKey:
+        """The link a sample tx -> rx belongs to: the unordered pair (merge) or the direction."""
+        return (min(tx, rx), max(tx, rx)) if self.symmetric else (tx, rx)
+
+    @staticmethod
+    def pair(u: int, v: int) -> LinkKey:
+        return (min(u, v), max(u, v))
+
+    def keys_of_pair(self, pair: LinkKey) -> list[LinkKey]:
+        if self.symmetric:
+            return [pair] if pair in self._stats else []
+        return [k for k in (pair, (pair[1], pair[0])) if k in self._stats]
+
+    def see(self, tx: int, rx: int) -> None:
+        """Record that tx and rx are linked, without pooling a value (moving sensors)."""
+        self.nodes.update((tx, rx))
+        self._adj.setdefault(tx, set()).add(rx)
+        self._adj.setdefault(rx, set()).add(tx)
+
+    def latest(self, key: LinkKey, value: float) -> None:
+        self._stats.setdefault(key, LinkStat()).latest = value
+
+    def add(self, key: LinkKey, value: float, tx: int, rx: int) -> None:
+        """One sample into its link's running mean."""
+        self.see(tx, rx)
+        stat = self._stats.setdefault(key, LinkStat())
+        stat.count += 1
+        stat.mean += (value - stat.mean) / stat.count
+        stat.latest = value
+
+    def neighbours(self, node: int) -> set[int]:
+        return self._adj.get(node, set())
+
+    def variance(self, count: int) -> float:
+        """Variance of a link mean over ``count`` samples: the static floor plus the fast part / k."""
+        return self.static_var + self.fast_var / count
+
+    def increment(self, key: LinkKey) -> tuple[float, float] | None:
+        """The pseudo-measurement (value, variance) that brings the filter up to this link's stats.
+
+        None when there is nothing new (or nothing left to learn: without fast fading, further
+        samples of a link add no information). Marks the link as used.
+        """
+        stat = self._stats.get(key)
+        if stat is None or stat.count == stat.used_count:
+            return None
+        w_new = 1.0 / self.variance(stat.count)
+        w_old = 1.0 / self.variance(stat.used_count) if stat.used_count else 0.0
+        dw = w_new - w_old
+        if dw <= 1e-12 * w_new:
+            return None
+        value = (w_new * stat.mean - w_old * stat.used_mean) / dw
+        stat.used_count, stat.used_mean = stat.count, stat.mean
+        return value, 1.0 / dw
+
+    def static_links(self, index: dict[int, int]) -> tuple[list[LinkKey], FloatArray, FloatArray]:
+        """Every pooled link between two sensors in ``index``: keys, means, variances; marks them used."""
+        keys = [k for k, s in self._stats.items() if s.count and k[0] in index and k[1] in index]
+        means = np.array([self._stats[k].mean for k in keys])
+        var = np.array([self.variance(self._stats[k].count) for k in keys])
+        for k in keys:
+            s = self._stats[k]
+            s.used_count, s.used_mean = s.count, s.mean
+        return keys, means, var
+
+    def channel(self, key: LinkKey) -> tuple[float, float]:
+        """``(a, c)`` of eq. 1 for this link (per-sensor calibration entries, symmetric averaging)."""
+        cached = self._channels.get(key)
+        if cached is not None:
+            return cached
+        ids = np.array(sorted(key), dtype=np.int64)
+        tx, rx = (0, 1) if key[0] < key[1] else (1, 0)
+        links = Links(
+            n_nodes=2,
+            tx=np.array([tx], dtype=np.intp),
+            rx=np.array([rx], dtype=np.intp),
+            mean=np.zeros(1),
+            count=np.ones(1, dtype=np.int64),
+            spread=np.zeros(1),
+            symmetric=np.array([self.symmetric]),
+        )
+        ch = link_channel(links, self.calibration, ids)
+        value = (float(ch.a[0]), float(ch.c[0]))
+        self._channels[key] = value
+        return value
+
+    def ranges(self) -> dict[LinkKey, float]:
+        """One distance per unordered pair: eq. 1 inverted, both directions averaged in log10 d."""
+        acc: dict[LinkKey, list[float]] = {}
+        for key, stat in self._stats.items():
+            value = stat.mean if stat.count else stat.latest
+            a, c = self.channel(key)
+            acc.setdefault(self.pair(*key), []).append((value - c) / a)
+        return {pair: float(10.0 ** np.mean(v)) for pair, v in acc.items()}
+
+
+def core_group(candidates: Iterable[int], neighbours: Callable[[int], set[int]], min_links: int) -> list[int]:
+    """The first group that can be laid out: the triangle of lowest ids, grown by sensors with
+    ``min_links`` links into the group; empty when there is no triangle yet."""
+    cand = sorted(set(candidates))
+    allowed = set(cand)
+    adj = {i: neighbours(i) & allowed for i in cand}
+    triangle: list[int] = []
+    for i in cand:
+        for j in sorted(p for p in adj[i] if p > i):
+            common = sorted(k for k in adj[i] & adj[j] if k > j)
+            if common:
+                triangle = [i, j, common[0]]
+                break
+        if triangle:
+            break
+    if not triangle:
+        return []
+    group = set(triangle)
+    grown = True
+    while grown:
+        grown = False
+        for node in cand:
+            if node not in group and len(adj[node] & group) >= min_links:
+                group.add(node)
+                grown = True
+    return sorted(group)
+
+
+def flatness(points: FloatArray) -> float:
+    """Smallest over largest singular value of the centred points: 0 when they are collinear."""
+    if points.shape[0] < 3:
+        return 0.0
+    sv = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
+    return float(sv[-1] / sv[0]) if sv[0] > 0.0 else 0.0
+
+
+def multilaterate(points: FloatArray, d: FloatArray) -> FloatArray:
+    """Least-squares position from ranges to known points; their centroid when they are collinear."""
+    centroid = points.mean(axis=0)
+    if points.shape[0] < 3:
+        return np.asarray(centroid, dtype=np.float64)
+    A = 2.0 * (points[1:] - points[0])
+    b = d[0] ** 2 - d[1:] ** 2 + (points[1:] ** 2).sum(axis=1) - (points[0] ** 2).sum()
+    sol, _res, rank, _sv = np.linalg.lstsq(A, b, rcond=None)
+    if rank < 2 or not np.all(np.isfinite(sol)):
+        return np.asarray(centroid, dtype=np.float64)
+    return np.asarray(sol, dtype=np.float64)

@@ -1,0 +1,104 @@
+"""Relinearization of the recursive estimator: Gauss-Newton on its link means and priors.
+
+Minimizes ``sum_l (zbar_l - h_l(x))^2 / var_l + sum (x - prior)^2 / prior_var`` over the free
+coordinates (the relative frame's fixed ones stay put), where ``var_l`` is the honest variance of
+link l's mean (static floor + fast / k). Sensors declared moving carry their current estimate and
+marginal covariance as their prior (their links are not pooled, so nothing else remembers them).
+Returns the MAP state and the inverse information at it: the covariance the filter would hold had
+it been linearized there all along.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+
+from snapd.estimator.model import LN10, MIN_DISTANCE_M, FloatArray
+
+if TYPE_CHECKING:
+    from snapd.estimator.streaming import RecursiveEstimator
+
+
+def gauss_newton(
+    est: RecursiveEstimator, P_current: FloatArray, moving_idx: list[int], *, iterations: int = 15
+) -> tuple[FloatArray, FloatArray]:
+    """(x, P) of the relinearized solve; see the module docstring."""
+    n2 = est.x.shape[0]
+    keys, zbar, var = est.book.static_links(est.index)
+    u = np.array([est.index[k[0]] for k in keys], dtype=np.intp)
+    v = np.array([est.index[k[1]] for k in keys], dtype=np.intp)
+    ch = np.array([est.book.channel(k) for k in keys]).reshape(-1, 2)
+    a, c = ch[:, 0], ch[:, 1]
+    w = 1.0 / var
+    free = ~est.fixed
+    prior_info = sp.lil_matrix((n2, n2))
+    prior_mean = est.prior_mean.copy()
+    diag = np.where(est.prior_var > 0.0, 1.0 / np.where(est.prior_var > 0.0, est.prior_var, 1.0), 0.0)
+    for k in moving_idx:
+        diag[2 * k : 2 * k + 2] = 0.0
+    prior_info.setdiag(diag)
+    for k in moving_idx:
+        block = P_current[2 * k : 2 * k + 2, 2 * k : 2 * k + 2]
+        prior_info[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] = np.linalg.inv(block + 1e-12 * np.eye(2))
+        prior_mean[2 * k : 2 * k + 2] = est.x[2 * k : 2 * k + 2]
+    Lp = sp.csr_matrix(prior_info)
+
+    def residuals(x: FloatArray) -> tuple[FloatArray, sp.csr_matrix]:
+        pos = x.reshape(-1, 2)
+        diff = pos[u] - pos[v]
+        d2 = np.einsum("ij,ij->i", diff, diff)
+        clipped = d2 < MIN_DISTANCE_M**2
+        d2c = np.where(clipped, MIN_DISTANCE_M**2, d2)
+        h = c + a * 0.5 * np.log10(d2c)
+        g = diff * np.where(clipped, 0.0, a / LN10 / d2c)[:, None]
+        m = len(keys)
+        rows = np.repeat(np.arange(m), 4)
+        cols = np.stack([2 * u, 2 * u + 1, 2 * v, 2 * v + 1], axis=1).reshape(-1)
+        vals = np.stack([g[:, 0], g[:, 1], -g[:, 0], -g[:, 1]], axis=1).reshape(-1)
+        return zbar - h, sp.csr_matrix((vals, (rows, cols)), shape=(m, n2))
+
+    def cost(x: FloatArray) -> float:
+        r, _ = residuals(x)
+        dp = x - prior_mean
+        return float((w * r * r).sum() + dp @ (Lp @ dp))
+
+    x = est.x.copy()
+    current = cost(x)
+    A = np.eye(int(free.sum()))
+    for _ in range(iterations):
+        r, J = residuals(x)
+        JW = sp.csr_matrix(J.T.multiply(w))
+        A_full = (JW @ J + Lp).toarray()
+        g_full = JW @ r - Lp @ (x - prior_mean)
+        A = A_full[np.ix_(free, free)]
+        try:
+            step_free = sla.cho_solve(sla.cho_factor(A), g_full[free])
+        except np.linalg.LinAlgError:
+            step_free = np.linalg.lstsq(A, g_full[free], rcond=None)[0]
+        step = np.zeros(n2)
+        step[free] = step_free
+        t = 1.0
+        for _ in range(12):
+            trial = x + t * step
+            new = cost(trial)
+            if new <= current:
+                break
+            t *= 0.5
+        else:
+            break
+        x, previous, current = trial, current, new
+        if float(np.max(np.abs(t * step))) < 1e-7 or previous - current <= 1e-12 * max(previous, 1.0):
+            break
+    r, J = residuals(x)
+    JW = sp.csr_matrix(J.T.multiply(w))
+    A = (JW @ J + Lp).toarray()[np.ix_(free, free)]
+    P = np.zeros((n2, n2))
+    try:
+        P_free = sla.cho_solve(sla.cho_factor(A), np.eye(A.shape[0]))
+    except np.linalg.LinAlgError:
+        P_free = np.linalg.pinv(A)
+    P[np.ix_(free, free)] = 0.5 * (P_free + P_free.T)
+    return x, P

@@ -1,0 +1,283 @@
+"""The daemon's recursive estimator: batch equivalence, pure == class, the static floor, moving and
+late sensors, frames, bad input."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from benchmarks.synthetic import Network, make_network, reports
+from snapd.estimator.api import Positions, locate
+from snapd.estimator.calibration import Calibration
+from snapd.estimator.coordinates import aligned_rmse, relative_frame
+from snapd.estimator.model import Links, MeasurementError, link_channel, predict_rssi, rssi_jacobian
+from snapd.estimator.recursive import update
+from snapd.estimator.streaming import RecursiveEstimator, RecursiveOptions
+from snapd.estimator.streaming_links import LinkBook
+from snapd.files import Sample
+
+FIXED = ((1, 0), (1, 1), (2, 1))  # the relative frame: sensor 1 at the origin, sensor 2 on +x
+
+
+def _framed_truth(net: Network) -> dict[int, tuple[float, float]]:
+    ids = sorted(net.positions)
+    pts = np.array([net.positions[i] for i in ids])
+    out = relative_frame(pts, 0, 1, 2).apply(pts)
+    return {i: (float(out[k, 0]), float(out[k, 1])) for k, i in enumerate(ids)}
+
+
+def _start(net: Network, rng: np.random.Generator, noise_m: float) -> dict[int, tuple[float, float]]:
+    truth = _framed_truth(net)
+    start = {}
+    for i in sorted(truth):
+        dx, dy = rng.normal(0.0, noise_m, 2)
+        start[i] = (truth[i][0] + float(dx), truth[i][1] + float(dy))
+    start[1] = (0.0, 0.0)
+    start[2] = (start[2][0], 0.0)
+    return start
+
+
+def _pair_links(net: Network, ids: list[int]) -> tuple[Links, np.ndarray]:
+    """Every pair's pooled mean and count (the merge mode), as model.Links, and the node ids."""
+    index = {i: k for k, i in enumerate(ids)}
+    acc: dict[tuple[int, int], list[float]] = {}
+    for s in net.samples:
+        acc.setdefault((min(s.tx, s.rx), max(s.tx, s.rx)), []).append(s.rssi)
+    keys = sorted(acc)
+    links = Links(
+        n_nodes=len(ids),
+        tx=np.array([index[k[0]] for k in keys], dtype=np.intp),
+        rx=np.array([index[k[1]] for k in keys], dtype=np.intp),
+        mean=np.array([np.mean(acc[k]) for k in keys]),
+        count=np.array([len(acc[k]) for k in keys], dtype=np.int64),
+        spread=np.zeros(len(keys)),
+        symmetric=np.ones(len(keys), dtype=bool),
+    )
+    return links, np.array(ids, dtype=np.int64)
+
+
+def test_recursive_without_relinearization_equals_the_batch_linear_solve() -> None:
+    net = make_network(8, sigma_db=2.0, sigma_fast_db=1.0, polls=3, seed=3)
+    start = _start(net, np.random.default_rng(4), 0.5)
+    opts = RecursiveOptions(relinearize="never", relinearize_every=0, sigma_fast_db=1.0)
+    est = RecursiveEstimator.from_start(net.calibration, start, sigma_m=2.0, fixed=FIXED, options=opts)
+    for report in reports(net):
+        est.update(report)
+    ids = sorted(start)
+    links, node_ids = _pair_links(net, ids)
+    ch = link_channel(links, net.calibration, node_ids)
+    x0 = np.array([start[i] for i in ids])
+    r = links.mean - predict_rssi(x0, links, ch)
+    H = rssi_jacobian(x0, links, ch).toarray()
+    var = net.calibration.sigma_db**2 + 1.0 / links.count
+    free = np.ones(2 * len(ids), dtype=bool)
+    free[[0, 1, 3]] = False
+    Hf = H[:, free]
+    info = np.eye(int(free.sum())) / 4.0 + Hf.T @ (Hf / var[:, None])
+    P_batch = np.linalg.inv(info)
+    x_batch = x0.reshape(-1).copy()
+    x_batch[free] += P_batch @ (Hf.T @ (r / var))
+    np.testing.assert_allclose(est.x, x_batch, atol=1e-9)
+    np.testing.assert_allclose(est.covariance()[np.ix_(free, free)], P_batch, atol=1e-9)
+    assert np.all(est.covariance()[~free] == 0.0)
+
+
+def test_pure_functions_equal_the_stateful_class() -> None:
+    net = make_network(7, sigma_db=2.0, sigma_fast_db=1.5, polls=2, seed=5)
+    start = _start(net, np.random.default_rng(6), 0.3)
+    opts = RecursiveOptions(relinearize="ekf", relinearize_every=0, sigma_fast_db=1.5)
+    est = RecursiveEstimator.from_start(net.calibration, start, sigma_m=1.5, fixed=FIXED, options=opts)
+    ids = sorted(start)
+    index = {i: k for k, i in enumerate(ids)}
+    x = np.array([start[i] for i in ids]).reshape(-1)
+    P = np.diag(np.where(np.isin(np.arange(2 * len(ids)), [0, 1, 3]), 0.0, 1.5**2))
+    book = LinkBook(net.calibration, symmetric=True, static_var=4.0, fast_var=1.5**2)
+    for report in reports(net):
+        est.update(report)
+        keys = []
+        for s in report:
+            key = book.key(s.tx, s.rx)
+            book.add(key, s.rssi, s.tx, s.rx)
+            if key not in keys:
+                keys.append(key)
+        rows = [(k, *inc) for k in keys if (inc := book.increment(k)) is not None]
+        pos = x.reshape(-1, 2)
+        links = Links(
+            n_nodes=len(ids),
+            tx=np.array([index[k[0]] for k, _, _ in rows], dtype=np.intp),
+            rx=np.array([index[k[1]] for k, _, _ in rows], dtype=np.intp),
+            mean=np.zeros(len(rows)),
+            count=np.ones(len(rows), dtype=np.int64),
+            spread=np.zeros(len(rows)),
+            symmetric=np.ones(len(rows), dtype=bool),
+        )
+        ch = link_channel(links, net.calibration, np.array(ids, dtype=np.int64))
+        z = np.array([v for _, v, _ in rows])
+        R = np.diag([var for _, _, var in rows])
+        H = rssi_jacobian(pos, links, ch).toarray()
+        x, P = update(x, P, z, R, H, hx=predict_rssi(pos, links, ch))
+    np.testing.assert_allclose(est.x, x, atol=1e-9)
+    np.testing.assert_allclose(est.covariance(), P, atol=1e-9)
+
+
+def test_repeated_samples_never_shrink_the_covariance_below_the_static_floor() -> None:
+    sigma, fast = 3.0, 2.0
+    results = {}
+    for polls in (1, 40):
+        net = make_network(6, sigma_db=sigma, sigma_fast_db=fast, polls=polls, seed=7)
+        start = _framed_truth(net)
+        opts = RecursiveOptions(relinearize="never", relinearize_every=0, sigma_fast_db=fast)
+        est = RecursiveEstimator.from_start(net.calibration, start, sigma_m=3.0, fixed=FIXED, options=opts)
+        for report in reports(net):
+            est.update(report)
+        results[polls] = est.covariance()
+    ids = sorted(start)
+    links, node_ids = _pair_links(net, ids)
+    ch = link_channel(links, net.calibration, node_ids)
+    free = np.ones(2 * len(ids), dtype=bool)
+    free[[0, 1, 3]] = False
+    Hf = rssi_jacobian(np.array([start[i] for i in ids]), links, ch).toarray()[:, free]
+
+    def cov(link_var: float) -> np.ndarray:
+        return np.asarray(np.linalg.inv(np.eye(int(free.sum())) / 9.0 + Hf.T @ Hf / link_var))
+
+    floor = cov(sigma**2)  # infinitely many samples of every link: only the static part is left
+    many = results[40][np.ix_(free, free)]
+    one = results[1][np.ix_(free, free)]
+    assert np.linalg.eigvalsh(many - floor).min() > -1e-9
+    assert np.trace(many) < np.trace(one)  # the fast part does average out
+    # Treating the 160 samples per pair as independent would claim far more than the floor:
+    naive = cov((sigma**2 + fast**2) / 160)
+    assert np.trace(naive) < 0.2 * np.trace(floor)
+
+
+def _bootstrapped(net: Network, opts: RecursiveOptions | None = None, **kw: object) -> RecursiveEstimator:
+    est = RecursiveEstimator(net.calibration, options=opts, **kw)  # type: ignore[arg-type]
+    for report in reports(net):
+        est.update(report)
+    return est
+
+
+def _xy(p: Positions, ids: list[int]) -> np.ndarray:
+    nodes = p.by_id()
+    return np.array([(nodes[i].x, nodes[i].y) for i in ids])
+
+
+def test_a_streamed_round_is_localized_about_as_well_as_the_batch_solve() -> None:
+    net = make_network(15, sigma_db=2.0, sigma_fast_db=1.0, polls=2, seed=8)
+    est = _bootstrapped(net)
+    p = est.positions()
+    ids = sorted(net.positions)
+    truth = np.array([net.positions[i] for i in ids])
+    assert isinstance(p, Positions)
+    assert p.frame == "relative"
+    assert p.stage == "streaming"
+    assert all(n.localizable for n in p.nodes)
+    nodes = p.by_id()
+    assert (nodes[1].x, nodes[1].y) == (0.0, 0.0)
+    assert nodes[1].cov == ((0.0, 0.0), (0.0, 0.0))
+    assert nodes[2].y == 0.0
+    assert nodes[3].y > 0.0
+    batch = locate(net.samples, net.calibration)
+    rls = aligned_rmse(_xy(p, ids), truth)
+    assert rls < 1.25 * aligned_rmse(_xy(batch, ids), truth)
+    assert rls < 1.5
+
+
+def test_a_sensor_that_joins_mid_stream_is_flagged_then_localized() -> None:
+    net = make_network(9, sigma_db=1.0, sigma_fast_db=0.5, polls=2, seed=9)
+    est = RecursiveEstimator(net.calibration)
+    late = [r for r in reports(net) if any(9 in (s.tx, s.rx) for s in r)]
+    for r in reports(net):
+        if r not in late:
+            est.update(r)
+    assert 9 not in {n.id for n in est.positions().nodes}
+    by_peer: dict[int, list[Sample]] = {}
+    for s in net.samples:
+        if 9 in (s.tx, s.rx):
+            by_peer.setdefault(s.rx if s.tx == 9 else s.tx, []).append(s)
+    est.update(by_peer[1])
+    nine = est.positions().by_id()[9]
+    assert not nine.localizable
+    assert "too_few_links" in nine.flags
+    assert math.isfinite(nine.x)
+    assert math.isfinite(nine.y)
+    assert math.isfinite(nine.cov[0][0])
+    for peer in (2, 3, 4, 5):
+        est.update(by_peer[peer])
+    p = est.positions()
+    nine = p.by_id()[9]
+    assert nine.localizable
+    assert nine.flags == ()
+    ids = sorted(net.positions)
+    truth = np.array([net.positions[i] for i in ids])
+    assert aligned_rmse(_xy(p, ids), truth) < 1.0
+
+
+def test_a_moving_sensor_is_tracked() -> None:
+    rng = np.random.default_rng(10)
+    anchors_net = make_network(6, sigma_db=1.0, sigma_fast_db=0.5, polls=2, seed=11, spacing_m=4.0)
+    fixed_pos = anchors_net.positions
+    cal = anchors_net.calibration
+
+    def run(moving: bool) -> float:
+        opts = RecursiveOptions(process_noise_m2_per_s=0.05 if moving else 0.0)
+        est = RecursiveEstimator(cal, moving={7} if moving else (), options=opts)
+        for r in reports(anchors_net):
+            est.update(r, t=0.0)
+        frame = relative_frame(np.array([fixed_pos[i] for i in (1, 2, 3)]), 0, 1, 2)
+        errors = []
+        for step in range(120):
+            t = float(step)
+            true7 = np.array([1.0, 1.0]) + np.array([0.05, 0.04]) * t
+            for peer in (1 + step % 6, 1 + (step + 2) % 6, 1 + (step + 4) % 6):
+                d = max(math.dist(true7, fixed_pos[peer]), 0.1)
+                mean = cal.c + cal.a * math.log10(d)
+                est.update(
+                    [
+                        Sample(7, peer, mean + float(rng.normal(0.0, 1.2))),
+                        Sample(peer, 7, mean + float(rng.normal(0.0, 1.2))),
+                    ],
+                    t=t,
+                )
+            if step >= 100:
+                framed = frame.apply(true7.reshape(1, 2))[0]
+                node = est.positions().by_id()[7]
+                errors.append(math.hypot(node.x - framed[0], node.y - framed[1]))
+        return float(np.mean(errors))
+
+    tracked, frozen = run(True), run(False)
+    assert tracked < 1.0
+    assert tracked < 0.5 * frozen
+
+
+def test_anchors_give_the_absolute_frame() -> None:
+    net = make_network(12, sigma_db=1.5, sigma_fast_db=0.5, polls=2, seed=12)
+    anchors = {i: net.positions[i] for i in (1, 2, 3, 4)}
+    est = _bootstrapped(net, anchors=anchors)
+    p = est.positions()
+    assert p.frame == "absolute"
+    nodes = p.by_id()
+    for i, (x, y) in anchors.items():
+        assert math.hypot(nodes[i].x - x, nodes[i].y - y) < 0.05
+    err = [math.dist((nodes[i].x, nodes[i].y), net.positions[i]) for i in range(5, 13)]
+    assert float(np.sqrt(np.mean(np.square(err)))) < 2.0
+
+
+def test_bad_input_and_early_positions() -> None:
+    cal = Calibration()
+    est = RecursiveEstimator(cal)
+    assert est.update([]) == 0
+    with pytest.raises(MeasurementError, match="not a finite number"):
+        est.update([Sample(1, 2, math.nan)])
+    with pytest.raises(MeasurementError, match="link_mode"):
+        RecursiveOptions(link_mode="average")  # type: ignore[arg-type]
+    with pytest.raises(MeasurementError, match="relinearize"):
+        RecursiveOptions(relinearize="sometimes")  # type: ignore[arg-type]
+    est.update([Sample(1, 2, -50.0), Sample(2, 1, -51.0)])
+    p = est.positions()
+    assert {n.id for n in p.nodes} == {1, 2}
+    assert all(not n.localizable and "too_few_links" in n.flags for n in p.nodes)
+    assert all(math.isfinite(n.x) and math.isfinite(n.y) for n in p.nodes)
