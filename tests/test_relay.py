@@ -16,6 +16,7 @@ from snapd.link import LinkDown, SerialLink
 from snapd.relay import AnswerTimeout, RelayClient
 from tests.fakes.harness import FakeOpener, wait_until
 from tests.fakes.relay import FakeRelay
+from tests.fakes.transport import MATRIX, WireProfile
 
 OK = m.AckStatus.OK
 
@@ -211,6 +212,46 @@ async def test_set_passive_0_is_broadcast_on_every_link_up() -> None:
         opener.current.conn.unplug()
         await wait_until(lambda: len(opener.ports) == 2 and bool(opener.current.relay.acted))
         assert opener.current.relay.acted == [(frames.BROADCAST, m.SetPassive(0))]
+    finally:
+        await client.stop()
+        await link.stop()
+
+
+@pytest.mark.parametrize("profile", MATRIX, ids=lambda p: p.name)
+async def test_the_round_commands_over_the_fake_port_matrix(profile: WireProfile) -> None:
+    opener = FakeOpener(profile=profile, node_ids=(1, 2, 3, 4))
+    link = SerialLink(opener, ack_timeout_s=0.05, max_retries=10, rng=random.Random(8))
+    client = RelayClient(link, answer_timeout_s=0.2, broadcast_window_s=0.1, passive_on_up=False)
+    done: list[m.ActiveDone] = []
+    client.subscribe(lambda src, msg: done.append(msg) if isinstance(msg, m.ActiveDone) else None)
+    await client.start()
+    await link.start()
+    try:
+        await link.wait_up(5)
+        found = await client.discover(window_s=0.1)
+        config = m.Configure(9, 0, 100, 50)
+        acks = await client.configure(config, expected=(1, 2, 3, 4))
+        statuses: list[m.AckStatus] = []
+        for node in (1, 2, 3, 4):
+            try:
+                statuses.append(await client.set_active(node, m.SetActive(node, 2, 1, 4, 0)))
+            except AnswerTimeout:
+                assert profile.loss  # only a lost answer can leave a node silent
+        if profile.loss:
+            # Frames from the motes are not resent: some answers are lost, none is invented.
+            assert set(found) <= {1, 2, 3, 4}
+            assert set(acks) <= {1, 2, 3, 4}
+            assert all(s is OK for s in statuses)
+        else:
+            assert list(found) == [1, 2, 3, 4]
+            assert acks == dict.fromkeys((1, 2, 3, 4), OK)
+            assert statuses == [OK] * 4
+            await wait_until(lambda: len(done) == 4)
+            assert [d.round for d in done] == [1, 2, 3, 4]
+        # Host frames are resent until acknowledged and acted on once each, whatever the wire does.
+        relay = opener.current.relay
+        assert [type(msg).__name__ for _, msg in relay.acted] == ["Discover", "Configure"] + ["SetActive"] * 4
+        assert client.pending_waiters == 0
     finally:
         await client.stop()
         await link.stop()
