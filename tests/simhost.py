@@ -87,10 +87,12 @@ class SimHost:
                 continue
         raise TimeoutError(f"no ACK of seq {frame.seq}")
 
-    async def send(self, dest: int, message: messages.Message, **kw: float) -> int:
+    async def send(self, dest: int, message: messages.Message, *, ack_timeout_s: float = 0.5) -> int:
         self.seq = (self.seq + 1) % 256
         packet = messages.to_packet(message, dest=dest, src=frames.SNAP_ADDRESS, group=self.group)
-        return await self.send_frame(frames.HostFrame(seq=self.seq, packet=packet), **kw)  # type: ignore[arg-type]
+        return await self.send_frame(
+            frames.HostFrame(seq=self.seq, packet=packet), ack_timeout_s=ack_timeout_s
+        )  # type: ignore[arg-type]
 
     async def wait_for(
         self, match: Callable[[Heard], bool], *, timeout_s: float, count: int = 1
