@@ -1,0 +1,89 @@
+"""``make_app(service, settings)``: the aiohttp application of the HTTP API and the map page."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from importlib import resources
+from pathlib import Path
+
+from aiohttp import web
+
+from snapd.config import Settings, is_loopback
+from snapd.errors import ConfigError
+from snapd.http import metrics, openapi
+from snapd.http.events import events
+from snapd.http.keys import CLOSING_KEY, SERVICE_KEY, SETTINGS_KEY, STATS_KEY, HttpStats
+from snapd.http.middleware import auth_middleware, error_middleware
+from snapd.http.routes import ENDPOINTS
+from snapd.service import Metric, Service
+
+STATIC_DIR = Path(str(resources.files("snapd.http").joinpath("static")))
+OPENAPI_KEY = web.AppKey("openapi", bytes)
+
+_PLACEHOLDER = """<!doctype html>
+<html lang="en"><head><meta charset="utf-8"><title>snapd</title></head>
+<body><h1>snapd</h1><p>The map page is not installed. The API is at
+<a href="api/v1/positions">api/v1/positions</a>; its description at
+<a href="openapi.json">openapi.json</a>.</p></body></html>
+"""
+
+
+async def page(request: web.Request) -> web.Response:
+    index = STATIC_DIR / "index.html"
+    if index.is_file():
+        return web.Response(body=index.read_bytes(), content_type="text/html", charset="utf-8")
+    return web.Response(text=_PLACEHOLDER, content_type="text/html")
+
+
+async def openapi_json(request: web.Request) -> web.Response:
+    return web.Response(body=request.app[OPENAPI_KEY], content_type="application/json")
+
+
+def _http_metrics(stats: HttpStats) -> list[Metric]:
+    out = [
+        Metric("http_responses_total", n, "counter", "HTTP answers by status code", {"code": str(code)})
+        for code, n in sorted(stats.responses.items())
+    ]
+    out.append(
+        Metric("http_internal_errors_total", stats.internal_errors, "counter", "bugs caught by the catch-all")
+    )
+    out.append(Metric("http_event_streams", stats.event_streams, "gauge", "open server-sent event streams"))
+    return out
+
+
+async def metrics_text(request: web.Request) -> web.Response:
+    found = list(await request.app[SERVICE_KEY].metrics())
+    text = metrics.render([*found, *_http_metrics(request.app[STATS_KEY])])
+    return web.Response(text=text, headers={"Content-Type": metrics.CONTENT_TYPE})
+
+
+async def _end_streams(app: web.Application) -> None:
+    app[CLOSING_KEY].set()
+
+
+def make_app(service: Service, settings: Settings) -> web.Application:
+    """The application; ConfigError if it would listen off loopback without a token."""
+    http = settings.http
+    if not http.api_token and not is_loopback(http.host):
+        raise ConfigError(
+            f"http.listen: {http.host} is not a loopback address: set http.api_token to listen there"
+        )
+    app = web.Application(
+        client_max_size=http.max_body_bytes, middlewares=[error_middleware, auth_middleware]
+    )
+    app[SERVICE_KEY] = service
+    app[SETTINGS_KEY] = settings
+    app[STATS_KEY] = HttpStats()
+    app[CLOSING_KEY] = asyncio.Event()
+    app[OPENAPI_KEY] = json.dumps(openapi.build(ENDPOINTS), separators=(",", ":")).encode()
+    for endpoint in ENDPOINTS:
+        app.router.add_route(endpoint.method, endpoint.path, endpoint.handler, name=endpoint.handler.__name__)
+    app.router.add_get("/api/v1/events", events, name="events")
+    app.router.add_get("/metrics", metrics_text, name="metrics")
+    app.router.add_get("/openapi.json", openapi_json, name="openapi")
+    app.router.add_get("/", page, name="page")
+    if STATIC_DIR.is_dir():
+        app.router.add_static("/static/", STATIC_DIR, name="static")
+    app.on_shutdown.append(_end_streams)
+    return app

@@ -1,0 +1,81 @@
+"""``GET /api/v1/events``: the service's events as server-sent events.
+
+Each event is ``event: <kind>`` and ``data: <JSON>`` (the same model as the matching GET
+endpoint: a round, the positions, a node, or the link state). An idle stream gets a comment line
+every ``http.sse_heartbeat_s`` so that proxies keep it open; the stream ends when the client
+goes away or the server shuts down.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from typing import Any
+
+from aiohttp import web
+from pydantic import BaseModel
+
+from snapd.http import schemas as s
+from snapd.http.keys import CLOSING_KEY, SERVICE_KEY, SETTINGS_KEY, STATS_KEY
+from snapd.service import Event, LinkStatus, NodeInfo, Positions, Round
+
+RETRY_MS = 2000  # how long a browser's EventSource waits before it reconnects
+
+
+def event_model(event: Event) -> BaseModel:
+    data = event.data
+    if isinstance(data, Round):
+        return s.RoundOut.from_domain(data)
+    if isinstance(data, Positions):
+        return s.PositionsOut.from_domain(data)
+    if isinstance(data, NodeInfo):
+        return s.NodeOut.from_domain(data)
+    if isinstance(data, LinkStatus):
+        return s.LinkOut.from_domain(data)
+    raise TypeError(f"no event model for {type(data).__name__}")
+
+
+def encode(event: Event) -> bytes:
+    """One SSE message (the JSON has no newlines: one ``data:`` line)."""
+    return f"event: {event.kind}\ndata: {event_model(event).model_dump_json()}\n\n".encode()
+
+
+async def events(request: web.Request) -> web.StreamResponse:
+    service = request.app[SERVICE_KEY]
+    heartbeat_s = request.app[SETTINGS_KEY].http.sse_heartbeat_s
+    closing = request.app[CLOSING_KEY]
+    stats = request.app[STATS_KEY]
+    response = web.StreamResponse(
+        headers={"Content-Type": "text/event-stream", "Cache-Control": "no-cache", "X-Accel-Buffering": "no"}
+    )
+    await response.prepare(request)
+    stats.event_streams += 1
+    closed: asyncio.Future[Any] = asyncio.ensure_future(closing.wait())
+    pending: asyncio.Future[Any] | None = None
+    try:
+        await response.write(f"retry: {RETRY_MS}\n\n".encode())
+        async with service.subscribe_events() as stream:
+            while not closing.is_set():
+                if pending is None:
+                    pending = asyncio.ensure_future(anext(stream))
+                # Waiting on the same pending read across heartbeats: no read is cancelled
+                # (and no event lost) until the stream ends.
+                done, _ = await asyncio.wait(
+                    {pending, closed}, timeout=heartbeat_s, return_when="FIRST_COMPLETED"
+                )
+                if pending in done:
+                    event: Event = pending.result()
+                    pending = None
+                    await response.write(encode(event))
+                elif not done:
+                    await response.write(b": keepalive\n\n")
+    except (ConnectionResetError, StopAsyncIteration):
+        pass  # the client left, or the service ended the stream
+    finally:
+        stats.event_streams -= 1
+        for task in (pending, closed):
+            if task is not None and not task.done():
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError, StopAsyncIteration):
+                    await task
+    return response

@@ -1,0 +1,163 @@
+"""The OpenAPI 3.1 document, generated from the endpoint table and its pydantic models.
+
+Every model's JSON schema goes into ``components/schemas`` (pydantic's ``$defs`` are hoisted
+there by ``ref_template``); operations refer to them. Nothing is written by hand but the
+summaries and the few non-JSON endpoints (events, metrics, the page, this document).
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+from typing import Any
+
+from pydantic import BaseModel
+from pydantic.json_schema import JsonSchemaMode, models_json_schema
+
+from snapd import __version__
+from snapd.http import schemas as s
+from snapd.http.routes import Endpoint
+
+REF = "#/components/schemas/{model}"
+STATE_CHANGING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+
+_ERRORS = {
+    400: "the body is not JSON",
+    401: "a token is configured and this request changes state: send Authorization: Bearer TOKEN",
+    404: "no such resource",
+    405: "method not allowed",
+    409: "conflicts with the daemon's state",
+    413: "the body is larger than http.max_body_bytes",
+    415: "the body is not JSON",
+    422: "values that do not validate",
+    500: "a bug in snapd (never expected)",
+}
+
+# (method, path, summary, media type, description) of the endpoints that are not JSON.
+_OTHER: tuple[tuple[str, str, str, str, str], ...] = (
+    (
+        "GET",
+        "/api/v1/events",
+        "Server-sent events",
+        "text/event-stream",
+        "Events `round` (RoundOut), `positions` (PositionsOut), `node` (NodeOut) and `link` (LinkOut);"
+        " each `data` line is that model as JSON. Idle streams get a comment line as a heartbeat.",
+    ),
+    ("GET", "/metrics", "Prometheus metrics", "text/plain", "Text exposition format 0.0.4."),
+    ("GET", "/openapi.json", "This document", "application/json", "OpenAPI 3.1."),
+    ("GET", "/", "The live map page", "text/html", "The map of the sensors' positions."),
+)
+
+
+def _ref(name: str) -> dict[str, str]:
+    return {"$ref": REF.format(model=name)}
+
+
+def _schemas(endpoints: Sequence[Endpoint]) -> tuple[dict[str, Any], dict[tuple[object, str], Any]]:
+    wanted: list[tuple[type[BaseModel], JsonSchemaMode]] = [(s.ErrorOut, "serialization")]
+    for extra in (s.RoundOut, s.PositionsOut, s.NodeOut, s.LinkOut):
+        wanted.append((extra, "serialization"))
+    for ep in endpoints:
+        if ep.response is not None:
+            wanted.append((ep.response, "serialization"))
+        if ep.body is not None:
+            wanted.append((ep.body, "validation"))
+    unique = list(dict.fromkeys(wanted))
+    refs, definitions = models_json_schema(unique, ref_template=REF)
+    table: dict[tuple[object, str], Any] = {}
+    for key, schema in refs.items():
+        table[key] = schema
+    return definitions.get("$defs", {}), table
+
+
+def _parameters(ep: Endpoint) -> list[dict[str, Any]]:
+    params: list[dict[str, Any]] = []
+    for name in re.findall(r"\{(\w+)\}", ep.path):
+        params.append(
+            {"name": name, "in": "path", "required": True, "schema": {"type": "integer", "minimum": 1}}
+        )
+    if ep.query is not None:
+        schema = ep.query.model_json_schema(ref_template=REF)
+        required = set(schema.get("required", ()))
+        for name, prop in schema.get("properties", {}).items():
+            param: dict[str, Any] = {
+                "name": name,
+                "in": "query",
+                "required": name in required,
+                "schema": prop,
+            }
+            if "description" in prop:
+                param["description"] = prop["description"]
+            params.append(param)
+    return params
+
+
+def _error_statuses(ep: Endpoint) -> list[int]:
+    statuses = set(ep.errors)
+    if ep.body is not None:
+        statuses |= {400, 413, 415, 422}
+    if ep.query is not None:
+        statuses.add(422)
+    if ep.method in STATE_CHANGING:
+        statuses.add(401)
+    return sorted(statuses)
+
+
+def build(endpoints: Sequence[Endpoint]) -> dict[str, Any]:
+    """The whole document as JSON-ready values."""
+    components, refs = _schemas(endpoints)
+    paths: dict[str, dict[str, Any]] = {}
+    for ep in endpoints:
+        op: dict[str, Any] = {
+            "summary": ep.summary,
+            "operationId": ep.handler.__name__,
+            "responses": {},
+        }
+        params = _parameters(ep)
+        if params:
+            op["parameters"] = params
+        if ep.body is not None:
+            op["requestBody"] = {
+                "required": ep.body is not s.RoundIn and ep.body is not s.EmptyIn,
+                "content": {"application/json": {"schema": refs[(ep.body, "validation")]}},
+            }
+        ok: dict[str, Any] = {"description": ep.summary}
+        if ep.response is not None:
+            ok["content"] = {ep.media_type: {"schema": refs[(ep.response, "serialization")]}}
+        op["responses"][str(ep.status)] = ok
+        for status in _error_statuses(ep):
+            op["responses"][str(status)] = {
+                "description": _ERRORS.get(status, "error"),
+                "content": {"application/json": {"schema": _ref("ErrorOut")}},
+            }
+        if ep.method in STATE_CHANGING:
+            op["security"] = [{"bearer": []}]
+        paths.setdefault(ep.path, {})[ep.method.lower()] = op
+    for method, path, summary, media, description in _OTHER:
+        paths.setdefault(path, {})[method.lower()] = {
+            "summary": summary,
+            "description": description,
+            "operationId": re.sub(r"\W+", "_", path).strip("_") or "page",
+            "responses": {
+                "200": {"description": summary, "content": {media: {"schema": {"type": "string"}}}}
+            },
+        }
+    return {
+        "openapi": "3.1.0",
+        "info": {
+            "title": "snapd",
+            "version": __version__,
+            "description": "Sensor network access point: positions of a wireless sensor network from RSSI.",
+        },
+        "paths": paths,
+        "components": {
+            "schemas": components,
+            "securitySchemes": {
+                "bearer": {
+                    "type": "http",
+                    "scheme": "bearer",
+                    "description": "http.api_token; required by state-changing requests when configured",
+                }
+            },
+        },
+    }

@@ -1,0 +1,386 @@
+"""The HTTP API's pydantic models: what every request carries and every answer holds.
+
+The OpenAPI document is generated from these (``snapd.http.openapi``). Requests forbid unknown
+keys; answers are built from the domain dataclasses of ``snapd.service`` by ``from_domain``.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, RootModel, ValidationInfo, field_validator
+
+from snapd import query
+from snapd.estimator.calibration import Calibration
+from snapd.files import Sample, calibration_to_dict
+from snapd.service import (
+    Anchor,
+    Health,
+    LinkStatus,
+    MeasurementsPage,
+    NodeInfo,
+    NodePosition,
+    Positions,
+    Round,
+    RoundProgress,
+)
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+SensorId = Annotated[int, Field(ge=1, le=65534)]
+
+
+class _Out(BaseModel):
+    model_config = ConfigDict(frozen=True)
+
+
+class _In(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class _Query(BaseModel):
+    """Query parameters: unknown ones are ignored (cache busters, tracking tags)."""
+
+    model_config = ConfigDict(extra="ignore", frozen=True)
+
+
+class ErrorOut(_Out):
+    """Every 4xx (and the rare 5xx) answer."""
+
+    error: str = Field(description="a short machine-readable code, e.g. not_found, invalid_request")
+    detail: Any = Field(default=None, description="what exactly is wrong (text or a list of problems)")
+
+
+class EmptyIn(_In):
+    """No values (a body is optional)."""
+
+
+class LinkOut(_Out):
+    """The ``link`` event: the serial link went up or down."""
+
+    state: Literal["up", "down"]
+    reason: str
+
+    @classmethod
+    def from_domain(cls, link: LinkStatus) -> LinkOut:
+        return cls(state=link.state, reason=link.reason)
+
+
+class HealthOut(_Out):
+    status: Literal["ok"]
+    link: Literal["up", "down"]
+    serial: str
+    round: int | None
+    nodes: int
+    uptime_s: float
+    version: str
+
+    @classmethod
+    def from_domain(cls, h: Health) -> HealthOut:
+        return cls(
+            status=h.status,
+            link=h.link,
+            serial=h.serial,
+            round=h.round,
+            nodes=h.nodes,
+            uptime_s=h.uptime_s,
+            version=h.version,
+        )
+
+
+class NodeOut(_Out):
+    id: int
+    last_seen: datetime | None
+    battery_mv: int | None
+    rssi_kind: Literal["dbm", "adc"]
+    tx_power: int | None
+    state: str
+    fw_version: int | None
+    relay: bool
+    warning: str | None
+
+    @classmethod
+    def from_domain(cls, n: NodeInfo) -> NodeOut:
+        return cls(
+            id=n.id,
+            last_seen=n.last_seen,
+            battery_mv=n.battery_mv,
+            rssi_kind=n.rssi_kind,
+            tx_power=n.tx_power,
+            state=n.state,
+            fw_version=n.fw_version,
+            relay=n.relay,
+            warning=n.warning,
+        )
+
+
+class NodesOut(_Out):
+    nodes: list[NodeOut]
+
+
+class NodePositionOut(_Out):
+    id: int
+    x: float
+    y: float
+    cov: list[list[float]] = Field(description="2x2 covariance in m^2, in the frame of the positions")
+    localizable: bool
+    flags: list[str]
+
+    @classmethod
+    def from_domain(cls, n: NodePosition) -> NodePositionOut:
+        return cls(
+            id=n.id,
+            x=n.x,
+            y=n.y,
+            cov=[list(n.cov[0]), list(n.cov[1])],
+            localizable=n.localizable,
+            flags=list(n.flags),
+        )
+
+
+class PositionsOut(_Out):
+    """The positions JSON of INTERFACE.md."""
+
+    frame: Literal["relative", "absolute"]
+    stage: Literal["none", "streaming", "final"]
+    round: int | None
+    updated_at: datetime | None
+    nodes: list[NodePositionOut]
+
+    @classmethod
+    def from_domain(cls, p: Positions) -> PositionsOut:
+        return cls(
+            frame=p.frame,
+            stage=p.stage,
+            round=p.round,
+            updated_at=p.updated_at,
+            nodes=[NodePositionOut.from_domain(n) for n in p.nodes],
+        )
+
+
+class RoundIn(_In):
+    """The body of POST /api/v1/rounds; omitted values take the configured defaults."""
+
+    polls: int | None = Field(default=None, ge=1, le=65535, description="POLLs per peer in each sweep")
+    continuous: bool = Field(default=False, description="repeat rounds until stopped")
+    give_up: int | None = Field(default=None, ge=0, le=255, description="skip a peer after this many misses")
+
+
+class ProgressOut(_Out):
+    nodes_total: int
+    nodes_done: int
+    active: int | None
+    samples: int
+    reports_lost: int
+    failed_nodes: list[int]
+
+    @classmethod
+    def from_domain(cls, p: RoundProgress) -> ProgressOut:
+        return cls(
+            nodes_total=p.nodes_total,
+            nodes_done=p.nodes_done,
+            active=p.active,
+            samples=p.samples,
+            reports_lost=p.reports_lost,
+            failed_nodes=list(p.failed_nodes),
+        )
+
+
+class RoundOut(_Out):
+    id: int
+    state: Literal["pending", "running", "complete", "stopped", "failed"]
+    wire_id: int
+    reason: str | None
+    progress: ProgressOut
+    polls: int
+    give_up: int
+    tx_power: int | None
+    continuous: bool
+    started_at: datetime | None
+    ended_at: datetime | None
+
+    @classmethod
+    def from_domain(cls, r: Round) -> RoundOut:
+        return cls(
+            id=r.id,
+            state=r.state.value,
+            wire_id=r.wire_id,
+            reason=r.reason,
+            progress=ProgressOut.from_domain(r.progress),
+            polls=r.polls,
+            give_up=r.give_up,
+            tx_power=r.tx_power,
+            continuous=r.continuous,
+            started_at=r.started_at,
+            ended_at=r.ended_at,
+        )
+
+
+class RoundsOut(_Out):
+    rounds: list[RoundOut]
+
+
+class SampleOut(_Out):
+    tx: int
+    rx: int
+    rssi: float
+    kind: str
+    seq: int | None
+    t: float | None = Field(description="seconds since the epoch")
+    battery_mv: int | None
+    tx_power: int | None
+
+    @classmethod
+    def from_domain(cls, s: Sample) -> SampleOut:
+        return cls(
+            tx=s.tx,
+            rx=s.rx,
+            rssi=s.rssi,
+            kind=s.kind,
+            seq=s.seq,
+            t=s.t,
+            battery_mv=s.battery_mv,
+            tx_power=s.tx_power,
+        )
+
+
+class MeasurementsOut(_Out):
+    round: int
+    total: int
+    samples: list[SampleOut]
+    next: str | None = Field(description="pass as `after` for the next page; null at the end")
+
+    @classmethod
+    def from_domain(cls, page: MeasurementsPage) -> MeasurementsOut:
+        return cls(
+            round=page.round,
+            total=page.total,
+            samples=[SampleOut.from_domain(s) for s in page.samples],
+            next=page.next,
+        )
+
+
+class MeasurementsQuery(_Query):
+    round: int = Field(ge=1)
+    after: str | None = Field(default=None, max_length=64)
+    limit: int = Field(default=1000, ge=1, le=10000)
+
+
+class NearestQuery(_Query):
+    x: Finite
+    y: Finite
+
+
+class WithinQuery(_Query):
+    x: Finite
+    y: Finite
+    r: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+
+class RegionQuery(_Query):
+    xmin: Finite
+    ymin: Finite
+    xmax: Finite
+    ymax: Finite
+
+    @field_validator("xmax")
+    @classmethod
+    def _x_order(cls, value: float, info: ValidationInfo) -> float:
+        if "xmin" in info.data and value < info.data["xmin"]:
+            raise ValueError("xmax is below xmin")
+        return value
+
+    @field_validator("ymax")
+    @classmethod
+    def _y_order(cls, value: float, info: ValidationInfo) -> float:
+        if "ymin" in info.data and value < info.data["ymin"]:
+            raise ValueError("ymax is below ymin")
+        return value
+
+
+class DistanceQuery(_Query):
+    a: SensorId
+    b: SensorId
+
+
+class HitOut(_Out):
+    id: int
+    x: float
+    y: float
+    distance: float = Field(description="metres from the query point (a region: from its centre)")
+    distance_sd: float = Field(description="first-order standard deviation of the distance, metres")
+    p_inside: float | None = Field(description="probability that the sensor is inside (within, region)")
+
+    @classmethod
+    def from_domain(cls, h: query.Hit) -> HitOut:
+        return cls(id=h.id, x=h.x, y=h.y, distance=h.distance, distance_sd=h.distance_sd, p_inside=h.p_inside)
+
+
+class QueryOut(_Out):
+    """A query's answer in the frame of the positions it was computed on."""
+
+    frame: Literal["relative", "absolute"]
+    stage: Literal["none", "streaming", "final"]
+    round: int | None
+    nodes: list[HitOut]
+    excluded: list[int] = Field(description="sensors left out because they are not localizable")
+
+
+class NearestOut(QueryOut):
+    nearest: HitOut | None = Field(description="the nearest sensor, or null when none is localized")
+
+
+class DistanceOut(_Out):
+    frame: Literal["relative", "absolute"]
+    stage: Literal["none", "streaming", "final"]
+    round: int | None
+    a: int
+    b: int
+    distance: float
+    distance_sd: float
+
+
+class NodeCalibrationIO(_In):
+    a: Finite | None = None
+    b: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
+    c: Finite | None = None
+    tx_offset_db: Finite = 0.0
+
+
+class CalibrationIO(_In):
+    """The calibration TOML's ``[calibration]`` table as JSON (INTERFACE.md)."""
+
+    unit: Literal["dbm", "adc"] = "dbm"
+    a: Finite = -23.0
+    b: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 1.0
+    c: Finite = -37.7
+    sigma_db: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 3.9
+    nodes: dict[str, NodeCalibrationIO] = Field(default_factory=dict, description="per-sensor entries by id")
+
+    @classmethod
+    def from_domain(cls, cal: Calibration) -> CalibrationIO:
+        return cls.model_validate(calibration_to_dict(cal))
+
+
+class AnchorIO(_In):
+    id: SensorId
+    x: Finite
+    y: Finite
+
+    @classmethod
+    def from_domain(cls, a: Anchor) -> AnchorIO:
+        return cls(id=a.id, x=a.x, y=a.y)
+
+
+class AnchorsIO(RootModel[list[AnchorIO]]):
+    """The anchors in use: ``[{"id", "x", "y"}]`` (an empty list: none, the relative frame)."""
+
+    @field_validator("root")
+    @classmethod
+    def _unique(cls, anchors: list[AnchorIO]) -> list[AnchorIO]:
+        seen: set[int] = set()
+        for anchor in anchors:
+            if anchor.id in seen:
+                raise ValueError(f"sensor {anchor.id} is listed twice")
+            seen.add(anchor.id)
+        return anchors

@@ -1,0 +1,150 @@
+"""Every route of the JSON API on the real app, through a FakeService."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from snapd.files import Sample
+from snapd.service import Anchor
+from tests.http_api.conftest import Client
+from tests.http_api.fake_service import FakeService
+
+
+async def test_health_nodes_positions(client: Client) -> None:
+    health = await (await client.get("/api/v1/health")).json()
+    assert (health["status"], health["link"], health["serial"]) == ("ok", "up", "sim://paper-exp1")
+    nodes = (await (await client.get("/api/v1/nodes")).json())["nodes"]
+    assert [n["id"] for n in nodes] == [1, 2, 3, 4]
+    assert nodes[0]["last_seen"] == "2026-12-12T08:00:00Z"
+    positions = await (await client.get("/api/v1/positions")).json()
+    assert (positions["frame"], positions["stage"], positions["updated_at"]) == (
+        "relative",
+        "streaming",
+        "2026-12-12T08:00:00Z",
+    )
+    assert positions["nodes"][2] == {
+        "id": 3,
+        "x": 1.0,
+        "y": 3.0,
+        "cov": [[0.09, 0.01], [0.01, 0.16]],
+        "localizable": True,
+        "flags": [],
+    }
+
+
+async def test_round_lifecycle(client: Client, service: FakeService) -> None:
+    started = await client.post("/api/v1/rounds", json={"polls": 5, "give_up": 2})
+    assert started.status == 202
+    body = await started.json()
+    assert (body["id"], body["state"], body["polls"], body["give_up"]) == (1, "running", 5, 2)
+    clash = await client.post("/api/v1/rounds", json={})
+    assert clash.status == 409
+    assert await clash.json() == {"error": "conflict", "detail": "round 1 is running"}
+    assert (await client.get("/api/v1/rounds/1/positions")).status == 409
+    service.finish(1, [Sample(tx=2, rx=1, rssi=-50.0 - k, seq=k, t=1.0 + k, round=1) for k in range(5)])
+    done = await (await client.get("/api/v1/rounds/1")).json()
+    assert done["state"] == "complete"
+    final = await (await client.get("/api/v1/rounds/1/positions")).json()
+    assert (final["stage"], final["round"]) == ("final", 1)
+    # An empty body takes the defaults.
+    second = await client.post("/api/v1/rounds", data=b"")
+    assert (second.status, (await second.json())["polls"]) == (202, 20)
+    stopped = await client.post("/api/v1/rounds/2/stop")
+    assert (stopped.status, (await stopped.json())["state"]) == (200, "stopped")
+    listed = (await (await client.get("/api/v1/rounds")).json())["rounds"]
+    assert [(r["id"], r["state"]) for r in listed] == [(2, "stopped"), (1, "complete")]
+
+
+async def test_no_round_while_the_link_is_down(client: Client, service: FakeService) -> None:
+    service.link_up = False
+    answer = await client.post("/api/v1/rounds", json={"polls": 3})
+    assert answer.status == 409
+    assert (await answer.json())["detail"] == "the serial link is down"
+
+
+async def test_measurements_paging(client: Client, service: FakeService) -> None:
+    await client.post("/api/v1/rounds", json={})
+    service.finish(
+        1, [Sample(tx=1 + k % 2, rx=2 - k % 2, rssi=-60.0, seq=k, t=float(k), round=1) for k in range(7)]
+    )
+    seen, after, pages = [], "", 0
+    while True:
+        page = await (await client.get(f"/api/v1/measurements?round=1&limit=3{after}")).json()
+        assert page["total"] == 7
+        seen += page["samples"]
+        pages += 1
+        if page["next"] is None:
+            break
+        after = f"&after={page['next']}"
+    assert pages == 3
+    assert [s["seq"] for s in seen] == list(range(7))
+    assert set(seen[0]) == {"tx", "rx", "rssi", "kind", "seq", "t", "battery_mv", "tx_power"}
+    bad = await client.get("/api/v1/measurements?round=1&after=zz")
+    assert (bad.status, (await bad.json())["error"]) == (422, "invalid_request")
+    assert (await client.get("/api/v1/measurements?round=9")).status == 404
+
+
+async def test_query_nearest_and_distance(client: Client) -> None:
+    nearest = await (await client.get("/api/v1/query/nearest?x=3.5&y=0.5")).json()
+    assert nearest["nearest"]["id"] == 2
+    assert nearest["nearest"]["distance"] == pytest.approx(math.hypot(0.5, 0.5))
+    assert nearest["nearest"]["distance_sd"] == pytest.approx(0.2 * math.sqrt(0.5))
+    assert nearest["excluded"] == [4]
+    d = await (await client.get("/api/v1/query/distance?a=1&b=2")).json()
+    assert (d["distance"], d["distance_sd"]) == (4.0, pytest.approx(0.2))
+    missing = await client.get("/api/v1/query/distance?a=1&b=4")
+    assert (missing.status, (await missing.json())["detail"]) == (
+        404,
+        "sensor 4 is not localizable (too_few_links)",
+    )
+
+
+async def test_query_within_and_region(client: Client) -> None:
+    within = await (await client.get("/api/v1/query/within?x=0&y=0&r=3.5")).json()
+    assert [n["id"] for n in within["nodes"]] == [1, 3]
+    assert within["nodes"][0]["p_inside"] == 1.0
+    assert 0.5 < within["nodes"][1]["p_inside"] < 1.0
+    region = await (await client.get("/api/v1/query/region?xmin=-1&ymin=-1&xmax=5&ymax=1")).json()
+    assert [n["id"] for n in region["nodes"]] == [1, 2]
+    reversed_box = await client.get("/api/v1/query/region?xmin=5&ymin=-1&xmax=-1&ymax=1")
+    assert reversed_box.status == 422
+    assert (await reversed_box.json())["detail"] == [{"field": "xmax", "problem": "xmax is below xmin"}]
+
+
+async def test_calibration_round_trip(client: Client, service: FakeService) -> None:
+    body = {"unit": "adc", "a": 30.0, "b": 1.0, "c": 300.0, "sigma_db": 5.0, "nodes": {"5": {"c": 310.0}}}
+    put = await client.put("/api/v1/calibration", json=body)
+    assert put.status == 200
+    assert service.calibration.unit == "adc"
+    assert service.calibration.nodes[5].c == 310.0
+    got = await (await client.get("/api/v1/calibration")).json()
+    assert got["nodes"] == {"5": {"a": None, "b": None, "c": 310.0, "tx_offset_db": 0.0}}
+    flat = await client.put("/api/v1/calibration", json={**body, "a": 0.0})
+    assert flat.status == 422
+    assert (await flat.json())["detail"][0]["field"] == "calibration.a"
+
+
+async def test_anchors_round_trip(client: Client, service: FakeService) -> None:
+    anchors = [{"id": 1, "x": 0.0, "y": 0.0}, {"id": 7, "x": 10.0, "y": -3.5}]
+    assert (await client.put("/api/v1/anchors", json=anchors)).status == 200
+    assert service.anchors == [Anchor(1, 0.0, 0.0), Anchor(7, 10.0, -3.5)]
+    assert await (await client.get("/api/v1/anchors")).json() == anchors
+    twice = await client.put("/api/v1/anchors", json=[anchors[0], anchors[0]])
+    assert (twice.status, (await twice.json())["detail"][0]["problem"]) == (422, "sensor 1 is listed twice")
+    assert (await client.put("/api/v1/anchors", json=[])).status == 200
+    assert service.anchors == []
+
+
+async def test_truth_only_in_simulation(client: Client, service: FakeService) -> None:
+    assert len(await (await client.get("/api/v1/sim/truth")).json()) == 3
+    service.simulated = False
+    assert (await client.get("/api/v1/sim/truth")).status == 404
+
+
+async def test_the_page_and_static_files(client: Client) -> None:
+    page = await client.get("/")
+    assert page.status == 200
+    assert page.content_type == "text/html"
+    assert "snapd" in await page.text()
