@@ -39,9 +39,10 @@ class RigidMap:
         return sp.csr_matrix(blocks @ info @ blocks.T)
 
 
-def relative_frame(positions: FloatArray, first: int, second: int, third: int) -> RigidMap:
+def relative_frame(positions: FloatArray, first: int, second: int, third: int | None) -> RigidMap:
     """The paper's frame: ``first`` at the origin, ``second`` on +x, ``third`` at y > 0."""
-    p1, p2, p3 = positions[first], positions[second], positions[third]
+    p1, p2 = positions[first], positions[second]
+    p3 = positions[third] if third is not None else p1 + np.array([0.0, 1.0])
     v = p2 - p1
     norm = float(np.hypot(v[0], v[1]))
     ex = v / norm if norm > 0 else np.array([1.0, 0.0])
@@ -71,9 +72,12 @@ def aligned_rmse(estimate: FloatArray, truth: FloatArray, *, reflection: bool = 
     return float(np.sqrt((err * err).sum(axis=1).mean()))
 
 
-def frame_nodes(node_ids: IntArray | np.ndarray, degree: np.ndarray) -> tuple[int, int, int]:
-    """Indices of the paper's sensors 1, 2, 3: the three lowest ids that have links."""
+def frame_nodes(node_ids: IntArray | np.ndarray, degree: np.ndarray) -> tuple[int, int, int | None]:
+    """Indices of the paper's sensors 1, 2, 3: the three lowest ids that have links.
+
+    With only two such sensors the third is None (no reflection to fix); with fewer, ValueError.
+    """
     order = [int(k) for k in np.argsort(node_ids) if degree[k] > 0]
-    if len(order) < 3:
-        raise ValueError("the relative frame needs three sensors with links")
-    return order[0], order[1], order[2]
+    if len(order) < 2:
+        raise ValueError("the relative frame needs two sensors with links")
+    return order[0], order[1], order[2] if len(order) > 2 else None

@@ -20,7 +20,9 @@ from snapd.estimator.solve import Fit
 BOUND_LIMIT = 2000
 
 
-def _frame(fit: Fit, meas: Measurements, pos: FloatArray) -> tuple[RigidMap, tuple[int, int, int] | None]:
+def _frame(
+    fit: Fit, meas: Measurements, pos: FloatArray
+) -> tuple[RigidMap, tuple[int, int, int | None] | None]:
     if fit.absolute:
         return RigidMap(R=np.eye(2), t=np.zeros(2)), None
     deg = fit.problem.links.degree()
@@ -48,10 +50,16 @@ def build(meas: Measurements, fit: Fit, opts: LocateOptions) -> Positions:
     active = fit.active
     pos = res.positions.copy()
     inactive = np.setdiff1d(np.arange(n), active)
+    is_active = np.zeros(n, dtype=bool)
+    is_active[active] = True
     if active.shape[0]:
         pos[inactive] = pos[active].mean(axis=0)
     rigid, trio = _frame(fit, meas, pos)
     out_pos = rigid.apply(pos)
+    if trio is not None:
+        # Exactly what the frame says, not 1e-16 off it.
+        out_pos[trio[0]] = 0.0
+        out_pos[trio[1], 1] = 0.0
     degree = links.degree()
     flags: list[list[str]] = [[] for _ in range(n)]
     for k in inactive:
@@ -103,17 +111,18 @@ def build(meas: Measurements, fit: Fit, opts: LocateOptions) -> Positions:
     if p.offsets:
         total_offset = res.tx_offset + res.rx_offset
         for k in trust.biased_nodes(total_offset, offset_std):
-            if k in set(active.tolist()):
+            if is_active[k]:
                 flags[k].append("biased")
     extent = float(np.ptp(out_pos[active], axis=0).max()) if active.shape[0] > 1 else 1.0
     big = max(extent, 1.0) ** 2
-    for k in range(n):
+    for k in active:
+        # A variance beyond (100 x the network's extent)² is a direction the data do not fix.
         if not np.all(np.isfinite(covs[k])) or covs[k].trace() > 1e4 * big:
             covs[k] = np.eye(2) * 1e4 * big
-            if "not_rigid" not in flags[k] and (flags[k] or cov_method != "none"):
-                flags[k].append("not_rigid") if k in set(active.tolist()) else None
+            if cov_method != "none" and not flags[k]:
+                flags[k].append("not_rigid")
     for k in inactive:
-        covs[k] = np.eye(2) * big
+        covs[k] = np.eye(2) * 1e4 * big
 
     bounds = _bounds(fit, active) if opts.covariance else None
 
@@ -122,7 +131,7 @@ def build(meas: Measurements, fit: Fit, opts: LocateOptions) -> Positions:
     for k in range(n):
         c = covs[k]
         ell = None
-        if cov_method != "none" and k in set(active.tolist()):
+        if cov_method != "none" and is_active[k]:
             major, minor, angle = uncertainty.ellipse(c)
             ell = Ellipse(major, minor, angle)
         nodes.append(
@@ -172,7 +181,7 @@ def build(meas: Measurements, fit: Fit, opts: LocateOptions) -> Positions:
         }
     )
     if trio is not None:
-        info["frame_nodes"] = [int(meas.node_ids[k]) for k in trio]
+        info["frame_nodes"] = [int(meas.node_ids[k]) for k in trio if k is not None]
     if bounds is not None:
         finite = bounds[active][np.isfinite(bounds[active])]
         if finite.size:
@@ -181,7 +190,7 @@ def build(meas: Measurements, fit: Fit, opts: LocateOptions) -> Positions:
 
 
 def _covariances(
-    fit: Fit, rigid: RigidMap, trio: tuple[int, int, int] | None, active: IntArray
+    fit: Fit, rigid: RigidMap, trio: tuple[int, int, int | None] | None, active: IntArray
 ) -> tuple[FloatArray, str]:
     n = fit.problem.n_nodes
     F = uncertainty.schur_positions(fit.result.information, n)
