@@ -126,6 +126,7 @@ class SerialLink:
                 "reconnects",
                 "link_downs",
                 "callback_errors",
+                "supervisor_errors",
             ),
             0,
         )
@@ -166,6 +167,7 @@ class SerialLink:
             return
         self._first = await self._opener() if fail_fast else None
         self._supervisor = asyncio.create_task(self._supervise(), name=f"link {self.name}")
+        self._supervisor.add_done_callback(self._supervisor_ended)
 
     async def stop(self) -> None:
         """Stop the supervisor and close the port; a pending send fails with LinkDown."""
@@ -287,9 +289,23 @@ class SerialLink:
                 continue
             failures = 0
             delays = backoff_delays(self.reconnect_min_s, self.reconnect_max_s)
-            reason = await self._run_connection(conn)
+            try:
+                reason = await self._run_connection(conn)
+            except asyncio.CancelledError:
+                raise
+            except Exception as err:  # a bug here must cost one connection, not the link
+                self._counts["supervisor_errors"] += 1
+                log.exception("%s: supervisor error; reconnecting", self.name)
+                reason = f"supervisor error: {type(err).__name__}: {err}"
             await self._go_down(reason)
             await asyncio.sleep(next(delays))
+
+    def _supervisor_ended(self, task: asyncio.Task[None]) -> None:
+        # It only ends by stop()'s cancel; anything else is a bug that must not pass silently.
+        if not task.cancelled() and task.exception() is not None:
+            log.critical(
+                "%s: supervisor died; the link will not reconnect", self.name, exc_info=task.exception()
+            )
 
     async def _run_connection(self, conn: Connection) -> str:
         """The link is up on ``conn`` until it fails; returns why it went down."""

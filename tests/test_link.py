@@ -311,3 +311,46 @@ async def test_trace_level_logs_raw_bytes(caplog: pytest.LogCaptureFixture) -> N
     assert logging.getLevelName(TRACE) == "TRACE"
     assert "tx 7e 44" in caplog.text
     assert "rx 7e 43" in caplog.text
+
+
+async def test_running_tracks_the_supervisor_not_the_cable() -> None:
+    opener = FakeOpener()
+    link = SerialLink(opener, reconnect_min_s=0.01)
+    assert not link.running
+    await link.start()
+    await link.wait_up(5)
+    assert link.running
+    opener.failures = [OSError("unplugged")] * 3
+    opener.current.conn.unplug()
+    await wait_until(lambda: link.counters()["open_failures"] >= 1)
+    assert link.running  # down and reconnecting is not dead
+    await link.wait_up(5)
+    await link.stop()
+    assert not link.running
+
+
+async def test_a_bug_in_the_supervisor_costs_one_connection_not_the_link(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    class FailsOnce(random.Random):
+        calls = 0
+
+        def randrange(self, *args: object, **kwargs: object) -> int:  # type: ignore[override]
+            self.calls += 1
+            if self.calls == 1:
+                raise RuntimeError("injected bug")
+            return 17
+
+    opener = FakeOpener()
+    link = SerialLink(opener, reconnect_min_s=0.001, rng=FailsOnce())
+    with caplog.at_level(logging.ERROR, logger="snapd.link"):
+        await link.start()
+        await link.wait_up(5)
+    try:
+        assert link.counters()["supervisor_errors"] == 1
+        assert "supervisor error; reconnecting" in caplog.text
+        assert len(opener.ports) == 2
+        assert opener.ports[0].conn.closed
+        await link.send(_packet(1))
+    finally:
+        await link.stop()
