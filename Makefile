@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: run test lint bench browser
+.PHONY: run test lint bench browser systemd-tools
 
 $(BIN)/snapd: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -22,7 +22,13 @@ lint: $(BIN)/snapd
 	$(BIN)/ruff format --check snapd tests benchmarks
 	$(BIN)/mypy
 
-test: $(BIN)/snapd browser lint
+# systemd-analyze checks the unit file (tests/test_systemd_unit.py); installed when we are root.
+systemd-tools:
+	@command -v systemd-analyze >/dev/null || { [ "$$(id -u)" = 0 ] \
+		&& apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq systemd >/dev/null; } \
+		|| echo "systemd-analyze missing and not root: the unit file test is skipped"
+
+test: $(BIN)/snapd browser systemd-tools lint
 	$(BIN)/python -m pytest
 
 bench: $(BIN)/snapd
