@@ -133,7 +133,8 @@ class RoundObserver(Protocol):
 class RotationSettings:
     """The knobs of a round: wire values in ms (as PROTOCOL.md has them), deadlines in seconds."""
 
-    tx_power: int = 255
+    tx_power: int = 0
+    """CONFIGURE's tx_power; 0 keeps the power each sensor announced."""
     channel: int = 0
     poll_interval_ms: int = 100
     reply_timeout_ms: int = 50
@@ -259,8 +260,8 @@ class Rotation:
         self.settings = settings or RotationSettings()
         self._clock = clock
         self.nodes: dict[int, KnownNode] = {}
-        self.tx_power: int | None = None
-        """The power the last CONFIGURE set (recorded with every sample)."""
+        self.tx_powers: dict[int, int] = {}
+        """The power the last CONFIGURE set per sensor (recorded with its samples)."""
         self._stop = asyncio.Event()
         self._number = 0
         self._round_id = 0
@@ -370,23 +371,38 @@ class Rotation:
             )
 
     async def _configure(self, order: Sequence[int]) -> None:
+        """CONFIGURE every sensor: one broadcast when they share a power, else one per sensor."""
         s = self.settings
-        config = Configure(
-            tx_power=s.tx_power,
-            channel=s.channel,
-            poll_interval_ms=s.poll_interval_ms,
-            reply_timeout_ms=s.reply_timeout_ms,
-        )
-        acks = await self._relay.configure(config, window_s=s.configure_window_s)
+        powers = {n: s.tx_power or self.nodes[n].announce.tx_power for n in order}
+
+        def command(power: int) -> Configure:
+            return Configure(
+                tx_power=power,
+                channel=s.channel,
+                poll_interval_ms=s.poll_interval_ms,
+                reply_timeout_ms=s.reply_timeout_ms,
+            )
+
+        acks: dict[int, AckStatus] = {}
+        if len(set(powers.values())) == 1:
+            acks = await self._relay.configure(command(powers[order[0]]), window_s=s.configure_window_s)
         for node in [n for n in order if n not in acks]:  # ACKs to a broadcast can collide
             try:
-                acks.update(await self._relay.configure(config, dest=node, window_s=s.ack_timeout_s))
+                acks.update(
+                    await self._relay.configure(command(powers[node]), dest=node, window_s=s.ack_timeout_s)
+                )
             except (AnswerTimeout, NotAcknowledged):
                 log.warning("sensor %d did not acknowledge CONFIGURE", node)
         for node, status in sorted(acks.items()):
             if status != AckStatus.OK:
                 log.warning("sensor %d answered CONFIGURE with %s", node, AckStatus(status).name)
-        self.tx_power = s.tx_power
+        self.tx_powers = powers
+
+    @property
+    def tx_power(self) -> int | None:
+        """The power the last CONFIGURE set, if the sensors share one."""
+        values = set(self.tx_powers.values())
+        return values.pop() if len(values) == 1 else None
 
     async def _turn(self, command: SetActive, deadline_s: float, sweep: _Sweep, tally: _Tally) -> bool:
         """One node's sweep: True once its ACTIVE_DONE arrived, False if it failed this round.
@@ -504,7 +520,7 @@ class Rotation:
                     seq=seq,
                     t=now,
                     battery_mv=known.announce.battery_mv if known else None,
-                    tx_power=self.tx_power,
+                    tx_power=self.tx_powers.get(tx),
                 )
             )
         return out

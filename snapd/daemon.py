@@ -1,0 +1,494 @@
+"""The composition root: ``Daemon`` owns every part and task, and implements ``service.Service``.
+
+``start()`` opens the store (rounds cut off by a restart are marked failed there), starts the
+embedded simulator for a ``sim://`` URL, the serial link and relay client, the discovery task and
+the HTTP server; ``stop()`` undoes it in reverse, stopping a running round with SET_PASSIVE and
+closing the database last. One RSSI sample's path: link -> relay -> rotation -> scheduler (store
+commit, then tracker) -> positions on the API.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from collections.abc import AsyncIterator, Callable, Sequence
+from dataclasses import dataclass
+
+from aiohttp import web
+
+from snapd import __version__
+from snapd.config import Settings, resolve_state_dir
+from snapd.discovery import DiscoveryTask, node_info
+from snapd.errors import ConfigError, SnapdError, UsageError
+from snapd.estimator.calibration import Calibration
+from snapd.files import read_calibration_toml, read_positions_csv
+from snapd.link import LinkEvent, LinkState, SerialLink
+from snapd.metrics import collect_metrics
+from snapd.relay import RelayClient
+from snapd.rotation import Rotation, RotationSettings
+from snapd.scheduler import RoundScheduler
+from snapd.service import (
+    Anchor,
+    Conflict,
+    Event,
+    EventHub,
+    Health,
+    InvalidRequest,
+    LinkStatus,
+    MeasurementsPage,
+    Metric,
+    NodeInfo,
+    Positions,
+    Round,
+    RoundRequest,
+)
+from snapd.sim.embedded import EmbeddedSimulator
+from snapd.store.aio import AsyncStore
+from snapd.store.database import Store
+from snapd.tracking import Tracker
+
+log = logging.getLogger(__name__)
+
+DEFAULT_SIM_URL = "sim://paper-exp1"
+SIM_SCHEME = "sim://"
+
+
+def rotation_settings(s: Settings, time_scale: float = 1.0) -> RotationSettings:
+    """The round engine's settings from the configuration; ``time_scale``: the sensors' clock
+    against ours (a simulator's), which shortens the computed sweep deadlines."""
+    return RotationSettings(
+        tx_power=s.round.tx_power,
+        channel=s.round.channel,
+        poll_interval_ms=s.round.poll_interval_ms,
+        reply_timeout_ms=s.round.reply_timeout_ms,
+        discover_window_s=s.discovery.listen_s,
+        discover_backoff_ms=s.discovery.backoff_ms,
+        configure_window_s=s.relay.broadcast_window_s,
+        ack_timeout_s=s.relay.answer_timeout_s,
+        done_margin_s=s.round.active_done_margin_s,
+        sweep_time_scale=1.0 / time_scale,
+        max_retries=s.round.set_active_retries,
+        max_busy_retries=s.round.busy_retries,
+        link_wait_s=s.round.link_wait_s,
+    )
+
+
+def serial_url(settings: Settings) -> str:
+    """The serial URL in use: the configured one, else the embedded simulated network."""
+    return settings.serial.url or DEFAULT_SIM_URL
+
+
+@dataclass(frozen=True, slots=True)
+class Sources:
+    """Where the calibration and the anchors in use came from (logged at start)."""
+
+    calibration: str
+    anchors: str
+
+
+class Daemon:
+    """snapd's running state; see the module docstring. Implements ``snapd.service.Service``."""
+
+    def __init__(self, settings: Settings, *, demo: bool = False) -> None:
+        """``demo``: start continuous rounds as soon as the link is up (``snapd run`` without a
+        configuration or a serial port, so that positions show within seconds)."""
+        self.settings = settings
+        self.demo = demo
+        self._demo_task: asyncio.Task[None] | None = None
+        self.url = serial_url(settings)
+        self.hub = EventHub()
+        self.sim: EmbeddedSimulator | None = None
+        self._store: AsyncStore | None = None
+        self._link: SerialLink | None = None
+        self._relay: RelayClient | None = None
+        self._rotation: Rotation | None = None
+        self._tracker: Tracker | None = None
+        self._scheduler: RoundScheduler | None = None
+        self._discovery: DiscoveryTask | None = None
+        self._http: web.AppRunner | None = None
+        self._unhook_link: list[Callable[[], None]] = []
+        self._started = time.monotonic()
+        self.bound: tuple[str, int] | None = None
+        self.sources = Sources("default", "none")
+
+    # -- the parts (present between start and stop) ---------------------------------------------
+
+    @property
+    def store(self) -> AsyncStore:
+        assert self._store is not None, "the daemon is not started"
+        return self._store
+
+    @property
+    def link(self) -> SerialLink:
+        assert self._link is not None, "the daemon is not started"
+        return self._link
+
+    @property
+    def relay(self) -> RelayClient:
+        assert self._relay is not None, "the daemon is not started"
+        return self._relay
+
+    @property
+    def rotation(self) -> Rotation:
+        assert self._rotation is not None, "the daemon is not started"
+        return self._rotation
+
+    @property
+    def tracker(self) -> Tracker:
+        assert self._tracker is not None, "the daemon is not started"
+        return self._tracker
+
+    @property
+    def scheduler(self) -> RoundScheduler:
+        assert self._scheduler is not None, "the daemon is not started"
+        return self._scheduler
+
+    # -- lifecycle -------------------------------------------------------------------------------
+
+    async def start(self) -> None:
+        """Bring every part up; raises SnapdError (a bad state dir, port, file) with a clear message."""
+        s = self.settings
+        state_dir = resolve_state_dir(s)
+        self._store = await AsyncStore.open(state_dir, busy_timeout_s=s.store.busy_timeout_s)
+        try:
+            await self._start_parts()
+        except BaseException:
+            await self.stop()
+            raise
+        log.info(
+            "state in %s; calibration: %s; anchors: %s",
+            state_dir,
+            self.sources.calibration,
+            self.sources.anchors,
+        )
+
+    async def _start_parts(self) -> None:
+        s = self.settings
+        interrupted = self.store.store.interrupted
+        if interrupted:
+            log.warning("rounds cut off by a restart, marked failed: %s", interrupted)
+        device = self.url
+        time_scale = 1.0
+        if self.url.startswith(SIM_SCHEME):
+            try:
+                self.sim = await EmbeddedSimulator.start(self.url)
+            except UsageError as err:  # an unknown scenario or a bad scenario file
+                raise ConfigError(f"serial.url: {err}") from None
+            device = self.sim.device_path
+            time_scale = self.sim.core.clock.time_scale
+        calibration, anchors = await self._initial_estimator_inputs()
+        self._tracker = Tracker(calibration, anchors, s.estimator, on_positions=self._on_positions)
+        self._link = SerialLink(
+            device,
+            ack_timeout_s=s.serial.ack_timeout_s,
+            max_retries=s.serial.max_retries,
+            reconnect_min_s=s.serial.reconnect_min_s,
+            reconnect_max_s=s.serial.reconnect_max_s,
+        )
+        self._relay = RelayClient(
+            self._link,
+            group=s.serial.group,
+            answer_timeout_s=s.relay.answer_timeout_s,
+            broadcast_window_s=s.relay.broadcast_window_s,
+        )
+        self._time_scale = time_scale
+        self._rotation = Rotation(self._relay, self._link, rotation_settings(s, time_scale))
+        lock = asyncio.Lock()
+        self._scheduler = RoundScheduler(
+            self.store, self._rotation, self._tracker, self._link, self.hub, s.round, discovery_lock=lock
+        )
+        latest = await self.store.call(Store.latest_positions)
+        if latest is not None:
+            self._scheduler.positions = latest
+        self._unhook_link = [self._link.on_state(self._on_link)]
+        await self._relay.start()
+        await self._link.start()
+        self._discovery = DiscoveryTask(
+            self._rotation, self._link, s.discovery, lock=lock, on_nodes=self._persist_nodes
+        )
+        self._discovery.start()
+        await self._start_http()
+        if self.demo:
+            self._demo_task = asyncio.get_running_loop().create_task(self._demo(), name="demo rounds")
+
+    async def _demo(self) -> None:
+        await self.link.wait_up()
+        try:
+            started = await self.scheduler.start_round(RoundRequest(continuous=True))
+        except SnapdError as err:
+            log.warning("demo: no rounds started: %s", err)
+            return
+        log.info(
+            "demo: continuous rounds from round %d (POST /api/v1/rounds/%d/stop stops them)",
+            started.id,
+            started.id,
+        )
+
+    async def _initial_estimator_inputs(self) -> tuple[Calibration, dict[int, tuple[float, float]]]:
+        """Calibration: the file, else the stored one, else the simulated scenario's, else the
+        default model. Anchors: the file, else the stored ones, else none (relative frame)."""
+        s = self.settings.estimator
+        if s.calibration:
+            calibration = read_calibration_toml(s.calibration)
+            cal_source = s.calibration
+        else:
+            stored = await self.store.call(Store.get_calibration)
+            if stored is not None:
+                calibration, cal_source = stored, "stored"
+            elif self.sim is not None:
+                calibration, cal_source = self.sim.calibration, f"scenario {self.sim.scenario.name}"
+            else:
+                calibration, cal_source = Calibration(), "default model"
+        if s.anchors:
+            anchors = read_positions_csv(s.anchors)
+            anchor_source = s.anchors
+        else:
+            stored_anchors = await self.store.call(Store.get_anchors)
+            anchors = {a.id: (a.x, a.y) for a in stored_anchors or []}
+            anchor_source = "stored" if anchors else "none (relative frame)"
+        self.sources = Sources(cal_source, anchor_source)
+        return calibration, anchors
+
+    async def _start_http(self) -> None:
+        from snapd.http import make_app  # the edge: imported only where the server starts
+
+        http = self.settings.http
+        runner = web.AppRunner(make_app(self, self.settings), access_log=None, handle_signals=False)
+        await runner.setup()
+        self._http = runner
+        site = web.TCPSite(runner, http.host, http.port, reuse_address=True)
+        try:
+            await site.start()
+        except OSError as err:
+            raise ConfigError(f"http.listen: cannot listen on {http.listen}: {err.strerror or err}") from None
+        addresses = runner.addresses
+        self.bound = (str(addresses[0][0]), int(addresses[0][1])) if addresses else (http.host, http.port)
+        log.info("HTTP API on http://%s:%d/", *self.bound)
+
+    async def stop(self) -> None:
+        """Stop everything that was started, in reverse order; the database is closed last."""
+        if self._demo_task is not None:
+            self._demo_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, SnapdError):
+                await self._demo_task
+            self._demo_task = None
+        if self._http is not None:
+            await self._http.cleanup()
+            self._http = None
+        if self._scheduler is not None:
+            await self._scheduler.close()
+        if self._discovery is not None:
+            await self._discovery.stop()
+        for unhook in self._unhook_link:
+            unhook()
+        self._unhook_link = []
+        if self._relay is not None:
+            await self._relay.stop()
+        if self._link is not None:
+            await self._link.stop()
+        if self.sim is not None:
+            await self.sim.close()
+            self.sim = None
+        if self._tracker is not None:
+            await self._tracker.close()
+        if self._store is not None:
+            await self._store.close()
+            self._store = None
+
+    def alive(self) -> bool:
+        """Every task the daemon owns is still running (the watchdog's condition)."""
+        parts = [
+            self._link is not None and self._link.running,
+            self._discovery is not None and self._discovery.alive,
+            self._scheduler is not None and self._scheduler.alive,
+        ]
+        return all(parts)
+
+    def status_line(self) -> str:
+        """systemd's STATUS=: the link, the sensors, the round."""
+        link = self._link.state.name.lower() if self._link is not None else "starting"
+        nodes = len(self._rotation.nodes) if self._rotation is not None else 0
+        current = self._scheduler.current if self._scheduler is not None else None
+        running = f"round {current.id} {current.state.value}" if current is not None else "idle"
+        return f"link {link}, {nodes} sensors, {running}"
+
+    def reload(self, settings: Settings) -> None:
+        """SIGHUP: the round, discovery and estimator settings take effect from the next round."""
+        old = self.settings
+        self.settings = settings
+        if self._rotation is not None:
+            self._rotation.settings = rotation_settings(settings, self._time_scale)
+        if self._scheduler is not None:
+            self._scheduler.settings = settings.round
+        if self._tracker is not None:
+            self._tracker.settings = settings.estimator
+            if settings.estimator.calibration and settings.estimator.calibration != old.estimator.calibration:
+                self._tracker.use(calibration=read_calibration_toml(settings.estimator.calibration))
+            if settings.estimator.anchors and settings.estimator.anchors != old.estimator.anchors:
+                self._tracker.use(anchors=read_positions_csv(settings.estimator.anchors))
+        for section in ("serial", "http", "store"):
+            if getattr(old, section) != getattr(settings, section):
+                log.warning("[%s] changed: it takes effect at the next start, not on reload", section)
+
+    # -- callbacks from the parts ----------------------------------------------------------------
+
+    def _on_link(self, event: LinkEvent) -> None:
+        up = event.state is LinkState.UP
+        log.log(logging.INFO if up else logging.WARNING, "link %s (%s)", "up" if up else "down", event.reason)
+        self.hub.publish(Event("link", LinkStatus(state="up" if up else "down", reason=event.reason)))
+
+    def _on_positions(self, positions: Positions) -> None:
+        """The tracker's streaming positions (called on the loop)."""
+        if self._scheduler is not None:
+            self._scheduler.publish_positions(positions)
+
+    def _on_nodes(self, nodes: Sequence[NodeInfo]) -> None:
+        for node in nodes:
+            self.hub.publish(Event("node", node))
+
+    async def _persist_nodes(self, nodes: Sequence[NodeInfo]) -> None:
+        for node in nodes:
+            await self.store.call(Store.upsert_node, node)
+        self._on_nodes(nodes)
+
+    # -- Service ---------------------------------------------------------------------------------
+
+    async def health(self) -> Health:
+        up = self._link is not None and self._link.state is LinkState.UP
+        current = self._scheduler.current if self._scheduler is not None else None
+        return Health(
+            status="ok",
+            link="up" if up else "down",
+            serial=self.url,
+            round=current.id if current is not None else None,
+            nodes=len(self._rotation.nodes) if self._rotation is not None else 0,
+            uptime_s=time.monotonic() - self._started,
+            version=__version__,
+        )
+
+    async def nodes(self) -> Sequence[NodeInfo]:
+        live = {n.id: n for n in self.node_infos()}
+        stored = {n.id: n for n in await self.store.call(Store.nodes)}
+        return [live.get(i) or stored[i] for i in sorted(set(live) | set(stored))]
+
+    def node_infos(self) -> list[NodeInfo]:
+        """The sensors the rotation knows, with their state in the round (if one runs)."""
+        active = self.scheduler.active_node
+        current = self.scheduler.current
+        failed = set(current.progress.failed_nodes) if current is not None else set()
+        out = []
+        for known in sorted(self.rotation.nodes.values(), key=lambda k: k.id):
+            state = "idle" if current is None else "passive"
+            if known.id == active:
+                state = "active"
+            elif known.id in failed:
+                state = "failed"
+            out.append(node_info(known, state=state))
+        return out
+
+    async def positions(self) -> Positions:
+        return self.scheduler.positions
+
+    async def start_round(self, request: RoundRequest) -> Round:
+        return await self.scheduler.start_round(request)
+
+    async def stop_round(self, round_id: int) -> Round:
+        return await self.scheduler.stop_round(round_id)
+
+    async def list_rounds(self) -> Sequence[Round]:
+        return await self.scheduler.list_rounds()
+
+    async def get_round(self, round_id: int) -> Round:
+        return await self.scheduler.get_round(round_id)
+
+    async def round_positions(self, round_id: int) -> Positions:
+        found = await self.store.call(Store.get_positions, round_id, "final")
+        if found is not None:
+            return found
+        known = await self.scheduler.get_round(round_id)  # UnknownRound if there is none
+        raise Conflict(f"round {round_id} is {known.state.value} and has no final positions")
+
+    async def measurements(self, round_id: int, after: str | None, limit: int) -> MeasurementsPage:
+        await self.scheduler.get_round(round_id)
+        cursor: int | None = None
+        if after is not None:
+            if not after.isdigit():
+                raise InvalidRequest(f"after: {after!r} is not a cursor this API issued")
+            cursor = int(after)
+        if not 1 <= limit <= 10_000:
+            raise InvalidRequest(f"limit must be in 1..10000, not {limit}")
+        samples, next_cursor = await self.store.call(Store.samples_page, round_id, cursor, limit)
+        total = await self.store.call(Store.count_samples, round_id)
+        return MeasurementsPage(
+            round=round_id,
+            total=total,
+            samples=samples,
+            next=str(next_cursor) if next_cursor is not None else None,
+        )
+
+    async def get_calibration(self) -> Calibration:
+        return self.tracker.calibration
+
+    async def put_calibration(self, calibration: Calibration) -> Calibration:
+        problems = calibration_problems(calibration)
+        if problems:
+            raise InvalidRequest("; ".join(problems))
+        await self.store.call(Store.set_calibration, calibration)
+        self.tracker.use(calibration=calibration)
+        log.info(
+            "calibration replaced over the API (a=%g, c=%g, sigma=%g)",
+            calibration.a,
+            calibration.c,
+            calibration.sigma_db,
+        )
+        return calibration
+
+    async def get_anchors(self) -> Sequence[Anchor]:
+        return [Anchor(i, x, y) for i, (x, y) in sorted(self.tracker.anchors.items())]
+
+    async def put_anchors(self, anchors: Sequence[Anchor]) -> Sequence[Anchor]:
+        ids = [a.id for a in anchors]
+        if len(set(ids)) != len(ids):
+            raise InvalidRequest("anchors: a sensor id appears twice")
+        if any(not (math.isfinite(a.x) and math.isfinite(a.y)) or a.id < 1 for a in anchors):
+            raise InvalidRequest("anchors: ids start at 1 and coordinates must be finite")
+        await self.store.call(Store.set_anchors, list(anchors))
+        self.tracker.use(anchors={a.id: (a.x, a.y) for a in anchors})
+        return await self.get_anchors()
+
+    async def truth(self) -> Sequence[Anchor] | None:
+        if self.sim is None:
+            return None
+        return [Anchor(i, x, y) for i, (x, y) in sorted(self.sim.truth().items())]
+
+    def subscribe_events(self) -> contextlib.AbstractAsyncContextManager[AsyncIterator[Event]]:
+        return self.hub.subscribe()
+
+    async def metrics(self) -> Sequence[Metric]:
+        return collect_metrics(
+            hub=self.hub,
+            uptime_s=time.monotonic() - self._started,
+            link=self._link,
+            relay=self._relay,
+            rotation=self._rotation,
+            scheduler=self._scheduler,
+            tracker=self._tracker,
+        )
+
+
+def calibration_problems(cal: Calibration) -> list[str]:
+    """What makes a calibration unusable (empty if none): names the field."""
+    problems = []
+    for name in ("a", "b", "c", "sigma_db"):
+        if not math.isfinite(getattr(cal, name)):
+            problems.append(f"{name} must be finite")
+    if cal.a == 0:
+        problems.append("a must not be 0 (RSSI would not depend on distance)")
+    if cal.b <= 0:
+        problems.append("b must be positive")
+    if cal.sigma_db <= 0:
+        problems.append("sigma_db must be positive")
+    return problems

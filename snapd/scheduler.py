@@ -1,0 +1,293 @@
+"""The rounds the API asks for: one at a time, stored as they go, solved when they end.
+
+``RoundScheduler`` owns the task of the round in progress (a continuous series is one task that
+runs round after round). It is the rotation's ``RoundObserver``: every new sample is committed to
+the store first, then handed to the tracker; progress is kept in memory, published as events
+and written to the store by a coalescing flusher. A round that every sensor took its turn in is
+batch-solved; it becomes ``complete`` only once its final positions are stored.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+
+from snapd.config import RoundSettings
+from snapd.errors import SnapdError
+from snapd.files import Sample
+from snapd.link import LinkState
+from snapd.rotation import LinkWatch, Phase, Rotation, RoundPlan
+from snapd.service import (
+    Conflict,
+    Event,
+    EventHub,
+    InvalidRequest,
+    Positions,
+    Round,
+    RoundProgress,
+    RoundRequest,
+    RoundState,
+    UnknownRound,
+)
+from snapd.store.aio import AsyncStore
+from snapd.store.database import Store
+from snapd.tracking import Tracker
+
+log = logging.getLogger(__name__)
+
+SOLVE_FAILED = "solve_failed"
+SHUTDOWN = "shutdown"
+
+
+@dataclass(slots=True)
+class _Run:
+    """One round in progress (in memory, ahead of the store)."""
+
+    round: Round
+    plan: RoundPlan
+    dirty: asyncio.Event = field(default_factory=asyncio.Event)
+    stop_requested: bool = False
+    active: int | None = None
+
+
+class RoundScheduler:
+    """Starts, stops and records rounds; see the module docstring."""
+
+    def __init__(
+        self,
+        store: AsyncStore,
+        rotation: Rotation,
+        tracker: Tracker,
+        link: LinkWatch,
+        hub: EventHub,
+        settings: RoundSettings,
+        *,
+        discovery_lock: asyncio.Lock,
+        flush_interval_s: float = 0.5,
+        stop_wait_s: float = 5.0,
+    ) -> None:
+        self._store = store
+        self._rotation = rotation
+        self._tracker = tracker
+        self._link = link
+        self._hub = hub
+        self.settings = settings
+        self._discovery_lock = discovery_lock
+        self._flush_interval_s = flush_interval_s
+        self._stop_wait_s = stop_wait_s
+        self._run: _Run | None = None
+        self._task: asyncio.Task[None] | None = None
+        self._series_stopped = False
+        self._closing = False
+        self.positions = Positions()
+        self.rounds_by_outcome: dict[str, int] = {s.value: 0 for s in RoundState if s.final}
+
+    # -- what the API sees ---------------------------------------------------------------------
+
+    @property
+    def current(self) -> Round | None:
+        return self._run.round if self._run is not None else None
+
+    @property
+    def active_node(self) -> int | None:
+        return self._run.active if self._run is not None else None
+
+    @property
+    def alive(self) -> bool:
+        """False if the round task died of a bug (the watchdog then stops pinging)."""
+        task = self._task
+        return task is None or not task.done() or task.cancelled() or task.exception() is None
+
+    async def get_round(self, round_id: int) -> Round:
+        run = self._run
+        if run is not None and run.round.id == round_id:
+            return run.round
+        found = await self._store.call(Store.get_round, round_id)
+        if found is None:
+            raise UnknownRound(f"no round {round_id}")
+        return found
+
+    async def list_rounds(self) -> list[Round]:
+        rounds = await self._store.call(Store.list_rounds)
+        run = self._run
+        return [run.round if run is not None and r.id == run.round.id else r for r in rounds]
+
+    async def start_round(self, request: RoundRequest) -> Round:
+        """Accept a round (``pending`` until it runs); Conflict while one runs or the link is down."""
+        if self._run is not None:
+            current = self._run.round
+            raise Conflict(f"round {current.id} is {current.state.value}: stop it first")
+        if self._link.state is not LinkState.UP:
+            raise Conflict("the link to the relay is down")
+        polls = request.polls if request.polls is not None else self.settings.polls
+        give_up = request.give_up if request.give_up is not None else self.settings.give_up
+        if not 1 <= polls <= 65535:
+            raise InvalidRequest(f"polls must be in 1..65535, not {polls}")
+        if not 0 <= give_up <= 255:
+            raise InvalidRequest(f"give_up must be in 0..255, not {give_up}")
+        plan = RoundPlan(polls=polls, give_up=give_up)
+        run = await self._create(plan, continuous=request.continuous)
+        self._series_stopped = False
+        self._task = asyncio.get_running_loop().create_task(self._series(run), name=f"round {run.round.id}")
+        return run.round
+
+    async def stop_round(self, round_id: int) -> Round:
+        """Stop the round (SET_PASSIVE); waits up to ``stop_wait_s`` for it to end."""
+        run = self._run
+        if run is None or run.round.id != round_id:
+            return await self.get_round(round_id)  # finished already (or unknown: 404)
+        run.stop_requested = True
+        self._series_stopped = True
+        self._rotation.request_stop()
+        task = self._task
+        if task is not None:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(asyncio.shield(task), self._stop_wait_s)
+        return await self.get_round(round_id)
+
+    async def close(self) -> None:
+        """Stop the round in progress (SET_PASSIVE, recorded ``stopped``) and await its task."""
+        self._closing = True
+        run, task = self._run, self._task
+        if run is None or task is None:
+            return
+        run.stop_requested = True
+        self._series_stopped = True
+        self._rotation.request_stop()
+        try:
+            await asyncio.wait_for(asyncio.shield(task), self._stop_wait_s)
+        except TimeoutError:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+
+    # -- the round task --------------------------------------------------------------------------
+
+    async def _create(self, plan: RoundPlan, *, continuous: bool) -> _Run:
+        created = await self._store.call(
+            Store.create_round,
+            polls=plan.polls,
+            give_up=plan.give_up,
+            tx_power=self._rotation.settings.tx_power or None,
+            continuous=continuous,
+            calibration=self._tracker.calibration,
+        )
+        run = _Run(round=created, plan=plan)
+        self._run = run
+        self._publish(run)
+        return run
+
+    async def _series(self, run: _Run) -> None:
+        """One round, or round after round while continuous and not stopped."""
+        try:
+            while True:
+                ok = await self._one(run)
+                if not (run.round.continuous and ok and not self._series_stopped):
+                    return
+                gap = self.settings.continuous_gap_s
+                if gap > 0:
+                    await asyncio.sleep(gap)
+                if self._series_stopped:
+                    return
+                failed = bool(run.round.progress.failed_nodes)
+                plan = replace(run.plan, rediscover=failed)  # a sensor lost: look again
+                run = await self._create(plan, continuous=True)
+        finally:
+            self._run = None
+
+    async def _one(self, run: _Run) -> bool:
+        """Run, solve and record one round; True if it completed."""
+        flusher = asyncio.get_running_loop().create_task(self._flush(run), name=f"flush round {run.round.id}")
+        try:
+            async with self._discovery_lock:  # pending while a discovery is under way
+                outcome = await self._rotation.run_round(run.round.id, run.plan, _Observer(self, run))
+            state, reason = outcome.state, outcome.reason
+            if state is RoundState.COMPLETE:
+                state, reason = await self._solve(run)
+            elif state is RoundState.STOPPED and self._closing:
+                reason = SHUTDOWN
+        except asyncio.CancelledError:
+            self._finish(run, RoundState.STOPPED, SHUTDOWN)
+            await asyncio.shield(self._persist(run))
+            raise
+        finally:
+            flusher.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await flusher
+        self._finish(run, state, reason)
+        await self._persist(run)
+        log.info("round %d %s%s", run.round.id, state.value, f" ({reason})" if reason else "")
+        return state is RoundState.COMPLETE
+
+    async def _solve(self, run: _Run) -> tuple[RoundState, str | None]:
+        samples = await self._store.call(lambda store: list(store.iter_samples(run.round.id)))
+        try:
+            positions = await self._tracker.solve(run.round.id, samples)
+        except SnapdError as err:
+            log.warning("round %d: the batch solve failed: %s", run.round.id, err)
+            return RoundState.FAILED, SOLVE_FAILED
+        await self._store.call(Store.save_positions, run.round.id, positions)
+        self.publish_positions(positions)
+        return RoundState.COMPLETE, None
+
+    def publish_positions(self, positions: Positions) -> None:
+        """Make these the API's positions and tell the event subscribers."""
+        self.positions = positions
+        self._hub.publish(Event("positions", positions))
+
+    def _finish(self, run: _Run, state: RoundState, reason: str | None) -> None:
+        run.round = replace(run.round, state=state, reason=reason)
+        run.active = None
+        self.rounds_by_outcome[state.value] += 1
+        self._publish(run)
+
+    async def _persist(self, run: _Run) -> None:
+        r = run.round
+        run.round = await self._store.call(
+            Store.update_round, r.id, state=r.state, reason=r.reason, progress=r.progress, tx_power=r.tx_power
+        )
+
+    async def _flush(self, run: _Run) -> None:
+        """Write the round's state and progress to the store, at most every flush_interval_s."""
+        while True:
+            await run.dirty.wait()
+            run.dirty.clear()
+            r = run.round
+            await self._store.call(Store.update_round, r.id, state=r.state, progress=r.progress)
+            await asyncio.sleep(self._flush_interval_s)
+
+    def _publish(self, run: _Run) -> None:
+        self._hub.publish(Event("round", run.round))
+
+    # -- the observer's two calls ----------------------------------------------------------------
+
+    async def stored(self, run: _Run, active: int, samples: Sequence[Sample]) -> None:
+        fresh = await self._store.call(Store.add_samples, run.round.id, active, samples)
+        if fresh:
+            self._tracker.feed(run.round.id, fresh)
+
+    def progressed(self, run: _Run, phase: Phase, progress: RoundProgress) -> None:
+        state = run.round.state
+        if phase is Phase.ROTATING and state is RoundState.PENDING:
+            state = RoundState.RUNNING
+        run.round = replace(run.round, state=state, progress=progress, tx_power=self._rotation.tx_power)
+        run.active = progress.active
+        run.dirty.set()
+        self._publish(run)
+
+
+class _Observer:
+    """The rotation's RoundObserver for one run."""
+
+    def __init__(self, scheduler: RoundScheduler, run: _Run) -> None:
+        self._scheduler = scheduler
+        self._run = run
+
+    async def samples(self, number: int, active: int, samples: Sequence[Sample]) -> None:
+        await self._scheduler.stored(self._run, active, samples)
+
+    def progress(self, number: int, phase: Phase, progress: RoundProgress) -> None:
+        self._scheduler.progressed(self._run, phase, progress)

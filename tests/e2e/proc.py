@@ -1,0 +1,151 @@
+"""The real ``snapd run`` as a child process: started on a free loopback port, stopped by its pid."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import AsyncIterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import aiohttp
+
+REPO = Path(__file__).resolve().parents[2]
+
+# Host-side deadlines for a simulator at time scale 20: the sensors' 100 ms poll interval is
+# 5 ms of wall time, so every wait can be short and each round takes a second or two.
+FAST_ENV = {
+    "SNAPD_DISCOVERY__LISTEN_S": "0.4",
+    "SNAPD_DISCOVERY__BACKOFF_MS": "300",
+    "SNAPD_DISCOVERY__RETRY_MIN_S": "0.2",
+    "SNAPD_DISCOVERY__RETRY_MAX_S": "1.0",
+    "SNAPD_RELAY__ANSWER_TIMEOUT_S": "0.3",
+    "SNAPD_RELAY__BROADCAST_WINDOW_S": "0.2",
+    "SNAPD_SERIAL__ACK_TIMEOUT_S": "0.1",
+    "SNAPD_SERIAL__RECONNECT_MIN_S": "0.05",
+    "SNAPD_SERIAL__RECONNECT_MAX_S": "0.2",
+    "SNAPD_ROUND__ACTIVE_DONE_MARGIN_S": "1.0",
+    "SNAPD_ROUND__LINK_WAIT_S": "5.0",
+    "SNAPD_LOG__FORMAT": "text",
+    "SNAPD_LOG__LEVEL": "info",
+}
+SIM_URL = "sim://paper-exp1?time_scale=20&seed=5"
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port: int = sock.getsockname()[1]
+        return port
+
+
+@dataclass
+class Daemon:
+    """One ``snapd run`` process and an HTTP session to it."""
+
+    proc: subprocess.Popen[bytes]
+    base: str
+    session: aiohttp.ClientSession
+    log_path: Path
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def log(self) -> str:
+        return self.log_path.read_text(encoding="utf-8", errors="replace")
+
+    async def get(self, path: str, **params: Any) -> tuple[int, Any]:
+        async with self.session.get(self.base + path, params=params or None) as resp:
+            return resp.status, await _body(resp)
+
+    async def post(self, path: str, body: Any = None) -> tuple[int, Any]:
+        async with self.session.post(self.base + path, json=body) as resp:
+            return resp.status, await _body(resp)
+
+    async def wait_for(self, path: str, check: Any, timeout_s: float = 30.0, **params: Any) -> Any:
+        """GET ``path`` until ``check(body)`` holds; the last body. TimeoutError names the path."""
+        deadline = time.monotonic() + timeout_s
+        body: Any = None
+        while time.monotonic() < deadline:
+            status, body = await self.get(path, **params)
+            if status == 200 and check(body):
+                return body
+            if self.proc.poll() is not None:
+                raise AssertionError(f"snapd exited with {self.proc.returncode}:\n{self.log()}")
+            await asyncio.sleep(0.1)
+        raise TimeoutError(f"GET {path}: condition not met in {timeout_s} s; last body {body!r}")
+
+
+async def _body(resp: aiohttp.ClientResponse) -> Any:
+    if resp.content_type == "application/json":
+        return await resp.json()
+    return await resp.text()
+
+
+def spawn(
+    args: Sequence[str], *, state_dir: Path, env: Mapping[str, str] | None = None, log_path: Path
+) -> subprocess.Popen[bytes]:
+    """``python -m snapd.cli run ARGS`` with stdout and stderr to ``log_path``."""
+    full_env = {**os.environ, **FAST_ENV, **(env or {})}
+    full_env.pop("JOURNAL_STREAM", None)
+    out = log_path.open("ab")
+    try:
+        return subprocess.Popen(
+            [sys.executable, "-m", "snapd.cli", "run", "--state-dir", str(state_dir), *args],
+            cwd=REPO,
+            env=full_env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+        )
+    finally:
+        out.close()
+
+
+def kill(proc: subprocess.Popen[bytes], sig: int = signal.SIGKILL) -> None:
+    """Signal the process we started (by its pid) unless it has exited, then reap it."""
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(proc.pid, sig)
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        proc.wait(timeout=10)
+    if proc.poll() is None:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+
+
+@contextlib.asynccontextmanager
+async def running_daemon(
+    tmp_path: Path,
+    *args: str,
+    env: Mapping[str, str] | None = None,
+    name: str = "snapd",
+    start_timeout_s: float = 30.0,
+) -> AsyncIterator[Daemon]:
+    """A started daemon whose health answers; stopped (SIGTERM, then SIGKILL) however the test ends."""
+    port = free_port()
+    state_dir = tmp_path / "state"
+    log_path = tmp_path / f"{name}.log"
+    proc = spawn(["--listen", f"127.0.0.1:{port}", *args], state_dir=state_dir, env=env, log_path=log_path)
+    session = aiohttp.ClientSession(timeout=aiohttp.ClientTimeout(total=10))
+    daemon = Daemon(proc, f"http://127.0.0.1:{port}", session, log_path)
+    try:
+        deadline = time.monotonic() + start_timeout_s
+        while True:
+            if proc.poll() is not None:
+                raise AssertionError(f"snapd exited with {proc.returncode}:\n{daemon.log()}")
+            with contextlib.suppress(aiohttp.ClientError):
+                status, _ = await daemon.get("/api/v1/health")
+                if status == 200:
+                    break
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"snapd did not answer in {start_timeout_s} s:\n{daemon.log()}")
+            await asyncio.sleep(0.1)
+        yield daemon
+    finally:
+        await session.close()
+        kill(proc, signal.SIGTERM)

@@ -1,0 +1,59 @@
+"""``snapd run`` refusing bad configuration (exit 78, the key named) and its default network."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.e2e.proc import REPO, running_daemon
+
+pytestmark = pytest.mark.slow
+
+
+def _run(tmp_path: Path, *args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    import os
+
+    full = {**os.environ, **(env or {})}
+    return subprocess.run(
+        [sys.executable, "-m", "snapd.cli", "run", "--state-dir", str(tmp_path / "state"), *args],
+        cwd=REPO,
+        env=full,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+
+
+@pytest.mark.parametrize(
+    ("toml", "env", "key"),
+    [
+        ("[round]\npolls = 0\n", {}, "round.polls"),
+        ("[http]\nlisten = '0.0.0.0:8080'\n", {}, "http.listen"),
+        ("[serial]\nurl = 'sim://no-such-scenario'\n", {}, "serial.url: no-such-scenario"),
+        ("", {"SNAPD_RELAY__ANSWER_TIMEOUT_S": "soon"}, "relay.answer_timeout_s"),
+        ("[round]\npols = 3\n", {}, "round.pols"),
+    ],
+)
+def test_a_bad_configuration_exits_78_naming_the_key(
+    tmp_path: Path, toml: str, env: dict[str, str], key: str
+) -> None:
+    config = tmp_path / "snapd.toml"
+    config.write_text(toml, encoding="utf-8")
+    done = _run(tmp_path, "--config", str(config), env=env)
+    assert done.returncode == 78, done.stderr
+    assert key in done.stderr
+    assert "Traceback" not in done.stderr
+
+
+async def test_without_config_or_serial_it_runs_the_simulated_network(tmp_path: Path) -> None:
+    async with running_daemon(tmp_path) as daemon:
+        first = daemon.log().splitlines()[0]
+        assert "sim://paper-exp1" in first
+        assert "simulated" in first
+        status, health = await daemon.get("/api/v1/health")
+        assert status == 200
+        assert health["serial"] == "sim://paper-exp1"

@@ -1,0 +1,122 @@
+"""The real daemon on the embedded simulated network: discover, run rounds, stop one."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from pathlib import Path
+from typing import Any
+
+import aiohttp
+import pytest
+
+from snapd.sim import load_scenario
+from tests.e2e.geometry import aligned_errors, rmse
+from tests.e2e.proc import SIM_URL, Daemon, running_daemon
+
+pytestmark = pytest.mark.slow
+
+
+async def _round_ended(daemon: Daemon, round_id: int, timeout_s: float = 60.0) -> dict[str, Any]:
+    body: dict[str, Any] = await daemon.wait_for(
+        f"/api/v1/rounds/{round_id}", lambda r: r["state"] in ("complete", "stopped", "failed"), timeout_s
+    )
+    return body
+
+
+async def _streaming_positions(daemon: Daemon, seen: list[dict[str, Any]]) -> None:
+    """Collect the positions events of the SSE stream (until cancelled)."""
+    async with daemon.session.get(daemon.base + "/api/v1/events", timeout=aiohttp.ClientTimeout()) as resp:
+        event = ""
+        async for raw in resp.content:
+            line = raw.decode().rstrip("\n")
+            if line.startswith("event:"):
+                event = line.split(":", 1)[1].strip()
+            elif line.startswith("data:") and event == "positions":
+                seen.append(json.loads(line.split(":", 1)[1]))
+
+
+async def test_discover_then_a_round_locates_the_sensors(tmp_path: Path) -> None:
+    async with running_daemon(tmp_path, "--serial", SIM_URL) as daemon:
+        nodes = (await daemon.wait_for("/api/v1/nodes", lambda body: len(body["nodes"]) == 5))["nodes"]
+        assert {n["id"] for n in nodes} == {1, 2, 3, 4, 5}
+        assert [n["relay"] for n in nodes].count(True) == 1
+        health = (await daemon.get("/api/v1/health"))[1]
+        assert health["link"] == "up"
+
+        streamed: list[dict[str, Any]] = []
+        listener = asyncio.create_task(_streaming_positions(daemon, streamed))
+        try:
+            status, started = await daemon.post("/api/v1/rounds", {"polls": 20})
+            assert status == 202, started
+            assert started["state"] in ("pending", "running")
+            status, again = await daemon.post("/api/v1/rounds", {"polls": 20})
+            assert status == 409, again  # one round at a time
+            ended = await _round_ended(daemon, started["id"])
+        finally:
+            listener.cancel()
+            with pytest.raises(asyncio.CancelledError):
+                await listener
+        assert ended["state"] == "complete", ended
+        assert ended["progress"]["nodes_done"] == 5
+        assert ended["progress"]["failed_nodes"] == []
+
+        status, positions = await daemon.get("/api/v1/positions")
+        assert status == 200
+        assert positions["stage"] == "final"
+        assert positions["round"] == started["id"]
+        assert any(p["stage"] == "streaming" for p in streamed), "positions never moved during the round"
+        estimate = {n["id"]: (n["x"], n["y"]) for n in positions["nodes"]}
+        errors = aligned_errors(estimate, load_scenario("paper-exp1").truth())
+        # 5 sensors in 6 x 7 m, sensor 5 biased, shadowing 2.5 dB: this channel realization (seed
+        # 5) allows about 0.8 m RMS after alignment (measured with snapd.estimator.locate on the
+        # same samples); a daemon that lost, doubled or mislabelled samples lands far off.
+        assert rmse(errors) < 1.5, errors
+        assert max(errors.values()) < 2.0, errors
+
+        status, page = await daemon.get("/api/v1/measurements", round=started["id"], limit=50)
+        assert status == 200
+        assert page["total"] == ended["progress"]["samples"] > 0
+        assert len(page["samples"]) == 50
+        assert page["next"] is not None
+        status, stored = await daemon.get(f"/api/v1/rounds/{started['id']}/positions")
+        assert status == 200
+        assert stored["nodes"] == positions["nodes"]
+
+
+async def test_stop_mid_round(tmp_path: Path) -> None:
+    async with running_daemon(tmp_path, "--serial", SIM_URL) as daemon:
+        await daemon.wait_for("/api/v1/nodes", lambda body: len(body["nodes"]) == 5)
+        status, started = await daemon.post("/api/v1/rounds", {"polls": 200})
+        assert status == 202
+        round_path = f"/api/v1/rounds/{started['id']}"
+        await daemon.wait_for(round_path, lambda r: r["state"] == "running" and r["progress"]["samples"] > 0)
+        status, stopped = await daemon.post(f"{round_path}/stop")
+        assert status == 200, stopped
+        ended = await _round_ended(daemon, started["id"], timeout_s=10)
+        assert ended["state"] == "stopped"
+        assert ended["progress"]["nodes_done"] < 5
+        # a new round is accepted at once: nothing of the stopped one is left running
+        status, second = await daemon.post("/api/v1/rounds", {"polls": 2})
+        assert status == 202, second
+        assert (await _round_ended(daemon, second["id"]))["state"] == "complete"
+
+
+async def test_continuous_rounds_repeat_until_stopped(tmp_path: Path) -> None:
+    async with running_daemon(tmp_path, "--serial", SIM_URL) as daemon:
+        await daemon.wait_for("/api/v1/nodes", lambda body: len(body["nodes"]) == 5)
+        status, first = await daemon.post("/api/v1/rounds", {"polls": 2, "continuous": True})
+        assert status == 202
+        rounds = await daemon.wait_for(
+            "/api/v1/rounds", lambda body: sum(r["state"] == "complete" for r in body["rounds"]) >= 2
+        )
+        rounds = rounds["rounds"]
+        current = max(r["id"] for r in rounds)
+        status, _ = await daemon.post(f"/api/v1/rounds/{current}/stop")
+        assert status == 200
+        await daemon.wait_for("/api/v1/health", lambda h: h.get("round") is None, timeout_s=10)
+        rounds = (await daemon.get("/api/v1/rounds"))[1]["rounds"]
+        ids = sorted(r["id"] for r in rounds)
+        assert ids == list(range(first["id"], first["id"] + len(ids)))
+        assert all(r["state"] in ("complete", "stopped") for r in rounds)
+        assert len({r["wire_id"] for r in rounds}) == len(rounds)
