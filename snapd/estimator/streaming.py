@@ -54,7 +54,7 @@ from snapd.estimator.model import (
     SampleLike,
 )
 from snapd.estimator.recursive import LowRankCovariance, update_columns
-from snapd.estimator.starts import PairRanges, mds_map
+from snapd.estimator.starts import PairRanges, mds_map, smacof
 from snapd.estimator.streaming_links import LinkBook, LinkKey, core_group, flatness, multilaterate
 from snapd.estimator.streaming_report import streaming_positions
 from snapd.estimator.streaming_solve import gauss_newton
@@ -294,38 +294,49 @@ class RecursiveEstimator:
             return
         if self.absolute and sum(1 for i in core if i in self.anchors) < 3:
             return
-        local = {node_id: k for k, node_id in enumerate(core)}
-        pairs = [
-            (local[u], local[v], d) for (u, v), d in self.book.ranges().items() if u in local and v in local
-        ]
-        ranges = PairRanges(
-            n_nodes=len(core),
-            i=np.array([p[0] for p in pairs], dtype=np.intp),
-            j=np.array([p[1] for p in pairs], dtype=np.intp),
-            d=np.array([p[2] for p in pairs], dtype=np.float64),
-        )
-        start = mds_map(ranges)
-        if flatness(start) < FLAT_LIMIT:
+        if not self.absolute:
+            self.frame_ids = tuple(core[:3])
+        start = self._mds_start(core)
+        if start is None:
             return  # wait for more sensors: a flat layout cannot be bent into 2-D by the solve
-        sigma = self.options.start_sigma_m or max(1.0, float(np.median(ranges.d)))
-        if self.absolute:
-            anchor_ids = [i for i in core if i in self.anchors]
-            fit = procrustes(
-                start[[local[i] for i in anchor_ids]], np.array([self.anchors[i] for i in anchor_ids])
-            )
-            start = fit.apply(start)
-        else:
-            first, second, third = sorted(core)[:3]
-            start = relative_frame(start, local[first], local[second], local[third]).apply(start)
-            start[local[first]] = 0.0
-            start[local[second], 1] = 0.0
-            self.frame_ids = (first, second, third)
+        members = set(core)
+        d = [r for (u, v), r in self.book.ranges().items() if u in members and v in members]
+        sigma = self.options.start_sigma_m or max(1.0, float(np.median(d)))
         self._set_state(core, start, sigma)
         self._set_gauge()
         self.P = LowRankCovariance(np.diag(self.prior_var), max_rank=self.options.max_rank)
         self.relinearize()
         self.x_lin = self.x.copy()
         self._admit_pending()
+
+    def _mds_start(self, nodes: list[int]) -> FloatArray | None:
+        """MDS-MAP of these sensors' ranges in the estimator's frame; None when it comes out flat."""
+        local = {node_id: k for k, node_id in enumerate(nodes)}
+        pairs = [
+            (local[u], local[v], d) for (u, v), d in self.book.ranges().items() if u in local and v in local
+        ]
+        ranges = PairRanges(
+            n_nodes=len(nodes),
+            i=np.array([p[0] for p in pairs], dtype=np.intp),
+            j=np.array([p[1] for p in pairs], dtype=np.intp),
+            d=np.array([p[2] for p in pairs], dtype=np.float64),
+        )
+        start = smacof(
+            ranges, mds_map(ranges)
+        )  # MDS-MAP refined (ESTIMATION.md 2: one MDS start can mislead)
+        if flatness(start) < FLAT_LIMIT:
+            return None
+        if self.absolute:
+            anchor_ids = [i for i in nodes if i in self.anchors]
+            fit = procrustes(
+                start[[local[i] for i in anchor_ids]], np.array([self.anchors[i] for i in anchor_ids])
+            )
+            return fit.apply(start)
+        first, second, third = (local[i] for i in self.frame_ids)
+        start = relative_frame(start, first, second, third).apply(start)
+        start[first] = 0.0
+        start[second, 1] = 0.0
+        return start
 
     def _set_gauge(self) -> None:
         """Fixed coordinates (relative frame) or anchor priors (absolute frame)."""
@@ -399,7 +410,16 @@ class RecursiveEstimator:
         if self.P is None:
             return
         moving_idx = [self.index[i] for i in self.moving if i in self.index]
-        x, P = gauss_newton(self, self.P.dense(), moving_idx)
+        dense = self.P.dense()
+        x, P, cost = gauss_newton(self, dense, moving_idx)
+        if not moving_idx and len(self.ids) > 4:
+            # A second start from MDS-MAP of all link means: the sequence of admissions is the
+            # paper's trilateration, the weakest start (ESTIMATION.md 2); keep the better likelihood.
+            start = self._mds_start(self.ids)
+            if start is not None:
+                x2, P2, cost2 = gauss_newton(self, dense, moving_idx, start=start.reshape(-1))
+                if cost2 < cost:
+                    x, P = x2, P2
         self.x = x
         self.P.replace(P)
         self.relinearizations += 1

@@ -23,9 +23,14 @@ if TYPE_CHECKING:
 
 
 def gauss_newton(
-    est: RecursiveEstimator, P_current: FloatArray, moving_idx: list[int], *, iterations: int = 15
-) -> tuple[FloatArray, FloatArray]:
-    """(x, P) of the relinearized solve; see the module docstring."""
+    est: RecursiveEstimator,
+    P_current: FloatArray,
+    moving_idx: list[int],
+    *,
+    start: FloatArray | None = None,
+    iterations: int = 15,
+) -> tuple[FloatArray, FloatArray, float]:
+    """(x, P, cost) of the relinearized solve from ``start`` (default: the current state)."""
     n2 = est.x.shape[0]
     keys, zbar, var = est.book.static_links(est.index)
     u = np.array([est.index[k[0]] for k in keys], dtype=np.intp)
@@ -65,7 +70,7 @@ def gauss_newton(
         dp = x - prior_mean
         return float((w * r * r).sum() + dp @ (Lp @ dp))
 
-    x = est.x.copy()
+    x = (est.x if start is None else start).copy()
     current = cost(x)
     A = np.eye(int(free.sum()))
     for _ in range(iterations):
@@ -101,4 +106,4 @@ def gauss_newton(
     except np.linalg.LinAlgError:
         P_free = np.linalg.pinv(A)
     P[np.ix_(free, free)] = 0.5 * (P_free + P_free.T)
-    return x, P
+    return x, P, current
