@@ -84,6 +84,7 @@ class SerialLink:
         max_retries: int = 3,
         reconnect_min_s: float = 0.1,
         reconnect_max_s: float = 10.0,
+        write_timeout_s: float = 2.0,
         rng: random.Random | None = None,
         tap: Callable[[str, bytes], None] | None = None,
     ) -> None:
@@ -99,15 +100,16 @@ class SerialLink:
         else:
             self.name = "serial link"
             self._opener = opener
-        if ack_timeout_s <= 0 or max_retries < 0 or not 0 < reconnect_min_s <= reconnect_max_s:
-            raise ValueError(
-                "need ack_timeout_s > 0, max_retries >= 0, 0 < reconnect_min_s <= reconnect_max_s"
-            )
+        if ack_timeout_s <= 0 or write_timeout_s <= 0 or max_retries < 0:
+            raise ValueError("need ack_timeout_s > 0, write_timeout_s > 0 and max_retries >= 0")
+        if not 0 < reconnect_min_s <= reconnect_max_s:
+            raise ValueError("need 0 < reconnect_min_s <= reconnect_max_s")
         self.mtu = mtu
         self.ack_timeout_s = ack_timeout_s
         self.max_retries = max_retries
         self.reconnect_min_s = reconnect_min_s
         self.reconnect_max_s = reconnect_max_s
+        self.write_timeout_s = write_timeout_s
         self._rng = rng if rng is not None else random.Random()
         self._tap = tap
         self._decoder = frames.FrameDecoder(mtu, on_error=self._on_frame_error)
@@ -258,7 +260,12 @@ class SerialLink:
         if self._tap is not None:
             self._tap("tx", data)
         try:
-            await conn.write(data)
+            await asyncio.wait_for(conn.write(data), self.write_timeout_s)
+        except TimeoutError as err:
+            # A port that never drains (a wedged adapter, flow control stuck) is as dead as EIO.
+            problem = f"write did not complete in {self.write_timeout_s} s"
+            self._lose(conn, f"write error: {problem}")
+            raise LinkDown(f"{self.name}: write failed: {problem}") from err
         except OSError as err:
             self._lose(conn, f"write error: {err}")
             raise LinkDown(f"{self.name}: write failed: {err}") from err

@@ -354,3 +354,51 @@ async def test_a_bug_in_the_supervisor_costs_one_connection_not_the_link(
         await link.send(_packet(1))
     finally:
         await link.stop()
+
+
+async def test_a_write_that_never_completes_takes_the_link_down() -> None:
+    class Wedged:
+        def __init__(self) -> None:
+            self.inbox: asyncio.Queue[bytes] = asyncio.Queue()
+            self.closed = False
+
+        async def read(self) -> bytes:
+            return await self.inbox.get()
+
+        async def write(self, data: bytes) -> None:
+            await asyncio.Event().wait()  # a port that never drains
+
+        async def close(self) -> None:
+            self.closed = True
+            self.inbox.put_nowait(b"")
+
+    ports: list[Wedged] = []
+
+    async def open_wedged() -> Wedged:
+        ports.append(Wedged())
+        return ports[-1]
+
+    link = SerialLink(open_wedged, write_timeout_s=0.05, reconnect_min_s=0.01)
+    await link.start()
+    await link.wait_up(5)
+    try:
+        with pytest.raises(LinkDown, match=r"write did not complete in 0\.05 s"):
+            await link.send(_packet(1))
+        await wait_until(lambda: len(ports) == 2 and link.state is LinkState.UP)
+        assert ports[0].closed
+    finally:
+        await link.stop()
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"ack_timeout_s": 0},
+        {"write_timeout_s": -1},
+        {"max_retries": -1},
+        {"reconnect_min_s": 2, "reconnect_max_s": 1},
+    ],
+)
+def test_nonsense_settings_are_refused(kwargs: dict[str, float]) -> None:
+    with pytest.raises(ValueError, match="need"):
+        SerialLink(FakeOpener(), **kwargs)  # type: ignore[arg-type]
