@@ -33,6 +33,7 @@ class SimHost:
         self._arrived = asyncio.Event()
         self.fd: int | None = None
         self.eof = False
+        self.eof_event = asyncio.Event()
 
     async def open(self) -> SimHost:
         self.fd = os.open(self.path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
@@ -56,6 +57,7 @@ class SimHost:
             data = b""
         if not data:
             self.eof = True
+            self.eof_event.set()
             asyncio.get_running_loop().remove_reader(self.fd)
             return
         for f in self.decoder.feed(data):

@@ -46,7 +46,9 @@ class RelayUart:
         self.baudrate = baudrate
         self.deliver = deliver
         self.queue_limit = queue_limit
+        # One generator per fault, so that each one's draws do not depend on the others' timing.
         self.rng = random.Random(seed)
+        self._garbage_rng = random.Random(seed + 1)
         self.counts: Counter[str] = Counter()
         self.noise = next((f for f in faults if isinstance(f, LineNoise)), LineNoise())
         dup = next((f for f in faults if isinstance(f, Duplicates)), None)
@@ -182,10 +184,11 @@ class RelayUart:
     async def _garbage_loop(self) -> None:
         rate = self.noise.garbage_per_s
         while True:
-            await self.clock.sleep(-math.log(1.0 - self.rng.random()) / rate)
+            rng = self._garbage_rng
+            await self.clock.sleep(-math.log(1.0 - rng.random()) / rate)
             if self._port is None:
                 continue
-            n = self.rng.randint(1, self.noise.garbage_bytes)
-            self._frames.append(bytes(self.rng.randrange(256) for _ in range(n)))
+            n = rng.randint(1, self.noise.garbage_bytes)
+            self._frames.append(bytes(rng.randrange(256) for _ in range(n)))
             self.counts["garbage_bursts"] += 1
             self._wake.set()
