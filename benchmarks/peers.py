@@ -20,6 +20,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -119,9 +120,12 @@ def absolute_rmse(est: dict[int, tuple[float, float]], truth: dict[int, tuple[fl
     return float(np.sqrt(np.mean(np.square(err))))
 
 
-def timed(fn: Callable[[], object]) -> tuple[object, float]:
+T = TypeVar("T")
+
+
+def timed(fn: Callable[..., T], *args: Any, **kwargs: Any) -> tuple[T, float]:
     t = time.perf_counter()
-    out = fn()
+    out = fn(*args, **kwargs)
     return out, time.perf_counter() - t
 
 
@@ -129,53 +133,43 @@ def run(folder: Path) -> list[tuple[str, str, float, float]]:
     samples = read_measurements_csv(folder / "measurements.csv")
     truth = read_positions_csv(folder / "positions.csv")
     ids = sorted(truth)
-    T = np.array([truth[i] for i in ids])
+    T_xy = np.array([truth[i] for i in ids])
     index = {i: k for k, i in enumerate(ids)}
+    anchors = {i: truth[i] for i in CORNERS}
+    anchor_idx = {index[i]: xy for i, xy in anchors.items()}
     free_fit = fit_calibration(samples, truth, robust=False).calibration
     rows: list[tuple[str, str, float, float]] = []
     for label, cal in (("paper", PAPER), ("free fit", free_fit)):
         D, sigma = pair_ranges(samples, ids, cal)
-        mds, t_mds = timed(lambda D=D: classical_mds(D))
-        assert isinstance(mds, np.ndarray)
-        rows.append(("classical MDS", label, aligned_rmse(mds, T), t_mds))
-        sm, t = timed(lambda D=D, mds=mds: smacof(D, mds))
-        rows.append(("SMACOF (scikit-learn, from MDS)", label, aligned_rmse(np.asarray(sm), T), t))
+        mds, t = timed(classical_mds, D)
+        rows.append(("classical MDS", label, aligned_rmse(mds, T_xy), t))
+        sm, t = timed(smacof, D, mds)
+        rows.append(("SMACOF (scikit-learn, from MDS)", label, aligned_rmse(sm, T_xy), t))
         for huber in (False, True):
-            g, t = timed(lambda D=D, sigma=sigma, mds=mds, huber=huber: gtsam_lm(D, sigma, mds, huber=huber))
+            g, t = timed(gtsam_lm, D, sigma, mds, huber=huber)
             name = "GTSAM LM, range factors sigma ~ d" + (" + Huber" if huber else "")
-            rows.append((name, label, aligned_rmse(np.asarray(g), T), t))
-        p, t = timed(lambda cal=cal: locate(samples, cal))
-        rows.append(("snapd locate (default)", label, aligned_rmse(_arr(p.xy(), ids), T), t))  # type: ignore[attr-defined]
-        p, t = timed(lambda cal=cal: locate(samples, cal, options=LocateOptions(offsets="off")))
-        rows.append(("snapd locate, offsets off", label, aligned_rmse(_arr(p.xy(), ids), T), t))  # type: ignore[attr-defined]
-        r, t = timed(lambda cal=cal: recursive(samples, cal))
-        rows.append(("snapd recursive (3 rows/update)", label, aligned_rmse(_arr(r, ids), T), t))  # type: ignore[arg-type]
+            rows.append((name, label, aligned_rmse(g, T_xy), t))
+        p, t = timed(locate, samples, cal)
+        rows.append(("snapd locate (default)", label, aligned_rmse(_arr(p.xy(), ids), T_xy), t))
+        p, t = timed(locate, samples, cal, options=LocateOptions(offsets="off"))
+        rows.append(("snapd locate, offsets off", label, aligned_rmse(_arr(p.xy(), ids), T_xy), t))
+        r, t = timed(recursive, samples, cal)
+        rows.append(("snapd recursive (3 rows/update)", label, aligned_rmse(_arr(r, ids), T_xy), t))
         ii, jj = np.triu_indices(len(ids), 1)
-        F = fisher_information(T, ii.astype(np.intp), jj.astype(np.intp), cal.a, cal.sigma_db)
-        crb = float(np.sqrt(np.mean(relative_bound(F) ** 2)))
-        rows.append(("relative Cramer-Rao bound", label, crb, 0.0))
-        # With the four corner devices as anchors (absolute frame, the other 40 scored).
-        anchors = {i: truth[i] for i in CORNERS}
-        g, t = timed(
-            lambda D=D, sigma=sigma, mds=mds: gtsam_lm(
-                D, sigma, mds, huber=False, anchors={index[i]: xy for i, xy in anchors.items()}
-            )
+        F = fisher_information(T_xy, ii.astype(np.intp), jj.astype(np.intp), cal.a, cal.sigma_db)
+        rows.append(
+            ("relative Cramer-Rao bound", label, float(np.sqrt(np.mean(relative_bound(F) ** 2))), 0.0)
         )
-        garr = np.asarray(g)
-        rows.append(("anchors: GTSAM, anchors as priors", label, absolute_rmse(_dict(garr, ids), truth), t))
-        p, t = timed(lambda cal=cal: locate(samples, cal, anchors=anchors))
-        rows.append(("anchors: snapd locate", label, absolute_rmse(p.xy(), truth), t))  # type: ignore[attr-defined]
+        # With the four corner devices as anchors (absolute frame, the other 40 scored).
+        g, t = timed(gtsam_lm, D, sigma, mds, huber=False, anchors=anchor_idx)
+        rows.append(("anchors: GTSAM, anchors as priors", label, absolute_rmse(_dict(g, ids), truth), t))
+        p, t = timed(locate, samples, cal, anchors=anchors)
+        rows.append(("anchors: snapd locate", label, absolute_rmse(p.xy(), truth), t))
         fixed = [c for a in CORNERS for c in (2 * index[a], 2 * index[a] + 1)]
         C = node_covariances(F, fixed)
         others = [index[i] for i in ids if i not in CORNERS]
-        rows.append(
-            (
-                "anchors: Cramer-Rao bound",
-                label,
-                float(np.sqrt(np.mean(C[others, 0, 0] + C[others, 1, 1]))),
-                0.0,
-            )
-        )
+        bound = float(np.sqrt(np.mean(C[others, 0, 0] + C[others, 1, 1])))
+        rows.append(("anchors: Cramer-Rao bound", label, bound, 0.0))
     return rows
 
 
