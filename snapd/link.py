@@ -129,6 +129,7 @@ class SerialLink:
                 "link_downs",
                 "callback_errors",
                 "supervisor_errors",
+                "tap_errors",
             ),
             0,
         )
@@ -257,8 +258,7 @@ class SerialLink:
     async def _write(self, conn: Connection, data: bytes) -> None:
         if log.isEnabledFor(TRACE):
             log.log(TRACE, "%s tx %s", self.name, data.hex(" "))
-        if self._tap is not None:
-            self._tap("tx", data)
+        self._record("tx", data)
         try:
             await asyncio.wait_for(conn.write(data), self.write_timeout_s)
         except TimeoutError as err:
@@ -388,8 +388,7 @@ class SerialLink:
     def _on_bytes(self, data: bytes) -> None:
         if log.isEnabledFor(TRACE):
             log.log(TRACE, "%s rx %s", self.name, data.hex(" "))
-        if self._tap is not None:
-            self._tap("rx", data)
+        self._record("rx", data)
         for frame in self._decoder.feed(data):
             self._counts["frames_in"] += 1
             if isinstance(frame, frames.AckFrame):
@@ -400,6 +399,15 @@ class SerialLink:
             else:
                 # A host frame coming back: an echo or a misbehaving peer; never acted on.
                 self._counts["unexpected_host_frames"] += 1
+
+    def _record(self, direction: str, data: bytes) -> None:
+        if self._tap is None:
+            return
+        try:
+            self._tap(direction, data)
+        except Exception:  # a failing capture (disk full, say) must not cost the link
+            self._counts["tap_errors"] += 1
+            log.exception("%s: capture tap failed", self.name)
 
     def _on_ack(self, seq: int) -> None:
         waiter = self._ack_waiter

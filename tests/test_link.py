@@ -402,3 +402,20 @@ async def test_a_write_that_never_completes_takes_the_link_down() -> None:
 def test_nonsense_settings_are_refused(kwargs: dict[str, float]) -> None:
     with pytest.raises(ValueError, match="need"):
         SerialLink(FakeOpener(), **kwargs)  # type: ignore[arg-type]
+
+
+async def test_a_failing_tap_is_counted_and_costs_nothing() -> None:
+    def full_disk(direction: str, data: bytes) -> None:
+        raise OSError("No space left on device")
+
+    opener = FakeOpener()
+    link = SerialLink(opener, tap=full_disk)
+    await link.start()
+    await link.wait_up(5)
+    try:
+        await link.send(_packet(1, dest=9))
+        counts = link.counters()
+        assert counts["tap_errors"] == 2  # the write and the ACK read
+        assert (counts["acks"], counts["link_downs"]) == (1, 0)
+    finally:
+        await link.stop()
