@@ -17,14 +17,20 @@ docs/simulator.md). The data set is read from where it lies, never copied into t
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 
-TRACE_PATH = Path(__file__).resolve().parents[3] / "shared" / "data" / "umich-mica2-rss" / "dataLinear.mat"
-"""Where the team's copy lies (``/work/shared/...`` beside the checkout)."""
+TRACE_PATH = Path(
+    os.environ.get(
+        "SNAPD_MICA2_TRACES",
+        Path(__file__).resolve().parents[3] / "shared" / "data" / "umich-mica2-rss" / "dataLinear.mat",
+    )
+)
+"""Where the traces lie: ``$SNAPD_MICA2_TRACES``, else the team's copy beside the checkout."""
 SAMPLE_PERIOD_S = 0.5
 DB_PER_COUNT = 4 * 3.0 / 1024 * 51.3
 
