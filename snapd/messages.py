@@ -73,7 +73,10 @@ class _Fixed:
         raise NotImplementedError
 
     def to_payload(self) -> bytes:
-        return self._STRUCT.pack(*self._fields())
+        try:
+            return self._STRUCT.pack(*self._fields())
+        except struct.error as err:
+            raise MessageError(f"{self.AM_TYPE.name}: a field is out of range in {self!r}: {err}") from err
 
     @classmethod
     def from_payload(cls, payload: bytes) -> Self:
@@ -199,10 +202,13 @@ class RssiReport:
     def to_payload(self) -> bytes:
         if not 1 <= len(self.exchanges) <= MAX_EXCHANGES_PER_REPORT:
             raise MessageError(f"RSSI_REPORT carries 1..3 exchanges, not {len(self.exchanges)}")
-        head = _REPORT_HEAD.pack(self.round, self.report_seq, len(self.exchanges))
-        body = b"".join(
-            _REPORT_ENTRY.pack(e.peer, e.seq, e.rssi_at_active, e.rssi_at_peer) for e in self.exchanges
-        )
+        try:
+            head = _REPORT_HEAD.pack(self.round, self.report_seq, len(self.exchanges))
+            body = b"".join(
+                _REPORT_ENTRY.pack(e.peer, e.seq, e.rssi_at_active, e.rssi_at_peer) for e in self.exchanges
+            )
+        except struct.error as err:
+            raise MessageError(f"RSSI_REPORT: a field is out of range in {self!r}: {err}") from err
         return head + body
 
     @classmethod

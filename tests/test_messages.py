@@ -110,3 +110,19 @@ def test_messages_are_immutable() -> None:
 def test_announce_relay_flag() -> None:
     assert m.Announce(1, 1, 1, 3000, 15, m.ANNOUNCE_FLAG_RELAY).is_relay
     assert not m.Announce(1, 1, 1, 3000, 15, 0x02).is_relay
+
+
+@pytest.mark.parametrize(
+    "message",
+    [
+        m.SetActive(70000, 1, 1, 2, 0),
+        m.Configure(256, 0, 100, 50),
+        m.PollReply(1, 1, 40000),
+        m.RssiReport(1, 0, (m.Exchange(1, 1, -50, -40000),)),
+        m.Discover(-1, 0),
+    ],
+    ids=lambda msg: type(msg).__name__,
+)
+def test_out_of_range_fields_are_message_errors_naming_the_message(message: m.Message) -> None:
+    with pytest.raises(m.MessageError, match=f"{message.AM_TYPE.name}: a field is out of range"):
+        message.to_payload()
