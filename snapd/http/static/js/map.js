@@ -125,7 +125,7 @@ export function drawMap(svg, model, options) {
     const label = `sensor ${s.id}, ${STATUS_TEXT[s.status]}${s.anchor ? ", anchor" : ""}${s.active ? ", active" : ""}: x ${fmt(s.x)} m, y ${fmt(s.y)} m` + (s.ellipse ? `, 95 % ellipse ${fmt(s.ellipse.major)} by ${fmt(s.ellipse.minor)} m` : "");
     const g = el("g", {
       class: classes.join(" "), transform: `translate(${view.x(s.x).toFixed(1)} ${view.y(s.y).toFixed(1)})`,
-      "data-id": s.id, tabindex: 0, role: "img", "aria-label": label,
+      "data-id": s.id, "data-x": s.x, "data-y": s.y, tabindex: 0, role: "img", "aria-label": label,
     }, sensors);
     title(g, label);
     if (s.active) el("circle", { class: "active-ring", r: 11 }, g);

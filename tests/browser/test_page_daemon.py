@@ -1,0 +1,152 @@
+"""The page in headless Chromium against the real daemon (`snapd run`) and the simulator.
+
+The embedded simulated network runs 20x faster than real time; the link-down test runs the
+simulator as its own `snapd sim --pty` process and kills it by pid.
+"""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+import pytest_asyncio
+
+from tests.browser import processes
+from tests.browser.pages import PageOpener
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.asyncio(loop_scope="session")]
+
+SCENARIO = "paper-exp1"
+SENSORS = [1, 2, 3, 4, 5]  # the scenario's motes (sensor 1 is also the relay)
+TIME_SCALE = 20
+ROUND_TIMEOUT_MS = 60_000  # bounded waits in the browser; the rounds take a few seconds
+
+
+@dataclass
+class Daemon:
+    url: str
+    child: processes.Child
+
+
+async def run_daemon(tmp_path: Path, serial: str) -> Daemon:
+    port = processes.free_port()
+    state = tmp_path / "state"
+    state.mkdir()
+    child = await processes.start(
+        "snapd run",
+        ["run", "--serial", serial, "--listen", f"127.0.0.1:{port}", "--state-dir", str(state)],
+        tmp_path / "daemon.log",
+    )
+    url = f"http://127.0.0.1:{port}/"
+    try:
+        await processes.wait_healthy(child, url)
+    except BaseException:
+        await child.stop()
+        raise
+    return Daemon(url, child)
+
+
+@pytest_asyncio.fixture(loop_scope="session")
+async def daemon(tmp_path: Path) -> AsyncIterator[Daemon]:
+    """`snapd run` on the embedded simulated network, on a free 127.0.0.1 port and a fresh state dir."""
+    d = await run_daemon(tmp_path, f"sim://{SCENARIO}?time_scale={TIME_SCALE}")
+    try:
+        yield d
+    finally:
+        await d.child.stop()
+
+
+async def estimates(page: Any) -> dict[str, list[float]]:
+    """The map's sensors by id: their estimated (x, y) in metres, as drawn."""
+    result: dict[str, list[float]] = await page.eval_on_selector_all(
+        "#map g.sensor",
+        "els => Object.fromEntries(els.map(e => [e.dataset.id, [+e.dataset.x, +e.dataset.y]]))",
+    )
+    return result
+
+
+async def round_state(page: Any) -> str:
+    text: str = await page.inner_text("#round-state")
+    return text
+
+
+async def test_page_follows_a_round_on_the_real_daemon(open_page: PageOpener, daemon: Daemon) -> None:
+    page, log = await open_page(daemon.url)
+    await page.wait_for_selector("#link-state[data-state='up']", timeout=ROUND_TIMEOUT_MS)
+    await page.fill("#polls", "5")
+    await page.click("#start")
+    await page.wait_for_function(
+        "/^Round 1: (pending|running)/.test(document.querySelector('#round-state').textContent)"
+    )
+    # While the round streams, the sensors appear and move with no reload.
+    await page.wait_for_selector("#map g.sensor.active", timeout=ROUND_TIMEOUT_MS)
+    await page.wait_for_function(
+        "document.querySelectorAll('#map g.sensor').length >= 3", timeout=ROUND_TIMEOUT_MS
+    )
+    # Moved: a sensor's estimate itself changed (not just the view refitted around a newcomer).
+    first = await estimates(page)
+    await page.wait_for_function(
+        """first => [...document.querySelectorAll('#map g.sensor')].some(e => e.dataset.id in first
+               && (+e.dataset.x !== first[e.dataset.id][0] || +e.dataset.y !== first[e.dataset.id][1]))""",
+        arg=first,
+        timeout=ROUND_TIMEOUT_MS,
+    )
+    await page.wait_for_function(
+        "document.querySelector('#round-state').textContent.startsWith('Round 1: complete')",
+        timeout=ROUND_TIMEOUT_MS,
+    )
+    # Every sensor is on the map with its id, in the frame the daemon names, with its links.
+    ids = await page.eval_on_selector_all("#map g.sensor", "els => els.map(e => Number(e.dataset.id)).sort()")
+    assert ids == SENSORS
+    assert "relative" in await page.inner_text("#frame-name")
+    assert "final" in await page.inner_text("#stage")
+    await page.wait_for_selector("#map line.link", state="attached", timeout=ROUND_TIMEOUT_MS)
+    # The simulator's truth can be overlaid.
+    await page.check("#show-truth")
+    await page.wait_for_selector("#map .truth-mark", state="attached")
+    assert await page.locator("#map .truth-mark").count() == len(SENSORS)
+    # A continuous round, stopped from the page.
+    await page.check("#continuous")
+    await page.click("#start")
+    await page.wait_for_function(
+        "/^Round 2: (pending|running)/.test(document.querySelector('#round-state').textContent)"
+    )
+    await page.click("#stop")
+    await page.wait_for_function(
+        "document.querySelector('#round-state').textContent.startsWith('Round 2: stopped')",
+        timeout=ROUND_TIMEOUT_MS,
+    )
+    assert await page.is_enabled("#start")
+    assert log.errors == []
+
+
+async def test_page_shows_the_link_down_when_the_simulator_dies(
+    open_page: PageOpener, tmp_path: Path
+) -> None:
+    sim = await processes.start(
+        "snapd sim",
+        ["sim", SCENARIO, "--pty", "--time-scale", str(TIME_SCALE)],
+        tmp_path / "sim.log",
+        stdout_pipe=True,
+    )
+    try:
+        device = await processes.read_device_path(sim)
+        daemon = await run_daemon(tmp_path, device)
+        try:
+            page, log = await open_page(daemon.url)
+            await page.wait_for_selector("#link-state[data-state='up']", timeout=ROUND_TIMEOUT_MS)
+            assert await page.is_hidden("#banner")
+            await sim.kill()
+            await page.wait_for_selector("#banner[data-kind='link']", timeout=ROUND_TIMEOUT_MS)
+            assert "link to the relay is down" in await page.inner_text("#banner")
+            assert await page.get_attribute("#link-state", "data-state") == "down"
+            assert log.errors == []
+        finally:
+            await daemon.child.stop()
+        # The daemon itself gone: the page says it is unreachable.
+        await page.wait_for_selector("#banner[data-kind='daemon']", timeout=ROUND_TIMEOUT_MS)
+    finally:
+        await sim.stop()
