@@ -192,8 +192,9 @@ class RelayClient:
         try:
             packet = m.to_packet(message, dest=dest, src=frames.SNAP_ADDRESS, group=self.group)
             await self.link.send(packet)
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(waiter.done.wait(), wait_s)
+            if not enough(waiter.answers):  # (an empty ``expected`` needs no wait at all)
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(waiter.done.wait(), wait_s)
             if waiter.failure is not None:
                 raise waiter.failure
             return list(waiter.answers)

@@ -255,3 +255,11 @@ async def test_the_round_commands_over_the_fake_port_matrix(profile: WireProfile
     finally:
         await client.stop()
         await link.stop()
+
+
+async def test_collect_expecting_nobody_does_not_wait(setup: Setup) -> None:
+    answers = await setup.client.collect(
+        frames.BROADCAST, m.SetPassive(0), lambda src, msg: True, window_s=60, expected=()
+    )
+    assert isinstance(answers, list)
+    assert setup.relay.acted == [(frames.BROADCAST, m.SetPassive(0))]
