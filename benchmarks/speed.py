@@ -1,0 +1,107 @@
+"""Speed: the batch solve as whole processes (snapd locate vs GTSAM), peak memory included.
+
+    python -m benchmarks.speed [N ...]        # default 1000 2000 10000; degree about 12
+
+Each N gets a synthetic network (``benchmarks.synthetic``: static log-normal shadowing, n_p 2.3,
+sigma 3.92 dB, one exchange per pair) written to a temporary folder; then, in the same run, each
+command is timed from process start to exit (wall clock) with its peak resident memory (``wait4``
+rusage): ``snapd locate`` (positions with covariances), ``snapd locate --no-covariance`` where it
+has such an option, and ``benchmarks.gtsam_locate`` with and without covariances. The aligned RMSE
+of each result is printed beside it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.synthetic import make_network, write_network
+from snapd.estimator.coordinates import aligned_rmse
+
+PY = sys.executable
+
+
+def timed_process(cmd: list[str]) -> tuple[float, float, int, str]:
+    """(wall seconds, peak RSS MiB, exit code, stderr tail) of one command."""
+    t = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    assert proc.stderr is not None
+    err = proc.stderr.read()
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    wall = time.perf_counter() - t
+    return (
+        wall,
+        usage.ru_maxrss / 1024.0,
+        proc.returncode,
+        err.strip().splitlines()[-1] if err.strip() else "",
+    )
+
+
+def rmse_of(out: Path, truth: dict[int, tuple[float, float]]) -> float:
+    doc = json.loads(out.read_text())
+    est = {n["id"]: (n["x"], n["y"]) for n in doc["nodes"]}
+    ids = sorted(truth)
+    return aligned_rmse(np.array([est[i] for i in ids]), np.array([truth[i] for i in ids]))
+
+
+def main(argv: list[str]) -> int:
+    sizes = [int(a) for a in argv] or [1000, 2000, 10000]
+    snapd = str(Path(PY).with_name("snapd"))
+    help_text = subprocess.run([snapd, "locate", "--help"], capture_output=True, text=True).stdout
+    no_cov = "--no-covariance" in help_text
+    print(f"{'N':>6s} {'degree':>6s} {'command':34s} {'wall s':>8s} {'peak MiB':>9s} {'RMSE m':>7s}  notes")
+    with tempfile.TemporaryDirectory(prefix="snapd-speed-") as tmp:
+        for n in sizes:
+            net = make_network(n, degree=12.0, seed=n)
+            folder = Path(tmp) / f"n{n}"
+            write_network(net, folder)
+            meas, cal = str(folder / "measurements.csv"), str(folder / "calibration.toml")
+            runs: list[tuple[str, list[str]]] = [
+                (
+                    "snapd locate",
+                    [snapd, "locate", meas, "--calibration", cal, "-o", str(folder / "snapd.json")],
+                ),
+            ]
+            if no_cov:
+                runs.append(
+                    (
+                        "snapd locate --no-covariance",
+                        [
+                            snapd,
+                            "locate",
+                            meas,
+                            "--calibration",
+                            cal,
+                            "--no-covariance",
+                            "-o",
+                            str(folder / "snapd-nc.json"),
+                        ],
+                    )
+                )
+            gtsam = [PY, "-m", "benchmarks.gtsam_locate", meas, cal]
+            runs.append(("GTSAM LM + Marginals", [*gtsam, str(folder / "gtsam.json")]))
+            runs.append(
+                ("GTSAM LM, no covariances", [*gtsam, str(folder / "gtsam-nc.json"), "--no-covariance"])
+            )
+            for name, cmd in runs:
+                wall, peak, code, note = timed_process(cmd)
+                out = Path(cmd[cmd.index("-o") + 1]) if "-o" in cmd else Path(cmd[len(gtsam)])
+                rmse = rmse_of(out, net.positions) if code == 0 and out.exists() else float("nan")
+                status = note if code == 0 else f"exit {code}: {note}"
+                print(
+                    f"{n:6d} {net.degree:6.1f} {name:34s} {wall:8.2f} {peak:9.0f} {rmse:7.2f}  {status}",
+                    flush=True,
+                )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
