@@ -171,14 +171,30 @@ def _open_error(port: str, err: Exception) -> TransportError:
 async def open_serial(url: str, *, baudrate: int = DEFAULT_BAUD) -> Connection:
     """Open the port a serial URL names, exclusively (a second opener gets PortBusy).
 
-    Raises ConfigError for a bad URL, PortBusy or PortUnavailable (naming the port) otherwise.
+    The blocking open (a TCP connect for ``socket://`` can take seconds) runs in a thread, so the
+    event loop never stalls. Raises ConfigError for a bad URL, PortBusy or PortUnavailable
+    (naming the port) otherwise.
     """
     target = parse_serial_url(url, baudrate=baudrate)
-    kwargs: dict[str, object] = {"url": target.port, "baudrate": target.baudrate}
+    kwargs: dict[str, object] = {"baudrate": target.baudrate}
     if not target.port.startswith("socket://"):
         kwargs["exclusive"] = True
+    opening = asyncio.ensure_future(asyncio.to_thread(serial.serial_for_url, target.port, **kwargs))
     try:
-        reader, writer = await serial_asyncio.open_serial_connection(**kwargs)
+        port = await asyncio.shield(opening)
+    except asyncio.CancelledError:
+        opening.add_done_callback(_close_opened)  # the thread still finishes: release the port
+        raise
     except (serial.SerialException, OSError, ValueError) as err:
         raise _open_error(target.port, err) from err
+    loop = asyncio.get_running_loop()
+    reader = asyncio.StreamReader(loop=loop)
+    protocol = asyncio.StreamReaderProtocol(reader, loop=loop)
+    transport, _ = await serial_asyncio.connection_for_serial(loop, lambda: protocol, port)
+    writer = asyncio.StreamWriter(transport, protocol, reader, loop)
     return StreamConnection(reader, writer, target.port)
+
+
+def _close_opened(opening: asyncio.Future[serial.Serial]) -> None:
+    if not opening.cancelled() and opening.exception() is None:
+        opening.result().close()

@@ -132,9 +132,10 @@ async def test_socket_url_round_trip_and_end_of_stream() -> None:
     received: asyncio.Queue[bytes] = asyncio.Queue()
 
     async def serve(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        # Speak only after the client did: opening a socket:// port discards what already arrived.
+        received.put_nowait(await reader.readexactly(3))
         writer.write(b"\x7e\x43\x11\x8f\x5a\x7e")
         await writer.drain()
-        received.put_nowait(await reader.readexactly(3))
         writer.close()
         await writer.wait_closed()
 
@@ -143,13 +144,13 @@ async def test_socket_url_round_trip_and_end_of_stream() -> None:
     try:
         conn = await open_serial(f"socket://127.0.0.1:{port}")
         try:
+            await conn.write(b"abc")
+            assert await asyncio.wait_for(received.get(), 5) == b"abc"
             got = b""
             async with asyncio.timeout(5):
                 while len(got) < 6:
                     got += await conn.read()
             assert got == b"\x7e\x43\x11\x8f\x5a\x7e"
-            await conn.write(b"abc")
-            assert await asyncio.wait_for(received.get(), 5) == b"abc"
             async with asyncio.timeout(5):
                 with pytest.raises(OSError, match="socket disconnected"):
                     await _read_to_the_end(conn)
@@ -172,3 +173,22 @@ async def test_socket_refused_is_unavailable() -> None:
 async def _read_to_the_end(conn: Connection) -> None:
     while await conn.read():
         pass
+
+
+async def test_a_cancelled_open_releases_the_port(pty_pair: tuple[int, str]) -> None:
+    _, name = pty_pair
+    opening = asyncio.create_task(open_serial(name))
+    await asyncio.sleep(0)  # the open is under way in its thread
+    opening.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await opening
+    # The thread finishes the open after the cancel; the port must be closed again, not leaked.
+    async with asyncio.timeout(5):
+        while True:
+            try:
+                conn = await open_serial(name)
+            except PortBusy:
+                await asyncio.sleep(0.01)
+                continue
+            break
+    await conn.close()
