@@ -279,19 +279,24 @@ def _generate(source: str, raw: Any, seed: int) -> list[NodeSpec]:
     power = r.integer("tx_power", 0x80, lo=1, hi=255)
     rng = np.random.default_rng(seed)
     pts: list[tuple[float, float]] = []
+    # A grid of cells min_spacing wide: a candidate is checked only against the 3 x 3 cells
+    # around its own.
+    size = spacing if spacing > 0 else max(width, height)
+    grid: dict[tuple[int, int], list[tuple[float, float]]] = {}
     attempts = 0
-    cell = np.empty((0, 2))
     while len(pts) < count:
         attempts += 1
         if attempts > 200 * count:
             raise r.fail(
                 "min_spacing", f"cannot place {count} sensors {spacing} m apart in {width} x {height} m"
             )
-        p = (float(rng.uniform(0, width)), float(rng.uniform(0, height)))
-        if spacing > 0 and cell.size and np.min(np.hypot(*(cell - p).T)) < spacing:
+        x, y = float(rng.uniform(0, width)), float(rng.uniform(0, height))
+        cx, cy = int(x // size), int(y // size)
+        near = [q for dx in (-1, 0, 1) for dy in (-1, 0, 1) for q in grid.get((cx + dx, cy + dy), [])]
+        if spacing > 0 and any(math.hypot(x - qx, y - qy) < spacing for qx, qy in near):
             continue
-        pts.append(p)
-        cell = np.array(pts)
+        pts.append((x, y))
+        grid.setdefault((cx, cy), []).append((x, y))
     return [NodeSpec(id=k + 1, x=x, y=y, battery_mv=battery, tx_power=power) for k, (x, y) in enumerate(pts)]
 
 

@@ -1,0 +1,97 @@
+"""`snapd sim`: listing, offline files, the pty it serves and its errors."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from snapd.cli import main
+from snapd.files import read_measurements_csv, read_positions_csv, read_positions_rows
+
+
+def test_list_names_every_scenario(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["sim", "--list"]) == 0
+    out = capsys.readouterr().out
+    for name in ("paper-exp1", "paper-exp2", "office", "hall", "mobile", "field"):
+        assert name in out
+
+
+def test_measurements_and_truth_of_a_round(tmp_path: Path) -> None:
+    out, truth = tmp_path / "m.csv", tmp_path / "t.csv"
+    assert main(["sim", "office", "--measurements", str(out), "--truth", str(truth), "--polls", "3"]) == 0
+    samples = read_measurements_csv(out)
+    positions = read_positions_csv(truth)
+    assert set(positions) == set(range(1, 13))
+    # Sensor 12 of the office is dead: it neither measures nor is measured.
+    assert all(12 not in (s.tx, s.rx) for s in samples)
+    assert {s.kind for s in samples} == {"dbm"}
+    assert max(s.seq or 0 for s in samples) == 2
+
+
+def test_the_truth_of_moving_sensors_has_times(tmp_path: Path) -> None:
+    truth = tmp_path / "t.csv"
+    assert main(["sim", "mobile", "--measurements", str(tmp_path / "m.csv"), "--truth", str(truth)]) == 0
+    rows = read_positions_rows(truth)
+    assert all(r.t is not None for r in rows)
+    walker = [r for r in rows if r.id == 5]
+    assert len({(r.x, r.y) for r in walker}) > 10
+
+
+@pytest.mark.slow
+def test_the_large_field_as_measurements(tmp_path: Path) -> None:
+    out = tmp_path / "field.csv"
+    assert main(["sim", "field", "--measurements", str(out), "--polls", "1"]) == 0
+    samples = read_measurements_csv(out)
+    ids = {s.tx for s in samples} | {s.rx for s in samples}
+    assert len(ids) > 2500
+    # Sparse: each sensor hears only its neighbourhood.
+    per_rx = len(samples) / len(ids)
+    assert 5 < per_rx < 300
+
+
+def test_a_calibration_session_feeds_snapd_calibrate(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["sim", "mobile", "--calibration-session", str(tmp_path), "--polls", "10"]) == 0
+    capsys.readouterr()
+    cal = tmp_path / "cal.toml"
+    args = ["calibrate", str(tmp_path / "measurements.csv"), "--positions", str(tmp_path / "positions.csv")]
+    assert main([*args, "-o", str(cal)]) == 0
+    text = cal.read_text(encoding="utf-8")
+    assert "[calibration]" in text
+    assert len(read_positions_csv(tmp_path / "positions.csv")) == 6
+
+
+def test_bad_usage_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["sim", "atlantis", "--pty"]) == 2
+    assert "no such scenario" in capsys.readouterr().err
+    assert main(["sim", "paper-exp1"]) == 2
+    assert "--pty or --tcp" in capsys.readouterr().err
+    assert main(["sim", "paper-exp1", "--tcp", "nonsense"]) == 2
+    assert "HOST:PORT" in capsys.readouterr().err
+    assert main(["sim", "field", "--pty"]) == 2
+    assert "offline only" in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[scenario]\nrelay = 'x'\n", encoding="utf-8")
+    assert main(["sim", str(bad), "--pty"]) == 2
+    assert str(bad) in capsys.readouterr().err
+
+
+def test_the_pty_path_is_the_first_line_of_stdout(tmp_path: Path) -> None:
+    cmd = [sys.executable, "-m", "snapd.cli", "sim", "paper-exp1", "--pty", "--link-dir", str(tmp_path),
+           "--time-scale", "20", "--run-for", "20"]  # fmt: skip
+    with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True) as proc:
+        try:
+            assert proc.stdout is not None
+            first = proc.stdout.readline().strip()
+            assert first == str(tmp_path / "snapd-sim-relay")
+            assert os.readlink(first).startswith("/dev/pts/")
+        finally:
+            proc.terminate()
+            proc.wait(timeout=10)
+    assert proc.returncode == 0
+    assert not os.path.lexists(tmp_path / "snapd-sim-relay")
