@@ -335,7 +335,7 @@ async def test_a_bug_in_the_supervisor_costs_one_connection_not_the_link(
     class FailsOnce(random.Random):
         calls = 0
 
-        def randrange(self, *args: object, **kwargs: object) -> int:  # type: ignore[override]
+        def randrange(self, *args: object, **kwargs: object) -> int:
             self.calls += 1
             if self.calls == 1:
                 raise RuntimeError("injected bug")
