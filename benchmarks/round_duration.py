@@ -22,7 +22,7 @@ from collections.abc import Sequence
 from snapd.files import Sample
 from snapd.link import SerialLink
 from snapd.relay import RelayClient
-from snapd.rotation import Phase, RoundPlan, Rotation, RotationSettings
+from snapd.rotation import Phase, Rotation, RotationSettings, RoundPlan
 from snapd.service import RoundProgress, RoundState
 from snapd.sim import EmbeddedSimulator
 from snapd.sim.sweep import POLL_PAYLOAD, REPLY_PAYLOAD
