@@ -419,3 +419,21 @@ async def test_a_failing_tap_is_counted_and_costs_nothing() -> None:
         assert (counts["acks"], counts["link_downs"]) == (1, 0)
     finally:
         await link.stop()
+
+
+async def test_a_cancelled_send_leaves_the_link_ready_for_the_next() -> None:
+    opener = FakeOpener()
+    link = await _started(opener, ack_timeout_s=5)
+    try:
+        relay = opener.current.relay
+        relay.drop_serial_acks = 1
+        pending = asyncio.create_task(link.send(_packet(1, dest=9)))
+        await wait_until(lambda: relay.host_frames == 1)
+        pending.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await pending
+        await link.send(_packet(2, dest=9))  # the lock and the ACK waiter were released
+        assert [msg for _, msg in relay.acted] == [m.SetPassive(1), m.SetPassive(2)]
+        assert link.counters()["acks"] == 1
+    finally:
+        await link.stop()
