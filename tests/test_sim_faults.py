@@ -8,11 +8,11 @@ from collections.abc import AsyncIterator, Awaitable, Callable
 from pathlib import Path
 
 import pytest
-from simhost import Heard, SimHost
 
 from snapd import frames
 from snapd import messages as m
 from snapd.sim import EmbeddedSimulator
+from snapd.sim.probe import Heard, SimHost
 
 SCALE = 50.0
 BCAST = frames.BROADCAST

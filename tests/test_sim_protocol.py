@@ -5,11 +5,11 @@ from __future__ import annotations
 from collections.abc import AsyncIterator, Callable
 
 import pytest
-from simhost import Heard, SimHost
 
 from snapd import frames
 from snapd import messages as m
 from snapd.sim import EmbeddedSimulator
+from snapd.sim.probe import Heard, SimHost
 
 SCALE = 50.0
 BCAST = frames.BROADCAST

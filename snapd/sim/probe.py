@@ -1,7 +1,8 @@
-"""A small host-side driver for simulator tests: the project's codec over a real pty, no snapd.link.
+"""A bare host-side driver for exercising the simulator: the project's codec over a tty, no snapd.link.
 
-It speaks PROTOCOL.md's host side: stop-and-wait host frames (resent until ACKed) and a queue of
-every message from the motes. Bounded waits only (every wait has a timeout).
+It speaks PROTOCOL.md's host side at its simplest: stop-and-wait host frames (resent until
+ACKed) and a log of every message from the motes. Tests and benchmarks use it to look at the
+simulator from outside without depending on the daemon's own link layer. Every wait is bounded.
 """
 
 from __future__ import annotations
@@ -15,14 +16,21 @@ from dataclasses import dataclass
 from snapd import frames, messages
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Heard:
+    """A message from a mote, as the host decoded it."""
+
     src: int
     message: messages.Message
 
 
 class SimHost:
-    def __init__(self, path: str, *, group: int = frames.DEFAULT_GROUP, seq: int = 0x40) -> None:
+    """The host side of a pty (or any tty path): open, send, wait for what the motes say."""
+
+    def __init__(
+        self, path: str, *, group: int = frames.DEFAULT_GROUP, seq: int = 0x40, keep: bool = True
+    ) -> None:
+        """``keep``: log every message in ``heard`` (off for long runs: use ``on_message``)."""
         self.path = path
         self.group = group
         self.seq = seq
@@ -34,6 +42,9 @@ class SimHost:
         self.fd: int | None = None
         self.eof = False
         self.eof_event = asyncio.Event()
+        self.keep = keep
+        self.bad_messages = 0
+        self.on_message: Callable[[Heard], None] | None = None
 
     async def open(self) -> SimHost:
         self.fd = os.open(self.path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
@@ -64,8 +75,16 @@ class SimHost:
             if isinstance(f, frames.AckFrame):
                 self.acks.put_nowait(f.seq)
             elif isinstance(f, frames.MoteFrame):
-                self.raw_frames.append(f)
-                self.heard.append(Heard(f.packet.src, messages.from_packet(f.packet)))
+                try:
+                    heard = Heard(f.packet.src, messages.from_packet(f.packet))
+                except messages.MessageError:
+                    self.bad_messages += 1
+                    continue
+                if self.keep:
+                    self.raw_frames.append(f)
+                    self.heard.append(heard)
+                if self.on_message is not None:
+                    self.on_message(heard)
                 self._arrived.set()
 
     def write_raw(self, data: bytes) -> None:
@@ -94,7 +113,7 @@ class SimHost:
         packet = messages.to_packet(message, dest=dest, src=frames.SNAP_ADDRESS, group=self.group)
         return await self.send_frame(
             frames.HostFrame(seq=self.seq, packet=packet), ack_timeout_s=ack_timeout_s
-        )  # type: ignore[arg-type]
+        )
 
     async def wait_for(
         self, match: Callable[[Heard], bool], *, timeout_s: float, count: int = 1
