@@ -56,7 +56,7 @@ async def record(url: str, output: str, duration_s: float | None, mtu: int) -> N
     with writer:
         link = SerialLink(url, mtu=mtu, tap=writer)
         link.on_state(lambda event: writer.mark(event.state.value, event.reason))
-        await link.start()
+        await link.start(fail_fast=True)  # a busy or missing port is an error, not a wait
         try:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(asyncio.Event().wait(), duration_s)
