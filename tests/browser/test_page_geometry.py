@@ -55,7 +55,7 @@ async def test_ellipse_rejects_what_is_not_a_covariance(
 ) -> None:
     _, url = canned
     page, _ = await open_page(url)
-    bad = [None, [], [[1, 0]], [[1, 0], [0, "x"]], [[-1, 0], [0, 1]], [[1, 2], [2, 1]]]
+    bad = [None, [], [[1, 0]], [[1, 0], [0, "x"]], [[1, 0], [0, None]], [[-1, 0], [0, 1]], [[1, 2], [2, 1]]]
     got = await page.evaluate(
         "async covs => { const g = await import('./static/js/geometry.js'); return covs.map(g.ellipse95); }",
         bad,
@@ -105,3 +105,45 @@ async def test_scale_bar_is_a_round_length_that_fits(
         assert got["metres"] == pytest.approx(metres)
         assert got["label"] == label
         assert got["pixels"] <= max_px
+
+
+LINKS_JS = """async ([calibration, samples, positions]) => {
+    const l = await import('./static/js/links.js');
+    const acc = new l.LinkAccumulator(1);
+    acc.add(samples);
+    return l.linksFor(acc, new Map(positions.map(p => [p.id, p])), calibration);
+}"""
+
+
+async def test_links_average_both_directions_and_sign_residuals_by_strength(
+    open_page: PageOpener, canned: tuple[CannedDaemon, str]
+) -> None:
+    _, url = canned
+    page, _ = await open_page(url)
+    positions = [{"id": 1, "x": 0.0, "y": 0.0}, {"id": 2, "x": 10.0, "y": 0.0}]
+    # dBm: predicted at 10 m is -23 * 1 - 37.7 = -60.7; readings 3 dB above it are stronger.
+    dbm = {"unit": "dbm", "a": -23.0, "b": 1.0, "c": -37.7, "sigma_db": 3.9}
+    samples = [
+        {"tx": 1, "rx": 2, "rssi": -57.7, "kind": "dbm"},
+        {"tx": 2, "rx": 1, "rssi": -56.7, "kind": "dbm"},
+        {"tx": 2, "rx": 1, "rssi": -58.7, "kind": "dbm"},
+        {"tx": 2, "rx": 2, "rssi": 0.0, "kind": "dbm"},  # a sensor never links to itself
+        {"tx": 1, "rx": 2, "rssi": None, "kind": "dbm"},  # a sample without a reading is skipped
+    ]
+    (link,) = await page.evaluate(LINKS_JS, [dbm, samples, positions])
+    assert (link["a"], link["b"], link["n"]) == (1, 2, 3)
+    assert link["rssi"] == pytest.approx(-57.7)
+    assert link["residual"] == pytest.approx(3.0)
+    assert link["stronger"] == pytest.approx(3.0)
+    # ADC (CC1000): the reading grows as the signal fades, so a reading above the model is weaker.
+    adc = {"unit": "adc", "a": 173.0, "b": 1.0, "c": 45.0, "sigma_db": 20.0}
+    samples = [{"tx": 1, "rx": 2, "rssi": 228.0, "kind": "adc"}]
+    (link,) = await page.evaluate(LINKS_JS, [adc, samples, positions])
+    assert link["residual"] == pytest.approx(10.0)
+    assert link["stronger"] == pytest.approx(-10.0)
+    # Samples in another unit than the calibration's: the RSSI is shown, the residual is not.
+    (link,) = await page.evaluate(
+        LINKS_JS, [adc, [{"tx": 1, "rx": 2, "rssi": -60.0, "kind": "dbm"}], positions]
+    )
+    assert link["rssi"] == pytest.approx(-60.0)
+    assert link["residual"] is None

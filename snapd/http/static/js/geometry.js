@@ -13,6 +13,9 @@ export function ellipse95(cov) {
   if (!Array.isArray(cov) || cov.length !== 2 || !Array.isArray(cov[0]) || !Array.isArray(cov[1])) {
     return null;
   }
+  const entries = [cov[0][0], cov[0][1], cov[1][0], cov[1][1]];
+  // Number(null) is 0: a missing entry must not pass for a certain coordinate.
+  if (entries.some((v) => typeof v !== "number")) return null;
   const sxx = Number(cov[0][0]);
   const sxy = (Number(cov[0][1]) + Number(cov[1][0])) / 2;
   const syy = Number(cov[1][1]);
@@ -140,4 +143,16 @@ export function predictedRssi(calibration, tx, rx, d) {
   if (![a, b, c].every(Number.isFinite) || !(b > 0)) return null;
   const txOffset = Number((nodes[String(tx)] || {}).tx_offset_db ?? 0) || 0;
   return a * Math.log10(b * d) + c + txOffset;
+}
+
+/**
+ * +1 when a larger reading means a stronger signal at sensor rx (dBm: a < 0), -1 when it means a
+ * weaker one (the CC1000's raw ADC reading grows as the signal fades: a > 0); null without a.
+ */
+export function strengthSign(calibration, rx) {
+  if (!calibration) return null;
+  const own = (calibration.nodes || {})[String(rx)] || {};
+  const a = Number(own.a ?? calibration.a);
+  if (!Number.isFinite(a) || a === 0) return null;
+  return a < 0 ? 1 : -1;
 }

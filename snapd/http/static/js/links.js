@@ -1,6 +1,6 @@
 // Radio links between sensors, aggregated from a round's raw samples (GET /api/v1/measurements).
 // No DOM here: the map draws what linksFor() returns.
-import { predictedRssi } from "./geometry.js";
+import { predictedRssi, strengthSign } from "./geometry.js";
 
 /** Running mean RSSI per directed link (tx -> rx) of one round, fed page by page. */
 export class LinkAccumulator {
@@ -14,6 +14,8 @@ export class LinkAccumulator {
   /** Adds one page of samples [{tx, rx, rssi, kind}]; ignores samples without a finite RSSI. */
   add(samples) {
     for (const s of samples) {
+      // Number(null) is 0, a plausible reading: a missing one must be caught before converting.
+      if (s.rssi === null || s.rssi === undefined || s.rssi === "") continue;
       const rssi = Number(s.rssi);
       if (!Number.isFinite(rssi)) continue;
       const key = `${s.tx}>${s.rx}`;
@@ -29,10 +31,12 @@ export class LinkAccumulator {
 }
 
 /**
- * The undirected links between positioned sensors: [{a, b, rssi, residual, n}], a < b.
+ * The undirected links between positioned sensors: [{a, b, rssi, residual, stronger, n}], a < b.
  * `rssi` is the mean over both directions' means; `residual` is measured minus the calibration's
  * prediction at the estimated distance, averaged over both directions, or null where the
- * calibration or a position is missing or the samples' unit differs from the calibration's.
+ * calibration or a position is missing or the samples' unit differs from the calibration's;
+ * `stronger` is the same residual signed so that > 0 means a stronger signal than predicted
+ * (in ADC units a stronger signal is a smaller reading).
  */
 export function linksFor(accumulator, positionsById, calibration) {
   const pairs = new Map();
@@ -43,7 +47,7 @@ export function linksFor(accumulator, positionsById, calibration) {
     const key = `${a}-${b}`;
     let pair = pairs.get(key);
     if (!pair) {
-      pair = { a, b, means: [], residuals: [], n: 0 };
+      pair = { a, b, means: [], residuals: [], stronger: [], n: 0 };
       pairs.set(key, pair);
     }
     const mean = link.sum / link.n;
@@ -54,11 +58,17 @@ export function linksFor(accumulator, positionsById, calibration) {
     const unit = (calibration && calibration.unit) || "dbm";
     if (pa && pb && link.kind === unit) {
       const predicted = predictedRssi(calibration, link.tx, link.rx, Math.hypot(pa.x - pb.x, pa.y - pb.y));
-      if (predicted !== null) pair.residuals.push(mean - predicted);
+      const sign = strengthSign(calibration, link.rx);
+      if (predicted !== null && sign !== null) {
+        pair.residuals.push(mean - predicted);
+        pair.stronger.push(sign * (mean - predicted));
+      }
     }
   }
   const average = (xs) => (xs.length ? xs.reduce((s, x) => s + x, 0) / xs.length : null);
   return [...pairs.values()]
     .filter((p) => positionsById.has(p.a) && positionsById.has(p.b))
-    .map((p) => ({ a: p.a, b: p.b, rssi: average(p.means), residual: average(p.residuals), n: p.n }));
+    .map((p) => ({
+      a: p.a, b: p.b, rssi: average(p.means), residual: average(p.residuals), stronger: average(p.stronger), n: p.n,
+    }));
 }

@@ -25,15 +25,17 @@ const STATUS_TEXT = { ok: "localized", unloc: "not localizable", outlier: "outli
 function linkStyle(link, mode, range, sigma) {
   if (mode === "rssi") {
     if (!Number.isFinite(link.rssi)) return null;
-    // Strongest link of the set: thick and dark; weakest: thin and pale.
-    const t = range.max > range.min ? (link.rssi - range.min) / (range.max - range.min) : 1;
+    // Strongest link of the set: thick and dark; weakest: thin and pale. `range` is of the
+    // strengths (reading times the unit's sign), so that this holds for ADC readings too.
+    const strength = range.sign * link.rssi;
+    const t = range.max > range.min ? (strength - range.min) / (range.max - range.min) : 1;
     return { color: `rgba(40, 60, 90, ${(0.25 + 0.6 * t).toFixed(2)})`, width: 1 + 4 * t };
   }
   if (mode === "residual") {
-    if (!Number.isFinite(link.residual)) return null;
+    if (!Number.isFinite(link.stronger)) return null;
     // In units of the calibration's shadowing spread: |r| = 3 sigma is the widest stroke.
-    const z = Math.min(Math.abs(link.residual) / sigma, 3) / 3;
-    const color = link.residual >= 0 ? `rgba(201, 42, 42, ${(0.3 + 0.6 * z).toFixed(2)})` : `rgba(25, 113, 194, ${(0.3 + 0.6 * z).toFixed(2)})`;
+    const z = Math.min(Math.abs(link.stronger) / sigma, 3) / 3;
+    const color = link.stronger >= 0 ? `rgba(201, 42, 42, ${(0.3 + 0.6 * z).toFixed(2)})` : `rgba(25, 113, 194, ${(0.3 + 0.6 * z).toFixed(2)})`;
     return { color, width: 1 + 5 * z };
   }
   return null;
@@ -43,7 +45,7 @@ function linkStyle(link, mode, range, sigma) {
  * Redraws `svg` for `model`:
  * {sensors: [{id, x, y, ellipse, status, anchor, active}], anchors: [{id, x, y}] (known positions,
  *  drawn in the absolute frame only), truth: [{id, x, y}] or null, links: [{a, b, rssi, residual, n}],
- *  frame, unit, sigma}; `options` = {links: "none" | "rssi" | "residual", ellipses, truth}.
+ *  frame, unit, sigma, sign (+1: a larger reading is a stronger signal, -1: a weaker one)}; `options` = {links: "none" | "rssi" | "residual", ellipses, truth}.
  * Returns false when there was nothing to draw.
  */
 export function drawMap(svg, model, options) {
@@ -68,8 +70,8 @@ export function drawMap(svg, model, options) {
   if (box.xmin <= 0 && box.xmax >= 0) el("line", { class: "axis", y1: 0, y2: height, x1: view.x(0), x2: view.x(0) }, axes);
 
   const links = el("g", { class: "links" }, svg);
-  const rssis = model.links.map((l) => l.rssi).filter(Number.isFinite);
-  const range = { min: Math.min(...rssis), max: Math.max(...rssis) };
+  const strengths = model.links.map((l) => model.sign * l.rssi).filter(Number.isFinite);
+  const range = { min: Math.min(...strengths), max: Math.max(...strengths), sign: model.sign };
   for (const link of model.links) {
     const style = linkStyle(link, options.links, range, model.sigma);
     const a = byId.get(link.a);
@@ -79,7 +81,9 @@ export function drawMap(svg, model, options) {
       class: "link", x1: view.x(a.x), y1: view.y(a.y), x2: view.x(b.x), y2: view.y(b.y),
       stroke: style.color, "stroke-width": style.width.toFixed(1), "data-link": `${link.a}-${link.b}`,
     }, links);
-    const residual = Number.isFinite(link.residual) ? `, residual ${link.residual >= 0 ? "+" : ""}${fmt(link.residual, 1)} ${model.unit}` : "";
+    const residual = Number.isFinite(link.residual)
+      ? `, residual ${link.residual >= 0 ? "+" : ""}${fmt(link.residual, 1)} ${model.unit} (${link.stronger >= 0 ? "stronger" : "weaker"} than the model at the estimated distance)`
+      : "";
     title(line, `link ${link.a}–${link.b}: mean RSSI ${fmt(link.rssi, 1)} ${model.unit}${residual} (${link.n} samples)`);
   }
 

@@ -12,7 +12,7 @@ export const COLUMNS = [
   { key: "anchor", header: "anchor", kind: "text" },
   { key: "state", header: "node state", kind: "text" },
   { key: "last_seen", header: "last seen", kind: "text" },
-  { key: "battery", header: "battery", kind: "num", digits: 0 },
+  { key: "battery", header: "battery (mV)", kind: "num", digits: 0 },
 ];
 
 function cellText(row, column) {

@@ -1,5 +1,5 @@
 // From the daemon's answers (held in main.js's state) to what the map and the table show. Pure.
-import { ellipse95, toRelativeFrame } from "./geometry.js";
+import { ellipse95, strengthSign, toRelativeFrame } from "./geometry.js";
 import { linksFor } from "./links.js";
 
 // Node states (GET /api/v1/nodes) that mean "it did not answer": the daemon marks a sensor that
@@ -65,7 +65,14 @@ export function mapModel(state) {
     frame,
     unit: (calibration && calibration.unit) || "dBm",
     sigma: Number(calibration && calibration.sigma_db) > 0 ? Number(calibration.sigma_db) : 4,
+    sign: strengthSign(calibration, null) ?? 1,
   };
+}
+
+/** An ISO 8601 UTC time as "YYYY-MM-DD HH:MM:SSZ" (to the second: the table is for people). */
+function utcSeconds(iso) {
+  const t = new Date(iso);
+  return Number.isNaN(t.getTime()) ? String(iso) : `${t.toISOString().slice(0, 19).replace("T", " ")}Z`;
 }
 
 /** The table's rows: every positioned sensor, then every known node without a position. */
@@ -90,7 +97,7 @@ export function tableRows(state) {
       flags: p && p.flags ? p.flags.join(" ") : "",
       anchor: anchorIds.has(id) ? "yes" : "",
       state: node && node.state !== undefined ? `${node.state}${node.relay ? " (relay)" : ""}${node.warning ? `: ${node.warning}` : ""}` : "",
-      last_seen: node && node.last_seen ? String(node.last_seen) : "",
+      last_seen: node && node.last_seen ? utcSeconds(node.last_seen) : "",
       battery: node && Number.isFinite(node.battery_mv ?? node.battery) ? Number(node.battery_mv ?? node.battery) : null,
     };
   });
