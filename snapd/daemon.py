@@ -53,6 +53,8 @@ from snapd.tracking import Tracker
 log = logging.getLogger(__name__)
 
 DEFAULT_SIM_URL = "sim://paper-exp1"
+DEMO_POLLS = 5
+"""Polls per peer in the demo's rounds: short rounds, so that positions show within seconds."""
 SIM_SCHEME = "sim://"
 
 
@@ -217,7 +219,7 @@ class Daemon:
     async def _demo(self) -> None:
         await self.link.wait_up()
         try:
-            started = await self.scheduler.start_round(RoundRequest(continuous=True))
+            started = await self.scheduler.start_round(RoundRequest(polls=DEMO_POLLS, continuous=True))
         except SnapdError as err:
             log.warning("demo: no rounds started: %s", err)
             return

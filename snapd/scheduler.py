@@ -14,6 +14,7 @@ import contextlib
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from datetime import UTC, datetime
 
 from snapd.config import RoundSettings
 from snapd.errors import SnapdError
@@ -239,7 +240,7 @@ class RoundScheduler:
         self._hub.publish(Event("positions", positions))
 
     def _finish(self, run: _Run, state: RoundState, reason: str | None) -> None:
-        run.round = replace(run.round, state=state, reason=reason)
+        run.round = replace(run.round, state=state, reason=reason, ended_at=datetime.now(UTC))
         run.active = None
         self.rounds_by_outcome[state.value] += 1
         self._publish(run)
@@ -270,10 +271,12 @@ class RoundScheduler:
             self._tracker.feed(run.round.id, fresh)
 
     def progressed(self, run: _Run, phase: Phase, progress: RoundProgress) -> None:
-        state = run.round.state
+        state, started = run.round.state, run.round.started_at
         if phase is Phase.ROTATING and state is RoundState.PENDING:
-            state = RoundState.RUNNING
-        run.round = replace(run.round, state=state, progress=progress, tx_power=self._rotation.tx_power)
+            state, started = RoundState.RUNNING, datetime.now(UTC)
+        run.round = replace(
+            run.round, state=state, progress=progress, tx_power=self._rotation.tx_power, started_at=started
+        )
         run.active = progress.active
         run.dirty.set()
         self._publish(run)

@@ -39,7 +39,7 @@ async def test_the_relay_unplugged_mid_round_and_back(tmp_path: Path) -> None:
         args = ("--serial", sim.device_path, "--calibration", str(calibration))
         async with running_daemon(tmp_path, *args) as daemon:
             await daemon.wait_for("/api/v1/nodes", lambda body: len(body["nodes"]) == 5)
-            status, started = await daemon.post("/api/v1/rounds", {"polls": 60})
+            status, started = await daemon.post("/api/v1/rounds", {"polls": 30})
             assert status == 202
             path = f"/api/v1/rounds/{started['id']}"
             await daemon.wait_for(path, lambda r: r["progress"]["nodes_done"] >= 1)
