@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 import signal
 import socket
 import sys
@@ -72,8 +73,11 @@ class Child:
         await self._end_drain()
 
 
-async def start(name: str, args: list[str], log: Path, *, stdout_pipe: bool = False) -> Child:
-    """Starts `snapd ARGS...` with stderr (and stdout unless piped) appended to `log`."""
+async def start(
+    name: str, args: list[str], log: Path, *, stdout_pipe: bool = False, env: dict[str, str] | None = None
+) -> Child:
+    """Starts `snapd ARGS...` with stderr (and stdout unless piped) appended to `log`; `env` adds
+    variables to this process's environment."""
     out = log.open("ab")
     try:
         process = await asyncio.create_subprocess_exec(
@@ -82,6 +86,7 @@ async def start(name: str, args: list[str], log: Path, *, stdout_pipe: bool = Fa
             stdin=asyncio.subprocess.DEVNULL,
             stdout=asyncio.subprocess.PIPE if stdout_pipe else out,
             stderr=out,
+            env={**os.environ, **(env or {})},
         )
     finally:
         out.close()

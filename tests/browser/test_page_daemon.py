@@ -22,6 +22,7 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.asyncio(loop_sc
 SCENARIO = "paper-exp1"
 SENSORS = [1, 2, 3, 4, 5]  # the scenario's motes (sensor 1 is also the relay)
 TIME_SCALE = 20
+TOKEN = "page-test-token"
 ROUND_TIMEOUT_MS = 60_000  # bounded waits in the browser; the rounds take a few seconds
 
 
@@ -31,7 +32,7 @@ class Daemon:
     child: processes.Child
 
 
-async def run_daemon(tmp_path: Path, serial: str) -> Daemon:
+async def run_daemon(tmp_path: Path, serial: str, *, token: str | None = None) -> Daemon:
     port = processes.free_port()
     state = tmp_path / "state"
     state.mkdir()
@@ -39,6 +40,7 @@ async def run_daemon(tmp_path: Path, serial: str) -> Daemon:
         "snapd run",
         ["run", "--serial", serial, "--listen", f"127.0.0.1:{port}", "--state-dir", str(state)],
         tmp_path / "daemon.log",
+        env={"SNAPD_HTTP__API_TOKEN": token} if token else None,
     )
     url = f"http://127.0.0.1:{port}/"
     try:
@@ -51,8 +53,9 @@ async def run_daemon(tmp_path: Path, serial: str) -> Daemon:
 
 @pytest_asyncio.fixture(loop_scope="session")
 async def daemon(tmp_path: Path) -> AsyncIterator[Daemon]:
-    """`snapd run` on the embedded simulated network, on a free 127.0.0.1 port and a fresh state dir."""
-    d = await run_daemon(tmp_path, f"sim://{SCENARIO}?time_scale={TIME_SCALE}")
+    """`snapd run` on the embedded simulated network, on a free 127.0.0.1 port and a fresh state
+    dir, with an API token (so the page's 401 path runs against the real middleware)."""
+    d = await run_daemon(tmp_path, f"sim://{SCENARIO}?time_scale={TIME_SCALE}", token=TOKEN)
     try:
         yield d
     finally:
@@ -76,8 +79,13 @@ async def round_state(page: Any) -> str:
 async def test_page_follows_a_round_on_the_real_daemon(open_page: PageOpener, daemon: Daemon) -> None:
     page, log = await open_page(daemon.url)
     await page.wait_for_selector("#link-state[data-state='up']", timeout=ROUND_TIMEOUT_MS)
+    assert log.errors == []  # loaded and drawn with no console error
     await page.fill("#polls", "5")
     await page.click("#start")
+    # The daemon wants its token: the page asks, then retries the start with it.
+    await page.wait_for_selector("#token-box:not([hidden])")
+    await page.fill("#token", TOKEN)
+    await page.press("#token", "Enter")
     await page.wait_for_function(
         "/^Round 1: (pending|running)/.test(document.querySelector('#round-state').textContent)"
     )
@@ -119,8 +127,11 @@ async def test_page_follows_a_round_on_the_real_daemon(open_page: PageOpener, da
         "document.querySelector('#round-state').textContent.startsWith('Round 2: stopped')",
         timeout=ROUND_TIMEOUT_MS,
     )
-    assert await page.is_enabled("#start")
-    assert log.errors == []
+    await page.wait_for_function("!document.querySelector('#start').disabled")
+    assert (await round_state(page)).startswith("Round 2: stopped")
+    # The only console lines: the browser's own note of the one expected 401.
+    assert len(log.errors) == 1
+    assert "401" in log.errors[0]
 
 
 async def test_page_shows_the_link_down_when_the_simulator_dies(
