@@ -20,7 +20,7 @@ from typing import TypeVar
 
 from snapd import frames
 from snapd.errors import SnapdError
-from snapd.transport import Connection, Opener, open_serial, parse_serial_url
+from snapd.transport import Connection, Opener, PortBusy, open_serial, parse_serial_url
 
 TRACE = 5
 """A logging level below DEBUG: every raw byte in and out."""
@@ -143,7 +143,7 @@ class SerialLink:
         self._subscribers: list[Callable[[frames.AmPacket], None]] = []
         self._state_listeners: list[Callable[[LinkEvent], None]] = []
         self._supervisor: asyncio.Task[None] | None = None
-        self._first: Connection | None = None
+        self._first_open: asyncio.Future[Exception | None] | None = None
 
     # -- public surface -------------------------------------------------------------------------
 
@@ -160,17 +160,23 @@ class SerialLink:
         return task is not None and not task.done()
 
     async def start(self, *, fail_fast: bool = False) -> None:
-        """Start the supervisor (open, read, reconnect).
+        """Start the supervisor (open, read, reconnect) and return after its first open attempt.
 
-        By default this returns at once and the link comes up when the port can be opened. With
-        ``fail_fast``, the first open happens here and its error is raised (PortBusy: another
-        snapd has the port; PortUnavailable: no such device); later failures are retried.
+        If that attempt finds the port held by another process, this raises PortBusy (a second
+        snapd on one port is a mistake to report, not to wait out). Any other failure (the device
+        is not plugged in yet, say) is retried in the background, unless ``fail_fast``: then the
+        first failure is raised, whatever it is. Later failures are always retried.
         """
         if self._supervisor is not None:
             return
-        self._first = await self._opener() if fail_fast else None
+        first_open: asyncio.Future[Exception | None] = asyncio.get_running_loop().create_future()
+        self._first_open = first_open
         self._supervisor = asyncio.create_task(self._supervise(), name=f"link {self.name}")
         self._supervisor.add_done_callback(self._supervisor_ended)
+        error = await first_open
+        if error is not None and (fail_fast or isinstance(error, PortBusy)):
+            await self.stop()
+            raise error
 
     async def stop(self) -> None:
         """Stop the supervisor and close the port; a pending send fails with LinkDown."""
@@ -179,9 +185,7 @@ class SerialLink:
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await task
-        first, self._first = self._first, None
-        if first is not None:  # opened by start(fail_fast=True), stopped before the supervisor ran
-            await first.close()
+        self._first_opened(None)
         await self._go_down("stopped")
 
     async def wait_up(self, timeout_s: float | None = None) -> None:
@@ -280,13 +284,11 @@ class SerialLink:
         failures = 0
         while True:
             try:
-                if self._first is not None:
-                    conn, self._first = self._first, None
-                else:
-                    conn = await self._opener()
+                conn = await self._opener()
             except asyncio.CancelledError:
                 raise
             except Exception as err:  # noqa: BLE001 - whatever an opener raises, log it and keep trying
+                self._first_opened(err)
                 self._counts["open_failures"] += 1
                 failures += 1
                 delay = next(delays)
@@ -294,6 +296,7 @@ class SerialLink:
                 log.log(level, "%s: cannot open (%s); retrying in %.2f s", self.name, err, delay)
                 await asyncio.sleep(delay)
                 continue
+            self._first_opened(None)
             failures = 0
             delays = backoff_delays(self.reconnect_min_s, self.reconnect_max_s)
             try:
@@ -307,8 +310,14 @@ class SerialLink:
             await self._go_down(reason)
             await asyncio.sleep(next(delays))
 
+    def _first_opened(self, error: Exception | None) -> None:
+        """Tell start() how the first open attempt went (later attempts: nobody is waiting)."""
+        if self._first_open is not None and not self._first_open.done():
+            self._first_open.set_result(error)
+
     def _supervisor_ended(self, task: asyncio.Task[None]) -> None:
         # It only ends by stop()'s cancel; anything else is a bug that must not pass silently.
+        self._first_opened(None)
         if not task.cancelled() and task.exception() is not None:
             log.critical(
                 "%s: supervisor died; the link will not reconnect", self.name, exc_info=task.exception()

@@ -98,18 +98,33 @@ async def test_unplug_mid_traffic_then_a_new_pty_behind_the_same_path(pty_relay:
         await link.stop()
 
 
-async def test_a_second_link_on_the_same_port_never_comes_up(pty_relay: PtyRelay) -> None:
+async def test_a_second_link_on_the_same_port_is_refused_at_start_naming_it(pty_relay: PtyRelay) -> None:
     first = SerialLink(str(pty_relay.path))
-    second = SerialLink(str(pty_relay.path), reconnect_min_s=0.01, reconnect_max_s=0.02)
     await first.start()
     try:
-        await first.wait_up(5)
-        await second.start()
-        await wait_until(lambda: second.counters()["open_failures"] >= 2)
-        assert second.state is LinkState.DOWN
+        assert first.state is LinkState.UP
+        second = SerialLink(str(pty_relay.path))
+        with pytest.raises(PortBusy, match=f"serial port {pty_relay.path} is in use"):
+            await second.start()
+        assert not second.running
     finally:
-        await second.stop()
         await first.stop()
+
+
+async def test_a_device_plugged_in_after_start_is_picked_up(tmp_path: Path) -> None:
+    pty = PtyRelay(tmp_path / "ttyLATE")
+    link = SerialLink(str(pty.path), reconnect_min_s=0.01, reconnect_max_s=0.05)
+    await link.start()  # nothing there yet: not an error, the link waits for it
+    try:
+        assert link.state is LinkState.DOWN
+        assert link.counters()["open_failures"] == 1
+        pty.plug()
+        await link.wait_up(5)
+        await link.send(m.to_packet(m.SetPassive(0), dest=2, src=0))
+        assert pty.relay.acted == [(2, m.SetPassive(0))]
+    finally:
+        await link.stop()
+        pty.unplug()
 
 
 async def test_fail_fast_start_names_the_busy_port(pty_relay: PtyRelay) -> None:
