@@ -38,6 +38,24 @@ _DECODER_REASONS = (
     "length_mismatch",
     "malformed",
 )
+_COUNTERS = (
+    "frames_in",
+    "frames_out",
+    "bytes_out",
+    "acks",
+    "stale_acks",
+    "retries",
+    "send_failures",
+    "unexpected_host_frames",
+    "opens",
+    "open_failures",
+    "reconnects",
+    "link_downs",
+    "callback_errors",
+    "supervisor_errors",
+    "tap_errors",
+)
+"""The link's own counters; counters() adds the decoder's (bytes in, resyncs, drops by reason)."""
 
 
 class LinkState(enum.Enum):
@@ -113,26 +131,7 @@ class SerialLink:
         self._rng = rng if rng is not None else random.Random()
         self._tap = tap
         self._decoder = frames.FrameDecoder(mtu, on_error=self._on_frame_error)
-        self._counts: dict[str, int] = dict.fromkeys(
-            (
-                "frames_in",
-                "frames_out",
-                "bytes_out",
-                "acks",
-                "stale_acks",
-                "retries",
-                "send_failures",
-                "unexpected_host_frames",
-                "opens",
-                "open_failures",
-                "reconnects",
-                "link_downs",
-                "callback_errors",
-                "supervisor_errors",
-                "tap_errors",
-            ),
-            0,
-        )
+        self._counts: dict[str, int] = dict.fromkeys(_COUNTERS, 0)
         self._state = LinkState.DOWN
         self._up = asyncio.Event()
         self._conn: Connection | None = None
