@@ -54,7 +54,7 @@ def test_recording_a_pty(tmp_path: Path) -> None:
     talker.start()
     out = tmp_path / "rec.jsonl"
     try:
-        assert run([os.ttyname(slave), "-o", str(out), "--duration", "0.3"]) == 0
+        assert run([os.ttyname(slave), "-o", str(out), "--duration", "1"]) == 0
     finally:
         stop.set()
         talker.join()
