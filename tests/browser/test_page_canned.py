@@ -7,7 +7,7 @@ from typing import Any
 
 import pytest
 
-from tests.browser.canned import CannedDaemon, positions_json
+from tests.browser.canned import TRUTH, CannedDaemon, positions_json
 from tests.browser.pages import PageOpener
 
 # One event loop for the module's tests, so that they share the session's browser.
@@ -216,7 +216,7 @@ async def test_table_sorts_and_copies_as_csv(open_page: PageOpener, canned: tupl
 
 
 async def test_keyboard_and_phone_width(open_page: PageOpener, canned: tuple[CannedDaemon, str]) -> None:
-    _, url = canned
+    daemon, url = canned
     page, log = await open_page(url, width=390, height=844)
     await page.wait_for_selector("#map g.sensor")
     # Nothing wider than the phone: no sideways scrolling of the page itself.
@@ -234,4 +234,44 @@ async def test_keyboard_and_phone_width(open_page: PageOpener, canned: tuple[Can
     label = await page.get_attribute("#map g.sensor[data-id='4']", "aria-label")
     assert label is not None
     assert "not localizable" in label
+    # A focused sensor keeps the focus while live updates redraw the map.
+    await page.focus("#map g.sensor[data-id='3']")
+    await daemon.wait_subscribed()
+    daemon.publish("positions", positions_json(shift=0.7))
+    await page.wait_for_function("document.querySelector(\"#map g.sensor[data-id='3']\").dataset.x === '5'")
+    assert await page.evaluate("document.activeElement.dataset.id") == "3"
+    assert log.errors == []
+
+
+async def test_absolute_frame_marks_anchors_and_their_known_positions(
+    open_page: PageOpener, canned: tuple[CannedDaemon, str]
+) -> None:
+    daemon, url = canned
+    daemon.anchors = [
+        {"id": 1, "x": 1.0, "y": 1.0},
+        {"id": 2, "x": 6.0, "y": 1.0},
+        {"id": 3, "x": 5.5, "y": 7.0},
+    ]
+    daemon.positions["frame"] = "absolute"
+    for node, truth in zip(daemon.positions["nodes"], TRUTH, strict=True):
+        node["x"], node["y"] = truth["x"] + 0.1, truth["y"] - 0.1
+    page, log = await open_page(url)
+    await page.wait_for_selector("#map .anchors-known g", state="attached")
+    assert "absolute (fitted to 3 anchors)" in await page.inner_text("#frame-name")
+    anchored = await page.eval_on_selector_all(
+        "#map g.sensor:has(rect.anchor)", "els => els.map(e => Number(e.dataset.id))"
+    )
+    assert sorted(anchored) == [1, 2, 3]
+    assert await page.locator("#map .anchors-known g").count() == 3
+    assert "sensor 3" in await page.inner_text("#anchors")
+    # In the absolute frame the truth is drawn as it is, with no change of frame.
+    await page.check("#show-truth")
+    await page.wait_for_selector("#map .truth-mark", state="attached")
+    t4 = await page.locator("#map .truth-mark[data-id='4'] title").text_content()
+    assert t4 is not None
+    assert "(1.50, 6.50)" in t4
+    rows = await page.eval_on_selector_all(
+        "#table tbody tr", "els => els.map(e => e.children[7].textContent)"
+    )
+    assert rows == ["yes", "yes", "yes", "", "", ""]
     assert log.errors == []

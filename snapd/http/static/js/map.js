@@ -52,6 +52,9 @@ export function drawMap(svg, model, options) {
   const width = svg.clientWidth || 600;
   const height = svg.clientHeight || 400;
   svg.setAttribute("viewBox", `0 0 ${width} ${height}`);
+  // The redraw replaces the sensors' elements: a keyboard user's focus must survive it.
+  const focused = document.activeElement && document.activeElement.closest ? document.activeElement.closest("#map g.sensor") : null;
+  const focusedId = focused ? focused.dataset.id : null;
   for (const child of [...svg.children]) if (child.tagName !== "desc") child.remove();
 
   const points = model.sensors.map((s) => ({ x: s.x, y: s.y, ext: options.ellipses && s.ellipse ? ellipseExtent(s.ellipse) : null }));
@@ -132,12 +135,18 @@ export function drawMap(svg, model, options) {
       "data-id": s.id, "data-x": s.x, "data-y": s.y, tabindex: 0, role: "img", "aria-label": label,
     }, sensors);
     title(g, label);
+    el("circle", { class: "focus-ring", r: 15 }, g);
     if (s.active) el("circle", { class: "active-ring", r: 11 }, g);
     if (s.status === "outlier") el("path", { class: "mk outlier", d: "M0,-8 L8,0 L0,8 L-8,0 Z" }, g);
     else el("circle", { class: `mk ${s.status}`, r: 6 }, g);
     if (s.anchor) el("rect", { class: "mk anchor", x: -9, y: -9, width: 18, height: 18 }, g);
     const text = el("text", { class: "label", x: 10, y: -9 }, g);
     text.textContent = String(s.id);
+  }
+
+  if (focusedId !== null) {
+    const again = sensors.querySelector(`g.sensor[data-id="${CSS.escape(focusedId)}"]`);
+    if (again) again.focus({ preventScroll: true });
   }
 
   // Scale bar, bottom left, at most a quarter of the width.
