@@ -13,7 +13,15 @@ from snapd.config import Settings, is_loopback
 from snapd.errors import ConfigError
 from snapd.http import metrics, openapi
 from snapd.http.events import events
-from snapd.http.keys import CLOSING_KEY, SERVICE_KEY, SETTINGS_KEY, STATS_KEY, HttpStats
+from snapd.http.keys import (
+    CLOSING_KEY,
+    POSITIONS_CACHE_KEY,
+    SERVICE_KEY,
+    SETTINGS_KEY,
+    STATS_KEY,
+    HttpStats,
+    PositionsCache,
+)
 from snapd.http.middleware import auth_middleware, error_middleware
 from snapd.http.routes import ENDPOINTS
 from snapd.service import Metric, Service
@@ -76,6 +84,7 @@ def make_app(service: Service, settings: Settings) -> web.Application:
     app[SETTINGS_KEY] = settings
     app[STATS_KEY] = HttpStats()
     app[CLOSING_KEY] = asyncio.Event()
+    app[POSITIONS_CACHE_KEY] = PositionsCache()
     app[OPENAPI_KEY] = json.dumps(openapi.build(ENDPOINTS), separators=(",", ":")).encode()
     for endpoint in ENDPOINTS:
         app.router.add_route(endpoint.method, endpoint.path, endpoint.handler, name=endpoint.handler.__name__)

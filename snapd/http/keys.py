@@ -9,7 +9,8 @@ from dataclasses import dataclass, field
 from aiohttp import web
 
 from snapd.config import Settings
-from snapd.service import Service
+from snapd.http.schemas import PositionsOut
+from snapd.service import Positions, Service
 
 
 @dataclass
@@ -21,7 +22,24 @@ class HttpStats:
     event_streams: int = 0
 
 
+class PositionsCache:
+    """The JSON of the last Positions served. ``Positions`` is frozen all the way down (tuples of
+    frozen dataclasses), so the same object always serializes to the same bytes; the cache holds
+    the object itself, so its identity cannot be reused by another."""
+
+    def __init__(self) -> None:
+        self._value: Positions | None = None
+        self._json = b""
+
+    def json(self, value: Positions) -> bytes:
+        if value is not self._value:
+            self._json = PositionsOut.from_domain(value).model_dump_json().encode()
+            self._value = value
+        return self._json
+
+
 SERVICE_KEY = web.AppKey("service", Service)
+POSITIONS_CACHE_KEY = web.AppKey("positions_cache", PositionsCache)
 SETTINGS_KEY = web.AppKey("settings", Settings)
 STATS_KEY = web.AppKey("http_stats", HttpStats)
 # Set on shutdown: open event streams end so that the server can close.

@@ -21,7 +21,7 @@ from snapd import query
 from snapd.errors import InputFileError
 from snapd.files import calibration_from_dict
 from snapd.http import schemas as s
-from snapd.http.keys import SERVICE_KEY
+from snapd.http.keys import POSITIONS_CACHE_KEY, SERVICE_KEY
 from snapd.http.middleware import ApiError, validation_detail
 from snapd.service import Anchor, RoundRequest
 
@@ -32,7 +32,12 @@ _ROUND_ID = re.compile(r"[0-9]{1,12}")
 
 
 def json_ok(model: BaseModel, status: int = 200) -> web.Response:
-    return web.Response(status=status, body=model.model_dump_json(), content_type="application/json")
+    # Bytes, not str: aiohttp writes a bytes body directly, a str one through its payload layer.
+    return json_bytes(model.model_dump_json().encode(), status)
+
+
+def json_bytes(body: bytes, status: int = 200) -> web.Response:
+    return web.Response(status=status, body=body, content_type="application/json")
 
 
 async def read_body(request: web.Request, model: type[M], *, empty_is: str | None = None) -> M:
@@ -80,7 +85,9 @@ async def nodes(request: web.Request) -> web.Response:
 
 
 async def positions(request: web.Request) -> web.Response:
-    return json_ok(s.PositionsOut.from_domain(await request.app[SERVICE_KEY].positions()))
+    # The most polled resource: the same (frozen) Positions is serialized once, however often read.
+    current = await request.app[SERVICE_KEY].positions()
+    return json_bytes(request.app[POSITIONS_CACHE_KEY].json(current))
 
 
 async def start_round(request: web.Request) -> web.Response:
