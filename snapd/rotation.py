@@ -292,7 +292,8 @@ class Rotation:
     # -- a round ---------------------------------------------------------------------------------
 
     def request_stop(self) -> None:
-        """Stop the running round: it sends SET_PASSIVE and ends ``stopped``."""
+        """Stop the running round: it sends SET_PASSIVE and ends ``stopped`` (no effect on a
+        round that has not begun: its owner must not start it)."""
         self._stop.set()
         if self._sweep is not None:  # the sweep's wait ends at once, between two samples
             self._sweep.inbox.put_nowait(_STOP)
@@ -303,6 +304,7 @@ class Rotation:
         Network trouble never raises: the outcome is ``COMPLETE`` (swept), ``STOPPED`` or
         ``FAILED`` with its reason. On cancellation a best-effort SET_PASSIVE is sent, then CancelledError goes on.
         """
+        self._stop.clear()  # a stop asked while no round ran is not for this one
         self._number = number
         self._round_id = wire_round_id(number)
         self._seen = set()
@@ -320,6 +322,10 @@ class Rotation:
             state, reason, detail = RoundState.FAILED, str(err.reason), err.detail
             log.warning("round %d failed: %s", number, err.detail)
             await self._abort()
+        except LinkError as err:  # a path that does not expect link trouble: still not a crash
+            state, reason, detail = RoundState.FAILED, str(FailReason.LINK_LOST), str(err)
+            log.warning("round %d failed: %s", number, err)
+            await self._abort()
         except asyncio.CancelledError:
             await asyncio.shield(self._abort())
             raise
@@ -327,7 +333,6 @@ class Rotation:
             unsubscribe()
             unwatch()
             self._sweep = None
-            self._stop.clear()  # a stop asked before the round began still stops it
         self.counters[_OUTCOME_COUNTER[state]] += 1
         tally.phase, tally.active = Phase.ENDED, None
         return RoundOutcome(state=state, reason=reason, detail=detail, progress=tally.publish())
@@ -568,12 +573,23 @@ class Rotation:
         return task.result()
 
     async def _guarded(self, fn: Callable[[], Awaitable[T]]) -> T:
-        """``await fn()``, interruptible by a stop; on a lost link, wait for it and call again."""
+        """``await fn()``, interruptible by a stop; on a lost link, wait for it and call again.
+
+        A relay that does not acknowledge serial frames (NotAcknowledged: the link already
+        resent each one) gets ``max_retries`` more chances, then the round fails ``link_lost``.
+        """
+        unacknowledged = 0
         while True:
             try:
                 return await self._interruptible(fn())
             except LinkDown:
                 await self._wait_link()
+            except NotAcknowledged as err:
+                unacknowledged += 1
+                if unacknowledged > self.settings.max_retries:
+                    raise _RoundFailed(
+                        FailReason.LINK_LOST, f"the relay stopped acknowledging: {err}"
+                    ) from None
 
     async def _wait_link(self) -> None:
         """Wait up to ``link_wait_s`` for the link to come back, else fail the round (link_lost)."""

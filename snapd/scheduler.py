@@ -202,10 +202,14 @@ class RoundScheduler:
     async def _one(self, run: _Run) -> bool:
         """Run, solve and record one round; True if it completed."""
         flusher = asyncio.get_running_loop().create_task(self._flush(run), name=f"flush round {run.round.id}")
+        reason: str | None
         try:
             async with self._discovery_lock:  # pending while a discovery is under way
-                outcome = await self._rotation.run_round(run.round.id, run.plan, _Observer(self, run))
-            state, reason = outcome.state, outcome.reason
+                if run.stop_requested:  # stopped while pending: it never ran
+                    state, reason = RoundState.STOPPED, SHUTDOWN if self._closing else "stopped"
+                else:
+                    outcome = await self._rotation.run_round(run.round.id, run.plan, _Observer(self, run))
+                    state, reason = outcome.state, outcome.reason
             if state is RoundState.COMPLETE:
                 state, reason = await self._solve(run)
             elif state is RoundState.STOPPED and self._closing:

@@ -274,3 +274,15 @@ async def test_link_lost_for_good_fails_the_round() -> None:
             )
             assert outcome.state is RoundState.FAILED
             assert outcome.reason == "link_lost"
+
+
+async def test_a_relay_that_stops_acknowledging_fails_the_round(rig: Rig) -> None:
+    await rig.rotation.discover()
+    rig.pty.paused = True  # the port stays open, but no frame is ever acknowledged again
+    outcome = await asyncio.wait_for(
+        rig.rotation.run_round(1, RoundPlan(polls=2, give_up=0), Observer()), 10.0
+    )
+    assert outcome.state is RoundState.FAILED
+    assert outcome.reason == "link_lost"
+    assert "acknowledg" in (outcome.detail or "")
+    assert rig.relay.pending_waiters == 0

@@ -99,3 +99,29 @@ async def test_sigterm_stops_the_round_and_exits_cleanly(tmp_path: Path) -> None
         assert status == 200
         assert body["state"] == "stopped"
         assert body["reason"] == "shutdown"
+
+
+async def test_a_relay_that_stays_away_fails_the_round_link_lost(tmp_path: Path) -> None:
+    sim = await EmbeddedSimulator.start("paper-exp1", seed=4, time_scale=20, link_dir=tmp_path / "dev")
+    try:
+        env = {"SNAPD_ROUND__LINK_WAIT_S": "1.0"}
+        async with running_daemon(tmp_path, "--serial", sim.device_path, env=env) as daemon:
+            await daemon.wait_for("/api/v1/nodes", lambda body: len(body["nodes"]) == 5)
+            status, started = await daemon.post("/api/v1/rounds", {"polls": 30})
+            assert status == 202
+            path = f"/api/v1/rounds/{started['id']}"
+            await daemon.wait_for(path, lambda r: r["progress"]["samples"] > 0)
+            sim.unplug()
+            ended = await daemon.wait_for(path, lambda r: r["state"] != "running", timeout_s=20)
+            assert ended["state"] == "failed"
+            assert ended["reason"] == "link_lost"
+            status, refused = await daemon.post("/api/v1/rounds", {"polls": 2})
+            assert status == 409, refused  # no round while the link is down
+            assert "link" in refused["detail"]
+            await sim.plug()
+            await daemon.wait_for("/api/v1/health", lambda h: h["link"] == "up", timeout_s=10)
+            status, again = await daemon.post("/api/v1/rounds", {"polls": 2})
+            assert status == 202, again
+            assert await daemon.wait_for(f"/api/v1/rounds/{again['id']}", lambda r: r["state"] == "complete")
+    finally:
+        await sim.close()
