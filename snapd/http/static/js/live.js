@@ -19,6 +19,8 @@ export function connectLive({ onEvent, onStream, onHealth, healthIntervalMs = 30
     source.addEventListener("open", () => onStream(true));
     source.addEventListener("error", () => {
       onStream(false);
+      // A dropped stream is often the daemon going away: ask health now rather than at the next tick.
+      poll();
       // The browser retries by itself while the stream is CONNECTING; a CLOSED stream (the daemon
       // answered an error status) it gives up on, so reopen it ourselves.
       if (source.readyState === EventSource.CLOSED && retryTimer === null) {
@@ -42,11 +44,16 @@ export function connectLive({ onEvent, onStream, onHealth, healthIntervalMs = 30
     }
   };
 
+  let polling = false;
   const poll = async () => {
+    if (polling) return; // one health request at a time
+    polling = true;
     try {
       onHealth(await getJson("health"));
     } catch {
       onHealth(null);
+    } finally {
+      polling = false;
     }
   };
 
