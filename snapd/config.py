@@ -101,11 +101,27 @@ class RoundSettings(_Section):
 
 
 class HttpSettings(_Section):
-    # api_token comes first so that the listen validator can see it.
-    api_token: str = ""  # "" = no token: only a loopback address is allowed
+    # The token's fields come first so that the listen validator can see the token.
+    api_token_file: str = ""  # read the token from this file (e.g. a systemd credential)
+    api_token: str = Field(default="", validate_default=True)  # "" = none: loopback only
     listen: str = "127.0.0.1:8080"
     max_body_bytes: int = Field(default=1_048_576, ge=1024)
     sse_heartbeat_s: Seconds = 15.0
+
+    @field_validator("api_token")
+    @classmethod
+    def _token_from_file(cls, value: str, info: ValidationInfo) -> str:
+        path = info.data.get("api_token_file", "")
+        if value or not path:
+            return value
+        try:
+            token = Path(path).read_text(encoding="utf-8").strip()
+        except (OSError, UnicodeDecodeError) as err:
+            reason = err.strerror if isinstance(err, OSError) and err.strerror else str(err)
+            raise ValueError(f"cannot read http.api_token_file {path}: {reason}") from None
+        if not token:
+            raise ValueError(f"http.api_token_file {path} is empty")
+        return token
 
     @field_validator("listen")
     @classmethod
@@ -249,7 +265,7 @@ def load_settings(
     """Settings from the file (or none), then ``SNAPD_...`` variables, then ``overrides``
     (dotted keys such as ``"http.listen"``, from the command line). Raises ConfigError."""
     env = os.environ if env is None else env
-    source = str(path) if path is not None else "defaults"
+    source = str(path) if path is not None else "settings"
     data: dict[str, Any] = _read_toml(Path(path)) if path is not None else {}
     origin: dict[str, str] = {}
     for dotted, (name, value) in env_overrides(env).items():
@@ -267,11 +283,12 @@ def load_settings(
 def _describe(err: ValidationError, source: str, origin: Mapping[str, str]) -> str:
     first = err.errors()[0]
     dotted = ".".join(str(part) for part in first["loc"])
-    where = origin.get(dotted, source)
+    # A value derived from another setting (api_token from api_token_file) takes its origin.
+    where = origin.get(dotted) or origin.get(f"{dotted}_file") or source
     message = first["msg"].removeprefix("Value error, ")
     if first["type"] == "extra_forbidden":
         message = "unknown setting"
-    elif "input" in first and not isinstance(first["input"], dict):
+    elif "input" in first and first["input"] != "" and not isinstance(first["input"], dict):
         message += f" (got {first['input']!r})"
     more = len(err.errors()) - 1
     suffix = f" (and {more} more problem{'s' if more > 1 else ''})" if more else ""

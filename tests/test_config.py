@@ -92,6 +92,23 @@ def test_a_token_allows_a_public_address(tmp_path: Path) -> None:
     assert load_settings(path, env={}).http.host == "0.0.0.0"
 
 
+def test_the_token_can_come_from_a_file(tmp_path: Path) -> None:
+    secret = tmp_path / "token"
+    secret.write_text("from-file\n", encoding="utf-8")
+    overrides = {"http.api_token_file": str(secret), "http.listen": "0.0.0.0:8080"}
+    assert load_settings(None, env={}, overrides=overrides).http.api_token == "from-file"
+    # An explicit token wins over the file.
+    both = load_settings(None, env={"SNAPD_HTTP__API_TOKEN": "given"}, overrides=overrides)
+    assert both.http.api_token == "given"
+    secret.write_text("  \n", encoding="utf-8")
+    with pytest.raises(
+        ConfigError, match=r"^command line: http\.api_token: http\.api_token_file .* is empty"
+    ):
+        load_settings(None, env={}, overrides=overrides)
+    with pytest.raises(ConfigError, match=r"cannot read http\.api_token_file .*: No such file"):
+        load_settings(None, env={}, overrides={"http.api_token_file": str(tmp_path / "absent")})
+
+
 def test_a_bad_environment_value_names_the_variable() -> None:
     with pytest.raises(ConfigError, match=r"^SNAPD_SERIAL__BAUDRATE: serial\.baudrate: "):
         load_settings(None, env={"SNAPD_SERIAL__BAUDRATE": "fast"})
