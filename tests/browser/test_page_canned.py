@@ -275,3 +275,25 @@ async def test_absolute_frame_marks_anchors_and_their_known_positions(
     )
     assert rows == ["yes", "yes", "yes", "", "", ""]
     assert log.errors == []
+
+
+async def test_a_huge_ellipse_does_not_shrink_the_network(
+    open_page: PageOpener, canned: tuple[CannedDaemon, str]
+) -> None:
+    daemon, url = canned
+    # What the estimator reports for a sensor the data do not fix: a covariance of (100 x span)^2.
+    daemon.positions["nodes"][3]["cov"] = [[4.9e5, 0.0], [0.0, 4.9e5]]
+    daemon.positions["nodes"][3]["flags"] = ["not_rigid"]
+    page, log = await open_page(url)
+    await page.wait_for_selector("#map g.sensor[data-id='4']")
+    assert (await page.text_content("#scale-label") or "").endswith(" m")
+    # Sensors 1 and 2 are 5.1 m apart: still far apart on an 1280 px wide page.
+    xs = await page.eval_on_selector_all(
+        "#map g.sensor",
+        "els => Object.fromEntries(els.map(e => [e.dataset.id, e.getBoundingClientRect().x]))",
+    )
+    assert xs["2"] - xs["1"] > 200
+    label = await page.get_attribute("#map g.sensor[data-id='4']", "aria-label")
+    assert label is not None
+    assert "not localizable (not rigid)" in label
+    assert log.errors == []

@@ -43,7 +43,7 @@ function linkStyle(link, mode, range, sigma) {
 
 /**
  * Redraws `svg` for `model`:
- * {sensors: [{id, x, y, ellipse, status, anchor, active}], anchors: [{id, x, y}] (known positions,
+ * {sensors: [{id, x, y, ellipse, status, flags, anchor, active}], anchors: [{id, x, y}] (known positions,
  *  drawn in the absolute frame only), truth: [{id, x, y}] or null, links: [{a, b, rssi, residual, n}],
  *  frame, unit, sigma, sign (+1: a larger reading is a stronger signal, -1: a weaker one)}; `options` = {links: "none" | "rssi" | "residual", ellipses, truth}.
  * Returns false when there was nothing to draw.
@@ -57,12 +57,24 @@ export function drawMap(svg, model, options) {
   const focusedId = focused ? focused.dataset.id : null;
   for (const child of [...svg.children]) if (child.tagName !== "desc") child.remove();
 
-  const points = model.sensors.map((s) => ({ x: s.x, y: s.y, ext: options.ellipses && s.ellipse ? ellipseExtent(s.ellipse) : null }));
+  const points = model.sensors.map((s) => ({ x: s.x, y: s.y }));
   const showAnchors = model.frame === "absolute";
   if (showAnchors) points.push(...model.anchors);
   if (options.truth && model.truth) points.push(...model.truth);
+  const core = boundingBox(points);
+  if (!core) return false;
+  // Ellipses widen the view, but by at most half the network's span: a sensor the data do not
+  // fix gets a covariance of hundreds of metres, and fitting that would shrink the network to a dot
+  // (its ellipse is still drawn, clipped at the map's edge).
+  const cap = Math.max(core.xmax - core.xmin, core.ymax - core.ymin) / 2;
+  if (options.ellipses) {
+    for (const s of model.sensors) {
+      if (!s.ellipse) continue;
+      const ext = ellipseExtent(s.ellipse);
+      points.push({ x: s.x, y: s.y, ext: { dx: Math.min(ext.dx, cap), dy: Math.min(ext.dy, cap) } });
+    }
+  }
   const box = boundingBox(points);
-  if (!box) return false;
   const view = fitView(box, width, height, MARGIN_PX);
   const byId = new Map(model.sensors.map((s) => [s.id, s]));
 
@@ -129,7 +141,8 @@ export function drawMap(svg, model, options) {
   for (const s of model.sensors) {
     const classes = ["sensor", s.status];
     if (s.active) classes.push("active");
-    const label = `sensor ${s.id}, ${STATUS_TEXT[s.status]}${s.anchor ? ", anchor" : ""}${s.active ? ", active" : ""}: x ${fmt(s.x)} m, y ${fmt(s.y)} m` + (s.ellipse ? `, 95 % ellipse ${fmt(s.ellipse.major)} by ${fmt(s.ellipse.minor)} m` : "");
+    const flags = s.flags.length ? ` (${s.flags.join(", ").replace(/_/g, " ")})` : "";
+    const label = `sensor ${s.id}, ${STATUS_TEXT[s.status]}${flags}${s.anchor ? ", anchor" : ""}${s.active ? ", active" : ""}: x ${fmt(s.x)} m, y ${fmt(s.y)} m` + (s.ellipse ? `, 95 % ellipse ${fmt(s.ellipse.major)} by ${fmt(s.ellipse.minor)} m` : "");
     const g = el("g", {
       class: classes.join(" "), transform: `translate(${view.x(s.x).toFixed(1)} ${view.y(s.y).toFixed(1)})`,
       "data-id": s.id, "data-x": s.x, "data-y": s.y, tabindex: 0, role: "img", "aria-label": label,

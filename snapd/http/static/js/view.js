@@ -47,6 +47,7 @@ export function mapModel(state) {
       y: p.y,
       ellipse: ellipse95(p.cov),
       status: statusOf(p, state.nodes.get(Number(p.id))),
+      flags: Array.isArray(p.flags) ? p.flags.map(String) : [],
       anchor: anchorIds.has(Number(p.id)),
       active: Number(p.id) === active,
     }));
