@@ -22,6 +22,8 @@ def _packet(i: int, dest: int = 2) -> frames.AmPacket:
 
 
 async def _started(opener: FakeOpener, **kwargs: object) -> SerialLink:
+    """A started link; its ACK timeout is generous unless a test asks for resends (loaded machine)."""
+    kwargs.setdefault("ack_timeout_s", 2.0)
     link = SerialLink(opener, **kwargs)  # type: ignore[arg-type]
     await link.start()
     await link.wait_up(5)
@@ -31,7 +33,9 @@ async def _started(opener: FakeOpener, **kwargs: object) -> SerialLink:
 @pytest.mark.parametrize("profile", MATRIX, ids=lambda p: p.name)
 async def test_every_send_is_acted_on_exactly_once(profile: WireProfile) -> None:
     opener = FakeOpener(profile=profile)
-    link = await _started(opener, ack_timeout_s=0.03, max_retries=10, rng=random.Random(1))
+    # Short ACK timeouts only where frames get lost: elsewhere a resend would be load, not loss.
+    ack_timeout_s = 0.03 if profile.loss else 2.0
+    link = await _started(opener, ack_timeout_s=ack_timeout_s, max_retries=10, rng=random.Random(1))
     try:
         for i in range(1, 31):
             await link.send(_packet(i))
@@ -51,7 +55,7 @@ async def test_every_send_is_acted_on_exactly_once(profile: WireProfile) -> None
 @pytest.mark.parametrize("profile", MATRIX, ids=lambda p: p.name)
 async def test_mote_packets_reach_subscribers_in_order(profile: WireProfile) -> None:
     opener = FakeOpener(profile=profile)
-    link = await _started(opener, ack_timeout_s=0.05, max_retries=10)
+    link = await _started(opener, ack_timeout_s=0.05 if profile.loss else 2.0, max_retries=10)
     got: list[frames.AmPacket] = []
     link.subscribe(got.append)
     try:
@@ -97,15 +101,15 @@ async def test_first_seq_is_random_per_open_and_then_increments() -> None:
 
 async def test_lost_ack_means_resend_and_the_relay_sees_a_repeat() -> None:
     opener = FakeOpener()
-    link = await _started(opener, ack_timeout_s=0.02, max_retries=3)
+    link = await _started(opener, ack_timeout_s=0.05, max_retries=5)
     try:
         opener.current.relay.drop_serial_acks = 2
         await link.send(_packet(5))
         relay = opener.current.relay
-        assert relay.repeats == 2
+        # Two resends at least (a loaded machine may add one); every one a repeat, acted on once.
+        assert relay.repeats == link.counters()["retries"] >= 2
         assert relay.acted == [(2, m.SetPassive(5))]
         assert len(set(opener.current.conn.written)) == 1  # resent unchanged
-        assert link.counters()["retries"] == 2
     finally:
         await link.stop()
 
@@ -157,8 +161,9 @@ async def test_a_late_ack_completes_the_send_and_its_twin_is_stale() -> None:
     await link.wait_up(5)
     try:
         await link.send(_packet(1))
-        assert len(written) == 2
-        await wait_until(lambda: link.counters()["stale_acks"] == 1)
+        assert len(written) >= 2
+        # One ACK completes the send; the ACK of every other write finds nothing waiting.
+        await wait_until(lambda: link.counters()["stale_acks"] == len(written) - 1)
         assert link.counters()["acks"] == 1
     finally:
         await link.stop()

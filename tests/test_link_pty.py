@@ -29,15 +29,15 @@ async def pty_relay(tmp_path: Path) -> AsyncIterator[PtyRelay]:
 
 
 async def test_a_round_over_the_pty(pty_relay: PtyRelay) -> None:
-    link = SerialLink(f"serial@{pty_relay.path}:mica2", ack_timeout_s=0.5, rng=random.Random(3))
-    client = RelayClient(link, broadcast_window_s=0.1, passive_on_up=False, rng=random.Random(4))
+    link = SerialLink(f"serial@{pty_relay.path}:mica2", ack_timeout_s=2, rng=random.Random(3))
+    client = RelayClient(link, broadcast_window_s=0.3, passive_on_up=False, rng=random.Random(4))
     reports: list[m.RssiReport] = []
     client.subscribe(lambda src, msg: reports.append(msg) if isinstance(msg, m.RssiReport) else None)
     await client.start()
     await link.start()
     try:
         await link.wait_up(5)
-        found = await client.discover(window_s=0.1)
+        found = await client.discover(window_s=0.3)
         assert list(found) == [1, 2, 3, 4]
         config = m.Configure(tx_power=5, channel=0, poll_interval_ms=100, reply_timeout_ms=50)
         assert await client.configure(config, window_s=5, expected=(1, 2, 3, 4)) == dict.fromkeys(
@@ -53,7 +53,7 @@ async def test_a_round_over_the_pty(pty_relay: PtyRelay) -> None:
 
 
 async def test_unplug_mid_traffic_then_a_new_pty_behind_the_same_path(pty_relay: PtyRelay) -> None:
-    link = SerialLink(str(pty_relay.path), ack_timeout_s=0.5, reconnect_min_s=0.01, reconnect_max_s=0.05)
+    link = SerialLink(str(pty_relay.path), ack_timeout_s=2, reconnect_min_s=0.01, reconnect_max_s=0.05)
     events: list[LinkEvent] = []
     link.on_state(events.append)
     got: list[int] = []

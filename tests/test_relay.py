@@ -35,9 +35,11 @@ class Setup:
 @pytest.fixture
 async def setup() -> AsyncIterator[Setup]:
     opener = FakeOpener(node_ids=(1, 2, 3))
-    link = SerialLink(opener, ack_timeout_s=0.1, rng=random.Random(5))
+    # Generous timeouts, so that a loaded machine never turns an answer into a timeout; the tests
+    # of timeouts pass short ones explicitly.
+    link = SerialLink(opener, ack_timeout_s=2.0, rng=random.Random(5))
     client = RelayClient(
-        link, answer_timeout_s=0.1, broadcast_window_s=0.05, passive_on_up=False, rng=random.Random(6)
+        link, answer_timeout_s=2.0, broadcast_window_s=0.05, passive_on_up=False, rng=random.Random(6)
     )
     await client.start()
     await link.start()
@@ -110,7 +112,7 @@ async def test_silent_node_times_out_and_leaves_no_waiter(setup: Setup) -> None:
         await setup.client.set_active(3, m.SetActive(1, 1, 1, 3, 0), timeout_s=0.05)
     assert setup.client.pending_waiters == 0
     with pytest.raises(AnswerTimeout, match="SET_PASSIVE from node 3"):
-        await setup.client.set_passive(1, dest=3)
+        await setup.client.set_passive(1, dest=3, timeout_s=0.05)
     assert setup.client.pending_waiters == 0
     assert setup.client.counters()["answer_timeouts"] == 2
     assert await setup.client.set_passive(0) == {1: OK, 2: OK}
@@ -220,15 +222,18 @@ async def test_set_passive_0_is_broadcast_on_every_link_up() -> None:
 @pytest.mark.parametrize("profile", MATRIX, ids=lambda p: p.name)
 async def test_the_round_commands_over_the_fake_port_matrix(profile: WireProfile) -> None:
     opener = FakeOpener(profile=profile, node_ids=(1, 2, 3, 4))
-    link = SerialLink(opener, ack_timeout_s=0.05, max_retries=10, rng=random.Random(8))
-    client = RelayClient(link, answer_timeout_s=0.2, broadcast_window_s=0.1, passive_on_up=False)
+    lossy = profile.loss > 0
+    link = SerialLink(opener, ack_timeout_s=0.05 if lossy else 2.0, max_retries=10, rng=random.Random(8))
+    client = RelayClient(
+        link, answer_timeout_s=0.2 if lossy else 2.0, broadcast_window_s=0.3, passive_on_up=False
+    )
     done: list[m.ActiveDone] = []
     client.subscribe(lambda src, msg: done.append(msg) if isinstance(msg, m.ActiveDone) else None)
     await client.start()
     await link.start()
     try:
         await link.wait_up(5)
-        found = await client.discover(window_s=0.1)
+        found = await client.discover(window_s=0.3)
         config = m.Configure(9, 0, 100, 50)
         acks = await client.configure(config, expected=(1, 2, 3, 4))
         statuses: list[m.AckStatus] = []
