@@ -49,6 +49,8 @@ async def events(request: web.Request) -> web.StreamResponse:
         headers={"Content-Type": "text/event-stream", "Cache-Control": "no-cache", "X-Accel-Buffering": "no"}
     )
     await response.prepare(request)
+    if request.method == "HEAD":
+        return response  # the headers say what the stream is; there is no body to wait for
     stats.event_streams += 1
     closed: asyncio.Future[Any] = asyncio.ensure_future(closing.wait())
     pending: asyncio.Future[Any] | None = None

@@ -14,6 +14,7 @@ from typing import Any
 from aiohttp import web
 from pydantic import ValidationError
 
+from snapd.errors import SnapdError
 from snapd.http.keys import SETTINGS_KEY, STATS_KEY
 from snapd.http.schemas import ErrorOut
 from snapd.service import Conflict, InvalidRequest, UnknownRound
@@ -79,6 +80,11 @@ async def error_middleware(request: web.Request, handler: Handler) -> web.Stream
         response = error_response(409, "conflict", str(err))
     except InvalidRequest as err:
         response = error_response(422, "invalid_request", str(err))
+    except SnapdError as err:
+        # Not the request's fault, but an error the daemon explains (a full disk, say): 503
+        # with its message, logged once, not counted as a bug.
+        log.error("%s %s: %s", request.method, request.path, err)
+        response = error_response(503, "unavailable", str(err))
     except web.HTTPException as err:
         if err.status < 400:
             raise  # redirects and the like stay aiohttp's

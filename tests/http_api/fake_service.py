@@ -26,6 +26,7 @@ from snapd.service import (
     RoundState,
     UnknownRound,
 )
+from snapd.store import StoreError
 
 T0 = datetime(2026, 12, 12, 8, 0, tzinfo=UTC)
 
@@ -43,6 +44,7 @@ class FakeService:
         self.anchors: list[Anchor] = []
         self.simulated = True
         self.fail_positions = False  # makes positions() raise: a bug the catch-all must contain
+        self.store_full = False  # makes start_round() raise the store's error for a full disk
         self.current = Positions(
             nodes=(
                 NodePosition(1, 0.0, 0.0),
@@ -78,6 +80,8 @@ class FakeService:
         return self.current
 
     async def start_round(self, request: RoundRequest) -> Round:
+        if self.store_full:
+            raise StoreError("/state/snapd.sqlite3: no space left")
         if not self.link_up:
             raise Conflict("the serial link is down")
         running = [r for r in self.rounds.values() if not r.state.final]

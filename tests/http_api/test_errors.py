@@ -152,6 +152,13 @@ async def test_the_token_guards_every_state_change(token_client: Client) -> None
     assert (await token_client.post("/api/v1/rounds")).headers["WWW-Authenticate"].startswith("Bearer")
 
 
+async def test_a_daemon_error_is_a_503_with_its_message(client: Client, service: FakeService) -> None:
+    service.store_full = True
+    body = await _error(client, "POST", "/api/v1/rounds", 503, json={})
+    assert body == {"error": "unavailable", "detail": "/state/snapd.sqlite3: no space left"}
+    assert "snapd_http_internal_errors_total 0" in await (await client.get("/metrics")).text()
+
+
 def test_no_app_off_loopback_without_a_token(service: FakeService) -> None:
     unsafe = load_settings(None, env={}, overrides={"http.api_token": "t", "http.listen": "0.0.0.0:80"})
     unsafe = unsafe.model_copy(update={"http": unsafe.http.model_copy(update={"api_token": ""})})

@@ -94,3 +94,9 @@ async def test_shutdown_ends_open_streams(aiohttp_client: ClientMaker, service: 
     assert rest == b""
     assert service.hub.subscribers == 0
     stream.close()
+
+
+async def test_head_does_not_open_a_stream(client: Client, service: FakeService) -> None:
+    answer = await client.head("/api/v1/events")
+    assert (answer.status, answer.headers["Content-Type"]) == (200, "text/event-stream")
+    assert service.hub.subscribers == 0
