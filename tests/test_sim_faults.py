@@ -141,9 +141,11 @@ async def test_an_active_sensor_that_dies_sends_nothing_more(start: Rig) -> None
     await host.send(3, m.SetActive(round=3, polls=30, first=1, last=4, give_up=0))
     await host.wait_for(lambda h: isinstance(h.message, m.RssiReport) and h.src == 3, timeout_s=5)
     sim.network.kill(3)
-    count = len(host.of(m.RssiReport, 3))
+    sent = sim.counters()["reports_sent"]
     await host.quiet(10.0 / SCALE)
-    assert len(host.of(m.RssiReport, 3)) <= count + 1  # one may have been on the air already
+    # What was on the air or in the relay's queue still arrives; nothing new is sent.
+    assert sim.counters()["reports_sent"] == sent
+    assert len(host.of(m.RssiReport, 3)) <= sent
     assert not host.of(m.ActiveDone, 3)
 
 

@@ -121,10 +121,10 @@ async def test_short_payloads_of_acked_commands_get_status_2(rig: tuple[Embedded
 async def test_a_sweep_reports_every_exchange_in_numbered_batches(
     rig: tuple[EmbeddedSimulator, SimHost],
 ) -> None:
-    _, host = rig
+    sim, host = rig
     done = await sweep(host, 2, m.SetActive(round=9, polls=7, first=1, last=5, give_up=0))
     got = reports(host, 2, 9)
-    assert [r.report_seq for r in got] == list(range(len(got)))
+    assert [r.report_seq for r in got] == list(range(len(got))), (sim.counters(), host.decoder.stats)
     assert done.reports == len(got)
     exchanges = [e for r in got for e in r.exchanges]
     assert all(1 <= len(r.exchanges) <= 3 for r in got)

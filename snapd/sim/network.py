@@ -136,6 +136,10 @@ class SimNetwork:
     # -- the radio ------------------------------------------------------------------------
 
     def _later(self, delay_s: float, callback: Callable[..., object], *args: object) -> None:
+        self._at(self.clock.now() + delay_s, callback, *args)
+
+    def _at(self, t: float, callback: Callable[..., object], *args: object) -> None:
+        """Run ``callback(*args)`` at simulated time ``t``; cancelled by close()."""
         if self._closed:
             return
         handle: asyncio.TimerHandle
@@ -144,7 +148,7 @@ class SimNetwork:
             self._timers.discard(handle)
             callback(*args)
 
-        handle = self.clock.call_at(self.clock.now() + delay_s, fire)
+        handle = self.clock.call_at(t, fire)
         self._timers.add(handle)
 
     def _frame_heard(self, src: Mote, dst: Mote, t: float) -> bool:
@@ -179,7 +183,7 @@ class SimNetwork:
                 t = start + attempt * (air + airtime_s(0))
                 if self._frame_heard(src, target, t):
                     end = max(end, t + air)
-                    self._later(t + air - now, self._arrive, target, src, packet)
+                    self._at(t + air, self._arrive, target, src, packet)
                     break
                 self.counts["radio_lost"] += 1
                 end = max(end, t + air + airtime_s(0))
@@ -305,6 +309,7 @@ class SimNetwork:
         task = asyncio.get_running_loop().create_task(
             self._run_sweep(mote, c), name=f"sim-sweep-{mote.spec.id}"
         )
+        task.add_done_callback(self._sweep_ended)
         mote.sweep = _Sweep(command=c, task=task)
 
     def _set_passive(self, mote: Mote, packet: AmPacket, c: m.SetPassive) -> None:
@@ -349,6 +354,12 @@ class SimNetwork:
         )
         return plan_sweep(args, t0, self.radio, self._link_state())
 
+    def _sweep_ended(self, task: asyncio.Task[None]) -> None:
+        if not task.cancelled() and task.exception() is not None:
+            # A bug in the simulator: say so loudly, the sweep is lost either way.
+            self.counts["sweep_errors"] += 1
+            log.error("simulated sweep failed", exc_info=task.exception())
+
     async def _run_sweep(self, mote: Mote, c: m.SetActive) -> None:
         try:
             await self.clock.sleep(2 * self.scenario.timing.processing_ms / 1000.0)
@@ -386,6 +397,7 @@ class SimNetwork:
                 return False
             report = m.RssiReport(round=round_id, report_seq=reports % 256, exchanges=tuple(batch))
             self._to_host(mote, report)
+            self.counts["reports_sent"] += 1
             reports += 1
             batch = []
             return True

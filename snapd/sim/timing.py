@@ -69,7 +69,14 @@ class SimClock:
         """Sleep until simulated time ``t``; if it has passed already, only yield."""
         await asyncio.sleep(self.wall_delay(t - self.now()))
 
+    def wall_time(self, t: float) -> float:
+        """The event loop's time at which simulated time ``t`` comes."""
+        return self._t0 + t / self.time_scale
+
     def call_at(self, t: float, callback: Callable[..., object], *args: object) -> asyncio.TimerHandle:
-        """Run ``callback(*args)`` on the loop at simulated time ``t`` (at once if passed)."""
-        delay = self.wall_delay(t - self.now())
-        return self._loop.call_later(delay, callback, *args)
+        """Run ``callback(*args)`` on the loop at simulated time ``t`` (at once if passed).
+
+        Scheduled on the loop's absolute clock, so that events keep their simulated order
+        however late the caller runs (a relative delay would carry the caller's lateness).
+        """
+        return self._loop.call_at(self.wall_time(t), callback, *args)
