@@ -31,6 +31,7 @@ _ERRORS = {
     415: "the body is not JSON",
     422: "values that do not validate",
     500: "a bug in snapd (never expected)",
+    503: "the daemon cannot serve this now (e.g. its disk is full); detail says why",
 }
 
 # (method, path, summary, media type, description) of the endpoints that are not JSON.
@@ -93,7 +94,7 @@ def _parameters(ep: Endpoint) -> list[dict[str, Any]]:
 
 
 def _error_statuses(ep: Endpoint) -> list[int]:
-    statuses = set(ep.errors)
+    statuses = set(ep.errors) | {503}
     if ep.body is not None:
         statuses |= {400, 413, 415, 422}
     if ep.query is not None:
