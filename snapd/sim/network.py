@@ -29,6 +29,7 @@ log = logging.getLogger(__name__)
 
 POWER_UP_INTERVAL_MS = 100
 POWER_UP_TIMEOUT_MS = 50
+REPORT_AIRTIME_S = airtime_s(4 + 8 * m.MAX_EXCHANGES_PER_REPORT)
 _ACKED = (m.AmType.CONFIGURE, m.AmType.SET_ACTIVE, m.AmType.SET_PASSIVE)
 
 
@@ -351,6 +352,7 @@ class SimNetwork:
             give_up=c.give_up,
             interval_s=mote.poll_interval_ms / 1000.0,
             timeout_s=mote.reply_timeout_ms / 1000.0,
+            report_airtime_s=0.0 if mote is self.relay else REPORT_AIRTIME_S,
         )
         return plan_sweep(args, t0, self.radio, self._link_state())
 

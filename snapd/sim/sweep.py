@@ -38,6 +38,8 @@ class SweepArgs:
     give_up: int
     interval_s: float
     timeout_s: float
+    report_airtime_s: float = 0.0
+    """On-air time of a full RSSI_REPORT from the active (0 when it is the relay: serial only)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -143,7 +145,13 @@ def plan_sweep(args: SweepArgs, t0: float, radio: RadioChannel, links: LinkState
     sent = _give_up_mask(~replied, args.give_up)
     replied &= sent
 
-    spacing = np.where(replied, np.maximum(args.interval_s, reply_time), miss_spacing) * sent
+    # Every third reply completes an RSSI_REPORT, which the active sends (half duplex) before
+    # its next POLL: that poll waits for the report's airtime if the interval has not covered it.
+    busy = np.zeros(shape)
+    if args.report_airtime_s > 0.0:
+        count = np.cumsum(replied.ravel()).reshape(shape)
+        busy = np.where(replied & (count % 3 == 0), args.report_airtime_s, 0.0)
+    spacing = np.where(replied, np.maximum(args.interval_s, reply_time + busy), miss_spacing) * sent
     block = spacing.sum(axis=1)
     # Blocks run in id order; absent ids sit among them, but where exactly only shifts times by
     # whole blocks of timeouts, so they are put first.
