@@ -67,7 +67,8 @@ async def test_random_traffic_and_unplugs(seed: int, profile: WireProfile) -> No
                 unplugs += 1
                 in_flight = []  # still queued before the failure, but the test owes nothing here
                 (port.conn.unplug if rng.random() < 0.5 else port.conn.hang_up)()
-                await wait_until(lambda n=unplugs: link.counters()["link_downs"] == n)
+                downs = unplugs
+                await wait_until(lambda: link.counters()["link_downs"] == downs)  # noqa: B023 - awaited here
                 await wait_until(lambda: link.state is LinkState.UP)
         acted = [
             msg.round for port in opener.ports for _, msg in port.relay.acted if isinstance(msg, m.SetPassive)
