@@ -75,6 +75,12 @@ class Database:
                 raise ConfigError(
                     f"store.state_dir: {directory}: cannot create it ({err.strerror or err})"
                 ) from None
+            # SQLite opens an existing file read-only without a word when it cannot write it;
+            # the first write would fail much later, so refuse here, naming the setting.
+            if _read_only_dir(directory):
+                raise ConfigError(f"store.state_dir: {path}: the state directory is read-only")
+            if path.exists() and not os.access(path, os.W_OK):
+                raise ConfigError(f"store.state_dir: {path}: the database file is read-only")
         try:
             uri = f"file:{path}?mode=ro" if readonly else f"file:{path}?mode=rwc"
             if readonly and _read_only_mount(directory):
