@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import logging
 import signal
 from collections.abc import Mapping
@@ -80,6 +81,10 @@ async def run_daemon(
             await daemon.stop()
             return 0
         start.result()  # a start-up error: raised (daemon.start stopped what it had started)
+        # What start-up built (modules, the simulator, the estimator's imports) lives as long as
+        # the process: keep it out of the cyclic collector's scans, which otherwise cost the
+        # HTTP API a good share of its throughput while a round allocates (docs/benchmarks.md).
+        gc.freeze()
         systemd.ready(daemon.status_line())
         watchdog = loop.create_task(_watch(daemon), name="watchdog")
         await stop_wait

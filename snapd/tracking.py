@@ -1,17 +1,26 @@
 """The daemon's estimators, run off the event loop: streaming updates and each round's batch solve.
 
-``Tracker`` owns one worker thread. Every call that touches an estimator runs there, in the order
-it was made, so the recursive estimator sees the samples in storage order and the event loop
-never waits for numpy. Results come back as ``service.Positions`` (the daemon's domain type).
+``Tracker`` owns one worker *process* (numpy and the estimator's Python code would otherwise hold
+the GIL against the event loop while a round streams). Every call runs there in the order it was
+made, so the recursive estimator sees the samples in storage order; its state lives in the
+worker. Results come back as ``service.Positions`` (the daemon's domain type). A worker that
+dies is replaced at the next call; the stream then restarts from that call's samples.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import ctypes
+import ctypes.util
 import logging
+import multiprocessing
+import os
+import signal
 import time
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from functools import partial
@@ -30,6 +39,10 @@ log = logging.getLogger(__name__)
 Stage = Literal["streaming", "final"]
 
 
+class SolveFailed(SnapdError):
+    """The batch solve could not place the sensors (the estimator's message)."""
+
+
 def locate_options(settings: EstimatorSettings) -> est.LocateOptions:
     """The batch solve's options from the ``[estimator]`` settings."""
     bidirectional: est.Bidirectional = "merge" if settings.bidirectional == "pool" else settings.bidirectional
@@ -39,6 +52,10 @@ def locate_options(settings: EstimatorSettings) -> est.LocateOptions:
         huber_k=1.345 if settings.loss == "huber" else None,
         offsets="auto" if settings.node_offsets else "off",
     )
+
+
+def recursive_options(settings: EstimatorSettings) -> RecursiveOptions:
+    return RecursiveOptions(link_mode="separate" if settings.bidirectional == "separate" else "merge")
 
 
 def to_service(result: est.Positions, *, stage: Stage, round_id: int | None) -> Positions:
@@ -59,6 +76,74 @@ def to_service(result: est.Positions, *, stage: Stage, round_id: int | None) -> 
     )
 
 
+# -- in the worker process ----------------------------------------------------------------------
+
+_stream: tuple[int, RecursiveEstimator] | None = None
+"""The worker's recursive estimator and the round it streams (worker process only)."""
+
+
+@dataclass(frozen=True, slots=True)
+class _Result:
+    positions: est.Positions | None
+    seconds: float
+    error: str | None = None
+
+
+def _update_in_worker(
+    round_id: int,
+    samples: list[Sample],
+    calibration: Calibration,
+    anchors: dict[int, tuple[float, float]],
+    options: RecursiveOptions,
+) -> _Result:
+    """One report into the round's recursive estimator (a fresh one for a new round)."""
+    global _stream
+    started = time.perf_counter()
+    try:
+        if _stream is None or _stream[0] != round_id:
+            _stream = (round_id, RecursiveEstimator(calibration, anchors=anchors, options=options))
+        estimator = _stream[1]
+        estimator.update(samples, t=samples[-1].t)
+        result = estimator.positions()
+    except SnapdError as err:
+        return _Result(None, time.perf_counter() - started, str(err))
+    return _Result(result if result.nodes else None, time.perf_counter() - started)
+
+
+def _solve_in_worker(
+    samples: list[Sample],
+    calibration: Calibration,
+    anchors: dict[int, tuple[float, float]],
+    options: est.LocateOptions,
+) -> _Result:
+    started = time.perf_counter()
+    try:
+        result = est.locate(samples, calibration, anchors=anchors, options=options)
+    except SnapdError as err:
+        return _Result(None, time.perf_counter() - started, str(err))
+    return _Result(result, time.perf_counter() - started)
+
+
+def _warm_up() -> None:
+    """Nothing: the first call starts the worker, which imports the estimator."""
+
+
+def _init_worker(daemon_pid: int) -> None:
+    """Make the worker die with the daemon, even a SIGKILLed one (Linux: PR_SET_PDEATHSIG)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the daemon's to handle
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    if os.getppid() != daemon_pid:  # the daemon died before the line above ran
+        os._exit(0)
+
+
+_PR_SET_PDEATHSIG = 1
+
+
+# -- in the daemon --------------------------------------------------------------------------------
+
+
 @dataclass(slots=True)
 class Timing:
     """A summary without quantiles, for /metrics: seconds spent and how many calls."""
@@ -72,7 +157,7 @@ class Timing:
 
 
 class Tracker:
-    """Batch solves (and, when configured, streaming updates) on one worker thread."""
+    """Streaming updates and batch solves in one worker process; see the module docstring."""
 
     def __init__(
         self,
@@ -86,14 +171,23 @@ class Tracker:
         self.anchors = dict(anchors)
         self.settings = settings
         self._on_positions = on_positions
-        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="snapd-estimator")
+        self._executor = self._new_executor()
+        self._executor.submit(_warm_up)
         self.solve_timing = Timing()
         self.update_timing = Timing()
         self.failures = 0
-        self._streaming: tuple[int, RecursiveEstimator] | None = None
-        self._pending: set[Future[None]] = set()
+        self.worker_restarts = 0
+        self._pending: set[asyncio.Future[_Result]] = set()
 
-    # -- configuration (takes effect for the next round) ---------------------------------------
+    @staticmethod
+    def _new_executor() -> ProcessPoolExecutor:
+        # spawn, not fork: the daemon has threads (the store's) that a fork would copy mid-state.
+        return ProcessPoolExecutor(
+            max_workers=1,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_init_worker,
+            initargs=(os.getpid(),),
+        )
 
     def use(
         self,
@@ -101,86 +195,87 @@ class Tracker:
         calibration: Calibration | None = None,
         anchors: Mapping[int, tuple[float, float]] | None = None,
     ) -> None:
+        """Calibration and anchors for the next round's stream and solve."""
         if calibration is not None:
             self.calibration = calibration
         if anchors is not None:
             self.anchors = dict(anchors)
 
-    # -- a round ---------------------------------------------------------------------------------
-
     def feed(self, round_id: int, samples: Sequence[Sample]) -> None:
         """Queue one report's stored samples for the recursive estimator (never blocks).
 
-        Each round streams into a fresh estimator; its positions (stage ``streaming``) come back
-        through ``on_positions`` on the event loop once it has laid out some sensors.
+        Its positions (stage ``streaming``) come back through ``on_positions`` on the event loop
+        once it has laid out some sensors.
         """
         if not self.settings.streaming or not samples:
             return
-        loop = asyncio.get_running_loop()
-        job = partial(self._update, loop, round_id, list(samples), self.calibration, dict(self.anchors))
-        future = self._executor.submit(job)
+        job = partial(
+            _update_in_worker,
+            round_id,
+            list(samples),
+            self.calibration,
+            dict(self.anchors),
+            recursive_options(self.settings),
+        )
+        future = self._submit(job)
         self._pending.add(future)
-        future.add_done_callback(self._pending.discard)
+        future.add_done_callback(partial(self._updated, round_id))
 
-    def _update(
-        self,
-        loop: asyncio.AbstractEventLoop,
-        round_id: int,
-        samples: list[Sample],
-        calibration: Calibration,
-        anchors: dict[int, tuple[float, float]],
-    ) -> None:
-        started = time.perf_counter()
-        try:
-            if self._streaming is None or self._streaming[0] != round_id:
-                options = RecursiveOptions(
-                    link_mode="separate" if self.settings.bidirectional == "separate" else "merge"
-                )
-                self._streaming = (
-                    round_id,
-                    RecursiveEstimator(calibration, anchors=anchors, options=options),
-                )
-            estimator = self._streaming[1]
-            estimator.update(samples, t=samples[-1].t)
-            result = estimator.positions()
-        except SnapdError as err:
+    def _updated(self, round_id: int, future: asyncio.Future[_Result]) -> None:
+        self._pending.discard(future)
+        if future.cancelled():
+            return
+        err = future.exception()
+        if err is not None:
             self.failures += 1
             log.warning("round %d: streaming update failed: %s", round_id, err)
             return
-        except Exception:  # a bug in one update must not stop the stream
+        result = future.result()
+        self.update_timing.add(result.seconds)
+        if result.error is not None:
             self.failures += 1
-            log.exception("round %d: streaming update failed", round_id)
-            return
-        finally:
-            self.update_timing.add(time.perf_counter() - started)
-        if result.nodes:
-            positions = to_service(result, stage="streaming", round_id=round_id)
-            loop.call_soon_threadsafe(self._on_positions, positions)
+            log.warning("round %d: streaming update failed: %s", round_id, result.error)
+        elif result.positions is not None:
+            self._on_positions(to_service(result.positions, stage="streaming", round_id=round_id))
 
     async def solve(self, round_id: int, samples: Sequence[Sample]) -> Positions:
-        """The round's batch solve (stage ``final``); raises SnapdError if it cannot be solved."""
-        loop = asyncio.get_running_loop()
-        job = partial(self._solve, round_id, list(samples), self.calibration, dict(self.anchors))
-        return await loop.run_in_executor(self._executor, job)
+        """The round's batch solve (stage ``final``), after every update queued before it.
 
-    def _solve(
-        self,
-        round_id: int,
-        samples: list[Sample],
-        calibration: Calibration,
-        anchors: dict[int, tuple[float, float]],
-    ) -> Positions:
-        started = time.perf_counter()
+        Raises SolveFailed with the estimator's reason.
+        """
+        job = partial(
+            _solve_in_worker,
+            list(samples),
+            self.calibration,
+            dict(self.anchors),
+            locate_options(self.settings),
+        )
         try:
-            result = est.locate(samples, calibration, anchors=anchors, options=locate_options(self.settings))
-        except SnapdError:
+            result = await self._submit(job)
+        except BrokenProcessPool as err:
             self.failures += 1
-            raise
-        finally:
-            self.solve_timing.add(time.perf_counter() - started)
-        return to_service(result, stage="final", round_id=round_id)
+            raise SolveFailed(f"the estimator's worker process died: {err}") from None
+        self.solve_timing.add(result.seconds)
+        if result.error is not None or result.positions is None:
+            self.failures += 1
+            raise SolveFailed(result.error or "no positions")
+        return to_service(result.positions, stage="final", round_id=round_id)
+
+    def _submit(self, job: Callable[[], _Result]) -> asyncio.Future[_Result]:
+        loop = asyncio.get_running_loop()
+        try:
+            return loop.run_in_executor(self._executor, job)
+        except BrokenProcessPool:
+            log.error("the estimator's worker process died: starting another")
+            self.worker_restarts += 1
+            self._executor.shutdown(wait=False, cancel_futures=True)
+            self._executor = self._new_executor()
+            return loop.run_in_executor(self._executor, job)
 
     async def close(self) -> None:
-        """Let queued work finish, then stop the thread."""
+        """Drop queued streaming updates, let the running call finish, stop the worker."""
+        for future in list(self._pending):
+            future.cancel()
         loop = asyncio.get_running_loop()
-        await loop.run_in_executor(None, partial(self._executor.shutdown, wait=True))
+        with contextlib.suppress(BrokenProcessPool):
+            await loop.run_in_executor(None, partial(self._executor.shutdown, wait=True, cancel_futures=True))
