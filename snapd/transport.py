@@ -163,7 +163,8 @@ class StreamConnection:
 
 def _open_error(port: str, err: Exception) -> TransportError:
     text = str(err)
-    if "exclusively lock" in text or "Resource temporarily unavailable" in text:
+    # pyserial's exclusive open is an advisory flock(): it says so in this message (and only here).
+    if "exclusively lock" in text:
         return PortBusy(port)
     return PortUnavailable(port, text)
 
