@@ -200,16 +200,26 @@ _PARAM = st.tuples(
     ),
     st.one_of(st.text(max_size=8), st.integers(-5, 70000).map(str), st.sampled_from(["nan", "1e309", "0.5"])),
 )
+
+
+def _json_values(depth: int) -> st.SearchStrategy[object]:
+    """JSON values nested up to ``depth`` levels (spelled out: st.recursive's lambda check
+    misfires under some test orders and warns, and warnings are errors here)."""
+    leaf: st.SearchStrategy[object] = st.one_of(
+        st.none(), st.booleans(), st.integers(-(2**70), 2**70), st.floats(), st.text(max_size=5)
+    )
+    if depth == 0:
+        return leaf
+    inner = _json_values(depth - 1)
+    return st.one_of(
+        leaf, st.lists(inner, max_size=3), st.dictionaries(st.text(max_size=6), inner, max_size=3)
+    )
+
+
 _BODY = st.one_of(
     st.none(),
     st.binary(max_size=64),
-    st.recursive(
-        st.one_of(st.none(), st.booleans(), st.integers(-(2**70), 2**70), st.floats(), st.text(max_size=5)),
-        lambda inner: st.one_of(
-            st.lists(inner, max_size=3), st.dictionaries(st.text(max_size=6), inner, max_size=3)
-        ),
-        max_leaves=8,
-    ).map(lambda v: json.dumps(v).encode()),
+    _json_values(depth=2).map(lambda v: json.dumps(v).encode()),
 )
 
 
