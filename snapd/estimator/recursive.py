@@ -23,6 +23,15 @@ import scipy.linalg as sla
 from snapd.estimator.model import FloatArray, IntArray
 
 
+def gain(PHt: FloatArray, S: FloatArray) -> FloatArray:
+    """Eq. 12, ``K = P H' S^-1``, from ``P H'`` (n, m) and ``S`` (m, m) symmetric positive definite.
+
+    ``S`` is small (one report: m <= 6), so it is factored once and applied from the right; a solve
+    with the (m, n) right-hand side ``(P H')'`` costs far more for the same numbers.
+    """
+    return np.asarray(PHt @ sla.cho_solve(sla.cho_factor(S), np.eye(S.shape[0])), dtype=np.float64)
+
+
 def predict(x: FloatArray, P: FloatArray, Q: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Time update of a random walk (moving sensors): the state is kept, ``P + Q``."""
     return x.copy(), P + Q
@@ -41,7 +50,7 @@ def update(
     # (13) S = H P H' + R
     S = H @ PHt + R
     # (12) K = P H' S^-1   (solved, not inverted: S is symmetric positive definite)
-    K = sla.solve(S, PHt.T, assume_a="pos").T
+    K = gain(PHt, S)
     # (11) s(k+1) = s(k) + K (z - h(s(k)))
     x_new = x + K @ (z - predicted)
     # (14) P(k+1) = (I - K H) P(k)
@@ -81,7 +90,7 @@ def _iterate(
         # (13) S = H P H' + R at the current linearization point
         S = H @ Pcc @ H.T + R
         # (11)-(12) K (z - h(x_i) - H (x - x_i)), with K = P H' S^-1 written as P H' u
-        u = sla.solve(S, z - hx - H @ (x0c - xi), assume_a="pos")
+        u = np.linalg.solve(S, z - hx - H @ (x0c - xi))
         w_next = H.T @ u
         if iterations > 1:
             t = 1.0
@@ -117,7 +126,7 @@ def iterated_update(
     w, H, S = _iterate(P, x, z, R, model, iterations, tol)
     PHt = P @ H.T
     # (12) K = P H' S^-1
-    K = sla.solve(S, PHt.T, assume_a="pos").T
+    K = gain(PHt, S)
     # (14) P = (I - K H) P = P - K (P H')'
     P_new = P - K @ PHt.T
     return x + P @ w, 0.5 * (P_new + P_new.T)
@@ -137,6 +146,7 @@ class LowRankCovariance:
         self._U: FloatArray = np.zeros((0, 0))
         self._V: FloatArray = np.zeros((0, 0))
         self._rank = 0
+        self._folds = 0
         self.replace(base)
 
     @property
@@ -177,13 +187,20 @@ class LowRankCovariance:
         sla.blas.dgemm(
             -1.0, self._U[:, :r], self._V[:, :r], beta=1.0, c=self.base, trans_b=True, overwrite_c=True
         )
-        # Round-off makes U V' slightly asymmetric; P must stay symmetric.
-        self.base = np.asfortranarray(0.5 * (self.base + self.base.T))
         self._rank = 0
+        self._folds += 1
+        if self._folds % 32 == 0:
+            # K (P H')' is symmetric but for round-off; fold the asymmetry back now and then (an
+            # O(n^2) pass that would cost more than the product if done on every fold).
+            self._symmetrize()
+
+    def _symmetrize(self) -> None:
+        self.base += self.base.T
+        self.base *= 0.5
 
     def dense(self) -> FloatArray:
         self.flush()
-        return np.array(self.base, dtype=np.float64)
+        return np.asarray(0.5 * (self.base + self.base.T), dtype=np.float64)
 
     def replace(self, base: FloatArray) -> None:
         """A new covariance (after a relinearization or a grown state), factors dropped."""
@@ -215,7 +232,7 @@ def update_columns(
     w, Hc, S = _iterate(Pc[cols], x[cols], z, R, model, iterations, tol)
     PHt = Pc @ Hc.T
     # (12) K = P H' S^-1
-    K = sla.solve(S, PHt.T, assume_a="pos").T
+    K = gain(PHt, S)
     # (14) P = (I - K H) P = P - K (P H')'
     P.downdate(K, PHt)
     # (11) x = x + K (z - h(x)) at the last linearization, kept as x + P H' u

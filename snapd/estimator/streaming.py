@@ -150,6 +150,7 @@ class RecursiveEstimator:
         self.relinearizations = 0
         self._since_relin = 0
         self._t_last: float | None = None
+        self._mds_size = 0  # localized sensors at the last MDS restart (repeated when 25 % more)
 
     # -- construction from a known start (tests, warm restarts) ---------------------------------
 
@@ -225,7 +226,7 @@ class RecursiveEstimator:
         self._since_relin += 1
         every = self.options.relinearize_every
         if every and self.options.relinearize != "never" and self._since_relin >= max(every, len(self.ids)):
-            self.relinearize()
+            self.relinearize(restart=len(self.ids) >= 1.25 * self._mds_size)
         return applied
 
     def _predict(self, t: float | None) -> None:
@@ -305,7 +306,7 @@ class RecursiveEstimator:
         self._set_state(core, start, sigma)
         self._set_gauge()
         self.P = LowRankCovariance(np.diag(self.prior_var), max_rank=self.options.max_rank)
-        self.relinearize()
+        self.relinearize(restart=False)
         self.x_lin = self.x.copy()
         self._admit_pending()
 
@@ -405,16 +406,23 @@ class RecursiveEstimator:
         self._apply(rows)
         return len(rows)
 
-    def relinearize(self) -> None:
-        """Gauss-Newton from the link means and the priors; the covariance from the new information."""
+    def relinearize(self, *, restart: bool = True) -> None:
+        """Gauss-Newton from the link means and the priors; the covariance from the new information.
+
+        With ``restart`` also from a fresh MDS-MAP + SMACOF layout of all link means, keeping the
+        better likelihood (the periodic relinearizations restart only when the network has grown
+        by a quarter since the last restart).
+        """
         if self.P is None:
             return
         moving_idx = [self.index[i] for i in self.moving if i in self.index]
         dense = self.P.dense()
         x, P, cost = gauss_newton(self, dense, moving_idx)
-        if not moving_idx and len(self.ids) > 4:
+        if restart and not moving_idx and len(self.ids) > 4:
             # A second start from MDS-MAP of all link means: the sequence of admissions is the
             # paper's trilateration, the weakest start (ESTIMATION.md 2); keep the better likelihood.
+            # Repeated only once the network has grown by a quarter: it costs far more than a step.
+            self._mds_size = len(self.ids)
             start = self._mds_start(self.ids)
             if start is not None:
                 x2, P2, cost2 = gauss_newton(self, dense, moving_idx, start=start.reshape(-1))

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 from snapd.estimator.model import LN10, MIN_DISTANCE_M, FloatArray
 
@@ -72,17 +73,16 @@ def gauss_newton(
 
     x = (est.x if start is None else start).copy()
     current = cost(x)
-    A = np.eye(int(free.sum()))
+    free_idx = np.flatnonzero(free)
     for _ in range(iterations):
         r, J = residuals(x)
         JW = sp.csr_matrix(J.T.multiply(w))
-        A_full = (JW @ J + Lp).toarray()
+        A_sparse = sp.csc_matrix((JW @ J + Lp)[free_idx][:, free_idx])
         g_full = JW @ r - Lp @ (x - prior_mean)
-        A = A_full[np.ix_(free, free)]
         try:
-            step_free = sla.cho_solve(sla.cho_factor(A), g_full[free])
-        except np.linalg.LinAlgError:
-            step_free = np.linalg.lstsq(A, g_full[free], rcond=None)[0]
+            step_free = spla.splu(A_sparse).solve(g_full[free])
+        except RuntimeError:  # exactly singular: a sensor without information (cannot happen with priors)
+            step_free = np.linalg.lstsq(A_sparse.toarray(), g_full[free], rcond=None)[0]
         step = np.zeros(n2)
         step[free] = step_free
         t = 1.0
