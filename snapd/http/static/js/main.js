@@ -152,7 +152,9 @@ function onEvent(type, data) {
   if (type === "positions") {
     setPositions(data);
   } else if (type === "round") {
-    if (!state.round || data.id >= state.round.id) state.round = { ...(state.round && state.round.id === data.id ? state.round : {}), ...data };
+    // Rounds only move forward: an event about an older round (a late one) must not replace the newest.
+    const current = state.round;
+    if (!current || data.id >= current.id) state.round = current && current.id === data.id ? { ...current, ...data } : data;
     if (data.state === "complete" && state.links) scheduleLinks(true);
     redraw();
   } else if (type === "node") {
@@ -160,8 +162,7 @@ function onEvent(type, data) {
     state.nodes.set(id, { ...(state.nodes.get(id) || {}), ...data });
     redraw();
   } else if (type === "link") {
-    const link = data.link ?? data.state;
-    state.linkUp = link === "up";
+    state.linkUp = data.state === "up";
     state.linkReason = data.reason || "";
     redraw();
   }

@@ -136,7 +136,8 @@ export function drawFrame(positions, anchors) {
     ? ` (fitted to ${anchors.length} anchor${anchors.length === 1 ? "" : "s"})`
     : " (sensor 1 at the origin, sensor 2 on +x, sensor 3 above)");
   const bits = [];
-  if (positions.stage) bits.push(`estimate: ${positions.stage}`);
+  if (positions.stage === "none") bits.push("no estimate yet");
+  else if (positions.stage) bits.push(`estimate: ${positions.stage}`);
   if (positions.round !== undefined && positions.round !== null) bits.push(`round ${positions.round}`);
   if (positions.updated_at) bits.push(`updated ${new Date(positions.updated_at).toLocaleTimeString()}`);
   stage.textContent = bits.join(" · ");
