@@ -318,19 +318,22 @@ class Daemon:
         return f"link {link}, {nodes} sensors, {running}"
 
     def reload(self, settings: Settings) -> None:
-        """SIGHUP: the round, discovery and estimator settings take effect from the next round."""
-        old = self.settings
-        self.settings = settings
+        """SIGHUP: the round, discovery and estimator settings take effect from the next round;
+        the calibration and anchors files named are read again. Raises SnapdError (a bad file)
+        before anything changes."""
+        est = settings.estimator
+        calibration = read_calibration_toml(est.calibration) if est.calibration else None
+        anchors = read_positions_csv(est.anchors) if est.anchors else None
+        old, self.settings = self.settings, settings
         if self._rotation is not None:
             self._rotation.settings = rotation_settings(settings, self._time_scale)
         if self._scheduler is not None:
             self._scheduler.settings = settings.round
+        if self._discovery is not None:
+            self._discovery.settings = settings.discovery
         if self._tracker is not None:
-            self._tracker.settings = settings.estimator
-            if settings.estimator.calibration and settings.estimator.calibration != old.estimator.calibration:
-                self._tracker.use(calibration=read_calibration_toml(settings.estimator.calibration))
-            if settings.estimator.anchors and settings.estimator.anchors != old.estimator.anchors:
-                self._tracker.use(anchors=read_positions_csv(settings.estimator.anchors))
+            self._tracker.settings = est
+            self._tracker.use(calibration=calibration, anchors=anchors)
         for section in ("serial", "http", "store"):
             if getattr(old, section) != getattr(settings, section):
                 log.warning("[%s] changed: it takes effect at the next start, not on reload", section)
