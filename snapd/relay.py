@@ -84,6 +84,9 @@ class RelayClient:
         self._subscribers: list[Callable[[int, m.Message], None]] = []
         self._unhook: list[Callable[[], None]] = []
         self._tasks: set[asyncio.Task[None]] = set()
+        self._opened = asyncio.Event()
+        """Clear from a link-up until its SET_PASSIVE(0) is written: other commands wait for it."""
+        self._opened.set()
         self._counts: dict[str, int] = dict.fromkeys(
             (
                 "foreign_group",
@@ -186,12 +189,20 @@ class RelayClient:
         wait_s: float,
         *,
         enough: Callable[[list[Answer]], bool],
+        opening: bool = False,
     ) -> list[Answer]:
+        if not opening:
+            # A command written before the link-up's SET_PASSIVE(0) would be undone by it.
+            await self._opened.wait()
         waiter = _Waiter(match, enough)
         self._waiters.add(waiter)  # before the write: an answer may overtake the relay's ACK
         try:
             packet = m.to_packet(message, dest=dest, src=frames.SNAP_ADDRESS, group=self.group)
-            await self.link.send(packet)
+            try:
+                await self.link.send(packet)
+            finally:
+                if opening:
+                    self._opened.set()
             if not enough(waiter.answers):  # (an empty ``expected`` needs no wait at all)
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(waiter.done.wait(), wait_s)
@@ -340,6 +351,7 @@ class RelayClient:
 
     def _on_link(self, event: LinkEvent) -> None:
         if event.state is LinkState.DOWN:
+            self._opened.set()  # nothing to wait for: commands now fail with LinkDown
             # Answers cannot arrive over a dead link: end every wait now, not at its timeout.
             for waiter in self._waiters:
                 waiter.failure = LinkDown(f"link went down while waiting for answers ({event.reason})")
@@ -348,19 +360,28 @@ class RelayClient:
             self._spawn_passive_all()
 
     def _spawn_passive_all(self) -> None:
+        self._opened.clear()
         task = asyncio.get_running_loop().create_task(self._passive_all(), name="SET_PASSIVE(0) on link-up")
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
+        task.add_done_callback(lambda _: self._opened.set())  # however it ends, even cancelled unstarted
 
     async def _passive_all(self) -> None:
         """PROTOCOL.md section 4 step 0: no sweep left over from before this open keeps running."""
+
+        def match(src: int, msg: m.Message) -> bool:
+            return isinstance(msg, m.Ack) and msg.acked_type == m.AmType.SET_PASSIVE and msg.round == 0
+
+        command = m.SetPassive(0)
         try:
-            acks = await self.set_passive(0)
+            answers = await self._exchange(
+                frames.BROADCAST, command, match, self.broadcast_window_s, enough=_never, opening=True
+            )
         except LinkError as err:
             self._counts["passive_on_up_failures"] += 1
             log.warning("SET_PASSIVE(0) after link-up failed: %s", err)
             return
-        log.info("SET_PASSIVE(0) after link-up: %d node(s) answered", len(acks))
+        log.info("SET_PASSIVE(0) after link-up: %d node(s) answered", len({a.src for a in answers}))
 
 
 def _never(answers: list[Answer]) -> bool:

@@ -268,3 +268,36 @@ async def test_collect_expecting_nobody_does_not_wait(setup: Setup) -> None:
     )
     assert isinstance(answers, list)
     assert setup.relay.acted == [(frames.BROADCAST, m.SetPassive(0))]
+
+
+async def test_set_passive_0_goes_out_before_any_command_after_link_up() -> None:
+    opener = FakeOpener()
+    link = SerialLink(opener, ack_timeout_s=2.0, reconnect_min_s=0.01)
+    client = RelayClient(link, broadcast_window_s=0.02)
+    await client.start()
+    await link.start()  # up now; the SET_PASSIVE(0) task is spawned but has not run yet
+    try:
+        assert await client.set_active(2, m.SetActive(5, 1, 1, 3, 0)) is OK
+        kinds = [type(msg) for _, msg in opener.current.relay.acted]
+        # The sweep must not be aborted by a SET_PASSIVE(0) written after it.
+        assert kinds == [m.SetPassive, m.SetActive]
+    finally:
+        await client.stop()
+        await link.stop()
+
+
+async def test_commands_do_not_hang_when_the_link_up_task_is_cancelled() -> None:
+    opener = FakeOpener()
+    link = SerialLink(opener, ack_timeout_s=2.0)
+    client = RelayClient(link, broadcast_window_s=0.02)
+    await client.start()
+    await link.start()
+    await client.stop()  # cancels the SET_PASSIVE(0) task before it ever ran
+    try:
+        # Not listening any more, so no answer comes; but the command is written, not held back.
+        async with asyncio.timeout(5):
+            with pytest.raises(AnswerTimeout):
+                await client.set_passive(0, dest=1, timeout_s=0.05)
+        assert opener.current.relay.acted == [(1, m.SetPassive(0))]
+    finally:
+        await link.stop()
