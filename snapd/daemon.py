@@ -202,6 +202,7 @@ class Daemon:
         self._scheduler = RoundScheduler(
             self.store, self._rotation, self._tracker, self._link, self.hub, s.round, discovery_lock=lock
         )
+        self._scheduler.on_nodes_changed = self._nodes_changed
         latest = await self.store.call(Store.latest_positions)
         if latest is not None:
             self._scheduler.positions = latest
@@ -381,18 +382,16 @@ class Daemon:
 
     def node_infos(self) -> list[NodeInfo]:
         """The sensors the rotation knows, with their state in the round (if one runs)."""
-        active = self.scheduler.active_node
-        current = self.scheduler.current
-        failed = set(current.progress.failed_nodes) if current is not None else set()
-        out = []
-        for known in sorted(self.rotation.nodes.values(), key=lambda k: k.id):
-            state = "idle" if current is None else "passive"
-            if known.id == active:
-                state = "active"
-            elif known.id in failed:
-                state = "failed"
-            out.append(node_info(known, state=state))
-        return out
+        return [
+            node_info(known, state=self.scheduler.node_state(known.id))
+            for known in sorted(self.rotation.nodes.values(), key=lambda k: k.id)
+        ]
+
+    def _nodes_changed(self, ids: Sequence[int]) -> None:
+        for node in sorted(set(ids)):
+            known = self.rotation.nodes.get(node)
+            if known is not None:
+                self.hub.publish(Event("node", node_info(known, state=self.scheduler.node_state(node))))
 
     async def positions(self) -> Positions:
         return self.scheduler.positions

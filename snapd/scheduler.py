@@ -12,7 +12,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 
@@ -84,6 +84,9 @@ class RoundScheduler:
         self._series_stopped = False
         self._closing = False
         self.positions = Positions()
+        self._last_failed: set[int] = set()
+        self.on_nodes_changed: Callable[[Sequence[int]], None] = lambda ids: None
+        """Called with the sensors whose state in the round changed (active, passive, failed)."""
         self.rounds_by_outcome: dict[str, int] = {s.value: 0 for s in RoundState if s.final}
 
     # -- what the API sees ---------------------------------------------------------------------
@@ -95,6 +98,18 @@ class RoundScheduler:
     @property
     def active_node(self) -> int | None:
         return self._run.active if self._run is not None else None
+
+    def node_state(self, node: int) -> str:
+        """``active``, ``passive`` (in the running round), ``failed`` (in the running or the
+        last round) or ``idle``."""
+        run = self._run
+        running = run is not None and not run.round.state.final
+        if running and run is not None and node == run.active:
+            return "active"
+        failed = set(run.round.progress.failed_nodes) if running and run is not None else self._last_failed
+        if node in failed:
+            return "failed"
+        return "passive" if running else "idle"
 
     @property
     def alive(self) -> bool:
@@ -245,9 +260,11 @@ class RoundScheduler:
 
     def _finish(self, run: _Run, state: RoundState, reason: str | None) -> None:
         run.round = replace(run.round, state=state, reason=reason, ended_at=datetime.now(UTC))
-        run.active = None
+        previous, run.active = run.active, None
         self.rounds_by_outcome[state.value] += 1
         self._publish(run)
+        self._last_failed = set(run.round.progress.failed_nodes)
+        self.on_nodes_changed([*run.round.progress.failed_nodes, *([previous] if previous else [])])
 
     async def _persist(self, run: _Run) -> None:
         r = run.round
@@ -278,10 +295,16 @@ class RoundScheduler:
         state, started = run.round.state, run.round.started_at
         if phase is Phase.ROTATING and state is RoundState.PENDING:
             state, started = RoundState.RUNNING, datetime.now(UTC)
+        failed_before = set(run.round.progress.failed_nodes)
         run.round = replace(
             run.round, state=state, progress=progress, tx_power=self._rotation.tx_power, started_at=started
         )
+        changed = [n for n in progress.failed_nodes if n not in failed_before]
+        if progress.active != run.active:
+            changed += [n for n in (run.active, progress.active) if n is not None]
         run.active = progress.active
+        if changed:
+            self.on_nodes_changed(changed)
         run.dirty.set()
         self._publish(run)
 

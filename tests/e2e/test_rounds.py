@@ -24,16 +24,16 @@ async def _round_ended(daemon: Daemon, round_id: int, timeout_s: float = 60.0) -
     return body
 
 
-async def _streaming_positions(daemon: Daemon, seen: list[dict[str, Any]]) -> None:
-    """Collect the positions events of the SSE stream (until cancelled)."""
+async def _events(daemon: Daemon, seen: list[tuple[str, dict[str, Any]]]) -> None:
+    """Collect the events of the SSE stream as (event, data) (until cancelled)."""
     async with daemon.session.get(daemon.base + "/api/v1/events", timeout=aiohttp.ClientTimeout()) as resp:
         event = ""
         async for raw in resp.content:
             line = raw.decode().rstrip("\n")
             if line.startswith("event:"):
                 event = line.split(":", 1)[1].strip()
-            elif line.startswith("data:") and event == "positions":
-                seen.append(json.loads(line.split(":", 1)[1]))
+            elif line.startswith("data:"):
+                seen.append((event, json.loads(line.split(":", 1)[1])))
 
 
 async def test_discover_then_a_round_locates_the_sensors(tmp_path: Path) -> None:
@@ -44,8 +44,8 @@ async def test_discover_then_a_round_locates_the_sensors(tmp_path: Path) -> None
         health = (await daemon.get("/api/v1/health"))[1]
         assert health["link"] == "up"
 
-        streamed: list[dict[str, Any]] = []
-        listener = asyncio.create_task(_streaming_positions(daemon, streamed))
+        events: list[tuple[str, dict[str, Any]]] = []
+        listener = asyncio.create_task(_events(daemon, events))
         try:
             status, started = await daemon.post("/api/v1/rounds", {"polls": 20})
             assert status == 202, started
@@ -65,7 +65,11 @@ async def test_discover_then_a_round_locates_the_sensors(tmp_path: Path) -> None
         assert status == 200
         assert positions["stage"] == "final"
         assert positions["round"] == started["id"]
-        assert any(p["stage"] == "streaming" for p in streamed), "positions never moved during the round"
+        streamed = [data for kind, data in events if kind == "positions" and data["stage"] == "streaming"]
+        assert streamed, "positions never moved during the round"
+        actives = [data["id"] for kind, data in events if kind == "node" and data["state"] == "active"]
+        assert actives == [1, 2, 3, 4, 5]  # each sensor active once, in turn
+        assert any(kind == "round" and data["state"] == "running" for kind, data in events)
         estimate = {n["id"]: (n["x"], n["y"]) for n in positions["nodes"]}
         errors = aligned_errors(estimate, load_scenario("paper-exp1").truth())
         # 5 sensors in 6 x 7 m, sensor 5 biased, shadowing 2.5 dB: this channel realization (seed
