@@ -132,6 +132,8 @@ export function drawMap(svg, model, options) {
       if (s) el("line", { class: "truth-line", x1: view.x(s.x), y1: view.y(s.y), x2: view.x(t.x), y2: view.y(t.y) }, truth);
       const g = el("g", { class: "truth-mark", transform: `translate(${view.x(t.x)} ${view.y(t.y)})`, "data-id": t.id }, truth);
       el("path", { class: "truth", d: "M-5,-5 L5,5 M-5,5 L5,-5" }, g);
+      const id = el("text", { class: "truth-label", x: 7, y: 12 }, g);
+      id.textContent = String(t.id);
       const error = s ? `, estimate off by ${fmt(Math.hypot(s.x - t.x, s.y - t.y))} m` : "";
       title(g, `sensor ${t.id}: true position (${fmt(t.x)}, ${fmt(t.y)}) m${error}`);
     }
