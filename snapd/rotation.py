@@ -15,9 +15,7 @@ import inspect
 import logging
 import time
 from collections.abc import Awaitable, Callable, Sequence
-from dataclasses import dataclass
-from enum import StrEnum
-from typing import Protocol, TypeVar
+from typing import TypeVar
 
 from snapd.files import Sample
 from snapd.link import LinkDown, LinkError, LinkEvent, LinkState, NotAcknowledged
@@ -25,154 +23,49 @@ from snapd.messages import (
     FW_VERSION,
     AckStatus,
     ActiveDone,
-    Announce,
     Configure,
     Message,
-    RssiKind,
     RssiReport,
     SetActive,
 )
 from snapd.relay import AnswerTimeout
-from snapd.service import RoundProgress, RoundState
+from snapd.rounds import (
+    FailReason,
+    KnownNode,
+    LinkWatch,
+    Phase,
+    RelayOps,
+    RotationSettings,
+    RoundObserver,
+    RoundOutcome,
+    RoundPlan,
+    sweep_deadline_s,
+    unwrap_seq,
+    wire_round_id,
+)
+from snapd.service import RoundState
+from snapd.tally import LINK_LOST, STOP, Mark, Sweep, Tally
 
 log = logging.getLogger(__name__)
 
 T = TypeVar("T")
 
-MAX_WIRE_ROUND = 65535
 
-
-class Phase(StrEnum):
-    """Where a round is: the first two are ``pending`` on the API, ``rotating`` is ``running``."""
-
-    DISCOVERING = "discovering"
-    CONFIGURING = "configuring"
-    ROTATING = "rotating"
-    ENDED = "ended"
-
-
-class FailReason(StrEnum):
-    """Why a round failed (``Round.reason``)."""
-
-    LINK_LOST = "link_lost"
-    TOO_FEW_SENSORS = "too_few_sensors"
-    RESTARTED = "restarted"
-
-
-def wire_round_id(number: int) -> int:
-    """The wire id of the n-th round (n >= 1): ((n - 1) mod 65535) + 1, never 0 (PROTOCOL.md 4)."""
-    if number < 1:
-        raise ValueError(f"round numbers start at 1, not {number}")
-    return (number - 1) % MAX_WIRE_ROUND + 1
-
-
-@dataclass(frozen=True, slots=True)
-class KnownNode:
-    """A sensor as its last ANNOUNCE described it; ``eligible``: it speaks protocol version 1."""
-
-    id: int
-    announce: Announce
-    last_seen: float
-    """Seconds since the epoch."""
-
-    @property
-    def eligible(self) -> bool:
-        return self.announce.fw_version == FW_VERSION
-
-    @property
-    def rssi_kind(self) -> str:
-        """``dbm`` or ``adc``, the unit of ``files.Sample.kind``."""
-        return "adc" if self.announce.rssi_kind == RssiKind.ADC else "dbm"
-
-
-class RelayOps(Protocol):
-    """The relay operations a round needs (``snapd.relay.RelayClient`` has them all)."""
-
-    def subscribe(self, callback: Callable[[int, Message], None]) -> Callable[[], None]: ...
-
-    async def discover(
-        self, *, window_s: float = ..., backoff_ms: int = ..., dest: int = ...
-    ) -> dict[int, Announce]: ...
-
-    async def configure(
-        self, config: Configure, *, dest: int = ..., window_s: float | None = ...
-    ) -> dict[int, AckStatus]: ...
-
-    async def set_active(
-        self, node: int, command: SetActive, *, timeout_s: float | None = ...
-    ) -> AckStatus: ...
-
-    async def set_passive(
-        self, round_id: int = ..., *, dest: int = ..., timeout_s: float | None = ...
-    ) -> dict[int, AckStatus]: ...
-
-
-class LinkWatch(Protocol):
-    """What a round needs to know of the link (``snapd.link.SerialLink`` has it)."""
-
-    @property
-    def state(self) -> LinkState: ...
-
-    async def wait_up(self, timeout_s: float | None = None) -> None: ...
-
-    def on_state(self, callback: Callable[[LinkEvent], None]) -> Callable[[], None]: ...
-
-
-class RoundObserver(Protocol):
-    """The round's owner: persists what the round produces, in the order it is produced."""
-
-    async def samples(self, number: int, active: int, samples: Sequence[Sample]) -> None:
-        """New samples of one report from sensor ``active``, never a duplicate; the round
-        awaits this, so a commit here comes before anything else happens."""
-
-    def progress(self, number: int, phase: Phase, progress: RoundProgress) -> None:
-        """The round's progress changed (called on the event loop; must not block)."""
-
-
-@dataclass(frozen=True, slots=True)
-class RotationSettings:
-    """The knobs of a round: wire values in ms (as PROTOCOL.md has them), deadlines in seconds."""
-
-    tx_power: int = 0
-    """CONFIGURE's tx_power; 0 keeps the power each sensor announced."""
-    channel: int = 0
-    poll_interval_ms: int = 100
-    reply_timeout_ms: int = 50
-    discover_window_s: float = 2.0
-    discover_backoff_ms: int = 1000
-    configure_window_s: float = 0.5
-    ack_timeout_s: float = 1.0
-    """How long to wait for a node's ACK of SET_ACTIVE, SET_PASSIVE or CONFIGURE."""
-    done_margin_s: float = 2.0
-    """Added to the computed sweep time before ACTIVE_DONE counts as late."""
-    sweep_time_scale: float = 1.0
-    """Sensor time per wire millisecond (below 1 when a simulator runs faster than real time)."""
-    max_retries: int = 3
-    """Resends of the identical SET_ACTIVE before the node is noted failed for this round."""
-    max_busy_retries: int = 3
-    link_wait_s: float = 30.0
-    """How long a round waits for a lost link to come back before it fails with ``link_lost``."""
-
-
-@dataclass(frozen=True, slots=True)
-class RoundOutcome:
-    """How a round ended. ``COMPLETE`` here means that every node had its turn: the owner
-    publishes the round as complete only after its batch solve."""
-
-    state: RoundState
-    reason: str | None
-    detail: str | None
-    progress: RoundProgress
-
-
-@dataclass(frozen=True, slots=True)
-class RoundPlan:
-    """What one round does: SET_ACTIVE's polls and give_up; ``rediscover`` first, or not."""
-
-    polls: int = 20
-    give_up: int = 5
-    rediscover: bool = False
-
+__all__ = [
+    "FailReason",
+    "KnownNode",
+    "LinkWatch",
+    "Phase",
+    "RelayOps",
+    "Rotation",
+    "RotationSettings",
+    "RoundObserver",
+    "RoundOutcome",
+    "RoundPlan",
+    "sweep_deadline_s",
+    "unwrap_seq",
+    "wire_round_id",
+]
 
 _OUTCOME_COUNTER = {
     RoundState.COMPLETE: "rounds_swept",
@@ -207,43 +100,6 @@ class _RoundFailed(Exception):
         self.detail = detail
 
 
-def sweep_deadline_s(polls: int, peers: int, settings: RotationSettings) -> float:
-    """When ACTIVE_DONE is late: peers x polls x max(poll_interval, reply_timeout), plus the margin."""
-    spacing_s = max(settings.poll_interval_ms, settings.reply_timeout_ms) / 1000.0
-    return peers * polls * spacing_s * settings.sweep_time_scale + settings.done_margin_s
-
-
-def unwrap_seq(last: int, seq: int) -> int:
-    """The report index nearest ``last`` whose value modulo 256 is ``seq``."""
-    delta = (seq - last) % 256
-    return last + delta if delta < 128 else last + delta - 256
-
-
-class _Sweep:
-    """One active node's turn: its reports (consumed in arrival order) and its ACTIVE_DONE."""
-
-    def __init__(self, node: int) -> None:
-        self.node = node
-        self.inbox: asyncio.Queue[RssiReport | ActiveDone | _Mark] = asyncio.Queue()
-        self.received_reports = 0
-        self.highest_report = -1
-        self.done: ActiveDone | None = None
-
-    def forget_link_loss(self) -> None:
-        """Drop the link-loss marks from the inbox (the link is back), keeping the rest."""
-        kept = []
-        while not self.inbox.empty():
-            item = self.inbox.get_nowait()
-            if item is not _LINK_LOST:
-                kept.append(item)
-        for item in kept:
-            self.inbox.put_nowait(item)
-
-    def lost_reports(self) -> int:
-        expected = self.done.reports if self.done is not None else self.highest_report + 1
-        return max(0, expected - self.received_reports)
-
-
 class Rotation:
     """Runs rounds over a relay, one at a time, on one event loop."""
 
@@ -265,7 +121,7 @@ class Rotation:
         self._stop = asyncio.Event()
         self._number = 0
         self._round_id = 0
-        self._sweep: _Sweep | None = None
+        self._sweep: Sweep | None = None
         self._seen: set[tuple[int, int, int, int]] = set()
         self.counters: dict[str, int] = dict.fromkeys(_COUNTERS, 0)
         """Totals since start, for /metrics."""
@@ -296,7 +152,7 @@ class Rotation:
         round that has not begun: its owner must not start it)."""
         self._stop.set()
         if self._sweep is not None:  # the sweep's wait ends at once, between two samples
-            self._sweep.inbox.put_nowait(_STOP)
+            self._sweep.inbox.put_nowait(STOP)
 
     async def run_round(self, number: int, plan: RoundPlan, observer: RoundObserver) -> RoundOutcome:
         """Round ``number`` (the persistent counter), from discovery to the last ACTIVE_DONE.
@@ -308,7 +164,7 @@ class Rotation:
         self._number = number
         self._round_id = wire_round_id(number)
         self._seen = set()
-        tally = _Tally(number, observer, self.counters)
+        tally = Tally(number, observer, self.counters)
         self.counters["rounds_started"] += 1
         unsubscribe = self._relay.subscribe(self._on_message)
         unwatch = self._link.on_state(self._on_link)
@@ -337,7 +193,7 @@ class Rotation:
         tally.phase, tally.active = Phase.ENDED, None
         return RoundOutcome(state=state, reason=reason, detail=detail, progress=tally.publish())
 
-    async def _rotate(self, plan: RoundPlan, tally: _Tally) -> None:
+    async def _rotate(self, plan: RoundPlan, tally: Tally) -> None:
         self._check_stop()
         if plan.rediscover or not any(n.eligible for n in self.nodes.values()):
             tally.phase = Phase.DISCOVERING
@@ -359,7 +215,7 @@ class Rotation:
         answered = 0
         tally.phase = Phase.ROTATING
         for node in order:
-            sweep = _Sweep(node)
+            sweep = Sweep(node)
             self._sweep = sweep
             tally.active, tally.sweep = node, sweep
             tally.publish()
@@ -409,7 +265,7 @@ class Rotation:
         values = set(self.tx_powers.values())
         return values.pop() if len(values) == 1 else None
 
-    async def _turn(self, command: SetActive, deadline_s: float, sweep: _Sweep, tally: _Tally) -> bool:
+    async def _turn(self, command: SetActive, deadline_s: float, sweep: Sweep, tally: Tally) -> bool:
         """One node's sweep: True once its ACTIVE_DONE arrived, False if it failed this round.
 
         A lost link is waited for (``link_wait_s``) and then the identical SET_ACTIVE is sent
@@ -458,7 +314,7 @@ class Rotation:
         except (AnswerTimeout, NotAcknowledged):
             return None
 
-    async def _consume(self, sweep: _Sweep, tally: _Tally, deadline_s: float) -> bool:
+    async def _consume(self, sweep: Sweep, tally: Tally, deadline_s: float) -> bool:
         """Hand this sweep's new samples on as they come, until ACTIVE_DONE (True) or the deadline."""
         loop = asyncio.get_running_loop()
         end = loop.time() + deadline_s
@@ -471,9 +327,9 @@ class Rotation:
                 message = await asyncio.wait_for(sweep.inbox.get(), remaining)
             except TimeoutError:
                 return False
-            if message is _STOP:
+            if message is STOP:
                 raise _Stopped
-            if isinstance(message, _Mark):
+            if isinstance(message, Mark):
                 raise LinkDown("the link went down during the sweep")
             if isinstance(message, ActiveDone):
                 sweep.done = message
@@ -489,7 +345,7 @@ class Rotation:
             tally.publish()
         return True
 
-    def _accept(self, sweep: _Sweep, report: RssiReport, tally: _Tally) -> list[Sample]:
+    def _accept(self, sweep: Sweep, report: RssiReport, tally: Tally) -> list[Sample]:
         """The samples of a report that were never seen (exchange identity: round, active, peer, seq)."""
         active = sweep.node
         samples: list[Sample] = []
@@ -546,7 +402,7 @@ class Rotation:
     def _on_link(self, event: LinkEvent) -> None:
         """Link callback: a link that goes down interrupts the sweep being waited for."""
         if event.state == LinkState.DOWN and self._sweep is not None:
-            self._sweep.inbox.put_nowait(_LINK_LOST)
+            self._sweep.inbox.put_nowait(LINK_LOST)
 
     def _check_stop(self) -> None:
         if self._stop.is_set():
@@ -620,49 +476,3 @@ class Rotation:
             await self._relay.set_passive(self._round_id)
         except (AnswerTimeout, LinkError) as err:
             log.info("SET_PASSIVE(%d) after the round: %s", self._round_id, err)
-
-
-class _Mark:
-    """An inbox entry that is not a message: it ends the wait for the sweep at once."""
-
-
-_LINK_LOST = _Mark()
-_STOP = _Mark()
-
-
-class _Tally:
-    """A round's counters; ``publish`` hands a snapshot to the observer."""
-
-    def __init__(self, number: int, observer: RoundObserver, counters: dict[str, int]) -> None:
-        self.number = number
-        self.observer = observer
-        self.counters = counters
-        self.phase = Phase.DISCOVERING
-        self.active: int | None = None
-        self.total_nodes = 0
-        self.done_nodes = 0
-        self.samples = 0
-        self.lost_before = 0
-        self.failed_nodes: list[int] = []
-        self.sweep: _Sweep | None = None
-
-    def end_sweep(self) -> None:
-        if self.sweep is not None:
-            lost = self.sweep.lost_reports()
-            self.lost_before += lost
-            self.counters["reports_lost"] += lost
-        self.sweep = None
-        self.done_nodes += 1
-
-    def publish(self) -> RoundProgress:
-        lost = self.lost_before + (self.sweep.lost_reports() if self.sweep is not None else 0)
-        progress = RoundProgress(
-            nodes_total=self.total_nodes,
-            nodes_done=self.done_nodes,
-            active=self.active,
-            samples=self.samples,
-            reports_lost=lost,
-            failed_nodes=tuple(self.failed_nodes),
-        )
-        self.observer.progress(self.number, self.phase, progress)
-        return progress
