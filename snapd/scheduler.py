@@ -34,13 +34,15 @@ from snapd.service import (
     UnknownRound,
 )
 from snapd.store.aio import AsyncStore
-from snapd.store.database import Store
+from snapd.store.database import Store, StoreError
 from snapd.tracking import Tracker
 
 log = logging.getLogger(__name__)
 
 SOLVE_FAILED = "solve_failed"
 SHUTDOWN = "shutdown"
+STORE_FAILED = "store_failed"
+"""A sample could not be committed (disk full, read-only): the round ends, failed, at once."""
 
 
 @dataclass(slots=True)
@@ -52,6 +54,7 @@ class _Run:
     dirty: asyncio.Event = field(default_factory=asyncio.Event)
     stop_requested: bool = False
     active: int | None = None
+    store_error: str | None = None
 
 
 class RoundScheduler:
@@ -80,6 +83,8 @@ class RoundScheduler:
         self._flush_interval_s = flush_interval_s
         self._stop_wait_s = stop_wait_s
         self._run: _Run | None = None
+        self._unrecorded: dict[int, Round] = {}
+        """Rounds whose end the store refused (disk full): shown from memory, written later."""
         self._task: asyncio.Task[None] | None = None
         self._series_stopped = False
         self._closing = False
@@ -121,6 +126,8 @@ class RoundScheduler:
         run = self._run
         if run is not None and run.round.id == round_id:
             return run.round
+        if round_id in self._unrecorded:
+            return self._unrecorded[round_id]
         found = await self._store.call(Store.get_round, round_id)
         if found is None:
             raise UnknownRound(f"no round {round_id}")
@@ -129,7 +136,8 @@ class RoundScheduler:
     async def list_rounds(self) -> list[Round]:
         rounds = await self._store.call(Store.list_rounds)
         run = self._run
-        return [run.round if run is not None and r.id == run.round.id else r for r in rounds]
+        live = {**self._unrecorded, **({run.round.id: run.round} if run is not None else {})}
+        return [live.get(r.id, r) for r in rounds]
 
     async def start_round(self, request: RoundRequest) -> Round:
         """Accept a round (``pending`` until it runs); Conflict while one runs or the link is down."""
@@ -145,7 +153,13 @@ class RoundScheduler:
         if not 0 <= give_up <= 255:
             raise InvalidRequest(f"give_up must be in 0..255, not {give_up}")
         plan = RoundPlan(polls=polls, give_up=give_up)
-        run = await self._create(plan, continuous=request.continuous)
+        try:
+            for unrecorded in list(self._unrecorded.values()):
+                await self._persist(_Run(round=unrecorded, plan=plan))
+                del self._unrecorded[unrecorded.id]
+            run = await self._create(plan, continuous=request.continuous)
+        except StoreError as err:
+            raise Conflict(f"cannot record a new round: {err}") from None
         self._series_stopped = False
         self._task = asyncio.get_running_loop().create_task(self._series(run), name=f"round {run.round.id}")
         return run.round
@@ -225,6 +239,8 @@ class RoundScheduler:
                 else:
                     outcome = await self._rotation.run_round(run.round.id, run.plan, _Observer(self, run))
                     state, reason = outcome.state, outcome.reason
+                    if run.store_error is not None:
+                        state, reason = RoundState.FAILED, STORE_FAILED
             if state is RoundState.COMPLETE:
                 state, reason = await self._solve(run)
             elif state is RoundState.STOPPED and self._closing:
@@ -238,7 +254,11 @@ class RoundScheduler:
             with contextlib.suppress(asyncio.CancelledError):
                 await flusher
         self._finish(run, state, reason)
-        await self._persist(run)
+        try:
+            await self._persist(run)
+        except StoreError as err:
+            log.error("round %d: its end (%s) cannot be recorded: %s", run.round.id, state.value, err)
+            self._unrecorded[run.round.id] = run.round
         log.info("round %d %s%s", run.round.id, state.value, f" ({reason})" if reason else "")
         return state is RoundState.COMPLETE
 
@@ -278,7 +298,10 @@ class RoundScheduler:
             await run.dirty.wait()
             run.dirty.clear()
             r = run.round
-            await self._store.call(Store.update_round, r.id, state=r.state, progress=r.progress)
+            try:
+                await self._store.call(Store.update_round, r.id, state=r.state, progress=r.progress)
+            except StoreError as err:  # the round's own store failure ends it; progress waits
+                log.warning("round %d: progress not recorded: %s", r.id, err)
             await asyncio.sleep(self._flush_interval_s)
 
     def _publish(self, run: _Run) -> None:
@@ -287,7 +310,16 @@ class RoundScheduler:
     # -- the observer's two calls ----------------------------------------------------------------
 
     async def stored(self, run: _Run, active: int, samples: Sequence[Sample]) -> None:
-        fresh = await self._store.call(Store.add_samples, run.round.id, active, samples)
+        try:
+            fresh = await self._store.call(Store.add_samples, run.round.id, active, samples)
+        except StoreError as err:
+            # Samples that cannot be committed must not be taken as kept: stop the round (the
+            # rotation sends SET_PASSIVE) and fail it, naming the problem once.
+            if run.store_error is None:
+                log.error("round %d: samples cannot be stored, the round stops: %s", run.round.id, err)
+                run.store_error = str(err)
+                self._rotation.request_stop()
+            return
         if fresh:
             self._tracker.feed(run.round.id, fresh)
 

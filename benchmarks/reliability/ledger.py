@@ -71,6 +71,9 @@ class FaultResult:
     """The stored samples that ``received`` counts (the last lifetime's rounds); None: all."""
     recover_s: list[float] = field(default_factory=list)
     wall_s: float = 0.0
+    refused_ok: bool = False
+    """A full disk: samples received while nothing can be written are refused (and the round
+    fails ``store_failed``), so received may exceed stored, never the other way round."""
     checks: dict[str, bool] = field(default_factory=dict)
     """Scenario-specific expectations, by description."""
     notes: list[str] = field(default_factory=list)
@@ -109,7 +112,8 @@ class FaultResult:
         if self.integrity != "ok":
             out.append(f"integrity_check: {self.integrity}")
         stored = self.stored if self.compared is None else self.compared
-        if self.received is not None and self.received != stored:
+        refused = self.refused_ok and self.received is not None and self.received > stored
+        if self.received is not None and self.received != stored and not refused:
             out.append(f"received {self.received} != stored {stored}")
         return out
 

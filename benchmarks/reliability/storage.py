@@ -110,11 +110,13 @@ async def full_disk(workdir: Path, *, polls: int = 40) -> FaultResult:
             again = await r.daemon.start_round(10)
             _tally(result, await r.daemon.wait_round(again["id"]))
             result.recover_s.append(time.monotonic() - t)
+            result.refused_ok = True
             done = await _finish(result, r, t0)
             after = read_store(state).samples
             done.checks["every earlier sample kept"] = all(after.get(k) == v for k, v in before.items())
-            # Samples of the cut round that could not be written are counted, not hidden: the
-            # daemon's received counter is above the stored rows by exactly those.
+            done.checks["the cut round failed store_failed"] = ended.get("reason") == "store_failed"
+            if done.received is not None:
+                done.notes.append(f"{done.received - done.stored} samples refused while full")
             return done
     raise AssertionError("unreachable")  # pragma: no cover
 
