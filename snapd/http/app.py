@@ -12,7 +12,7 @@ from aiohttp import web
 from snapd.config import Settings, is_loopback
 from snapd.errors import ConfigError
 from snapd.http import metrics, openapi
-from snapd.http.events import events
+from snapd.http.events import ENCODED_KEY, EncodedEvents, events
 from snapd.http.keys import (
     CLOSING_KEY,
     POSITIONS_CACHE_KEY,
@@ -85,6 +85,7 @@ def make_app(service: Service, settings: Settings) -> web.Application:
     app[STATS_KEY] = HttpStats()
     app[CLOSING_KEY] = asyncio.Event()
     app[POSITIONS_CACHE_KEY] = PositionsCache()
+    app[ENCODED_KEY] = EncodedEvents()
     app[OPENAPI_KEY] = json.dumps(openapi.build(ENDPOINTS), separators=(",", ":")).encode()
     for endpoint in ENDPOINTS:
         app.router.add_route(endpoint.method, endpoint.path, endpoint.handler, name=endpoint.handler.__name__)

@@ -40,6 +40,31 @@ def encode(event: Event) -> bytes:
     return f"event: {event.kind}\ndata: {event_model(event).model_dump_json()}\n\n".encode()
 
 
+class EncodedEvents:
+    """Every stream sends the same event objects in the same order: encode each once.
+
+    A small identity cache (events are frozen; the cache holds them, so an id is never reused
+    while cached). A stream lagging more than ``size`` events behind just encodes again.
+    """
+
+    def __init__(self, size: int = 64) -> None:
+        self._size = size
+        self._cache: dict[int, tuple[Event, bytes]] = {}
+
+    def encode(self, event: Event) -> bytes:
+        hit = self._cache.get(id(event))
+        if hit is not None and hit[0] is event:
+            return hit[1]
+        data = encode(event)
+        if len(self._cache) >= self._size:
+            del self._cache[next(iter(self._cache))]  # the oldest (dicts keep insertion order)
+        self._cache[id(event)] = (event, data)
+        return data
+
+
+ENCODED_KEY = web.AppKey("encoded_events", EncodedEvents)
+
+
 async def events(request: web.Request) -> web.StreamResponse:
     service = request.app[SERVICE_KEY]
     heartbeat_s = request.app[SETTINGS_KEY].http.sse_heartbeat_s
@@ -68,7 +93,7 @@ async def events(request: web.Request) -> web.StreamResponse:
                 if pending in done:
                     event: Event = pending.result()
                     pending = None
-                    await response.write(encode(event))
+                    await response.write(request.app[ENCODED_KEY].encode(event))
                 elif not done:
                     await response.write(b": keepalive\n\n")
     except (ConnectionResetError, StopAsyncIteration):

@@ -10,6 +10,7 @@ from aiohttp.test_utils import TestClient
 
 from snapd.config import load_settings
 from snapd.http import make_app
+from snapd.http.events import EncodedEvents, encode
 from snapd.service import Event, LinkStatus, NodeInfo
 from tests.http_api.conftest import Client, ClientMaker
 from tests.http_api.fake_service import FakeService
@@ -100,3 +101,15 @@ async def test_head_does_not_open_a_stream(client: Client, service: FakeService)
     answer = await client.head("/api/v1/events")
     assert (answer.status, answer.headers["Content-Type"]) == (200, "text/event-stream")
     assert service.hub.subscribers == 0
+
+
+def test_each_event_is_encoded_once_and_the_cache_stays_small() -> None:
+    cache = EncodedEvents(size=2)
+    first, second, third = (Event("link", LinkStatus("up", str(k))) for k in range(3))
+    encoded = cache.encode(first)
+    assert encoded == encode(first)
+    assert cache.encode(first) is encoded
+    cache.encode(second)
+    cache.encode(third)  # evicts the first
+    assert cache.encode(first) is not encoded
+    assert cache.encode(first) == encoded
