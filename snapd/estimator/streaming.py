@@ -150,7 +150,7 @@ class RecursiveEstimator:
         self.relinearizations = 0
         self._since_relin = 0
         self._t_last: float | None = None
-        self._mds_size = 0  # localized sensors at the last MDS restart (repeated when 25 % more)
+        self._mds_size = 0  # links known at the last MDS restart (repeated when 25 % more)
 
     # -- construction from a known start (tests, warm restarts) ---------------------------------
 
@@ -226,7 +226,7 @@ class RecursiveEstimator:
         self._since_relin += 1
         every = self.options.relinearize_every
         if every and self.options.relinearize != "never" and self._since_relin >= max(every, len(self.ids)):
-            self.relinearize(restart=len(self.ids) >= 1.25 * self._mds_size)
+            self.relinearize(restart=self.book.size >= 1.25 * self._mds_size)
         return applied
 
     def _predict(self, t: float | None) -> None:
@@ -410,8 +410,8 @@ class RecursiveEstimator:
         """Gauss-Newton from the link means and the priors; the covariance from the new information.
 
         With ``restart`` also from a fresh MDS-MAP + SMACOF layout of all link means, keeping the
-        better likelihood (the periodic relinearizations restart only when the network has grown
-        by a quarter since the last restart).
+        better likelihood (the periodic relinearizations restart only when the number of links has
+        grown by a quarter since the last restart).
         """
         if self.P is None:
             return
@@ -421,8 +421,8 @@ class RecursiveEstimator:
         if restart and not moving_idx and len(self.ids) > 4:
             # A second start from MDS-MAP of all link means: the sequence of admissions is the
             # paper's trilateration, the weakest start (ESTIMATION.md 2); keep the better likelihood.
-            # Repeated only once the network has grown by a quarter: it costs far more than a step.
-            self._mds_size = len(self.ids)
+            # Repeated only once the links have grown by a quarter: it costs far more than a step.
+            self._mds_size = self.book.size
             start = self._mds_start(self.ids)
             if start is not None:
                 x2, P2, cost2 = gauss_newton(self, dense, moving_idx, start=start.reshape(-1))

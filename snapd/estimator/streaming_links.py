@@ -43,6 +43,11 @@ class LinkBook:
         self._stats: dict[LinkKey, LinkStat] = {}
         self._channels: dict[LinkKey, tuple[float, float]] = {}
 
+    @property
+    def size(self) -> int:
+        """Number of links seen."""
+        return len(self._stats)
+
     def key(self, tx: int, rx: int) -> LinkKey:
         """The link a sample tx -> rx belongs to: the unordered pair (merge) or the direction."""
         return (min(tx, rx), max(tx, rx)) if self.symmetric else (tx, rx)
