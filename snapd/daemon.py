@@ -12,10 +12,8 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import math
 import time
 from collections.abc import AsyncIterator, Callable, Sequence
-from dataclasses import dataclass
 
 from aiohttp import web
 
@@ -25,10 +23,18 @@ from snapd.discovery import DiscoveryTask, node_info
 from snapd.errors import ConfigError, SnapdError, UsageError
 from snapd.estimator.calibration import Calibration
 from snapd.files import read_calibration_toml, read_positions_csv
+from snapd.inputs import (
+    Sources,
+    anchor_problems,
+    calibration_problems,
+    estimator_inputs,
+    rotation_settings,
+    serial_url,
+)
 from snapd.link import LinkEvent, LinkState, SerialLink
 from snapd.metrics import collect_metrics
 from snapd.relay import RelayClient
-from snapd.rotation import Rotation, RotationSettings
+from snapd.rotation import Rotation
 from snapd.scheduler import RoundScheduler
 from snapd.service import (
     Anchor,
@@ -52,43 +58,9 @@ from snapd.tracking import Tracker
 
 log = logging.getLogger(__name__)
 
-DEFAULT_SIM_URL = "sim://paper-exp1"
 DEMO_POLLS = 5
 """Polls per peer in the demo's rounds: short rounds, so that positions show within seconds."""
 SIM_SCHEME = "sim://"
-
-
-def rotation_settings(s: Settings, time_scale: float = 1.0) -> RotationSettings:
-    """The round engine's settings from the configuration; ``time_scale``: the sensors' clock
-    against ours (a simulator's), which shortens the computed sweep deadlines."""
-    return RotationSettings(
-        tx_power=s.round.tx_power,
-        channel=s.round.channel,
-        poll_interval_ms=s.round.poll_interval_ms,
-        reply_timeout_ms=s.round.reply_timeout_ms,
-        discover_window_s=s.discovery.listen_s,
-        discover_backoff_ms=s.discovery.backoff_ms,
-        configure_window_s=s.relay.broadcast_window_s,
-        ack_timeout_s=s.relay.answer_timeout_s,
-        done_margin_s=s.round.active_done_margin_s,
-        sweep_time_scale=1.0 / time_scale,
-        max_retries=s.round.set_active_retries,
-        max_busy_retries=s.round.busy_retries,
-        link_wait_s=s.round.link_wait_s,
-    )
-
-
-def serial_url(settings: Settings) -> str:
-    """The serial URL in use: the configured one, else the embedded simulated network."""
-    return settings.serial.url or DEFAULT_SIM_URL
-
-
-@dataclass(frozen=True, slots=True)
-class Sources:
-    """Where the calibration and the anchors in use came from (logged at start)."""
-
-    calibration: str
-    anchors: str
 
 
 class Daemon:
@@ -181,7 +153,9 @@ class Daemon:
                 raise ConfigError(f"serial.url: {err}") from None
             device = self.sim.device_path
             time_scale = self.sim.core.clock.time_scale
-        calibration, anchors = await self._initial_estimator_inputs()
+        calibration, anchors, self.sources = await estimator_inputs(
+            self.settings.estimator, self.store, self.sim
+        )
         self._tracker = Tracker(calibration, anchors, s.estimator, on_positions=self._on_positions)
         self._link = SerialLink(
             device,
@@ -229,31 +203,6 @@ class Daemon:
             started.id,
             started.id,
         )
-
-    async def _initial_estimator_inputs(self) -> tuple[Calibration, dict[int, tuple[float, float]]]:
-        """Calibration: the file, else the stored one, else the simulated scenario's, else the
-        default model. Anchors: the file, else the stored ones, else none (relative frame)."""
-        s = self.settings.estimator
-        if s.calibration:
-            calibration = read_calibration_toml(s.calibration)
-            cal_source = s.calibration
-        else:
-            stored = await self.store.call(Store.get_calibration)
-            if stored is not None:
-                calibration, cal_source = stored, "stored"
-            elif self.sim is not None:
-                calibration, cal_source = self.sim.calibration, f"scenario {self.sim.scenario.name}"
-            else:
-                calibration, cal_source = Calibration(), "default model"
-        if s.anchors:
-            anchors = read_positions_csv(s.anchors)
-            anchor_source = s.anchors
-        else:
-            stored_anchors = await self.store.call(Store.get_anchors)
-            anchors = {a.id: (a.x, a.y) for a in stored_anchors or []}
-            anchor_source = "stored" if anchors else "none (relative frame)"
-        self.sources = Sources(cal_source, anchor_source)
-        return calibration, anchors
 
     async def _start_http(self) -> None:
         from snapd.http import make_app  # the edge: imported only where the server starts
@@ -454,11 +403,9 @@ class Daemon:
         return [Anchor(i, x, y) for i, (x, y) in sorted(self.tracker.anchors.items())]
 
     async def put_anchors(self, anchors: Sequence[Anchor]) -> Sequence[Anchor]:
-        ids = [a.id for a in anchors]
-        if len(set(ids)) != len(ids):
-            raise InvalidRequest("anchors: a sensor id appears twice")
-        if any(not (math.isfinite(a.x) and math.isfinite(a.y)) or a.id < 1 for a in anchors):
-            raise InvalidRequest("anchors: ids start at 1 and coordinates must be finite")
+        problems = anchor_problems(anchors)
+        if problems:
+            raise InvalidRequest("; ".join(problems))
         await self.store.call(Store.set_anchors, list(anchors))
         self.tracker.use(anchors={a.id: (a.x, a.y) for a in anchors})
         return await self.get_anchors()
@@ -481,18 +428,3 @@ class Daemon:
             scheduler=self._scheduler,
             tracker=self._tracker,
         )
-
-
-def calibration_problems(cal: Calibration) -> list[str]:
-    """What makes a calibration unusable (empty if none): names the field."""
-    problems = []
-    for name in ("a", "b", "c", "sigma_db"):
-        if not math.isfinite(getattr(cal, name)):
-            problems.append(f"{name} must be finite")
-    if cal.a == 0:
-        problems.append("a must not be 0 (RSSI would not depend on distance)")
-    if cal.b <= 0:
-        problems.append("b must be positive")
-    if cal.sigma_db <= 0:
-        problems.append("sigma_db must be positive")
-    return problems

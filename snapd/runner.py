@@ -19,8 +19,9 @@ from pathlib import Path
 
 from snapd import __version__, systemd
 from snapd.config import Settings, load_settings
-from snapd.daemon import DEFAULT_SIM_URL, Daemon, serial_url
+from snapd.daemon import Daemon
 from snapd.errors import SnapdError
+from snapd.inputs import DEFAULT_SIM_URL, serial_url
 from snapd.logs import LEVELS
 
 log = logging.getLogger("snapd")

@@ -13,7 +13,7 @@ import argparse
 import asyncio
 
 from snapd.config import load_settings
-from snapd.daemon import DEFAULT_SIM_URL
+from snapd.inputs import DEFAULT_SIM_URL
 from snapd.logs import setup_logging
 from snapd.runner import run_daemon
 

@@ -1,0 +1,107 @@
+"""What the daemon starts from: the serial URL, the round engine's settings, the calibration and
+anchors in use (and where they came from), and the checks on those that the API replaces."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from snapd.config import EstimatorSettings, Settings
+from snapd.estimator.calibration import Calibration
+from snapd.files import read_calibration_toml, read_positions_csv
+from snapd.rotation import RotationSettings
+from snapd.service import Anchor
+from snapd.sim.embedded import EmbeddedSimulator
+from snapd.store.aio import AsyncStore
+from snapd.store.database import Store
+
+DEFAULT_SIM_URL = "sim://paper-exp1"
+
+
+def rotation_settings(s: Settings, time_scale: float = 1.0) -> RotationSettings:
+    """The round engine's settings from the configuration; ``time_scale``: the sensors' clock
+    against ours (a simulator's), which shortens the computed sweep deadlines."""
+    return RotationSettings(
+        tx_power=s.round.tx_power,
+        channel=s.round.channel,
+        poll_interval_ms=s.round.poll_interval_ms,
+        reply_timeout_ms=s.round.reply_timeout_ms,
+        discover_window_s=s.discovery.listen_s,
+        discover_backoff_ms=s.discovery.backoff_ms,
+        configure_window_s=s.relay.broadcast_window_s,
+        ack_timeout_s=s.relay.answer_timeout_s,
+        done_margin_s=s.round.active_done_margin_s,
+        sweep_time_scale=1.0 / time_scale,
+        max_retries=s.round.set_active_retries,
+        max_busy_retries=s.round.busy_retries,
+        link_wait_s=s.round.link_wait_s,
+    )
+
+
+def serial_url(settings: Settings) -> str:
+    """The serial URL in use: the configured one, else the embedded simulated network."""
+    return settings.serial.url or DEFAULT_SIM_URL
+
+
+@dataclass(frozen=True, slots=True)
+class Sources:
+    """Where the calibration and the anchors in use came from (logged at start)."""
+
+    calibration: str
+    anchors: str
+
+
+async def estimator_inputs(
+    s: EstimatorSettings, store: AsyncStore, sim: EmbeddedSimulator | None
+) -> tuple[Calibration, dict[int, tuple[float, float]], Sources]:
+    """Calibration: the file, else the stored one, else the simulated scenario's, else the
+    default model. Anchors: the file, else the stored ones, else none (relative frame).
+    Raises InputFileError for a bad file."""
+    if s.calibration:
+        calibration = read_calibration_toml(s.calibration)
+        cal_source = s.calibration
+    else:
+        stored = await store.call(Store.get_calibration)
+        if stored is not None:
+            calibration, cal_source = stored, "stored"
+        elif sim is not None:
+            calibration, cal_source = sim.calibration, f"scenario {sim.scenario.name}"
+        else:
+            calibration, cal_source = Calibration(), "default model"
+    if s.anchors:
+        anchors = read_positions_csv(s.anchors)
+        anchor_source = s.anchors
+    else:
+        stored_anchors = await store.call(Store.get_anchors)
+        anchors = {a.id: (a.x, a.y) for a in stored_anchors or []}
+        anchor_source = "stored" if anchors else "none (relative frame)"
+    return calibration, anchors, Sources(cal_source, anchor_source)
+
+
+def calibration_problems(cal: Calibration) -> list[str]:
+    """What makes a calibration unusable (empty if none): names the field."""
+    problems = []
+    for name in ("a", "b", "c", "sigma_db"):
+        if not math.isfinite(getattr(cal, name)):
+            problems.append(f"{name} must be finite")
+    if cal.a == 0:
+        problems.append("a must not be 0 (RSSI would not depend on distance)")
+    if cal.b <= 0:
+        problems.append("b must be positive")
+    if cal.sigma_db <= 0:
+        problems.append("sigma_db must be positive")
+    return problems
+
+
+def anchor_problems(anchors: Sequence[Anchor]) -> list[str]:
+    """What makes a set of anchors unusable (empty if none)."""
+    problems = []
+    ids = [a.id for a in anchors]
+    if len(set(ids)) != len(ids):
+        problems.append("anchors: a sensor id appears twice")
+    if any(a.id < 1 for a in anchors):
+        problems.append("anchors: sensor ids start at 1")
+    if any(not (math.isfinite(a.x) and math.isfinite(a.y)) for a in anchors):
+        problems.append("anchors: coordinates must be finite")
+    return problems
