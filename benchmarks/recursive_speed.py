@@ -98,13 +98,17 @@ def large(n: int) -> None:
         est.update(report)
         times.append(time.perf_counter() - t)
     t = time.perf_counter()
-    est.relinearize()
+    est.relinearize(restart=False)
     relin = time.perf_counter() - t
+    t = time.perf_counter()
+    est.relinearize(restart=True)
+    restart = time.perf_counter() - t
     per = statistics.mean(times)
     amortized = per + relin / max(RecursiveOptions().relinearize_every, n)
     print(
         f"N = {n} (degree {net.degree:.1f}, state {est.x.shape[0]}): update per report mean {per * 1e3:.2f} ms, "
-        f"median {statistics.median(times) * 1e3:.2f} ms; one relinearization {relin:.2f} s; "
+        f"median {statistics.median(times) * 1e3:.2f} ms; one relinearization {relin:.2f} s "
+        f"({restart:.2f} s with the MDS restart, done once per 25 % more links); "
         f"amortized {amortized * 1e3:.2f} ms = {1.0 / amortized:.0f} reports/s"
     )
     print(
