@@ -1,6 +1,6 @@
 """Speed: the batch solve as whole processes (snapd locate vs GTSAM), peak memory included.
 
-    python -m benchmarks.speed [N ...]        # default 1000 2000 10000; degree about 12
+    python -m benchmarks.speed [N ...] [--timeout S]   # default 1000 2000 10000, degree ~12, 900 s
 
 Each N gets a synthetic network (``benchmarks.synthetic``: static log-normal shadowing, n_p 2.3,
 sigma 3.92 dB, one exchange per pair) written to a temporary folder; then, in the same run, each
@@ -17,6 +17,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -28,21 +29,25 @@ from snapd.estimator.coordinates import aligned_rmse
 PY = sys.executable
 
 
-def timed_process(cmd: list[str]) -> tuple[float, float, int, str]:
-    """(wall seconds, peak RSS MiB, exit code, stderr tail) of one command."""
+def timed_process(cmd: list[str], timeout_s: float) -> tuple[float, float, int, str]:
+    """(wall seconds, peak RSS MiB, exit code, stderr tail) of one command; killed after timeout_s."""
     t = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    assert proc.stderr is not None
-    err = proc.stderr.read()
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    wall = time.perf_counter() - t
-    return (
-        wall,
-        usage.ru_maxrss / 1024.0,
-        proc.returncode,
-        err.strip().splitlines()[-1] if err.strip() else "",
-    )
+    with tempfile.TemporaryFile("w+") as err_file:
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err_file, text=True)
+        killer = threading.Timer(timeout_s, proc.kill)  # only this child, by its own handle
+        killer.start()
+        try:
+            _, status, usage = os.wait4(proc.pid, 0)
+        finally:
+            killer.cancel()
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        wall = time.perf_counter() - t
+        err_file.seek(0)
+        err = err_file.read().strip()
+    note = err.splitlines()[-1] if err else ""
+    if wall >= timeout_s:
+        note = f"killed after {timeout_s:.0f} s"
+    return wall, usage.ru_maxrss / 1024.0, proc.returncode, note
 
 
 def rmse_of(out: Path, truth: dict[int, tuple[float, float]]) -> float:
@@ -53,6 +58,11 @@ def rmse_of(out: Path, truth: dict[int, tuple[float, float]]) -> float:
 
 
 def main(argv: list[str]) -> int:
+    timeout_s = 900.0
+    if "--timeout" in argv:
+        k = argv.index("--timeout")
+        timeout_s = float(argv[k + 1])
+        argv = argv[:k] + argv[k + 2 :]
     sizes = [int(a) for a in argv] or [1000, 2000, 10000]
     snapd = str(Path(PY).with_name("snapd"))
     help_text = subprocess.run([snapd, "locate", "--help"], capture_output=True, text=True).stdout
@@ -92,7 +102,7 @@ def main(argv: list[str]) -> int:
                 ("GTSAM LM, no covariances", [*gtsam, str(folder / "gtsam-nc.json"), "--no-covariance"])
             )
             for name, cmd in runs:
-                wall, peak, code, note = timed_process(cmd)
+                wall, peak, code, note = timed_process(cmd, timeout_s)
                 out = Path(cmd[cmd.index("-o") + 1]) if "-o" in cmd else Path(cmd[len(gtsam)])
                 rmse = rmse_of(out, net.positions) if code == 0 and out.exists() else float("nan")
                 status = note if code == 0 else f"exit {code}: {note}"
