@@ -156,3 +156,24 @@ def test_moving_sensors_have_truth_over_time() -> None:
     rows = sc.truth_rows(step_s=10.0)
     assert all(r.t is not None for r in rows)
     assert len({r.t for r in rows if r.id == walker.id}) > 10
+
+
+def test_the_hall_relay_hears_everyone_but_not_every_pair_hears_each_other() -> None:
+    import numpy as np
+
+    from snapd.sim.radio import wall_loss_db
+
+    sc = load_scenario("hall")
+    prm = sc.radio
+    pos = np.array([[n.x, n.y] for n in sc.nodes])
+    relay = pos[sc.node_ids.index(sc.relay)]
+
+    def margin(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+        d = np.maximum(np.hypot(*(p - q).T), 0.1)
+        return prm.p0_dbm - 10 * prm.n_p * np.log10(d) - wall_loss_db(p, q, prm.walls) - prm.sensitivity_dbm
+
+    to_relay = margin(np.repeat(relay[None, :], len(pos), axis=0), pos)
+    assert to_relay.min() > 3 * prm.static_sigma_db
+    i, j = np.triu_indices(len(pos), 1)
+    pairs = margin(pos[i], pos[j])
+    assert 0.05 < (pairs < 0).mean() < 0.5

@@ -55,10 +55,11 @@ class Mote:
 
 
 class SimNetwork:
-    """A relay and its sensors. ``uplink`` gets every packet the relay forwards to the SNAP."""
+    """A relay and its sensors. ``uplink(packet, t)`` gets every packet the relay forwards to the
+    SNAP, with the simulated time it reaches the relay's UART."""
 
     def __init__(
-        self, scenario: Scenario, clock: SimClock, uplink: Callable[[AmPacket], None], *, seed: int
+        self, scenario: Scenario, clock: SimClock, uplink: Callable[[AmPacket, float], None], *, seed: int
     ) -> None:
         self.scenario = scenario
         self.clock = clock
@@ -94,6 +95,9 @@ class SimNetwork:
         self._medium_free_at = 0.0
         self._timers: set[asyncio.TimerHandle] = set()
         self._closed = False
+        self.sweep_time_s = 0.0
+        self._event_t: float | None = None
+        """Simulated seconds of every sweep planned so far (what the sweeps take on real motes)."""
 
     # -- public ---------------------------------------------------------------------------
 
@@ -136,8 +140,16 @@ class SimNetwork:
 
     # -- the radio ------------------------------------------------------------------------
 
+    def _now(self) -> float:
+        """Simulated time of the event being handled: when it was due, not how late it runs.
+
+        Timers run late on a loaded machine or at a high time scale; what they do next is timed
+        from when they were due, so that the simulated timeline does not depend on the lag.
+        """
+        return self._event_t if self._event_t is not None else self.clock.now()
+
     def _later(self, delay_s: float, callback: Callable[..., object], *args: object) -> None:
-        self._at(self.clock.now() + delay_s, callback, *args)
+        self._at(self._now() + delay_s, callback, *args)
 
     def _at(self, t: float, callback: Callable[..., object], *args: object) -> None:
         """Run ``callback(*args)`` at simulated time ``t``; cancelled by close()."""
@@ -147,7 +159,11 @@ class SimNetwork:
 
         def fire() -> None:
             self._timers.discard(handle)
-            callback(*args)
+            self._event_t = t
+            try:
+                callback(*args)
+            finally:
+                self._event_t = None
 
         handle = self.clock.call_at(t, fire)
         self._timers.add(handle)
@@ -174,7 +190,7 @@ class SimNetwork:
         up to ``mac_retries`` times until the link-layer ACK comes back.
         """
         tm = self.scenario.timing
-        now = self.clock.now()
+        now = self._now()
         start = max(now + self.prng.uniform(0.0, tm.mac_backoff_ms / 1000.0), self._medium_free_at)
         air = airtime_s(len(packet.payload))
         attempts = 1 + (tm.mac_retries if unicast else 0)
@@ -201,9 +217,17 @@ class SimNetwork:
         if not self.alive(self.relay.index):
             return
         self.counts["to_host"] += 1
-        self.uplink(packet)
+        self.uplink(packet, self._now())
 
-    def _to_host(self, mote: Mote, message: m.Message) -> None:
+    def _to_host(self, mote: Mote, message: m.Message, at: float | None = None) -> None:
+        """Send ``message`` toward the SNAP (``at``: the simulated time it is sent, if not now)."""
+        if at is not None:
+            self._event_t = at
+            try:
+                self._to_host(mote, message)
+            finally:
+                self._event_t = None
+            return
         packet = m.to_packet(message, dest=SNAP_ADDRESS, src=mote.spec.id, group=self.scenario.group)
         if mote is self.relay:
             self._forward(packet)
@@ -308,7 +332,8 @@ class SimNetwork:
         mote.last_command = None
         mote.last_done = None
         task = asyncio.get_running_loop().create_task(
-            self._run_sweep(mote, c), name=f"sim-sweep-{mote.spec.id}"
+            self._run_sweep(mote, c, self._now() + 2 * self.scenario.timing.processing_ms / 1000.0),
+            name=f"sim-sweep-{mote.spec.id}",
         )
         task.add_done_callback(self._sweep_ended)
         mote.sweep = _Sweep(command=c, task=task)
@@ -362,20 +387,21 @@ class SimNetwork:
             self.counts["sweep_errors"] += 1
             log.error("simulated sweep failed", exc_info=task.exception())
 
-    async def _run_sweep(self, mote: Mote, c: m.SetActive) -> None:
+    async def _run_sweep(self, mote: Mote, c: m.SetActive, t0: float) -> None:
         try:
-            await self.clock.sleep(2 * self.scenario.timing.processing_ms / 1000.0)
-            plan = self.plan(mote, c, self.clock.now())
+            await self.clock.sleep_until(t0)
+            plan = self.plan(mote, c, t0)
+            self.sweep_time_s += plan.t_end - t0
             self.counts["sweeps"] += 1
             self.counts["exchanges"] += plan.peer.size
             sent = await self._emit_reports(mote, c.round, plan)
             await self.clock.sleep_until(plan.t_end)
-            if sent is None or not self.alive(mote.index):
+            if sent is None or not self.alive(mote.index, plan.t_end):
                 self.counts["sweeps_died"] += 1
                 return
             reports, replies = sent
             done = m.ActiveDone(round=c.round, polls_sent=plan.polls_sent, replies=replies, reports=reports)
-            self._to_host(mote, done)
+            self._to_host(mote, done, at=plan.t_end)
             mote.last_command = c
             mote.last_done = done
         finally:
@@ -395,10 +421,10 @@ class SimNetwork:
         async def send(t: float) -> bool:
             nonlocal reports, batch
             await self.clock.sleep_until(t)
-            if not self.alive(mote.index):
+            if not self.alive(mote.index, t):
                 return False
             report = m.RssiReport(round=round_id, report_seq=reports % 256, exchanges=tuple(batch))
-            self._to_host(mote, report)
+            self._to_host(mote, report, at=t)
             self.counts["reports_sent"] += 1
             reports += 1
             batch = []

@@ -55,9 +55,12 @@ class RelayUart:
         self.dup_prob = dup.prob if dup else 0.0
         self._decoder = FrameDecoder(on_error=self._bad_frame)
         self._last_acked: bytes | None = None
-        self._acks: deque[bytes] = deque()
-        self._frames: deque[bytes] = deque()
+        # (simulated time queued, bytes): the times let the line be modelled in simulated time.
+        self._acks: deque[tuple[float, bytes]] = deque()
+        self._frames: deque[tuple[float, bytes]] = deque()
         self._wake = asyncio.Event()
+        self._line_free = 0.0
+        """Simulated time at which the bytes written so far have left the line."""
         self._port: Port | None = None
         self._writer: asyncio.Task[None] | None = None
         self._garbage: asyncio.Task[None] | None = None
@@ -134,26 +137,45 @@ class RelayUart:
     def _queue_ack(self, seq: int) -> None:
         if self._port is None:
             return
-        self._acks.append(encode_frame(AckFrame(seq=seq)))
+        self._acks.append((self.clock.now(), encode_frame(AckFrame(seq=seq))))
         self.counts["acks_sent"] += 1
         self._wake.set()
 
-    def send(self, packet: AmPacket) -> None:
-        """Queue a packet for the host (BaseStation-style bounded queue; overflow is dropped)."""
+    def send(self, packet: AmPacket, at: float | None = None) -> None:
+        """Queue a packet for the host (BaseStation-style bounded queue; overflow is dropped).
+
+        ``at``: the simulated time it reaches the UART (default now; see SimNetwork._now).
+        """
+        queued = self.clock.now() if at is None else at
         if self._port is None:
             self.counts["dropped_unplugged"] += 1
             return
         copies = 2 if self.dup_prob and self.rng.random() < self.dup_prob else 1
         self.counts["duplicated"] += copies - 1
         for _ in range(copies):
-            if len(self._frames) >= self.queue_limit:
+            if self._backlog(queued) >= self.queue_limit:
                 self.counts["dropped_queue_full"] += 1
                 return
             wire = encode_frame(MoteFrame(packet=packet))
             if self.noise.corrupt_prob and self.rng.random() < self.noise.corrupt_prob:
                 wire = self._corrupt(wire)
-            self._frames.append(wire)
+            self._frames.append((queued, wire))
         self._wake.set()
+
+    def _backlog(self, now: float) -> int:
+        """Frames still waiting for the line at this simulated time.
+
+        Counted in simulated time, not by what the writer has got round to: frames whose turn
+        on the line has come would be gone in a real relay, however late this loop runs.
+        """
+        t = self._line_free
+        waiting = 0
+        for queued, data in sorted((*self._acks, *self._frames), key=lambda item: item[0]):
+            start = max(t, queued)
+            if start > now:
+                waiting += 1
+            t = start + serial_time_s(len(data), self.baudrate)
+        return waiting
 
     def _corrupt(self, wire: bytes) -> bytes:
         k = self.rng.randrange(1, len(wire) - 1)
@@ -162,24 +184,41 @@ class RelayUart:
         return wire[:k] + bytes([flipped]) + wire[k + 1 :]
 
     async def _write_loop(self) -> None:
+        """Frames leave one after another at the baud rate, in simulated time.
+
+        The line is modelled by when it is next free; every frame whose turn has come is
+        written at once, so a loop running late (high time scales, a loaded machine) catches
+        up in one write instead of falling further behind frame by frame.
+        """
         while True:
             if not (self._acks or self._frames):
                 self._wake.clear()
                 await self._wake.wait()
                 continue
-            data = self._acks.popleft() if self._acks else self._frames.popleft()
+            now = self.clock.now()
+            if self._line_free > now:
+                await self.clock.sleep_until(self._line_free)
+                continue
+            t = max(self._line_free, now)
+            batch = bytearray()
+            frames = 0
+            while (self._acks or self._frames) and t <= now:
+                _, data = self._acks.popleft() if self._acks else self._frames.popleft()
+                batch += data
+                frames += 1
+                t += serial_time_s(len(data), self.baudrate)
+            self._line_free = t
             port = self._port
             if port is None:
                 continue
             try:
-                await port.write(data)
+                await port.write(bytes(batch))
             except OSError as err:
                 self.counts["write_errors"] += 1
                 log.debug("simulated relay: write failed: %s", err)
                 continue
-            self.counts["frames_out"] += 1
-            self.counts["bytes_out"] += len(data)
-            await self.clock.sleep(serial_time_s(len(data), self.baudrate))
+            self.counts["frames_out"] += frames
+            self.counts["bytes_out"] += len(batch)
 
     async def _garbage_loop(self) -> None:
         rate = self.noise.garbage_per_s
@@ -189,6 +228,6 @@ class RelayUart:
             if self._port is None:
                 continue
             n = rng.randint(1, self.noise.garbage_bytes)
-            self._frames.append(bytes(rng.randrange(256) for _ in range(n)))
+            self._frames.append((self.clock.now(), bytes(rng.randrange(256) for _ in range(n))))
             self.counts["garbage_bursts"] += 1
             self._wake.set()
