@@ -117,6 +117,7 @@ class CannedDaemon:
     token: str | None = None
     link: str = "up"
     truth: bool = True
+    truth_positions: list[dict[str, Any]] = field(default_factory=lambda: copy.deepcopy(TRUTH))
     positions: dict[str, Any] = field(default_factory=positions_json)
     nodes: list[dict[str, Any]] = field(default_factory=lambda: copy.deepcopy(NODES))
     rounds: list[dict[str, Any]] = field(default_factory=list)
@@ -213,7 +214,7 @@ class CannedDaemon:
     async def sim_truth(self, request: web.Request) -> web.Response:
         if not self.truth:
             return web.json_response({"error": "not a simulation"}, status=404)
-        return web.json_response(TRUTH)
+        return web.json_response(self.truth_positions)
 
     async def events(self, request: web.Request) -> web.StreamResponse:
         response = web.StreamResponse(

@@ -182,6 +182,13 @@ async def test_truth_overlay_toggles_and_hides_without_a_simulator(
     assert [round(float(v)) for v in re.findall(r"[-\d.]+", t1)] == [
         round(float(v)) for v in re.findall(r"[-\d.]+", s1)
     ]
+    # A simulated sensor that moves: the truth is read again with the next positions.
+    daemon.truth_positions[3] = {"id": 4, "x": 2.5, "y": 5.0}
+    await daemon.wait_subscribed()
+    daemon.publish("positions", positions_json())
+    await page.wait_for_function(
+        "document.querySelector(\"#map .truth-mark[data-id='4'] title\").textContent.includes('true position (1.')"
+    )
     await page.uncheck("#show-truth")
     await page.wait_for_function("document.querySelectorAll('#map .truth-mark').length === 0")
     daemon.truth = False

@@ -76,6 +76,7 @@ function setPositions(positions) {
     state.links = new LinkAccumulator(round);
   }
   scheduleLinks(positions && positions.stage === "final");
+  loadTruth();
   redraw();
 }
 
@@ -131,13 +132,33 @@ async function loadAll() {
 }
 
 // The true positions exist only when the daemon runs the embedded simulator (serial sim://...);
-// asking a real network's daemon for them would only log a 404.
-let truthAsked = false;
-async function loadTruth(health) {
-  if (truthAsked || !String(health.serial || "").startsWith("sim:")) return;
-  truthAsked = true;
+// asking a real network's daemon for them would only log a 404. Simulated sensors may move, so
+// the truth is re-read with new positions, at most every TRUTH_REFRESH_MS.
+const TRUTH_REFRESH_MS = 2000;
+let simulated = false;
+let truthReadAt = -Infinity;
+function noteSerial(health) {
+  simulated = String(health.serial || "").startsWith("sim:");
+  if (simulated && state.truth === null) loadTruth();
+}
+
+let truthTimer = null;
+async function loadTruth() {
+  if (!simulated || truthTimer !== null) return;
+  const wait = truthReadAt + TRUTH_REFRESH_MS - performance.now();
+  if (wait > 0) {
+    // Too soon after the last read: read once more when the interval is over, so the last
+    // positions of a burst still get their truth.
+    truthTimer = setTimeout(() => {
+      truthTimer = null;
+      loadTruth();
+    }, wait);
+    return;
+  }
+  truthReadAt = performance.now();
   try {
     const truth = await getJson("sim/truth");
+    if (truth === null) simulated = false; // 404: this daemon has no truth to give after all
     state.truth = truth ? listOf(truth, "nodes").map((t) => ({ id: Number(t.id), x: Number(t.x), y: Number(t.y) })) : null;
   } catch {
     state.truth = null;
@@ -289,7 +310,7 @@ function wire() {
       if (health) {
         state.lastContact = new Date();
         if (health.link !== undefined) state.linkUp = health.link === "up";
-        loadTruth(health);
+        noteSerial(health);
         if (health.link === "up") state.linkReason = "";
         else if (health.link_reason) state.linkReason = health.link_reason;
       }
