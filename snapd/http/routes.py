@@ -23,7 +23,7 @@ from snapd.files import calibration_from_dict
 from snapd.http import schemas as s
 from snapd.http.keys import POSITIONS_CACHE_KEY, SERVICE_KEY
 from snapd.http.middleware import ApiError, validation_detail
-from snapd.service import Anchor, RoundRequest
+from snapd.service import Anchor, Positions, RoundRequest
 
 M = TypeVar("M", bound=BaseModel)
 Handler = Callable[[web.Request], Awaitable[web.StreamResponse]]
@@ -124,8 +124,15 @@ async def measurements(request: web.Request) -> web.Response:
     return json_ok(s.MeasurementsOut.from_domain(page))
 
 
-async def _answer(request: web.Request, answer: Callable[..., query.Answer], *args: float) -> s.QueryOut:
-    pos = await request.app[SERVICE_KEY].positions()
+async def _positions_for(request: web.Request, round_number: int | None) -> Positions:
+    service = request.app[SERVICE_KEY]
+    return await (service.positions() if round_number is None else service.round_positions(round_number))
+
+
+async def _answer(
+    request: web.Request, round_number: int | None, answer: Callable[..., query.Answer], *args: float
+) -> s.QueryOut:
+    pos = await _positions_for(request, round_number)
     result = answer(pos, *args)
     return s.QueryOut(
         frame=pos.frame,
@@ -138,23 +145,23 @@ async def _answer(request: web.Request, answer: Callable[..., query.Answer], *ar
 
 async def query_nearest(request: web.Request) -> web.Response:
     q = read_query(request, s.NearestQuery)
-    out = await _answer(request, query.nearest, q.x, q.y)
+    out = await _answer(request, q.round, query.nearest, q.x, q.y)
     return json_ok(s.NearestOut(**out.model_dump(), nearest=out.nodes[0] if out.nodes else None))
 
 
 async def query_within(request: web.Request) -> web.Response:
     q = read_query(request, s.WithinQuery)
-    return json_ok(await _answer(request, query.within, q.x, q.y, q.r))
+    return json_ok(await _answer(request, q.round, query.within, q.x, q.y, q.r))
 
 
 async def query_region(request: web.Request) -> web.Response:
     q = read_query(request, s.RegionQuery)
-    return json_ok(await _answer(request, query.region, q.xmin, q.ymin, q.xmax, q.ymax))
+    return json_ok(await _answer(request, q.round, query.region, q.xmin, q.ymin, q.xmax, q.ymax))
 
 
 async def query_distance(request: web.Request) -> web.Response:
     q = read_query(request, s.DistanceQuery)
-    pos = await request.app[SERVICE_KEY].positions()
+    pos = await _positions_for(request, q.round)
     try:
         d = query.distance(pos, q.a, q.b)
     except query.UnknownSensor as err:

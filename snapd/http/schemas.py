@@ -266,18 +266,24 @@ class MeasurementsQuery(_Query):
     limit: int = Field(default=1000, ge=1, le=10000)
 
 
-class NearestQuery(_Query):
+class _OnPositions(_Query):
+    round: int | None = Field(
+        default=None, ge=1, description="query that round's final positions instead of the latest ones"
+    )
+
+
+class NearestQuery(_OnPositions):
     x: Finite
     y: Finite
 
 
-class WithinQuery(_Query):
+class WithinQuery(_OnPositions):
     x: Finite
     y: Finite
     r: Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
 
-class RegionQuery(_Query):
+class RegionQuery(_OnPositions):
     xmin: Finite
     ymin: Finite
     xmax: Finite
@@ -298,7 +304,7 @@ class RegionQuery(_Query):
         return value
 
 
-class DistanceQuery(_Query):
+class DistanceQuery(_OnPositions):
     a: SensorId
     b: SensorId
 

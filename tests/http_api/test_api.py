@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import pytest
 
@@ -148,3 +149,14 @@ async def test_the_page_and_static_files(client: Client) -> None:
     assert page.status == 200
     assert page.content_type == "text/html"
     assert "snapd" in await page.text()
+
+
+async def test_queries_on_a_past_round(client: Client, service: FakeService) -> None:
+    await client.post("/api/v1/rounds", json={})
+    assert (await client.get("/api/v1/query/distance?a=1&b=2&round=1")).status == 409  # no final yet
+    service.finish(1, [])
+    service.current = replace(service.current, nodes=service.current.nodes[:1], round=None)
+    d = await (await client.get("/api/v1/query/distance?a=1&b=2&round=1")).json()
+    assert (d["round"], d["stage"], d["distance"]) == (1, "final", 4.0)
+    assert (await client.get("/api/v1/query/distance?a=1&b=2")).status == 404  # the latest lack sensor 2
+    assert (await client.get("/api/v1/query/nearest?x=0&y=0&round=5")).status == 404

@@ -35,8 +35,8 @@ async def test_schemas_come_from_the_models(client: Client) -> None:
     polls = doc["components"]["schemas"]["RoundIn"]["properties"]["polls"]
     assert polls == RoundIn.model_json_schema()["properties"]["polls"]
     params = {p["name"]: p for p in doc["paths"]["/api/v1/query/within"]["get"]["parameters"]}
-    assert set(params) == {"x", "y", "r"}
-    assert all(p["required"] for p in params.values())
+    assert set(params) == {"x", "y", "r", "round"}
+    assert [name for name, p in params.items() if not p["required"]] == ["round"]
 
 
 async def test_real_answers_match_the_document(client: Client, service: FakeService) -> None:
