@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: run test lint bench browser systemd-tools
+.PHONY: run test lint bench browser systemd-tools reliability
 
 $(BIN)/snapd: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -34,3 +34,8 @@ test: $(BIN)/snapd browser systemd-tools lint
 bench: $(BIN)/snapd
 	$(BIN)/pip install --quiet -e '.[bench]'
 	$(BIN)/python -m benchmarks
+
+# The long reliability runs (docs/reliability.md): faults, fuzzing, API, load, hardening. The quick
+# part runs in `make test` (tests/reliability).
+reliability: $(BIN)/snapd
+	$(BIN)/python -m benchmarks.reliability
