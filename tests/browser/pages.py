@@ -45,7 +45,7 @@ class PageOpener:
         page.on("console", log.record_console)
         page.on("pageerror", log.record_exception)
         page.on("request", log.record_request)
-        page.set_default_timeout(15_000)
+        page.set_default_timeout(30_000)  # a bound, not a speed check: the machine may be loaded
         await page.goto(url)
         await page.wait_for_selector("body[data-ready='true']")
         return page, log

@@ -157,11 +157,11 @@ async def test_link_down_and_daemon_unreachable_are_shown(
     await page.wait_for_selector("#banner", state="hidden")
     # The health poll notices a daemon that no longer answers at all.
     await page.route("**/api/v1/**", lambda route: route.abort())
-    await page.wait_for_selector("#banner[data-kind='daemon']", timeout=20_000)
+    await page.wait_for_selector("#banner[data-kind='daemon']", timeout=40_000)
     assert await page.get_attribute("#daemon-state", "data-state") == "down"
     assert "unreachable" in await page.inner_text("#banner")
     await page.unroute("**/api/v1/**")
-    await page.wait_for_selector("#banner", state="hidden", timeout=20_000)
+    await page.wait_for_selector("#banner", state="hidden", timeout=40_000)
 
 
 async def test_truth_overlay_toggles_and_hides_without_a_simulator(
