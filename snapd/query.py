@@ -94,6 +94,21 @@ def probability_inside(
             return np.where(inside_x & (mean_y >= lo) & (mean_y <= hi), 1.0, 0.0)
         return np.where(inside_x, np.clip(_phi((hi - mean_y) / sd_y) - _phi((lo - mean_y) / sd_y), 0, 1), 0.0)
 
+    # A tiny sd turns a bound into +-inf, which the normal CDF maps to exactly 0 or 1: the
+    # overflow is the right answer, not an error.
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        return _integrate(node, x_lo, x_hi, sx, sy, sxy, y_prob)
+
+
+def _integrate(
+    node: NodePosition,
+    x_lo: float,
+    x_hi: float,
+    sx: float,
+    sy: float,
+    sxy: float,
+    y_prob: Callable[[np.ndarray, np.ndarray, float], np.ndarray],
+) -> float:
     if sx <= 0.0:
         return float(y_prob(np.array([node.x]), np.array([node.y]), sy)[0])
     rho = 0.0 if sy <= 0.0 else max(-1.0, min(1.0, sxy / (sx * sy)))

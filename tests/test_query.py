@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from snapd import query
 from snapd.service import NodePosition, Positions
@@ -89,3 +91,47 @@ def test_distance_to_self_and_errors() -> None:
         query.distance(pos, 1, 9)
     with pytest.raises(query.UnknownSensor, match="sensor 5 is not localizable \\(too_few_links\\)"):
         query.distance(pos, 5, 1)
+
+
+_COORD = st.floats(-1e6, 1e6)
+_VAR = st.one_of(st.just(0.0), st.floats(1e-300, 1e-200), st.floats(1e-6, 1e6), st.floats(1e200, 1e300))
+
+
+@st.composite
+def _node(draw: st.DrawFn, node_id: int) -> NodePosition:
+    sxx, syy = draw(_VAR), draw(_VAR)
+    rho = draw(st.floats(-1.0, 1.0))
+    sxy = rho * math.sqrt(sxx) * math.sqrt(syy)
+    return NodePosition(node_id, draw(_COORD), draw(_COORD), cov=((sxx, sxy), (sxy, syy)))
+
+
+@settings(max_examples=100)
+@given(
+    nodes=st.lists(st.integers(1, 50), min_size=1, max_size=5, unique=True).flatmap(
+        lambda ids: st.tuples(*(_node(i) for i in ids))
+    ),
+    x=_COORD,
+    y=_COORD,
+    r=st.floats(1e-300, 1e6),
+    box=st.tuples(_COORD, _COORD, _COORD, _COORD),
+)
+def test_queries_stay_finite_and_probabilities_in_range(
+    nodes: tuple[NodePosition, ...], x: float, y: float, r: float, box: tuple[float, float, float, float]
+) -> None:
+    """Whatever the covariances (zero, tiny, huge) and points in range: no warning, p in [0, 1]."""
+    pos = Positions(nodes=nodes)
+    xmin, xmax = sorted(box[:2])
+    ymin, ymax = sorted(box[2:])
+    hits = [
+        *query.nearest(pos, x, y).hits,
+        *query.within(pos, x, y, r).hits,
+        *query.region(pos, xmin, ymin, xmax, ymax).hits,
+    ]
+    for hit in hits:
+        assert math.isfinite(hit.distance)
+        assert hit.distance_sd >= 0.0
+        if hit.p_inside is not None:
+            assert 0.0 <= hit.p_inside <= 1.0
+    d = query.distance(pos, nodes[0].id, nodes[-1].id)
+    assert d.distance >= 0.0
+    assert d.distance_sd >= 0.0

@@ -27,6 +27,9 @@ from snapd.service import (
 )
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
+# A query point or bound, metres: a sensor network spans metres to kilometres; beyond 1000 km
+# a number is a typo (and squares of it would overflow).
+Coordinate = Annotated[float, Field(ge=-1e6, le=1e6, allow_inf_nan=False)]
 SensorId = Annotated[int, Field(ge=1, le=65534)]
 
 
@@ -273,21 +276,21 @@ class _OnPositions(_Query):
 
 
 class NearestQuery(_OnPositions):
-    x: Finite
-    y: Finite
+    x: Coordinate
+    y: Coordinate
 
 
 class WithinQuery(_OnPositions):
-    x: Finite
-    y: Finite
-    r: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    x: Coordinate
+    y: Coordinate
+    r: Annotated[float, Field(gt=0, le=1e6, allow_inf_nan=False)]
 
 
 class RegionQuery(_OnPositions):
-    xmin: Finite
-    ymin: Finite
-    xmax: Finite
-    ymax: Finite
+    xmin: Coordinate
+    ymin: Coordinate
+    xmax: Coordinate
+    ymax: Coordinate
 
     @field_validator("xmax")
     @classmethod

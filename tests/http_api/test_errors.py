@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from snapd.config import load_settings
 from snapd.errors import ConfigError
 from snapd.http import make_app
-from snapd.http.routes import ENDPOINTS
+from snapd.http.routes import ENDPOINTS, Endpoint
 from tests.http_api.conftest import Client
 from tests.http_api.fake_service import FakeService
 
@@ -198,7 +198,11 @@ _PARAM = st.tuples(
     st.sampled_from(
         ["x", "y", "r", "a", "b", "round", "after", "limit", "xmin", "xmax", "ymin", "ymax", "z"]
     ),
-    st.one_of(st.text(max_size=8), st.integers(-5, 70000).map(str), st.sampled_from(["nan", "1e309", "0.5"])),
+    st.one_of(
+        st.text(max_size=8),
+        st.integers(-5, 70000).map(str),
+        st.sampled_from(["nan", "1e309", "0.5", "1e6", "-1e6", "1e-300", "1e308", "5e5"]),
+    ),
 )
 
 
@@ -239,4 +243,25 @@ async def test_no_input_gives_a_5xx(
     )
     assert answer.status < 500, (method, path, params, body, await answer.text())
     if answer.status >= 400 and method != "HEAD":
+        assert set(await answer.json()) == {"error", "detail"}
+
+
+@settings(max_examples=300, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(
+    endpoint=st.sampled_from(ENDPOINTS),
+    round_id=st.sampled_from(["1", "2", "0", "99999999999999", "x", "-1"]),
+    params=st.lists(_PARAM, max_size=6),
+    body=_BODY,
+)
+async def test_no_input_to_any_endpoint_gives_a_5xx(
+    client: Client, endpoint: Endpoint, round_id: str, params: list[tuple[str, str]], body: bytes | None
+) -> None:
+    """Every route with random parameters and bodies (some of them valid): never a 5xx."""
+    await client.post("/api/v1/rounds", json={})  # round 1 exists (running), so ids can match
+    path = endpoint.path.replace("{id}", round_id)
+    answer = await client.request(
+        endpoint.method, path, params=params, data=body, headers={"Content-Type": "application/json"}
+    )
+    assert answer.status < 500, (endpoint.method, path, params, body, await answer.text())
+    if answer.status >= 400:
         assert set(await answer.json()) == {"error", "detail"}
