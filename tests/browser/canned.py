@@ -234,9 +234,13 @@ class CannedDaemon:
             self.subscribers.remove(queue)
         return response
 
-    async def _close_streams(self, app: web.Application) -> None:
+    def end_streams(self) -> None:
+        """Ends every open event stream (as a restarting daemon or a proxy timeout would)."""
         for queue in self.subscribers:
             queue.put_nowait(None)
+
+    async def _close_streams(self, app: web.Application) -> None:
+        self.end_streams()
 
     def app(self) -> web.Application:
         """The aiohttp application: `/`, `/static/`, and `/api/v1/...`."""

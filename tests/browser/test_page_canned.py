@@ -155,6 +155,13 @@ async def test_link_down_and_daemon_unreachable_are_shown(
     assert await page.get_attribute("#link-state", "data-state") == "down"
     daemon.publish("link", {"state": "up", "reason": "opened"})
     await page.wait_for_selector("#banner", state="hidden")
+    # The event stream lost (and not coming back) while health still answers.
+    await page.route("**/api/v1/events", lambda route: route.abort())
+    daemon.end_streams()
+    await page.wait_for_selector("#banner[data-kind='stream']")
+    assert "Live updates are interrupted" in await page.inner_text("#banner")
+    await page.unroute("**/api/v1/events")
+    await page.wait_for_selector("#banner", state="hidden", timeout=40_000)
     # The health poll notices a daemon that no longer answers at all.
     await page.route("**/api/v1/**", lambda route: route.abort())
     await page.wait_for_selector("#banner[data-kind='daemon']", timeout=40_000)
@@ -237,6 +244,10 @@ async def test_keyboard_and_phone_width(open_page: PageOpener, canned: tuple[Can
     await page.focus("#start")
     outline = await page.evaluate("getComputedStyle(document.activeElement).outlineStyle")
     assert outline == "solid"
+    # A round starts from the keyboard alone.
+    await page.keyboard.press("Enter")
+    await page.wait_for_function("document.querySelector('#round-state').textContent.startsWith('Round 1')")
+    assert daemon.posts == [("start", {"polls": 20}, None)]
     # The sensors are reachable and named for a screen reader.
     label = await page.get_attribute("#map g.sensor[data-id='4']", "aria-label")
     assert label is not None
