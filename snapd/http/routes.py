@@ -180,17 +180,17 @@ async def query_distance(request: web.Request) -> web.Response:
 
 
 async def get_calibration(request: web.Request) -> web.Response:
-    return json_ok(s.CalibrationIO.from_domain(await request.app[SERVICE_KEY].get_calibration()))
+    return json_ok(s.CalibrationOut.from_domain(await request.app[SERVICE_KEY].get_calibration()))
 
 
 async def put_calibration(request: web.Request) -> web.Response:
-    body = await read_body(request, s.CalibrationIO)
+    body = await read_body(request, s.CalibrationIn)
     try:
         calibration = calibration_from_dict(body.model_dump(exclude_none=True), "body")
     except InputFileError as err:
         raise ApiError(422, [{"field": err.field or "(body)", "problem": err.problem}]) from None
     used = await request.app[SERVICE_KEY].put_calibration(calibration)
-    return json_ok(s.CalibrationIO.from_domain(used))
+    return json_ok(s.CalibrationOut.from_domain(used))
 
 
 def _anchors_out(anchors: Sequence[Anchor]) -> s.AnchorsIO:
@@ -300,14 +300,14 @@ ENDPOINTS: tuple[Endpoint, ...] = (
         query=s.DistanceQuery,
         errors=(404,),
     ),
-    Endpoint("GET", f"{API}/calibration", get_calibration, "The calibration in use", s.CalibrationIO),
+    Endpoint("GET", f"{API}/calibration", get_calibration, "The calibration in use", s.CalibrationOut),
     Endpoint(
         "PUT",
         f"{API}/calibration",
         put_calibration,
         "Use and keep a calibration",
-        s.CalibrationIO,
-        body=s.CalibrationIO,
+        s.CalibrationOut,
+        body=s.CalibrationIn,
     ),
     Endpoint("GET", f"{API}/anchors", get_anchors, "The anchors in use", s.AnchorsIO),
     Endpoint("PUT", f"{API}/anchors", put_anchors, "Replace the anchors", s.AnchorsIO, body=s.AnchorsIO),

@@ -13,7 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field, RootModel, ValidationInfo, fi
 
 from snapd import query
 from snapd.estimator.calibration import Calibration
-from snapd.files import Sample, calibration_to_dict
+from snapd.files import Sample
 from snapd.service import (
     Anchor,
     Health,
@@ -349,26 +349,63 @@ class DistanceOut(_Out):
     distance_sd: float
 
 
-class NodeCalibrationIO(_In):
-    a: Finite | None = None
-    b: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
-    c: Finite | None = None
-    tx_offset_db: Finite = 0.0
+# Bounds far beyond any radio (a = -10 n_p, c = RSSI at 1 m in dBm or ADC counts): they only stop
+# numbers that would make the estimator overflow.
+Slope = Annotated[float, Field(ge=-1000, le=1000, allow_inf_nan=False)]
+Level = Annotated[float, Field(ge=-1e5, le=1e5, allow_inf_nan=False)]
+Scale = Annotated[float, Field(gt=0, le=1e6, allow_inf_nan=False)]
+Spread = Annotated[float, Field(gt=0, le=1000, allow_inf_nan=False)]
+Offset = Annotated[float, Field(ge=-1000, le=1000, allow_inf_nan=False)]
 
 
-class CalibrationIO(_In):
-    """The calibration TOML's ``[calibration]`` table as JSON (INTERFACE.md)."""
+class NodeCalibrationIn(_In):
+    a: Slope | None = None
+    b: Scale | None = None
+    c: Level | None = None
+    tx_offset_db: Offset = 0.0
+
+
+class CalibrationIn(_In):
+    """The body of PUT /api/v1/calibration: the calibration TOML's ``[calibration]`` table as JSON."""
 
     unit: Literal["dbm", "adc"] = "dbm"
-    a: Finite = -23.0
-    b: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 1.0
-    c: Finite = -37.7
-    sigma_db: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 3.9
-    nodes: dict[str, NodeCalibrationIO] = Field(default_factory=dict, description="per-sensor entries by id")
+    a: Slope = -23.0
+    b: Scale = 1.0
+    c: Level = -37.7
+    sigma_db: Spread = 3.9
+    nodes: dict[str, NodeCalibrationIn] = Field(default_factory=dict, description="per-sensor entries by id")
+
+
+class NodeCalibrationOut(_Out):
+    a: float | None = None
+    b: float | None = None
+    c: float | None = None
+    tx_offset_db: float = 0.0
+
+
+class CalibrationOut(_Out):
+    """The calibration in use (INTERFACE.md: the TOML's content as JSON)."""
+
+    unit: Literal["dbm", "adc"]
+    a: float
+    b: float
+    c: float
+    sigma_db: float
+    nodes: dict[str, NodeCalibrationOut]
 
     @classmethod
-    def from_domain(cls, cal: Calibration) -> CalibrationIO:
-        return cls.model_validate(calibration_to_dict(cal))
+    def from_domain(cls, cal: Calibration) -> CalibrationOut:
+        return cls(
+            unit=cal.unit,
+            a=cal.a,
+            b=cal.b,
+            c=cal.c,
+            sigma_db=cal.sigma_db,
+            nodes={
+                str(node_id): NodeCalibrationOut(a=n.a, b=n.b, c=n.c, tx_offset_db=n.tx_offset_db)
+                for node_id, n in sorted(cal.nodes.items())
+            },
+        )
 
 
 class AnchorIO(_In):

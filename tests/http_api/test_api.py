@@ -7,6 +7,7 @@ from dataclasses import replace
 
 import pytest
 
+from snapd.estimator.calibration import Calibration
 from snapd.files import Sample
 from snapd.service import Anchor
 from tests.http_api.conftest import Client
@@ -160,3 +161,12 @@ async def test_queries_on_a_past_round(client: Client, service: FakeService) -> 
     assert (d["round"], d["stage"], d["distance"]) == (1, "final", 4.0)
     assert (await client.get("/api/v1/query/distance?a=1&b=2")).status == 404  # the latest lack sensor 2
     assert (await client.get("/api/v1/query/nearest?x=0&y=0&round=5")).status == 404
+
+
+async def test_get_calibration_shows_values_a_put_would_refuse(client: Client, service: FakeService) -> None:
+    # A calibration file may hold anything finite; showing it must never fail.
+    service.calibration = Calibration(unit="adc", a=5000.0, c=2e5)
+    got = await (await client.get("/api/v1/calibration")).json()
+    assert (got["a"], got["c"]) == (5000.0, 2e5)
+    refused = await client.put("/api/v1/calibration", json={"a": 5000.0})
+    assert refused.status == 422
