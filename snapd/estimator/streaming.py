@@ -416,7 +416,7 @@ class RecursiveEstimator:
         if self.P is None:
             return
         moving_idx = [self.index[i] for i in self.moving if i in self.index]
-        dense = self.P.dense()
+        dense = self.P.dense() if moving_idx else None  # only moving sensors' marginals are needed
         x, P, cost = gauss_newton(self, dense, moving_idx)
         if restart and not moving_idx and len(self.ids) > 4:
             # A second start from MDS-MAP of all link means: the sequence of admissions is the

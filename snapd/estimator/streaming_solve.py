@@ -25,7 +25,7 @@ if TYPE_CHECKING:
 
 def gauss_newton(
     est: RecursiveEstimator,
-    P_current: FloatArray,
+    P_current: FloatArray | None,
     moving_idx: list[int],
     *,
     start: FloatArray | None = None,
@@ -47,6 +47,7 @@ def gauss_newton(
         diag[2 * k : 2 * k + 2] = 0.0
     prior_info.setdiag(diag)
     for k in moving_idx:
+        assert P_current is not None, "moving sensors need the current covariance"
         block = P_current[2 * k : 2 * k + 2, 2 * k : 2 * k + 2]
         prior_info[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] = np.linalg.inv(block + 1e-12 * np.eye(2))
         prior_mean[2 * k : 2 * k + 2] = est.x[2 * k : 2 * k + 2]
@@ -101,9 +102,17 @@ def gauss_newton(
     JW = sp.csr_matrix(J.T.multiply(w))
     A = (JW @ J + Lp).toarray()[np.ix_(free, free)]
     P = np.zeros((n2, n2))
-    try:
-        P_free = sla.cho_solve(sla.cho_factor(A), np.eye(A.shape[0]))
-    except np.linalg.LinAlgError:
-        P_free = np.linalg.pinv(A)
-    P[np.ix_(free, free)] = 0.5 * (P_free + P_free.T)
+    P[np.ix_(free, free)] = _spd_inverse(A)
     return x, P, current
+
+
+def _spd_inverse(A: FloatArray) -> FloatArray:
+    """Inverse of a symmetric positive definite matrix from its Cholesky factor (LAPACK potrf + potri:
+    a third of the work of solving against the identity); pseudo-inverse if it is not definite."""
+    c, info = sla.lapack.dpotrf(A, lower=True)
+    if info == 0:
+        inv, info = sla.lapack.dpotri(c, lower=True)
+        if info == 0:
+            # potri fills the lower triangle only.
+            return np.asarray(np.tril(inv) + np.tril(inv, -1).T, dtype=np.float64)
+    return np.asarray(np.linalg.pinv(A), dtype=np.float64)
