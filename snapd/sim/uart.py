@@ -60,7 +60,10 @@ class RelayUart:
         self._frames: deque[tuple[float, bytes]] = deque()
         self._wake = asyncio.Event()
         self._line_free = 0.0
-        """Simulated time at which the bytes written so far have left the line."""
+        """Simulated time at which the bytes written so far have left the line (the writer's pace)."""
+        self._model_free = 0.0
+        self._line_starts: deque[float] = deque()
+        """The line in simulated time: when each frame still queued gets its turn."""
         self._port: Port | None = None
         self._writer: asyncio.Task[None] | None = None
         self._garbage: asyncio.Task[None] | None = None
@@ -93,6 +96,7 @@ class RelayUart:
         self.counts["dropped_unplugged"] += len(self._frames) + len(self._acks)
         self._frames.clear()
         self._acks.clear()
+        self._line_starts.clear()
 
     @property
     def attached(self) -> bool:
@@ -137,7 +141,9 @@ class RelayUart:
     def _queue_ack(self, seq: int) -> None:
         if self._port is None:
             return
-        self._acks.append((self.clock.now(), encode_frame(AckFrame(seq=seq))))
+        wire = encode_frame(AckFrame(seq=seq))
+        self._acks.append((self.clock.now(), wire))
+        self._occupy(self.clock.now(), len(wire))
         self.counts["acks_sent"] += 1
         self._wake.set()
 
@@ -160,22 +166,24 @@ class RelayUart:
             if self.noise.corrupt_prob and self.rng.random() < self.noise.corrupt_prob:
                 wire = self._corrupt(wire)
             self._frames.append((queued, wire))
+            self._occupy(queued, len(wire))
         self._wake.set()
 
     def _backlog(self, now: float) -> int:
-        """Frames still waiting for the line at this simulated time.
+        """Frames still waiting for the line at simulated time ``now``.
 
-        Counted in simulated time, not by what the writer has got round to: frames whose turn
-        on the line has come would be gone in a real relay, however late this loop runs.
+        Kept in simulated time (each accepted frame's turn on the line, from when it was
+        queued), not by what the writer has got round to: frames whose turn has come would be
+        gone in a real relay, however late this event loop runs.
         """
-        t = self._line_free
-        waiting = 0
-        for queued, data in sorted((*self._acks, *self._frames), key=lambda item: item[0]):
-            start = max(t, queued)
-            if start > now:
-                waiting += 1
-            t = start + serial_time_s(len(data), self.baudrate)
-        return waiting
+        while self._line_starts and self._line_starts[0] <= now:
+            self._line_starts.popleft()
+        return len(self._line_starts)
+
+    def _occupy(self, queued: float, n_bytes: int) -> None:
+        start = max(self._model_free, queued)
+        self._model_free = start + serial_time_s(n_bytes, self.baudrate)
+        self._line_starts.append(start)
 
     def _corrupt(self, wire: bytes) -> bytes:
         k = self.rng.randrange(1, len(wire) - 1)
@@ -229,5 +237,6 @@ class RelayUart:
                 continue
             n = rng.randint(1, self.noise.garbage_bytes)
             self._frames.append((self.clock.now(), bytes(rng.randrange(256) for _ in range(n))))
+            self._occupy(self.clock.now(), n)
             self.counts["garbage_bursts"] += 1
             self._wake.set()
