@@ -193,8 +193,8 @@ async def put_calibration(request: web.Request) -> web.Response:
     return json_ok(s.CalibrationOut.from_domain(used))
 
 
-def _anchors_out(anchors: Sequence[Anchor]) -> s.AnchorsIO:
-    return s.AnchorsIO([s.AnchorIO.from_domain(a) for a in anchors])
+def _anchors_out(anchors: Sequence[Anchor]) -> s.AnchorsOut:
+    return s.AnchorsOut([s.AnchorOut.from_domain(a) for a in anchors])
 
 
 async def get_anchors(request: web.Request) -> web.Response:
@@ -202,7 +202,7 @@ async def get_anchors(request: web.Request) -> web.Response:
 
 
 async def put_anchors(request: web.Request) -> web.Response:
-    body = await read_body(request, s.AnchorsIO)
+    body = await read_body(request, s.AnchorsIn)
     used = await request.app[SERVICE_KEY].put_anchors([Anchor(a.id, a.x, a.y) for a in body.root])
     return json_ok(_anchors_out(used))
 
@@ -309,14 +309,14 @@ ENDPOINTS: tuple[Endpoint, ...] = (
         s.CalibrationOut,
         body=s.CalibrationIn,
     ),
-    Endpoint("GET", f"{API}/anchors", get_anchors, "The anchors in use", s.AnchorsIO),
-    Endpoint("PUT", f"{API}/anchors", put_anchors, "Replace the anchors", s.AnchorsIO, body=s.AnchorsIO),
+    Endpoint("GET", f"{API}/anchors", get_anchors, "The anchors in use", s.AnchorsOut),
+    Endpoint("PUT", f"{API}/anchors", put_anchors, "Replace the anchors", s.AnchorsOut, body=s.AnchorsIn),
     Endpoint(
         "GET",
         f"{API}/sim/truth",
         truth,
         "The simulated network's true positions",
-        s.AnchorsIO,
+        s.AnchorsOut,
         errors=(404,),
     ),
 )

@@ -408,25 +408,35 @@ class CalibrationOut(_Out):
         )
 
 
-class AnchorIO(_In):
+class AnchorIn(_In):
     id: SensorId
-    x: Finite
-    y: Finite
-
-    @classmethod
-    def from_domain(cls, a: Anchor) -> AnchorIO:
-        return cls(id=a.id, x=a.x, y=a.y)
+    x: Coordinate
+    y: Coordinate
 
 
-class AnchorsIO(RootModel[list[AnchorIO]]):
-    """The anchors in use: ``[{"id", "x", "y"}]`` (an empty list: none, the relative frame)."""
+class AnchorsIn(RootModel[list[AnchorIn]]):
+    """The body of PUT /api/v1/anchors: ``[{"id", "x", "y"}]`` (an empty list: none)."""
 
     @field_validator("root")
     @classmethod
-    def _unique(cls, anchors: list[AnchorIO]) -> list[AnchorIO]:
+    def _unique(cls, anchors: list[AnchorIn]) -> list[AnchorIn]:
         seen: set[int] = set()
         for anchor in anchors:
             if anchor.id in seen:
                 raise ValueError(f"sensor {anchor.id} is listed twice")
             seen.add(anchor.id)
         return anchors
+
+
+class AnchorOut(_Out):
+    id: int
+    x: float
+    y: float
+
+    @classmethod
+    def from_domain(cls, a: Anchor) -> AnchorOut:
+        return cls(id=a.id, x=a.x, y=a.y)
+
+
+class AnchorsOut(RootModel[list[AnchorOut]]):
+    """Anchors (or the simulator's true positions): ``[{"id", "x", "y"}]``, metres."""

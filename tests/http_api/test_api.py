@@ -170,3 +170,9 @@ async def test_get_calibration_shows_values_a_put_would_refuse(client: Client, s
     assert (got["a"], got["c"]) == (5000.0, 2e5)
     refused = await client.put("/api/v1/calibration", json={"a": 5000.0})
     assert refused.status == 422
+
+
+async def test_get_anchors_shows_what_a_file_allowed(client: Client, service: FakeService) -> None:
+    service.anchors = [Anchor(70000, 2e6, 0.0)]  # beyond what a PUT accepts
+    assert await (await client.get("/api/v1/anchors")).json() == [{"id": 70000, "x": 2e6, "y": 0.0}]
+    assert (await client.put("/api/v1/anchors", json=[{"id": 70000, "x": 0, "y": 0}])).status == 422
