@@ -6,7 +6,8 @@ no aiohttp, no SQLite. Methods are coroutines so that an implementation may read
 a worker thread; none of them may block the event loop.
 
 Errors: a method raises ``UnknownRound`` (-> 404), ``Conflict`` (-> 409) or ``InvalidRequest``
-(-> 422) with a message fit for the user; anything else it raises is a bug (-> a logged 500).
+(-> 422) with a message fit for the user; another ``SnapdError`` (a full disk: ``StoreError``) is
+the daemon's own trouble (-> 503 with its message); anything else is a bug (-> a logged 500).
 """
 
 from __future__ import annotations
