@@ -86,6 +86,8 @@ class Daemon:
         self._unhook_link: list[Callable[[], None]] = []
         self._started = time.monotonic()
         self.bound: tuple[str, int] | None = None
+        self._time_scale = 1.0
+        """The simulator's time scale (simulated seconds per wall second); 1 on a real network."""
         self.sources = Sources("default", "none")
 
     # -- the parts (present between start and stop) ---------------------------------------------
