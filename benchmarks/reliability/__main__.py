@@ -79,7 +79,11 @@ async def _table(
     rows = []
     for key, run in scenarios:
         _print(f"... {key}")
-        result = await run()
+        try:
+            result = await run()
+        except (RuntimeError, TimeoutError, OSError) as err:  # one scenario's failure, not the run's
+            result = FaultResult(key, notes=[f"did not finish: {type(err).__name__}: {str(err)[:300]}"])
+            result.checks["the scenario finished"] = False
         rows.append(result.row())
         problems += [f"{result.name}: {p}" for p in result.problems()]
         out[key] = dataclasses.asdict(result)
@@ -87,7 +91,7 @@ async def _table(
     _print("\n" + markdown_table(HEADER, rows) + "\n")
 
 
-def run_fuzz(b: Budget, problems: list[str], out: dict[str, Any]) -> None:
+def run_fuzz(b: Budget, problems: list[str], out: dict[str, Any], targets: str | None) -> None:
     header = [
         "target",
         "inputs",
@@ -99,7 +103,8 @@ def run_fuzz(b: Budget, problems: list[str], out: dict[str, Any]) -> None:
         "wall s",
     ]
     rows = []
-    for r in fuzz.fuzz_all(b.fuzz_inputs, seed=1, trace_memory=b.trace_memory):
+    wanted = targets.split(",") if targets else None
+    for r in fuzz.fuzz_all(b.fuzz_inputs, seed=1, trace_memory=b.trace_memory, only=wanted):
         rows.append(
             [
                 r.target,
@@ -183,7 +188,7 @@ async def main_async(args: argparse.Namespace, out: dict[str, Any]) -> int:
     if "storage" in only:
         await run_storage(work, budget, problems, out)
     if "fuzz" in only:
-        run_fuzz(budget, problems, out)
+        run_fuzz(budget, problems, out, args.fuzz_targets)
     if "api" in only:
         await run_api(work, budget, problems, out)
     if "load" in only:
@@ -200,6 +205,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.reliability", description=__doc__)
     parser.add_argument("--quick", action="store_true", help="the small budget CI runs")
     parser.add_argument("--only", metavar="SECTIONS", help=f"comma-separated: {','.join(SECTIONS)}")
+    parser.add_argument(
+        "--fuzz-targets", metavar="NAMES", help="comma-separated: frames,csv,calibration,config (default all)"
+    )
     parser.add_argument("--json", metavar="FILE", help="also write every figure as JSON")
     parser.add_argument(
         "--workdir", metavar="DIR", help="where daemons keep state and logs (default: a temp dir)"

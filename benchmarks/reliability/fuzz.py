@@ -309,17 +309,26 @@ def fuzz(
     return result
 
 
+SHORT_NAMES = {
+    "frames": "frames",
+    "csv": "measurements CSV",
+    "calibration": "calibration TOML",
+    "config": "config",
+}
+
+
 def fuzz_all(
-    inputs: int, *, seed: int = 0, only: str | None = None, trace_memory: bool = True
+    inputs: int, *, seed: int = 0, only: list[str] | None = None, trace_memory: bool = True
 ) -> list[FuzzResult]:
-    """Every target (or ``only``) with ``inputs`` inputs each."""
+    """Every target (or those ``only`` names, short names as in SHORT_NAMES) with ``inputs`` each."""
+    wanted = None if only is None else {SHORT_NAMES.get(n, n) for n in only}
     scratch = _Scratch()
     try:
         targets = make_targets(scratch)
         return [
             fuzz(t, inputs, seed=seed, trace_memory=trace_memory)
             for name, t in targets.items()
-            if only in (None, name)
+            if wanted is None or name in wanted
         ]
     finally:
         scratch.remove()
