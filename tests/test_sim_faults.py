@@ -141,9 +141,11 @@ async def test_an_active_sensor_that_dies_sends_nothing_more(start: Rig) -> None
     await host.send(3, m.SetActive(round=3, polls=30, first=1, last=4, give_up=0))
     await host.wait_for(lambda h: isinstance(h.message, m.RssiReport) and h.src == 3, timeout_s=5)
     sim.network.kill(3)
+    # Reports that fell due before the death may still go out (a lagging loop sends them late);
+    # after that, nothing: the count stands still, and no ACTIVE_DONE ever comes.
+    await host.quiet(2.0 / SCALE)
     sent = sim.counters()["reports_sent"]
     await host.quiet(10.0 / SCALE)
-    # What was on the air or in the relay's queue still arrives; nothing new is sent.
     assert sim.counters()["reports_sent"] == sent
     assert len(host.of(m.RssiReport, 3)) <= sent
     assert not host.of(m.ActiveDone, 3)

@@ -1,8 +1,8 @@
 """The emulated motes: the relay's forwarding and every sensor's handling of the ten commands.
 
-PROTOCOL.md sections 2-4 and the edge cases of 3a. Frames between motes go over the simulated
-radio (``radio.py``); the relay hands frames for the SNAP to ``uplink`` (the serial side) and
-gets the SNAP's packets from ``from_host``. All delays are simulated seconds on a ``SimClock``.
+PROTOCOL.md sections 2-4 and the edge cases of 3a. Frames between motes go over the ``Air``
+(``air.py``); the relay hands frames for the SNAP to ``uplink`` (the serial side) and gets the
+SNAP's packets from ``from_host``. All delays are simulated seconds on the ``Timeline``.
 """
 
 from __future__ import annotations
@@ -13,45 +13,23 @@ import math
 import random
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
 from snapd import messages as m
 from snapd.frames import BROADCAST, SNAP_ADDRESS, AmPacket
+from snapd.sim.air import Air, Timeline
 from snapd.sim.faults import Biased, Dead, Dies, RadioLoss
-from snapd.sim.radio import BoolArray, BurstLoss, IntArray, RadioChannel, pa_output_dbm
-from snapd.sim.scenario import NodeSpec, Scenario
+from snapd.sim.mote import Mote, Sweep
+from snapd.sim.radio import BurstLoss, RadioChannel, pa_output_dbm
+from snapd.sim.scenario import Scenario
 from snapd.sim.sweep import LinkState, SweepArgs, SweepPlan, plan_sweep
 from snapd.sim.timing import SimClock, airtime_s
 
 log = logging.getLogger(__name__)
 
-POWER_UP_INTERVAL_MS = 100
-POWER_UP_TIMEOUT_MS = 50
 REPORT_AIRTIME_S = airtime_s(4 + 8 * m.MAX_EXCHANGES_PER_REPORT)
 _ACKED = (m.AmType.CONFIGURE, m.AmType.SET_ACTIVE, m.AmType.SET_PASSIVE)
-
-
-@dataclass
-class _Sweep:
-    command: m.SetActive
-    task: asyncio.Task[None]
-
-
-@dataclass
-class Mote:
-    """One sensor's state; the relay is one of them."""
-
-    spec: NodeSpec
-    index: int
-    channel: int
-    tx_power: int
-    poll_interval_ms: int = POWER_UP_INTERVAL_MS
-    reply_timeout_ms: int = POWER_UP_TIMEOUT_MS
-    sweep: _Sweep | None = None
-    last_command: m.SetActive | None = None
-    last_done: m.ActiveDone | None = None
 
 
 class SimNetwork:
@@ -83,20 +61,20 @@ class SimNetwork:
             elif isinstance(f, RadioLoss):
                 loss_faults.append(f)
         self.radio = RadioChannel(scenario.radio, n, self.rng, bias)
-        self._loss = [
+        losses = [
             BurstLoss(n, f.prob, f.burst, self.rng, None if f.node is None else self.index[f.node])
             for f in loss_faults
         ]
+        self.timeline = Timeline(clock)
+        self.air = Air(
+            self.timeline, self.radio, scenario.timing, losses, self.dead_at, self.prng, self.counts
+        )
         self.motes = [
             Mote(spec=s, index=k, channel=scenario.channel, tx_power=s.tx_power)
             for k, s in enumerate(scenario.nodes)
         ]
         self.relay = self.motes[self.index[scenario.relay]]
-        self._medium_free_at = 0.0
-        self._timers: set[asyncio.TimerHandle] = set()
-        self._closed = False
         self.sweep_time_s = 0.0
-        self._event_t: float | None = None
         """Simulated seconds of every sweep planned so far (what the sweeps take on real motes)."""
 
     # -- public ---------------------------------------------------------------------------
@@ -112,10 +90,7 @@ class SimNetwork:
         return dict(self.counts)
 
     async def close(self) -> None:
-        self._closed = True
-        for h in self._timers:
-            h.cancel()
-        self._timers.clear()
+        self.timeline.close()
         tasks = [mote.sweep.task for mote in self.motes if mote.sweep is not None]
         for t in tasks:
             t.cancel()
@@ -128,7 +103,7 @@ class SimNetwork:
             return
         relay = self.relay
         if packet.dest in (relay.spec.id, BROADCAST):
-            self._later(self.scenario.timing.processing_ms / 1000.0, self._handle, relay, packet)
+            self.timeline.later(self.scenario.timing.processing_ms / 1000.0, self._handle, relay, packet)
         if packet.dest != relay.spec.id:
             # PROTOCOL.md 2: every host frame not for the relay goes on the air, broadcast included.
             if packet.dest == BROADCAST:
@@ -136,110 +111,34 @@ class SimNetwork:
             else:
                 targets = [mo for mo in self.motes if mo.spec.id == packet.dest]
             self.counts["radio_from_relay"] += 1
-            self._transmit(relay, targets, packet, unicast=packet.dest != BROADCAST)
+            self.air.transmit(relay, targets, packet, self._arrive, unicast=packet.dest != BROADCAST)
 
     # -- the radio ------------------------------------------------------------------------
-
-    def _now(self) -> float:
-        """Simulated time of the event being handled: when it was due, not how late it runs.
-
-        Timers run late on a loaded machine or at a high time scale; what they do next is timed
-        from when they were due, so that the simulated timeline does not depend on the lag.
-        """
-        return self._event_t if self._event_t is not None else self.clock.now()
-
-    def _later(self, delay_s: float, callback: Callable[..., object], *args: object) -> None:
-        self._at(self._now() + delay_s, callback, *args)
-
-    def _at(self, t: float, callback: Callable[..., object], *args: object) -> None:
-        """Run ``callback(*args)`` at simulated time ``t``; cancelled by close()."""
-        if self._closed:
-            return
-        handle: asyncio.TimerHandle
-
-        def fire() -> None:
-            self._timers.discard(handle)
-            self._event_t = t
-            try:
-                callback(*args)
-            finally:
-                self._event_t = None
-
-        handle = self.clock.call_at(t, fire)
-        self._timers.add(handle)
-
-    def _frame_heard(self, src: Mote, dst: Mote, t: float) -> bool:
-        if not (self.alive(src.index, t) and self.alive(dst.index, t)):
-            return False
-        a = np.array([src.index])
-        b = np.array([dst.index])
-        pa = src.spec.positions(np.array([t]))
-        pb = dst.spec.positions(np.array([t]))
-        power = self.radio.mean_power(a, b, pa, pb, np.array([pa_output_dbm(src.tx_power)]))
-        power = power + self.radio.fading(src.index, b, np.array([[t]]))[0] + self.radio.noise((1,))
-        ok = bool(self.radio.received(power)[0])
-        if ok and self._loss:
-            ok = not bool(self._extra_loss(src.index, b, 1)[0, 0])
-        return ok
-
-    def _transmit(self, src: Mote, targets: list[Mote], packet: AmPacket, *, unicast: bool) -> None:
-        """Send ``packet`` over the air from ``src``; each target handles it if it hears it.
-
-        CSMA on one shared channel (version 1 is single hop: all motes hear the relay): the
-        frame starts after a random backoff once the channel is free. A unicast frame is resent
-        up to ``mac_retries`` times until the link-layer ACK comes back.
-        """
-        tm = self.scenario.timing
-        now = self._now()
-        start = max(now + self.prng.uniform(0.0, tm.mac_backoff_ms / 1000.0), self._medium_free_at)
-        air = airtime_s(len(packet.payload))
-        attempts = 1 + (tm.mac_retries if unicast else 0)
-        end = start + air
-        for target in targets:
-            for attempt in range(attempts):
-                t = start + attempt * (air + airtime_s(0))
-                if self._frame_heard(src, target, t):
-                    end = max(end, t + air)
-                    self._at(t + air, self._arrive, target, src, packet)
-                    break
-                self.counts["radio_lost"] += 1
-                end = max(end, t + air + airtime_s(0))
-        self._medium_free_at = end
 
     def _arrive(self, target: Mote, src: Mote, packet: AmPacket) -> None:
         if target is self.relay and packet.dest == SNAP_ADDRESS:
             self._forward(packet)
             return
         if packet.dest in (target.spec.id, BROADCAST):
-            self._later(self.scenario.timing.processing_ms / 1000.0, self._handle, target, packet)
+            self.timeline.later(self.scenario.timing.processing_ms / 1000.0, self._handle, target, packet)
 
     def _forward(self, packet: AmPacket) -> None:
         if not self.alive(self.relay.index):
             return
         self.counts["to_host"] += 1
-        self.uplink(packet, self._now())
+        self.uplink(packet, self.timeline.now())
 
     def _to_host(self, mote: Mote, message: m.Message, at: float | None = None) -> None:
         """Send ``message`` toward the SNAP (``at``: the simulated time it is sent, if not now)."""
         if at is not None:
-            self._event_t = at
-            try:
+            with self.timeline.as_of(at):
                 self._to_host(mote, message)
-            finally:
-                self._event_t = None
             return
         packet = m.to_packet(message, dest=SNAP_ADDRESS, src=mote.spec.id, group=self.scenario.group)
         if mote is self.relay:
             self._forward(packet)
         else:
-            self._transmit(mote, [self.relay], packet, unicast=True)
-
-    def _extra_loss(self, a: int, peers: IntArray, n_polls: int) -> BoolArray:
-        """Losses of the scenario's radio-loss faults, per link and frame."""
-        lost = np.zeros((peers.size, n_polls), dtype=bool)
-        for burst in self._loss:
-            lost |= burst.step(a, peers, n_polls)
-        return lost
+            self.air.transmit(mote, [self.relay], packet, self._arrive, unicast=True)
 
     # -- the commands ---------------------------------------------------------------------
 
@@ -250,10 +149,10 @@ class SimNetwork:
             # PROTOCOL.md 3a: ACKs to a broadcast wait a random 0..20 ms so they rarely collide.
             delay = self.prng.uniform(0.0, self.scenario.timing.ack_delay_max_ms / 1000.0)
         ack = m.Ack(acked_type=int(acked), round=round_id, status=int(status))
-        self._later(delay, self._to_host, mote, ack)
+        self.timeline.later(delay, self._to_host, mote, ack)
 
     def _handle(self, mote: Mote, packet: AmPacket) -> None:
-        if not self.alive(mote.index) or self._closed:
+        if not self.alive(mote.index) or self.timeline.closed:
             return
         try:
             am_type = m.AmType(packet.am_type)
@@ -276,7 +175,7 @@ class SimNetwork:
             return
         if isinstance(message, m.Discover):
             delay = self.prng.uniform(0.0, message.backoff_ms / 1000.0)
-            self._later(delay, self._announce, mote, message.nonce)
+            self.timeline.later(delay, self._announce, mote, message.nonce)
         elif isinstance(message, m.Configure):
             self._configure(mote, packet, message)
         elif isinstance(message, m.SetActive):
@@ -327,16 +226,18 @@ class SimNetwork:
         if c == mote.last_command and mote.last_done is not None:
             # A resend that crossed the ACK, or a lost ACTIVE_DONE: the same ACTIVE_DONE again.
             self.counts["active_done_repeat"] += 1
-            self._later(2 * self.scenario.timing.processing_ms / 1000.0, self._to_host, mote, mote.last_done)
+            self.timeline.later(
+                2 * self.scenario.timing.processing_ms / 1000.0, self._to_host, mote, mote.last_done
+            )
             return
         mote.last_command = None
         mote.last_done = None
         task = asyncio.get_running_loop().create_task(
-            self._run_sweep(mote, c, self._now() + 2 * self.scenario.timing.processing_ms / 1000.0),
+            self._run_sweep(mote, c, self.timeline.now() + 2 * self.scenario.timing.processing_ms / 1000.0),
             name=f"sim-sweep-{mote.spec.id}",
         )
         task.add_done_callback(self._sweep_ended)
-        mote.sweep = _Sweep(command=c, task=task)
+        mote.sweep = Sweep(command=c, task=task)
 
     def _set_passive(self, mote: Mote, packet: AmPacket, c: m.SetPassive) -> None:
         sweep = mote.sweep
@@ -363,7 +264,7 @@ class SimNetwork:
             rssi_kind=self.scenario.rssi_kind,
             band_mhz=self.scenario.radio.band_mhz,
             timing=self.scenario.timing,
-            extra_loss=self._extra_loss if self._loss else None,
+            extra_loss=self.air.extra_loss if self.air.losses else None,
         )
 
     def plan(self, mote: Mote, c: m.SetActive, t0: float) -> SweepPlan:
