@@ -165,6 +165,7 @@ def _xy(p: Positions, ids: list[int]) -> np.ndarray:
     return np.array([(nodes[i].x, nodes[i].y) for i in ids])
 
 
+@pytest.mark.slow
 def test_a_streamed_round_is_localized_about_as_well_as_the_batch_solve() -> None:
     net = make_network(15, sigma_db=2.0, sigma_fast_db=1.0, polls=2, seed=8)
     est = _bootstrapped(net)
@@ -216,6 +217,7 @@ def test_a_sensor_that_joins_mid_stream_is_flagged_then_localized() -> None:
     assert aligned_rmse(_xy(p, ids), truth) < 1.0
 
 
+@pytest.mark.slow
 def test_a_moving_sensor_is_tracked() -> None:
     rng = np.random.default_rng(10)
     anchors_net = make_network(6, sigma_db=1.0, sigma_fast_db=0.5, polls=2, seed=11, spacing_m=4.0)
