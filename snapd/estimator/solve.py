@@ -12,7 +12,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from snapd.estimator import batch, starts
+from snapd.estimator import batch, offsets, starts
 from snapd.estimator.api import LocateOptions, Positions
 from snapd.estimator.bidirectional import links_for
 from snapd.estimator.calibration import Calibration
@@ -131,12 +131,15 @@ def use_offsets(opts: LocateOptions, links: Links, active: IntArray) -> bool:
     """Offsets are estimated when asked, or ("auto") when the network is redundant enough.
 
     Enough: every active node has at least three neighbours and there are more pairs than
-    position and offset unknowns together (about 3n), so offsets cannot absorb the geometry.
+    position and offset unknowns together (about 3n), so offsets cannot absorb the geometry; and
+    at most MULTI_START_LIMIT nodes (beyond, offsets cost two more solves of twice the size).
     """
     if opts.solver != "ml" or opts.offsets == "off":
         return False
     if opts.offsets == "on":
         return True
+    if active.shape[0] > MULTI_START_LIMIT:
+        return False  # two more solves with 2n more unknowns: ask for them with "on"
     deg = links.degree()[active]
     pairs = int(
         np.unique(np.minimum(links.tx, links.rx) * links.n_nodes + np.maximum(links.tx, links.rx)).size
@@ -192,7 +195,32 @@ def fit(
         if best is None or (math.isfinite(res.cost) and res.cost < best[1].cost):
             best = (name, res)
     assert best is not None
-    return Fit(problem, best[1], best[0], tuple(tried), active, anchor_idx, absolute)
+    result = best[1]
+    if problem.offsets and opts.offsets == "auto":
+        problem, result = _keep_significant_offsets(problem, result, opts)
+    return Fit(problem, result, best[0], tuple(tried), active, anchor_idx, absolute)
+
+
+def _keep_significant_offsets(
+    problem: batch.Problem, result: batch.BatchResult, opts: LocateOptions
+) -> tuple[batch.Problem, batch.BatchResult]:
+    """Solve again with only the significant offsets free (none: without offsets)."""
+    free = offsets.significant(problem, result)
+    n = problem.n_nodes
+    if not free.any():
+        plain = replace(problem, offsets=False)
+        return plain, batch.levenberg_marquardt(plain, result.positions, max_iterations=opts.max_iterations)
+    sparse = replace(problem, offset_free=free)
+    state = np.concatenate(
+        [
+            result.positions.reshape(-1),
+            np.where(free[:n], result.tx_offset, 0.0),
+            np.where(free[n:], result.rx_offset, 0.0),
+        ]
+    )
+    return sparse, batch.levenberg_marquardt(
+        sparse, result.positions, max_iterations=opts.max_iterations, state=state
+    )
 
 
 def run(

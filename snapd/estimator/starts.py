@@ -58,8 +58,13 @@ def pair_ranges(links: Links, channel: Channel, rssi: FloatArray | None = None) 
 
 
 def _circle_intersection(d1: float, d2: float, base: float) -> tuple[float, float]:
-    """Eq. 2-3: a point at d1 from (0, 0) and d2 from (base, 0), y >= 0 (clamped when they miss)."""
+    """Eq. 2-3: a point at d1 from (0, 0) and d2 from (base, 0), y >= 0.
+
+    When the circles miss each other (noisy ranges), x is clipped to [-d1, d1] and y = 0: the
+    point of the first circle nearest the second, instead of an x far outside both circles.
+    """
     x = (d1 * d1 - d2 * d2 + base * base) / (2.0 * base)
+    x = min(max(x, -d1), d1)
     y2 = d1 * d1 - x * x
     return x, float(np.sqrt(y2)) if y2 > 0.0 else 0.0
 
