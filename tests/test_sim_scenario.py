@@ -95,6 +95,13 @@ def test_a_scenario_file_by_path(tmp_path: Path) -> None:
         (("relay = 1", 'relay = "one"'), "scenario.relay", "whole number"),
         (('name = "tiny"', 'name = "tiny"\ncolour = 3'), "scenario", "unknown key(s) colour"),
         (("x = 3.0", 'x = "far"'), "nodes[1].x", "finite number"),
+        (("x = 3.0", ""), "nodes[1].x", "is required"),
+        (("[calibration]", "[[radio.walls]]\nx1 = 0.0\n\n[calibration]"), "radio.walls[0].y1", "is required"),
+        (
+            ("[calibration]", '[[faults]]\nkind = "dead"\nnode = 2\nwhen = 3\n\n[calibration]'),
+            "faults[0]",
+            "when",
+        ),
         (("[calibration]", '[[faults]]\nkind = "dead"\nnode = 9\n\n[calibration]'), "faults", "sensor 9"),
         (("[calibration]", '[[faults]]\nkind = "melted"\n\n[calibration]'), "faults[0].kind", "melted"),
         (

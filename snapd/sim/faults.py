@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from snapd.errors import InputFileError
+from snapd.sim.tables import TableReader
 
 
 @dataclass(frozen=True, slots=True)
@@ -76,85 +77,45 @@ class Unplug:
 Fault = Biased | Dead | Dies | RadioLoss | LineNoise | Duplicates | Unplug
 
 
-class _Entry:
-    """Typed access to one ``[[faults]]`` table, naming ``faults[k].key`` in every error."""
-
-    def __init__(self, source: str, index: int, table: Mapping[str, Any], allowed: set[str]) -> None:
-        self.source = source
-        self.prefix = f"faults[{index}]"
-        self.table = table
-        unknown = set(table) - allowed - {"kind"}
-        if unknown:
-            self.fail("", f"unknown key(s) {', '.join(sorted(unknown))} for kind {table['kind']!r}")
-
-    def fail(self, key: str, problem: str) -> None:
-        field = f"{self.prefix}.{key}" if key else self.prefix
-        raise InputFileError(self.source, problem, field=field)
-
-    def number(
-        self, key: str, default: float | None = None, *, lo: float = 0.0, hi: float | None = None
-    ) -> float:
-        value = self.table.get(key, default)
-        if value is None:
-            self.fail(key, "is required")
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            self.fail(key, f"must be a number, not {value!r}")
-        v = float(value)
-        if v < lo or (hi is not None and v > hi):
-            self.fail(key, f"{v} is outside {lo}..{hi if hi is not None else 'inf'}")
-        return v
-
-    def integer(self, key: str, default: int | None = None, *, lo: int = 0) -> int:
-        value = self.table.get(key, default)
-        if value is None:
-            self.fail(key, "is required")
-        if isinstance(value, bool) or not isinstance(value, int):
-            self.fail(key, f"must be a whole number, not {value!r}")
-        assert isinstance(value, int)
-        if value < lo:
-            self.fail(key, f"{value} is below {lo}")
-        return value
-
-
-def _biased(e: _Entry) -> Fault:
+def _biased(e: TableReader) -> Fault:
     return Biased(node=e.integer("node", lo=1), tx_offset_db=e.number("tx_offset_db", lo=-60.0, hi=60.0))
 
 
-def _dead(e: _Entry) -> Fault:
+def _dead(e: TableReader) -> Fault:
     return Dead(node=e.integer("node", lo=1))
 
 
-def _dies(e: _Entry) -> Fault:
-    return Dies(node=e.integer("node", lo=1), at_s=e.number("at_s"))
+def _dies(e: TableReader) -> Fault:
+    return Dies(node=e.integer("node", lo=1), at_s=e.number("at_s", lo=0.0))
 
 
-def _radio_loss(e: _Entry) -> Fault:
+def _radio_loss(e: TableReader) -> Fault:
     node = e.table.get("node")
     return RadioLoss(
-        prob=e.number("prob", hi=0.99),
+        prob=e.number("prob", lo=0.0, hi=0.99),
         burst=e.number("burst", 1.0, lo=1.0),
         node=e.integer("node", lo=1) if node is not None else None,
     )
 
 
-def _line_noise(e: _Entry) -> Fault:
+def _line_noise(e: TableReader) -> Fault:
     return LineNoise(
-        garbage_per_s=e.number("garbage_per_s", 0.0),
+        garbage_per_s=e.number("garbage_per_s", 0.0, lo=0.0),
         garbage_bytes=e.integer("garbage_bytes", 8, lo=1),
-        corrupt_prob=e.number("corrupt_prob", 0.0, hi=1.0),
-        corrupt_rx_prob=e.number("corrupt_rx_prob", 0.0, hi=1.0),
+        corrupt_prob=e.number("corrupt_prob", 0.0, lo=0.0, hi=1.0),
+        corrupt_rx_prob=e.number("corrupt_rx_prob", 0.0, lo=0.0, hi=1.0),
     )
 
 
-def _duplicates(e: _Entry) -> Fault:
-    return Duplicates(prob=e.number("prob", hi=1.0))
+def _duplicates(e: TableReader) -> Fault:
+    return Duplicates(prob=e.number("prob", lo=0.0, hi=1.0))
 
 
-def _unplug(e: _Entry) -> Fault:
-    return Unplug(at_s=e.number("at_s"), for_s=e.number("for_s", lo=0.0))
+def _unplug(e: TableReader) -> Fault:
+    return Unplug(at_s=e.number("at_s", lo=0.0), for_s=e.number("for_s", lo=0.0))
 
 
-_KINDS: dict[str, tuple[set[str], Callable[[_Entry], Fault]]] = {
+_KINDS: dict[str, tuple[set[str], Callable[[TableReader], Fault]]] = {
     "biased": ({"node", "tx_offset_db"}, _biased),
     "dead": ({"node"}, _dead),
     "dies": ({"node", "at_s"}, _dies),
@@ -179,5 +140,5 @@ def parse_faults(source: str, raw: Any) -> tuple[Fault, ...]:
                 source, f"kind {kind!r} is not one of {', '.join(sorted(_KINDS))}", field=f"faults[{k}].kind"
             )
         allowed, build = _KINDS[kind]
-        out.append(build(_Entry(source, k, table, allowed)))
+        out.append(build(TableReader(source, f"faults[{k}]", table, allowed | {"kind"})))
     return tuple(out)

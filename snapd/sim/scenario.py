@@ -23,6 +23,7 @@ from snapd.estimator.calibration import Calibration
 from snapd.files import PositionRow, calibration_from_dict
 from snapd.sim.faults import Fault, parse_faults
 from snapd.sim.radio import RadioParams, Wall
+from snapd.sim.tables import TableReader
 
 RSSI_KINDS = ("dbm", "adc")
 
@@ -139,61 +140,9 @@ _GENERATE_KEYS = {"count", "width", "height", "min_spacing", "battery_mv", "tx_p
 _WALL_KEYS = {"x1", "y1", "x2", "y2", "loss_db"}
 
 
-class _Reader:
-    """Typed reads from one TOML table, naming ``table.key`` in every error."""
-
-    def __init__(self, source: str, prefix: str, table: Any, allowed: set[str]) -> None:
-        self.source = source
-        self.prefix = prefix
-        if not isinstance(table, Mapping):
-            raise InputFileError(source, "must be a table", field=prefix)
-        self.table: Mapping[str, Any] = table
-        unknown = set(table) - allowed
-        if unknown:
-            raise InputFileError(source, f"unknown key(s) {', '.join(sorted(unknown))}", field=prefix)
-
-    def fail(self, key: str, problem: str) -> InputFileError:
-        return InputFileError(self.source, problem, field=f"{self.prefix}.{key}")
-
-    def has(self, key: str) -> bool:
-        return key in self.table
-
-    def number(self, key: str, default: float, *, lo: float = -math.inf, hi: float = math.inf) -> float:
-        value = self.table.get(key, default)
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-            raise self.fail(key, f"must be a finite number, not {value!r}")
-        if not lo <= value <= hi:
-            raise self.fail(key, f"{value} is outside {lo}..{hi}")
-        return float(value)
-
-    def integer(self, key: str, default: int | None, *, lo: int = 0, hi: int = 2**31) -> int:
-        value = self.table.get(key, default)
-        if value is None:
-            raise self.fail(key, "is required")
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.fail(key, f"must be a whole number, not {value!r}")
-        if not lo <= value <= hi:
-            raise self.fail(key, f"{value} is outside {lo}..{hi}")
-        return value
-
-    def string(self, key: str, default: str, choices: tuple[str, ...] | None = None) -> str:
-        value = self.table.get(key, default)
-        if not isinstance(value, str):
-            raise self.fail(key, f"must be a string, not {value!r}")
-        if choices is not None and value not in choices:
-            raise self.fail(key, f"{value!r} is not one of {', '.join(choices)}")
-        return value
-
-    def boolean(self, key: str, default: bool) -> bool:
-        value = self.table.get(key, default)
-        if not isinstance(value, bool):
-            raise self.fail(key, f"must be true or false, not {value!r}")
-        return value
-
-
 def _radio(source: str, raw: Any) -> RadioParams:
     allowed = {f.name for f in fields(RadioParams)}
-    r = _Reader(source, "radio", raw, allowed)
+    r = TableReader(source, "radio", raw, allowed)
     defaults = RadioParams()
     values: dict[str, Any] = {}
     for f in fields(RadioParams):
@@ -213,20 +162,20 @@ def _radio(source: str, raw: Any) -> RadioParams:
         raise r.fail("walls", "must be an array of tables ([[radio.walls]])")
     wall_list: list[Wall] = []
     for k, w in enumerate(walls):
-        wr = _Reader(source, f"radio.walls[{k}]", w, _WALL_KEYS)
+        wr = TableReader(source, f"radio.walls[{k}]", w, _WALL_KEYS)
         wall_list.append(
             Wall(
-                x1=wr.number("x1", math.nan),
-                y1=wr.number("y1", math.nan),
-                x2=wr.number("x2", math.nan),
-                y2=wr.number("y2", math.nan),
+                x1=wr.number("x1"),
+                y1=wr.number("y1"),
+                x2=wr.number("x2"),
+                y2=wr.number("y2"),
                 loss_db=wr.number("loss_db", 6.0, lo=0),
             )
         )
     return RadioParams(**values, walls=tuple(wall_list))
 
 
-def _path(r: _Reader) -> tuple[tuple[float, float, float], ...]:
+def _path(r: TableReader) -> tuple[tuple[float, float, float], ...]:
     raw = r.table.get("path", [])
     if not isinstance(raw, list):
         raise r.fail("path", "must be an array of [t, x, y] points")
@@ -249,11 +198,11 @@ def _nodes(source: str, raw: Any) -> list[NodeSpec]:
         raise InputFileError(source, "must be an array of tables ([[nodes]])", field="nodes")
     out: list[NodeSpec] = []
     for k, table in enumerate(raw):
-        r = _Reader(source, f"nodes[{k}]", table, _NODE_KEYS)
+        r = TableReader(source, f"nodes[{k}]", table, _NODE_KEYS)
         path = _path(r)
-        first = (path[0][1], path[0][2]) if path else (math.nan, math.nan)
-        x = r.number("x", first[0]) if (r.has("x") or not path) else first[0]
-        y = r.number("y", first[1]) if (r.has("y") or not path) else first[1]
+        # A walking sensor starts where its path does unless x, y say otherwise.
+        x = r.number("x", path[0][1] if path else None)
+        y = r.number("y", path[0][2] if path else None)
         out.append(
             NodeSpec(
                 id=r.integer("id", None, lo=1, hi=0xFFFE),
@@ -270,10 +219,10 @@ def _nodes(source: str, raw: Any) -> list[NodeSpec]:
 
 def _generate(source: str, raw: Any, seed: int) -> list[NodeSpec]:
     """Sensors scattered at random (seeded), at least ``min_spacing`` apart (by rejection)."""
-    r = _Reader(source, "generate", raw, _GENERATE_KEYS)
+    r = TableReader(source, "generate", raw, _GENERATE_KEYS)
     count = r.integer("count", None, lo=1, hi=65534)
-    width = r.number("width", math.nan, lo=0.1)
-    height = r.number("height", math.nan, lo=0.1)
+    width = r.number("width", lo=0.1)
+    height = r.number("height", lo=0.1)
     spacing = r.number("min_spacing", 0.0, lo=0.0)
     battery = r.integer("battery_mv", 3000, lo=1800, hi=3600)
     power = r.integer("tx_power", 0x80, lo=1, hi=255)
@@ -307,7 +256,7 @@ def parse_scenario(doc: Mapping[str, Any], source: str) -> Scenario:
         raise InputFileError(
             source, f"unknown table(s) {', '.join(sorted(unknown))}", field=sorted(unknown)[0]
         )
-    s = _Reader(source, "scenario", doc.get("scenario", {}), _SCENARIO_KEYS)
+    s = TableReader(source, "scenario", doc.get("scenario", {}), _SCENARIO_KEYS)
     seed = s.integer("seed", 1, lo=0)
     if ("nodes" in doc) == ("generate" in doc):
         raise InputFileError(source, "give exactly one of [[nodes]] and [generate]", field="nodes")
@@ -361,7 +310,7 @@ def _table(source: str, raw: Any, name: str) -> Mapping[str, Any]:
 
 
 def _timing(source: str, raw: Any) -> Timing:
-    r = _Reader(source, "timing", raw, {f.name for f in fields(Timing)})
+    r = TableReader(source, "timing", raw, {f.name for f in fields(Timing)})
     d = Timing()
     return Timing(
         processing_ms=r.number("processing_ms", d.processing_ms, lo=0.0),
