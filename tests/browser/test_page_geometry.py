@@ -147,3 +147,34 @@ async def test_links_average_both_directions_and_sign_residuals_by_strength(
     )
     assert link["rssi"] == pytest.approx(-60.0)
     assert link["residual"] is None
+
+
+DENSE_JS = """async (n) => {
+    const { drawMap } = await import('./static/js/map.js');
+    const sensors = [];
+    for (let i = 1; i <= n; i++) {
+        sensors.push({ id: i, x: i % 6, y: Math.floor(i / 6), ellipse: null, status: 'ok', flags: [], anchor: false, active: false });
+    }
+    const links = [];
+    for (let a = 1; a <= n; a++) for (let b = a + 1; b <= n; b++) links.push({ a, b, rssi: -40 - a - b, residual: null, n: 1 });
+    const svg = document.getElementById('map');
+    drawMap(svg, { sensors, anchors: [], truth: null, links, frame: 'relative', unit: 'dBm', sigma: 4, sign: 1 },
+            { links: 'rssi', ellipses: true, truth: false });
+    const segments = [...svg.querySelectorAll('path.link-bucket')].map(p => p.getAttribute('d').split('M').length - 1);
+    return { lines: svg.querySelectorAll('line.link').length, buckets: segments.length, segments: segments.reduce((s, x) => s + x, 0) };
+}"""
+
+
+async def test_a_dense_network_draws_its_links_as_few_paths(
+    open_page: PageOpener, canned: tuple[CannedDaemon, str]
+) -> None:
+    _, url = canned
+    page, _ = await open_page(url)
+    # 20 sensors, 190 links: one element each (with a tooltip).
+    few = await page.evaluate(DENSE_JS, 20)
+    assert few == {"lines": 190, "buckets": 0, "segments": 0}
+    # 30 sensors, 435 links: every link still drawn, in at most 8 styles, one path per style.
+    many = await page.evaluate(DENSE_JS, 30)
+    assert many["lines"] == 0
+    assert 1 < many["buckets"] <= 8
+    assert many["segments"] == 435

@@ -21,24 +21,78 @@ function title(parent, text) {
 const fmt = (v, digits = 2) => (Number.isFinite(v) ? v.toFixed(digits) : "—");
 const STATUS_TEXT = { ok: "localized", unloc: "not localizable", outlier: "outlier", silent: "silent" };
 
-/** Stroke colour and width of a link in the chosen mode, or null to leave it out. */
-function linkStyle(link, mode, range, sigma) {
+// Above this many links, each is no longer its own element with a tooltip: links of the same
+// (quantized) style are drawn as one path, which keeps a redraw of a dense network fast
+// (docs/benchmarks.md has the figures).
+const LINK_DETAIL_MAX = 300;
+const LINK_LEVELS = 8;
+
+// Rounds t in [0, 1] to one of `levels` steps (no rounding when levels is 0).
+const quantize = (t, levels) => (levels ? Math.round(t * (levels - 1)) / (levels - 1) : t);
+
+/** Stroke colour and width of a link in the chosen mode (in `levels` steps if > 0), or null to leave it out. */
+function linkStyle(link, mode, range, sigma, levels) {
   if (mode === "rssi") {
     if (!Number.isFinite(link.rssi)) return null;
     // Strongest link of the set: thick and dark; weakest: thin and pale. `range` is of the
     // strengths (reading times the unit's sign), so that this holds for ADC readings too.
     const strength = range.sign * link.rssi;
-    const t = range.max > range.min ? (strength - range.min) / (range.max - range.min) : 1;
+    const t = quantize(range.max > range.min ? (strength - range.min) / (range.max - range.min) : 1, levels);
     return { color: `rgba(40, 60, 90, ${(0.25 + 0.6 * t).toFixed(2)})`, width: 1 + 4 * t };
   }
   if (mode === "residual") {
     if (!Number.isFinite(link.stronger)) return null;
     // In units of the calibration's shadowing spread: |r| = 3 sigma is the widest stroke.
-    const z = Math.min(Math.abs(link.stronger) / sigma, 3) / 3;
+    const z = quantize(Math.min(Math.abs(link.stronger) / sigma, 3) / 3, levels);
     const color = link.stronger >= 0 ? `rgba(201, 42, 42, ${(0.3 + 0.6 * z).toFixed(2)})` : `rgba(25, 113, 194, ${(0.3 + 0.6 * z).toFixed(2)})`;
     return { color, width: 1 + 5 * z };
   }
   return null;
+}
+
+/** Draws the links into `group`: one element each with a tooltip, or bucketed paths when many. */
+function drawLinks(group, model, mode, view, byId) {
+  let min = Infinity;
+  let max = -Infinity;
+  for (const l of model.links) {
+    const strength = model.sign * l.rssi;
+    if (Number.isFinite(strength)) {
+      min = Math.min(min, strength);
+      max = Math.max(max, strength);
+    }
+  }
+  const range = { min, max, sign: model.sign };
+  const detailed = model.links.length <= LINK_DETAIL_MAX;
+  const buckets = new Map(); // "color|width" -> path data, when not detailed
+  for (const link of model.links) {
+    const style = linkStyle(link, mode, range, model.sigma, detailed ? 0 : LINK_LEVELS);
+    const a = byId.get(link.a);
+    const b = byId.get(link.b);
+    if (!style || !a || !b) continue;
+    const x1 = view.x(a.x).toFixed(1);
+    const y1 = view.y(a.y).toFixed(1);
+    const x2 = view.x(b.x).toFixed(1);
+    const y2 = view.y(b.y).toFixed(1);
+    const width = style.width.toFixed(1);
+    if (!detailed) {
+      const key = `${style.color}|${width}`;
+      const parts = buckets.get(key) || [];
+      parts.push(`M${x1},${y1}L${x2},${y2}`);
+      buckets.set(key, parts);
+      continue;
+    }
+    const line = el("line", {
+      class: "link", x1, y1, x2, y2, stroke: style.color, "stroke-width": width, "data-link": `${link.a}-${link.b}`,
+    }, group);
+    const residual = Number.isFinite(link.residual)
+      ? `, residual ${link.residual >= 0 ? "+" : ""}${fmt(link.residual, 1)} ${model.unit} (${link.stronger >= 0 ? "stronger" : "weaker"} than the model at the estimated distance)`
+      : "";
+    title(line, `link ${link.a}–${link.b}: mean RSSI ${fmt(link.rssi, 1)} ${model.unit}${residual} (${link.n} samples)`);
+  }
+  for (const [key, parts] of buckets) {
+    const [color, width] = key.split("|");
+    el("path", { class: "link-bucket", d: parts.join(""), stroke: color, "stroke-width": width, fill: "none" }, group);
+  }
 }
 
 /**
@@ -84,23 +138,7 @@ export function drawMap(svg, model, options) {
   if (box.ymin <= 0 && box.ymax >= 0) el("line", { class: "axis", x1: 0, x2: width, y1: view.y(0), y2: view.y(0) }, axes);
   if (box.xmin <= 0 && box.xmax >= 0) el("line", { class: "axis", y1: 0, y2: height, x1: view.x(0), x2: view.x(0) }, axes);
 
-  const links = el("g", { class: "links" }, svg);
-  const strengths = model.links.map((l) => model.sign * l.rssi).filter(Number.isFinite);
-  const range = { min: Math.min(...strengths), max: Math.max(...strengths), sign: model.sign };
-  for (const link of model.links) {
-    const style = linkStyle(link, options.links, range, model.sigma);
-    const a = byId.get(link.a);
-    const b = byId.get(link.b);
-    if (!style || !a || !b) continue;
-    const line = el("line", {
-      class: "link", x1: view.x(a.x), y1: view.y(a.y), x2: view.x(b.x), y2: view.y(b.y),
-      stroke: style.color, "stroke-width": style.width.toFixed(1), "data-link": `${link.a}-${link.b}`,
-    }, links);
-    const residual = Number.isFinite(link.residual)
-      ? `, residual ${link.residual >= 0 ? "+" : ""}${fmt(link.residual, 1)} ${model.unit} (${link.stronger >= 0 ? "stronger" : "weaker"} than the model at the estimated distance)`
-      : "";
-    title(line, `link ${link.a}–${link.b}: mean RSSI ${fmt(link.rssi, 1)} ${model.unit}${residual} (${link.n} samples)`);
-  }
+  drawLinks(el("g", { class: "links" }, svg), model, options.links, view, byId);
 
   if (options.ellipses) {
     const ells = el("g", { class: "ellipses", "aria-hidden": "true" }, svg);
