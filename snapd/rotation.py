@@ -246,7 +246,10 @@ class Rotation:
 
         acks: dict[int, AckStatus] = {}
         if len(set(powers.values())) == 1:
-            acks = await self._relay.configure(command(powers[order[0]]), window_s=s.configure_window_s)
+            # the window closes as soon as every sensor has answered
+            acks = await self._relay.configure(
+                command(powers[order[0]]), window_s=s.configure_window_s, expected=order
+            )
         for node in [n for n in order if n not in acks]:  # ACKs to a broadcast can collide
             try:
                 acks.update(
@@ -466,13 +469,16 @@ class Rotation:
         except (AnswerTimeout, LinkError):
             log.info("sensor %d did not acknowledge SET_PASSIVE(%d)", node, round_id)
 
+    def _eligible(self) -> list[int]:
+        return [n.id for n in self.nodes.values() if n.eligible]
+
     async def _abort_all(self) -> None:
         with contextlib.suppress(AnswerTimeout, NotAcknowledged):
-            await self._relay.set_passive(0)
+            await self._relay.set_passive(0, expected=self._eligible())
 
     async def _abort(self) -> None:
         """Best effort: every sensor passive for this round (a dead link cannot be helped)."""
         try:
-            await self._relay.set_passive(self._round_id)
+            await self._relay.set_passive(self._round_id, expected=self._eligible())
         except (AnswerTimeout, LinkError) as err:
             log.info("SET_PASSIVE(%d) after the round: %s", self._round_id, err)

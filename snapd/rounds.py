@@ -5,7 +5,7 @@ report_seq unwrapping). ``snapd.rotation`` is the engine that runs it.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Protocol
@@ -71,7 +71,12 @@ class RelayOps(Protocol):
     ) -> dict[int, Announce]: ...
 
     async def configure(
-        self, config: Configure, *, dest: int = ..., window_s: float | None = ...
+        self,
+        config: Configure,
+        *,
+        dest: int = ...,
+        window_s: float | None = ...,
+        expected: Collection[int] | None = ...,
     ) -> dict[int, AckStatus]: ...
 
     async def set_active(
@@ -79,7 +84,12 @@ class RelayOps(Protocol):
     ) -> AckStatus: ...
 
     async def set_passive(
-        self, round_id: int = ..., *, dest: int = ..., timeout_s: float | None = ...
+        self,
+        round_id: int = ...,
+        *,
+        dest: int = ...,
+        timeout_s: float | None = ...,
+        expected: Collection[int] | None = ...,
     ) -> dict[int, AckStatus]: ...
 
 
