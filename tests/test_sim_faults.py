@@ -269,3 +269,29 @@ async def test_moving_sensors_move_and_their_links_follow(start: Rig) -> None:
     end_pos = sim.truth()[6]
     assert start_pos[1] - end_pos[1] > 4.0
     assert sum(near_end) / len(near_end) - sum(near_start) / len(near_start) > 2.5
+
+
+async def test_unplugging_while_the_host_reads_nothing_frees_the_writer(tmp_path: Path) -> None:
+    # A host that opened the port and stopped reading: the pty fills up and the relay's writer
+    # waits for room. Unplugged then, the writer must give up that wait, or nothing would ever
+    # be written to the next pty.
+    sim = await EmbeddedSimulator.start("paper-exp1", seed=1, time_scale=1000.0, link_dir=tmp_path)
+    try:
+        fd = os.open(sim.device_path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        try:
+            cmd = m.to_packet(m.SetActive(round=5, polls=3000, first=1, last=5, give_up=0), dest=1, src=0)
+            os.write(fd, frames.encode_frame(frames.HostFrame(seq=1, packet=cmd)))
+            await asyncio.sleep(1.5)  # 1500 s of simulated time: far more reports than a pty holds
+            assert sim.counters().get("frames_out", 0) > 0
+        finally:
+            os.close(fd)
+        sim.unplug()
+        await sim.plug()
+        host = await SimHost(sim.device_path).open()
+        try:
+            await host.send(3, m.SetPassive(0))
+            await host.wait_for(lambda h: isinstance(h.message, m.Ack) and h.src == 3, timeout_s=5)
+        finally:
+            host.close()
+    finally:
+        await sim.close()

@@ -128,22 +128,42 @@ class _PtyPort:
 
     def __init__(self, fd: int) -> None:
         self.fd = fd
+        self._waiter: asyncio.Future[None] | None = None
+        self._closed = False
 
     async def write(self, data: bytes) -> None:
         loop = asyncio.get_running_loop()
         view = memoryview(data)
         while view:
+            if self._closed:
+                raise OSError(errno.EIO, "the simulated relay was unplugged")
             try:
                 n = os.write(self.fd, view)
             except BlockingIOError:
-                ready = loop.create_future()
-                loop.add_writer(self.fd, ready.set_result, None)
+                self._waiter = loop.create_future()
+                loop.add_writer(self.fd, self._ready)
                 try:
-                    await ready
+                    await self._waiter
                 finally:
-                    loop.remove_writer(self.fd)
+                    self._waiter = None
+                    if not self._closed:
+                        loop.remove_writer(self.fd)
                 continue
             view = view[n:]
+
+    def _ready(self) -> None:
+        if self._waiter is not None and not self._waiter.done():
+            self._waiter.set_result(None)
+
+    def close(self) -> None:
+        """Before the fd is closed: a write waiting for room fails instead of waiting forever."""
+        if self._closed:
+            return
+        self._closed = True
+        with contextlib.suppress(ValueError, OSError):
+            asyncio.get_running_loop().remove_writer(self.fd)
+        if self._waiter is not None and not self._waiter.done():
+            self._waiter.set_exception(OSError(errno.EIO, "the simulated relay was unplugged"))
 
 
 class EmbeddedSimulator:
@@ -159,6 +179,7 @@ class EmbeddedSimulator:
         self.device_path = str(link_dir / LINK_NAME)
         self._master: int | None = None
         self._slave: int | None = None
+        self._port: _PtyPort | None = None
         self._tasks: set[asyncio.Task[None]] = set()
         self._closed = False
 
@@ -214,6 +235,9 @@ class EmbeddedSimulator:
             return
         asyncio.get_running_loop().remove_reader(self._master)
         self.core.uart.detach()
+        if self._port is not None:
+            self._port.close()
+            self._port = None
         for fd in (self._master, self._slave):
             if fd is not None:
                 with contextlib.suppress(OSError):
@@ -242,7 +266,8 @@ class EmbeddedSimulator:
         # closes and reopens the port.
         self._master, self._slave = master, slave
         asyncio.get_running_loop().add_reader(master, self._on_readable)
-        self.core.uart.attach(_PtyPort(master))
+        self._port = _PtyPort(master)
+        self.core.uart.attach(self._port)
 
     def _on_readable(self) -> None:
         if self._master is None:
