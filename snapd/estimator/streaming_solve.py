@@ -13,7 +13,6 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
@@ -107,12 +106,13 @@ def gauss_newton(
 
 
 def _spd_inverse(A: FloatArray) -> FloatArray:
-    """Inverse of a symmetric positive definite matrix from its Cholesky factor (LAPACK potrf + potri:
-    a third of the work of solving against the identity); pseudo-inverse if it is not definite."""
-    c, info = sla.lapack.dpotrf(A, lower=True)
-    if info == 0:
-        inv, info = sla.lapack.dpotri(c, lower=True)
-        if info == 0:
-            # potri fills the lower triangle only.
-            return np.asarray(np.tril(inv) + np.tril(inv, -1).T, dtype=np.float64)
-    return np.asarray(np.linalg.pinv(A), dtype=np.float64)
+    """Inverse of the (symmetric positive definite) information, symmetrized; pseudo-inverse if singular.
+
+    numpy's LU inverse: scipy's LAPACK potri measured 15 ms on a 14 x 14 matrix here (thread
+    start-up in its BLAS), a thousand times numpy's, and no faster on large ones.
+    """
+    try:
+        inv = np.linalg.inv(A)
+    except np.linalg.LinAlgError:
+        inv = np.linalg.pinv(A)
+    return np.asarray(0.5 * (inv + inv.T), dtype=np.float64)
