@@ -95,3 +95,37 @@ def test_the_pty_path_is_the_first_line_of_stdout(tmp_path: Path) -> None:
             proc.wait(timeout=10)
     assert proc.returncode == 0
     assert not os.path.lexists(tmp_path / "snapd-sim-relay")
+
+
+async def test_tcp_serves_like_ser2net_and_prints_its_url() -> None:
+    import asyncio
+
+    from snapd import frames
+    from snapd import messages as m
+
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "snapd.cli", "sim", "paper-exp1", "--tcp", "127.0.0.1:0",
+        "--time-scale", "20", "--run-for", "30",
+        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        assert proc.stdout is not None
+        url = (await asyncio.wait_for(proc.stdout.readline(), 20)).decode().strip()
+        assert url.startswith("socket://127.0.0.1:")
+        port = int(url.rsplit(":", 1)[1])
+        reader, writer = await asyncio.open_connection("127.0.0.1", port)
+        packet = m.to_packet(m.SetPassive(0), dest=2, src=0)
+        writer.write(frames.encode_frame(frames.HostFrame(seq=3, packet=packet)))
+        await writer.drain()
+        decoder = frames.FrameDecoder()
+        got: list[frames.Frame] = []
+        async with asyncio.timeout(10):
+            while not any(isinstance(f, frames.MoteFrame) for f in got):
+                got += decoder.feed(await reader.read(4096))
+        assert got[0] == frames.AckFrame(seq=3)
+        writer.close()
+        await writer.wait_closed()
+    finally:
+        proc.terminate()
+        await proc.wait()
+    assert proc.returncode == 0
