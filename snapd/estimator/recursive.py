@@ -166,6 +166,20 @@ class LowRankCovariance:
         """``P[idx][:, idx]``."""
         return self.columns(idx)[idx]
 
+    def node_blocks(self) -> FloatArray:
+        """The (n/2, 2, 2) diagonal blocks of ``P`` (per-sensor covariances) in O(n r), no fold."""
+        k = np.arange(self.size // 2)
+        b = np.empty((k.shape[0], 2, 2))
+        for i in (0, 1):
+            for j in (0, 1):
+                b[:, i, j] = self.base[2 * k + i, 2 * k + j]
+        if self._rank:
+            r = self._rank
+            U = self._U[:, :r].reshape(-1, 2, r)
+            V = self._V[:, :r].reshape(-1, 2, r)
+            b -= np.einsum("nir,njr->nij", U, V)
+        return np.asarray(0.5 * (b + b.transpose(0, 2, 1)), dtype=np.float64)
+
     def add_diagonal(self, idx: IntArray, values: FloatArray) -> None:
         """``P[idx, idx] += values`` (process noise)."""
         self.base[idx, idx] += values

@@ -26,13 +26,14 @@ def streaming_positions(est: RecursiveEstimator) -> Positions:
     flip = 1.0
     if not est.absolute and len(est.frame_ids) == 3 and est.frame_ids[2] in est.index:
         flip = -1.0 if pos[est.index[est.frame_ids[2]], 1] < 0.0 else 1.0
-    P = est.covariance()
+    # Only the 2x2 blocks: a full copy of P per report would cost O(n^2) memory traffic each time.
+    blocks = est.P.node_blocks() if est.P is not None else np.zeros((0, 2, 2))
     span = float(np.ptp(pos, axis=0).max()) if pos.shape[0] > 1 else 10.0
     for node_id in sorted(est.book.nodes):
         links = len(est.book.neighbours(node_id))
         if node_id in est.index:
             k = est.index[node_id]
-            cov = P[2 * k : 2 * k + 2, 2 * k : 2 * k + 2].copy()
+            cov = blocks[k].copy()
             cov[0, 1] *= flip
             cov[1, 0] *= flip
             xy = (float(pos[k, 0]), float(pos[k, 1] * flip))

@@ -82,6 +82,9 @@ def test_column_form_and_low_rank_covariance_equal_the_dense_update() -> None:
         x_cols = update_columns(x_cols, lazy, cols, lambda xc, Hc=Hc: (Hc @ xc, Hc), z, R)
         np.testing.assert_allclose(lazy.columns(cols), P_dense[:, cols], atol=1e-10)
     np.testing.assert_allclose(x_cols, x_dense, atol=1e-10)
+    blocks = lazy.node_blocks()  # read with down-dates still pending
+    for k in range(n // 2):
+        np.testing.assert_allclose(blocks[k], P_dense[2 * k : 2 * k + 2, 2 * k : 2 * k + 2], atol=1e-10)
     np.testing.assert_allclose(lazy.dense(), P_dense, atol=1e-10)
 
 
