@@ -55,14 +55,21 @@ def make_network(
     spacing_m: float = 5.0,
     n_p: float = 2.3,
     sigma_db: float = 3.92,
+    sigma_over_np: float | None = None,
     c: float = -37.7,
     sigma_fast_db: float = 0.0,
     polls: int = 1,
     seed: int = 0,
     positions: dict[int, tuple[float, float]] | None = None,
 ) -> Network:
-    """A network of ``n`` sensors (ids 1..n) about ``spacing_m`` apart; see the module docstring."""
+    """A network of ``n`` sensors (ids 1..n) about ``spacing_m`` apart; see the module docstring.
+
+    ``sigma_over_np`` (the channel's difficulty, ESTIMATION.md 3) overrides ``sigma_db`` with
+    ``sigma_over_np * n_p``.
+    """
     rng = np.random.default_rng(seed)
+    if sigma_over_np is not None:
+        sigma_db = sigma_over_np * n_p
     if positions is None:
         side = math.sqrt(n) * spacing_m
         pts = rng.uniform(0.0, side, size=(n, 2))
