@@ -263,15 +263,23 @@ class MeasurementsOut(_Out):
         )
 
 
+ROUND_ID_MAX = 999_999_999_999
+"""The largest round id a request may name (12 digits, as in the path): the store's ids are
+64-bit, and a larger number must be a 422, not an overflow in SQLite (a 500)."""
+
+
 class MeasurementsQuery(_Query):
-    round: int = Field(ge=1)
+    round: int = Field(ge=1, le=ROUND_ID_MAX)
     after: str | None = Field(default=None, max_length=64)
     limit: int = Field(default=1000, ge=1, le=10000)
 
 
 class _OnPositions(_Query):
     round: int | None = Field(
-        default=None, ge=1, description="query that round's final positions instead of the latest ones"
+        default=None,
+        ge=1,
+        le=ROUND_ID_MAX,
+        description="query that round's final positions instead of the latest ones",
     )
 
 
