@@ -82,3 +82,31 @@ async def test_a_sweep_spaces_its_polls_by_the_interval() -> None:
     assert t_done - t_ack == pytest.approx(4.0, abs=0.05)
     assert net.sweep_time_s == pytest.approx(4.0, abs=0.01)
     await net.close()
+
+
+async def test_a_draining_battery_shows_in_announce_and_raises_adc_readings() -> None:
+    import dataclasses
+
+    base = load_scenario("paper-exp1")
+    nodes = tuple(dataclasses.replace(n, drain_mv_per_h=36_000.0) for n in base.nodes)  # 10 mV/s
+    rec = Recorder()
+    net = SimNetwork(dataclasses.replace(base, nodes=nodes), SimClock(SCALE), rec, seed=3)
+
+    async def sweep(round_id: int) -> tuple[int, float]:
+        start = len(rec.got)
+        net.from_host(host(m.Discover(nonce=round_id, backoff_ms=10), dest=2))
+        net.from_host(host(m.SetActive(round=round_id, polls=6, first=1, last=5, give_up=0), dest=2))
+        await rec.wait(start + 1 + 1 + 8 + 1)  # ANNOUNCE, ACK, 8 reports, ACTIVE_DONE
+        new = [msg for _, msg, _ in rec.got[start:]]
+        battery = next(msg.battery_mv for msg in new if isinstance(msg, m.Announce))
+        readings = [e.rssi_at_active for msg in new if isinstance(msg, m.RssiReport) for e in msg.exchanges]
+        return battery, sum(readings) / len(readings)
+
+    first_mv, first_adc = await sweep(1)
+    await asyncio.sleep(40.0 / SCALE)  # 40 s of simulated time: 400 mV less
+    second_mv, second_adc = await sweep(2)
+    # 40 s of waiting plus the first sweep (24 polls, 100 ms apart) at 10 mV/s.
+    assert first_mv - second_mv == pytest.approx(425, abs=60)
+    # The same signals read higher on a weaker supply (V = Vbatt * ADC / 1024).
+    assert second_adc / first_adc == pytest.approx(first_mv / second_mv, rel=0.05)
+    await net.close()

@@ -195,7 +195,7 @@ class SimNetwork:
                 nonce=nonce,
                 fw_version=m.FW_VERSION,
                 rssi_kind=int(kind),
-                battery_mv=mote.spec.battery_mv,
+                battery_mv=mote.spec.battery_at(self.timeline.now()),
                 tx_power=mote.tx_power,
                 flags=m.ANNOUNCE_FLAG_RELAY if mote is self.relay else 0,
             ),
@@ -253,12 +253,12 @@ class SimNetwork:
 
     # -- the sweep ------------------------------------------------------------------------
 
-    def _link_state(self) -> LinkState:
+    def _link_state(self, t: float) -> LinkState:
         busy = np.array([mo.sweep is not None for mo in self.motes])
         return LinkState(
             specs=[mo.spec for mo in self.motes],
             tx_power_dbm=np.array([pa_output_dbm(mo.tx_power) for mo in self.motes]),
-            battery_mv=np.array([mo.spec.battery_mv for mo in self.motes], dtype=np.int64),
+            battery_mv=np.array([mo.spec.battery_at(t) for mo in self.motes], dtype=np.int64),
             dead_at=self.dead_at,
             busy=busy,
             rssi_kind=self.scenario.rssi_kind,
@@ -280,7 +280,7 @@ class SimNetwork:
             timeout_s=mote.reply_timeout_ms / 1000.0,
             report_airtime_s=0.0 if mote is self.relay else REPORT_AIRTIME_S,
         )
-        return plan_sweep(args, t0, self.radio, self._link_state())
+        return plan_sweep(args, t0, self.radio, self._link_state(t0))
 
     def _sweep_ended(self, task: asyncio.Task[None]) -> None:
         if not task.cancelled() and task.exception() is not None:

@@ -41,6 +41,12 @@ class NodeSpec:
     """Way points (t, x, y), t ascending in simulated seconds; linear in between."""
     loop: bool = False
     """Walk the path again and again (else stay at its last point)."""
+    drain_mv_per_h: float = 0.0
+    """How fast the battery runs down: CC1000 ADC readings of the same signal rise as it does."""
+
+    def battery_at(self, t: float) -> int:
+        """Supply voltage (mV) at simulated time ``t``; a Mica2 browns out near 1.8 V."""
+        return max(1800, round(self.battery_mv - self.drain_mv_per_h * t / 3600.0))
 
     def position(self, t: float) -> tuple[float, float]:
         x, y = self.positions(np.array([t]))[0]
@@ -135,7 +141,7 @@ _SCENARIO_KEYS = {
     "name", "description", "relay", "rssi_kind", "seed", "time_scale", "baudrate", "group", "channel",
     "area", "offline",
 }  # fmt: skip
-_NODE_KEYS = {"id", "x", "y", "battery_mv", "tx_power", "path", "loop"}
+_NODE_KEYS = {"id", "x", "y", "battery_mv", "tx_power", "path", "loop", "drain_mv_per_h"}
 _GENERATE_KEYS = {"count", "width", "height", "min_spacing", "battery_mv", "tx_power"}
 _WALL_KEYS = {"x1", "y1", "x2", "y2", "loss_db"}
 
@@ -212,6 +218,7 @@ def _nodes(source: str, raw: Any) -> list[NodeSpec]:
                 tx_power=r.integer("tx_power", 0x80, lo=1, hi=255),
                 path=path,
                 loop=r.boolean("loop", False),
+                drain_mv_per_h=r.number("drain_mv_per_h", 0.0, lo=0.0, hi=10_000.0),
             )
         )
     return out
