@@ -53,7 +53,7 @@ def timed_process(cmd: list[str], timeout_s: float) -> tuple[float, float, int, 
 def rmse_of(out: Path, truth: dict[int, tuple[float, float]]) -> float:
     doc = json.loads(out.read_text())
     est = {n["id"]: (n["x"], n["y"]) for n in doc["nodes"]}
-    ids = sorted(truth)
+    ids = sorted(set(truth) & set(est))  # a sensor the generator left without links has no estimate
     return aligned_rmse(np.array([est[i] for i in ids]), np.array([truth[i] for i in ids]))
 
 
