@@ -86,7 +86,9 @@ def make_app(service: Service, settings: Settings) -> web.Application:
     app[CLOSING_KEY] = asyncio.Event()
     app[POSITIONS_CACHE_KEY] = PositionsCache()
     app[ENCODED_KEY] = EncodedEvents()
-    app[OPENAPI_KEY] = json.dumps(openapi.build(ENDPOINTS), separators=(",", ":")).encode()
+    app[OPENAPI_KEY] = json.dumps(
+        openapi.build(ENDPOINTS, token_required=bool(http.api_token)), separators=(",", ":")
+    ).encode()
     for endpoint in ENDPOINTS:
         app.router.add_route(endpoint.method, endpoint.path, endpoint.handler, name=endpoint.handler.__name__)
     app.router.add_get("/api/v1/events", events, name="events")

@@ -50,6 +50,15 @@ _OTHER: tuple[tuple[str, str, str, str, str], ...] = (
 )
 
 
+_SECURITY = {
+    "bearer": {
+        "type": "http",
+        "scheme": "bearer",
+        "description": "http.api_token: needed by every request that changes state",
+    }
+}
+
+
 def _ref(name: str) -> dict[str, str]:
     return {"$ref": REF.format(model=name)}
 
@@ -93,19 +102,21 @@ def _parameters(ep: Endpoint) -> list[dict[str, Any]]:
     return params
 
 
-def _error_statuses(ep: Endpoint) -> list[int]:
+def _error_statuses(ep: Endpoint, token_required: bool) -> list[int]:
     statuses = set(ep.errors) | {503}
     if ep.body is not None:
         statuses |= {400, 413, 415, 422}
     if ep.query is not None:
         statuses.add(422)
-    if ep.method in STATE_CHANGING:
+    if token_required and ep.method in STATE_CHANGING:
         statuses.add(401)
     return sorted(statuses)
 
 
-def build(endpoints: Sequence[Endpoint]) -> dict[str, Any]:
-    """The whole document as JSON-ready values."""
+def build(endpoints: Sequence[Endpoint], *, token_required: bool) -> dict[str, Any]:
+    """The whole document as JSON-ready values. ``token_required`` (http.api_token is set): the
+    state-changing operations carry the bearer scheme and a 401; without a token they need none,
+    and the document says so rather than promise a check that is not made."""
     components, refs = _schemas(endpoints)
     paths: dict[str, dict[str, Any]] = {}
     for ep in endpoints:
@@ -126,12 +137,12 @@ def build(endpoints: Sequence[Endpoint]) -> dict[str, Any]:
         if ep.response is not None:
             ok["content"] = {ep.media_type: {"schema": refs[(ep.response, "serialization")]}}
         op["responses"][str(ep.status)] = ok
-        for status in _error_statuses(ep):
+        for status in _error_statuses(ep, token_required):
             op["responses"][str(status)] = {
                 "description": _ERRORS.get(status, "error"),
                 "content": {"application/json": {"schema": _ref("ErrorOut")}},
             }
-        if ep.method in STATE_CHANGING:
+        if token_required and ep.method in STATE_CHANGING:
             op["security"] = [{"bearer": []}]
         paths.setdefault(ep.path, {})[ep.method.lower()] = op
     for method, path, summary, media, description in _OTHER:
@@ -151,14 +162,5 @@ def build(endpoints: Sequence[Endpoint]) -> dict[str, Any]:
             "description": "Sensor network access point: positions of a wireless sensor network from RSSI.",
         },
         "paths": paths,
-        "components": {
-            "schemas": components,
-            "securitySchemes": {
-                "bearer": {
-                    "type": "http",
-                    "scheme": "bearer",
-                    "description": "http.api_token; required by state-changing requests when configured",
-                }
-            },
-        },
+        "components": {"schemas": components, **({"securitySchemes": _SECURITY} if token_required else {})},
     }

@@ -156,7 +156,8 @@ async def query_within(request: web.Request) -> web.Response:
 
 async def query_region(request: web.Request) -> web.Response:
     q = read_query(request, s.RegionQuery)
-    return json_ok(await _answer(request, q.round, query.region, q.xmin, q.ymin, q.xmax, q.ymax))
+    (xmin, xmax), (ymin, ymax) = sorted((q.xmin, q.xmax)), sorted((q.ymin, q.ymax))
+    return json_ok(await _answer(request, q.round, query.region, xmin, ymin, xmax, ymax))
 
 
 async def query_distance(request: web.Request) -> web.Response:
@@ -274,6 +275,7 @@ ENDPOINTS: tuple[Endpoint, ...] = (
         "The sensor nearest a point, with the distance and its uncertainty",
         s.NearestOut,
         query=s.NearestQuery,
+        errors=(404, 409),
     ),
     Endpoint(
         "GET",
@@ -282,6 +284,7 @@ ENDPOINTS: tuple[Endpoint, ...] = (
         "The sensors within r metres of a point",
         s.QueryOut,
         query=s.WithinQuery,
+        errors=(404, 409),
     ),
     Endpoint(
         "GET",
@@ -290,6 +293,7 @@ ENDPOINTS: tuple[Endpoint, ...] = (
         "The sensors inside a rectangle",
         s.QueryOut,
         query=s.RegionQuery,
+        errors=(404, 409),
     ),
     Endpoint(
         "GET",
@@ -298,7 +302,7 @@ ENDPOINTS: tuple[Endpoint, ...] = (
         "The distance between two sensors, with its uncertainty",
         s.DistanceOut,
         query=s.DistanceQuery,
-        errors=(404,),
+        errors=(404, 409),
     ),
     Endpoint("GET", f"{API}/calibration", get_calibration, "The calibration in use", s.CalibrationOut),
     Endpoint(

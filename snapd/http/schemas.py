@@ -9,7 +9,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, RootModel, ValidationInfo, field_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, RootModel, field_validator
 
 from snapd import query
 from snapd.estimator.calibration import Calibration
@@ -26,11 +26,20 @@ from snapd.service import (
     RoundProgress,
 )
 
+
+def _whole_number(value: object) -> object:
+    """JSON Schema's "integer" includes 5.0: accept a float with no fraction as that int."""
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
 Finite = Annotated[float, Field(allow_inf_nan=False)]
+Whole = Annotated[int, BeforeValidator(_whole_number)]
 # A query point or bound, metres: a sensor network spans metres to kilometres; beyond 1000 km
 # a number is a typo (and squares of it would overflow).
 Coordinate = Annotated[float, Field(ge=-1e6, le=1e6, allow_inf_nan=False)]
-SensorId = Annotated[int, Field(ge=1, le=65534)]
+SensorId = Annotated[Whole, Field(ge=1, le=65534)]
 
 
 class _Out(BaseModel):
@@ -38,7 +47,9 @@ class _Out(BaseModel):
 
 
 class _In(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    """A JSON body: strict types (``false`` is not the number 0, ``"5"`` is not 5)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
 class _Query(BaseModel):
@@ -164,9 +175,13 @@ class PositionsOut(_Out):
 class RoundIn(_In):
     """The body of POST /api/v1/rounds; omitted values take the configured defaults."""
 
-    polls: int | None = Field(default=None, ge=1, le=65535, description="POLLs per peer in each sweep")
+    polls: Annotated[Whole, Field(ge=1, le=65535)] | None = Field(
+        default=None, description="POLLs per peer in each sweep"
+    )
     continuous: bool = Field(default=False, description="repeat rounds until stopped")
-    give_up: int | None = Field(default=None, ge=0, le=255, description="skip a peer after this many misses")
+    give_up: Annotated[Whole, Field(ge=0, le=255)] | None = Field(
+        default=None, description="skip a peer after this many misses"
+    )
 
 
 class ProgressOut(_Out):
@@ -270,7 +285,9 @@ ROUND_ID_MAX = 999_999_999_999
 
 class MeasurementsQuery(_Query):
     round: int = Field(ge=1, le=ROUND_ID_MAX)
-    after: str | None = Field(default=None, max_length=64)
+    after: Annotated[str, Field(pattern=r"^[0-9]{1,19}$")] | None = Field(
+        default=None, description="the `next` of the previous page (a decimal number)"
+    )
     limit: int = Field(default=1000, ge=1, le=10000)
 
 
@@ -295,24 +312,12 @@ class WithinQuery(_OnPositions):
 
 
 class RegionQuery(_OnPositions):
+    """Any two opposite corners: the bounds are sorted, so xmax below xmin is the same box."""
+
     xmin: Coordinate
     ymin: Coordinate
     xmax: Coordinate
     ymax: Coordinate
-
-    @field_validator("xmax")
-    @classmethod
-    def _x_order(cls, value: float, info: ValidationInfo) -> float:
-        if "xmin" in info.data and value < info.data["xmin"]:
-            raise ValueError("xmax is below xmin")
-        return value
-
-    @field_validator("ymax")
-    @classmethod
-    def _y_order(cls, value: float, info: ValidationInfo) -> float:
-        if "ymin" in info.data and value < info.data["ymin"]:
-            raise ValueError("ymax is below ymin")
-        return value
 
 
 class DistanceQuery(_OnPositions):
@@ -366,6 +371,9 @@ Spread = Annotated[float, Field(gt=0, le=1000, allow_inf_nan=False)]
 Offset = Annotated[float, Field(ge=-1000, le=1000, allow_inf_nan=False)]
 
 
+NodeKey = Annotated[str, Field(pattern=r"^[1-9][0-9]{0,4}$")]
+
+
 class NodeCalibrationIn(_In):
     a: Slope | None = None
     b: Scale | None = None
@@ -381,7 +389,11 @@ class CalibrationIn(_In):
     b: Scale = 1.0
     c: Level = -37.7
     sigma_db: Spread = 3.9
-    nodes: dict[str, NodeCalibrationIn] = Field(default_factory=dict, description="per-sensor entries by id")
+    nodes: dict[NodeKey, NodeCalibrationIn] = Field(
+        default_factory=dict,
+        description="per-sensor entries by id",
+        json_schema_extra={"additionalProperties": False},
+    )
 
 
 class NodeCalibrationOut(_Out):

@@ -50,6 +50,8 @@ async def test_round_lifecycle(client: Client, service: FakeService) -> None:
     assert done["state"] == "complete"
     final = await (await client.get("/api/v1/rounds/1/positions")).json()
     assert (final["stage"], final["round"]) == ("final", 1)
+    # JSON Schema's integers include 3.0.
+    assert (await (await client.post("/api/v1/rounds/1/stop")).json())["state"] == "complete"
     # An empty body takes the defaults.
     second = await client.post("/api/v1/rounds", data=b"")
     assert (second.status, (await second.json())["polls"]) == (202, 20)
@@ -110,9 +112,9 @@ async def test_query_within_and_region(client: Client) -> None:
     assert 0.5 < within["nodes"][1]["p_inside"] < 1.0
     region = await (await client.get("/api/v1/query/region?xmin=-1&ymin=-1&xmax=5&ymax=1")).json()
     assert [n["id"] for n in region["nodes"]] == [1, 2]
-    reversed_box = await client.get("/api/v1/query/region?xmin=5&ymin=-1&xmax=-1&ymax=1")
-    assert reversed_box.status == 422
-    assert (await reversed_box.json())["detail"] == [{"field": "xmax", "problem": "xmax is below xmin"}]
+    # Any two opposite corners make the same box.
+    flipped = await (await client.get("/api/v1/query/region?xmin=5&ymin=1&xmax=-1&ymax=-1")).json()
+    assert flipped == region
 
 
 async def test_calibration_round_trip(client: Client, service: FakeService) -> None:
@@ -176,3 +178,8 @@ async def test_get_anchors_shows_what_a_file_allowed(client: Client, service: Fa
     service.anchors = [Anchor(70000, 2e6, 0.0)]  # beyond what a PUT accepts
     assert await (await client.get("/api/v1/anchors")).json() == [{"id": 70000, "x": 2e6, "y": 0.0}]
     assert (await client.put("/api/v1/anchors", json=[{"id": 70000, "x": 0, "y": 0}])).status == 422
+
+
+async def test_a_whole_float_is_an_integer(client: Client) -> None:
+    started = await client.post("/api/v1/rounds", json={"polls": 3.0, "give_up": 1.0})
+    assert (started.status, (await started.json())["polls"]) == (202, 3)

@@ -26,8 +26,19 @@ async def test_the_document_is_valid_and_covers_every_route(client: Client) -> N
         assert ep.method.lower() in doc["paths"][ep.path], ep.path
     for path in ("/api/v1/events", "/metrics", "/", "/openapi.json"):
         assert "get" in doc["paths"][path]
-    assert doc["paths"]["/api/v1/rounds"]["post"]["security"] == [{"bearer": []}]
+    # Without a token nothing needs one, and the document promises no check it does not make.
+    assert "security" not in doc["paths"]["/api/v1/rounds"]["post"]
+    assert "401" not in doc["paths"]["/api/v1/rounds"]["post"]["responses"]
+
+
+async def test_with_a_token_the_state_changing_operations_say_so(token_client: Client) -> None:
+    doc = await (await token_client.get("/openapi.json")).json()
+    validate(doc)
+    post = doc["paths"]["/api/v1/rounds"]["post"]
+    assert post["security"] == [{"bearer": []}]
+    assert "401" in post["responses"]
     assert "security" not in doc["paths"]["/api/v1/rounds"]["get"]
+    assert doc["components"]["securitySchemes"]["bearer"]["scheme"] == "bearer"
 
 
 async def test_schemas_come_from_the_models(client: Client) -> None:
