@@ -141,6 +141,12 @@ class RoundScheduler:
 
     async def start_round(self, request: RoundRequest) -> Round:
         """Accept a round (``pending`` until it runs); Conflict while one runs or the link is down."""
+        run, task = self._run, self._task
+        if run is not None and task is not None and run.round.state.final and not self._continues(run):
+            # The round has ended; its task is only recording that. (Its own failure is the
+            # watchdog's business, through ``alive``: not a reason to refuse this request.)
+            with contextlib.suppress(Exception):
+                await asyncio.shield(task)
         if self._run is not None:
             current = self._run.round
             raise Conflict(f"round {current.id} is {current.state.value}: stop it first")
@@ -163,6 +169,10 @@ class RoundScheduler:
         self._series_stopped = False
         self._task = asyncio.get_running_loop().create_task(self._series(run), name=f"round {run.round.id}")
         return run.round
+
+    def _continues(self, run: _Run) -> bool:
+        """A continuous series goes on after this round."""
+        return run.round.continuous and run.round.state is RoundState.COMPLETE and not self._series_stopped
 
     async def stop_round(self, round_id: int) -> Round:
         """Stop the round (SET_PASSIVE); waits up to ``stop_wait_s`` for it to end."""
@@ -268,6 +278,12 @@ class RoundScheduler:
             positions = await self._tracker.solve(run.round.id, samples)
         except SnapdError as err:
             log.warning("round %d: the batch solve failed: %s", run.round.id, err)
+            return RoundState.FAILED, SOLVE_FAILED
+        except (ArithmeticError, ValueError) as err:
+            # Numerical trouble in the estimator (numpy's LinAlgError is a ValueError), e.g. from
+            # a calibration that puts every distance at infinity: a bug to fix there, logged with
+            # its traceback, but the round must end, not its task.
+            log.error("round %d: the batch solve crashed: %r", run.round.id, err, exc_info=err)
             return RoundState.FAILED, SOLVE_FAILED
         await self._store.call(Store.save_positions, run.round.id, positions)
         self.publish_positions(positions)

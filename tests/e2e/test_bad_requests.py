@@ -41,7 +41,7 @@ BAD: list[tuple[str, str, dict[str, str], bytes | None, str]] = [
     ("GET", "/api/v1/query/nearest", {}, None, JSON),
     ("GET", "/api/v1/query/nearest", {"x": "nan", "y": "1"}, None, JSON),
     ("GET", "/api/v1/query/within", {"x": "1", "y": "1", "r": "-2"}, None, JSON),
-    ("GET", "/api/v1/query/region", {"xmin": "5", "ymin": "0", "xmax": "1", "ymax": "1"}, None, JSON),
+    ("GET", "/api/v1/query/region", {"xmin": "0", "ymin": "0", "xmax": "wide", "ymax": "1"}, None, JSON),
     ("GET", "/api/v1/query/distance", {"a": "1", "b": "999"}, None, JSON),
     ("GET", "/api/v1/query/distance", {"a": "one"}, None, JSON),
     ("PUT", "/api/v1/calibration", {}, b'{"a": "steep"}', JSON),
