@@ -283,3 +283,17 @@ def test_bad_input_and_early_positions() -> None:
     assert {n.id for n in p.nodes} == {1, 2}
     assert all(not n.localizable and "too_few_links" in n.flags for n in p.nodes)
     assert all(math.isfinite(n.x) and math.isfinite(n.y) for n in p.nodes)
+
+
+def test_separate_directions_carry_no_more_information_than_the_merged_pair() -> None:
+    net = make_network(6, sigma_db=2.0, sigma_fast_db=0.0, polls=3, seed=13)
+    start = _framed_truth(net)
+    covs = {}
+    for mode in ("merge", "separate"):
+        opts = RecursiveOptions(link_mode=mode, relinearize="never", relinearize_every=0, sigma_fast_db=0.0)
+        est = RecursiveEstimator.from_start(net.calibration, start, sigma_m=2.0, fixed=FIXED, options=opts)
+        for report in reports(net):
+            est.update(report)
+        covs[mode] = est.covariance()
+    # Both directions share the pair's static shadowing: two links at twice the variance each.
+    np.testing.assert_allclose(covs["separate"], covs["merge"], atol=1e-9)
