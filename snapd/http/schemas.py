@@ -28,18 +28,20 @@ from snapd.service import (
 
 
 def _whole_number(value: object) -> object:
-    """JSON Schema's "integer" includes 5.0: accept a float with no fraction as that int."""
+    """JSON Schema's "integer" includes 5.0: accept a float with no fraction as that int.
+
+    In ``Annotated`` it goes after the ``Field`` bounds: before them, pydantic cannot map the
+    bounds to JSON Schema (it writes raw ``ge``/``le`` instead of ``minimum``/``maximum``)."""
     if isinstance(value, float) and value.is_integer():
         return int(value)
     return value
 
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
-Whole = Annotated[int, BeforeValidator(_whole_number)]
 # A query point or bound, metres: a sensor network spans metres to kilometres; beyond 1000 km
 # a number is a typo (and squares of it would overflow).
 Coordinate = Annotated[float, Field(ge=-1e6, le=1e6, allow_inf_nan=False)]
-SensorId = Annotated[Whole, Field(ge=1, le=65534)]
+SensorId = Annotated[int, Field(ge=1, le=65534), BeforeValidator(_whole_number)]
 
 
 class _Out(BaseModel):
@@ -175,11 +177,11 @@ class PositionsOut(_Out):
 class RoundIn(_In):
     """The body of POST /api/v1/rounds; omitted values take the configured defaults."""
 
-    polls: Annotated[Whole, Field(ge=1, le=65535)] | None = Field(
+    polls: Annotated[int, Field(ge=1, le=65535), BeforeValidator(_whole_number)] | None = Field(
         default=None, description="POLLs per peer in each sweep"
     )
     continuous: bool = Field(default=False, description="repeat rounds until stopped")
-    give_up: Annotated[Whole, Field(ge=0, le=255)] | None = Field(
+    give_up: Annotated[int, Field(ge=0, le=255), BeforeValidator(_whole_number)] | None = Field(
         default=None, description="skip a peer after this many misses"
     )
 

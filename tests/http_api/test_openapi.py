@@ -75,3 +75,17 @@ async def test_real_answers_match_the_document(client: Client, service: FakeServ
         answer = await client.get(concrete)
         assert str(answer.status) == status, concrete
         jsonschema.validate(await answer.json(), _schema_of(doc, url.split("?")[0], method, status))
+
+
+def _keys(node: Any) -> set[str]:
+    if isinstance(node, dict):
+        return set(node) | {k for v in node.values() for k in _keys(v)}
+    if isinstance(node, list):
+        return {k for v in node for k in _keys(v)}
+    return set()
+
+
+async def test_every_bound_is_json_schema(client: Client) -> None:
+    """pydantic writes raw ge/le when it cannot map a bound: a client would ignore them."""
+    doc = await (await client.get("/openapi.json")).json()
+    assert _keys(doc) & {"ge", "le", "gt", "lt"} == set()
