@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -124,3 +125,27 @@ async def test_continuous_rounds_repeat_until_stopped(tmp_path: Path) -> None:
         assert ids == list(range(first["id"], first["id"] + len(ids)))
         assert all(r["state"] in ("complete", "stopped") for r in rounds)
         assert len({r["wire_id"] for r in rounds}) == len(rounds)
+
+
+async def test_anchors_from_the_command_line_give_the_absolute_frame(tmp_path: Path) -> None:
+    truth = load_scenario("paper-exp1").truth()
+    anchors = tmp_path / "anchors.csv"
+    anchors.write_text(
+        "id,x,y\n" + "".join(f"{i},{truth[i][0]},{truth[i][1]}\n" for i in (1, 2, 3, 4)), encoding="utf-8"
+    )
+    async with running_daemon(tmp_path, "--serial", SIM_URL, "--anchors", str(anchors)) as daemon:
+        status, listed = await daemon.get("/api/v1/anchors")
+        assert status == 200
+        assert {a["id"] for a in listed} == {1, 2, 3, 4}
+        await daemon.wait_for("/api/v1/nodes", lambda body: len(body["nodes"]) == 5)
+        status, started = await daemon.post("/api/v1/rounds", {"polls": 10})
+        assert status == 202
+        assert (await _round_ended(daemon, started["id"]))["state"] == "complete"
+        positions = (await daemon.get("/api/v1/positions"))[1]
+        assert positions["frame"] == "absolute"
+        by_id = {n["id"]: n for n in positions["nodes"]}
+        for i in (1, 2, 3, 4):  # the anchors stay where they were put
+            assert abs(by_id[i]["x"] - truth[i][0]) < 0.1
+            assert abs(by_id[i]["y"] - truth[i][1]) < 0.1
+        # the free sensor (the biased one) within 1.5 m of the truth in absolute coordinates
+        assert math.hypot(by_id[5]["x"] - truth[5][0], by_id[5]["y"] - truth[5][1]) < 1.5, by_id[5]
