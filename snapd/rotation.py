@@ -15,6 +15,7 @@ import inspect
 import logging
 import time
 from collections.abc import Awaitable, Callable, Sequence
+from dataclasses import replace
 from typing import TypeVar
 
 from snapd.files import Sample
@@ -396,6 +397,9 @@ class Rotation:
         sweep = self._sweep
         if not isinstance(message, RssiReport | ActiveDone):
             return
+        known = self.nodes.get(src)
+        if known is not None:  # heard from: ``last_seen`` on the API
+            self.nodes[src] = replace(known, last_seen=self._clock())
         if sweep is None or src != sweep.node or message.round != self._round_id:
             self.counters["stray_messages"] += 1
             log.debug("ignored %s from %d (round %d)", type(message).__name__, src, message.round)
