@@ -9,7 +9,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, RootModel, field_validator
+from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, RootModel, field_validator
 
 from snapd import query
 from snapd.estimator.calibration import Calibration
@@ -366,7 +366,18 @@ class DistanceOut(_Out):
 
 # Bounds far beyond any radio (a = -10 n_p, c = RSSI at 1 m in dBm or ADC counts): they only stop
 # numbers that would make the estimator overflow.
-Slope = Annotated[float, Field(ge=-1000, le=1000, allow_inf_nan=False)]
+def _nonzero(value: float) -> float:
+    if value == 0.0:
+        raise ValueError("a = 0 means RSSI does not depend on distance")
+    return value
+
+
+# a = 0 is no model at all; the schema says so too ("not": {"const": 0}).
+Slope = Annotated[
+    float,
+    Field(ge=-1000, le=1000, allow_inf_nan=False, json_schema_extra={"not": {"const": 0}}),
+    AfterValidator(_nonzero),
+]
 Level = Annotated[float, Field(ge=-1e5, le=1e5, allow_inf_nan=False)]
 Scale = Annotated[float, Field(gt=0, le=1e6, allow_inf_nan=False)]
 Spread = Annotated[float, Field(gt=0, le=1000, allow_inf_nan=False)]
@@ -437,7 +448,8 @@ class AnchorIn(_In):
 
 
 class AnchorsIn(RootModel[list[AnchorIn]]):
-    """The body of PUT /api/v1/anchors: ``[{"id", "x", "y"}]`` (an empty list: none)."""
+    """The body of PUT /api/v1/anchors: ``[{"id", "x", "y"}]`` (an empty list: none); each id at
+    most once (JSON Schema cannot say "unique by id": a repeated id is a 422)."""
 
     @field_validator("root")
     @classmethod

@@ -127,7 +127,9 @@ async def test_calibration_round_trip(client: Client, service: FakeService) -> N
     assert got["nodes"] == {"5": {"a": None, "b": None, "c": 310.0, "tx_offset_db": 0.0}}
     flat = await client.put("/api/v1/calibration", json={**body, "a": 0.0})
     assert flat.status == 422
-    assert (await flat.json())["detail"][0]["field"] == "calibration.a"
+    assert (await flat.json())["detail"] == [
+        {"field": "a", "problem": "a = 0 means RSSI does not depend on distance"}
+    ]
 
 
 async def test_anchors_round_trip(client: Client, service: FakeService) -> None:
