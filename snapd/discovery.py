@@ -83,8 +83,12 @@ class DiscoveryTask:
         task, self._task = self._task, None
         if task is not None:
             task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
+            try:
                 await task
+            except asyncio.CancelledError:
+                pass
+            except Exception:  # dead of a bug before the stop: said once, never a crash on exit
+                log.exception("the discovery task had died")
 
     def _on_link(self, event: LinkEvent) -> None:
         if event.state is LinkState.UP:

@@ -1,0 +1,98 @@
+"""The daemon in-process on the embedded simulated network: the watchdog's condition, reload, truth."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import AsyncIterator
+from pathlib import Path
+
+import pytest
+
+from snapd.config import Settings, load_settings
+from snapd.daemon import Daemon
+from snapd.errors import InputFileError
+from snapd.files import write_calibration_toml
+from snapd.link import LinkState
+from snapd.sim import load_scenario
+from tests.e2e.proc import FAST_ENV, free_port
+from tests.fakes.harness import wait_until
+
+SIM_URL = "sim://paper-exp1?time_scale=20&seed=5"
+
+
+def _settings(tmp_path: Path, **overrides: object) -> Settings:
+    base: dict[str, object] = {
+        "serial.url": SIM_URL,
+        "http.listen": f"127.0.0.1:{free_port()}",
+        "store.state_dir": str(tmp_path / "state"),
+    }
+    return load_settings(None, env=FAST_ENV, overrides={**base, **overrides})
+
+
+@pytest.fixture
+async def daemon(tmp_path: Path) -> AsyncIterator[Daemon]:
+    d = Daemon(_settings(tmp_path))
+    await d.start()
+    try:
+        yield d
+    finally:
+        await d.stop()
+
+
+async def _known(d: Daemon, count: int) -> None:
+    await wait_until(lambda: len(d.rotation.nodes) >= count, 20.0)
+
+
+async def test_alive_while_every_task_runs_and_not_after_one_dies(daemon: Daemon) -> None:
+    await _known(daemon, 5)
+    assert daemon.alive()
+    assert daemon.status_line().startswith("link up, 5 sensors")
+    # a task dead of a bug: the watchdog must stop pinging (a pulled cable would not do this)
+    task = daemon._discovery._task if daemon._discovery is not None else None
+    assert task is not None
+
+    async def boom() -> None:
+        raise RuntimeError("a bug")
+
+    failing = asyncio.create_task(boom())
+    with pytest.raises(RuntimeError):
+        await failing
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+    assert daemon._discovery is not None
+    daemon._discovery._task = failing
+    assert not daemon.alive()
+
+
+async def test_alive_with_the_cable_pulled(daemon: Daemon) -> None:
+    await _known(daemon, 5)
+    assert daemon.sim is not None
+    daemon.sim.unplug()
+    await wait_until(lambda: daemon.link.state is LinkState.DOWN, 10.0)
+    assert (await daemon.health()).link == "down"
+    assert daemon.alive()  # a link down is not a reason to be restarted
+
+
+async def test_reload_applies_settings_and_a_bad_file_changes_nothing(daemon: Daemon, tmp_path: Path) -> None:
+    fresh = _settings(tmp_path, **{"round.polls": 7})
+    daemon.reload(fresh)
+    assert daemon.scheduler.settings.polls == 7
+    missing = _settings(tmp_path, **{"round.polls": 9, "estimator.calibration": str(tmp_path / "nope.toml")})
+    with pytest.raises(InputFileError, match=r"nope\.toml"):
+        daemon.reload(missing)
+    assert daemon.scheduler.settings.polls == 7
+    assert daemon.settings is fresh
+    cal = tmp_path / "cal.toml"
+    scenario = load_scenario("paper-exp1").calibration
+    write_calibration_toml(cal, scenario)
+    daemon.reload(_settings(tmp_path, **{"estimator.calibration": str(cal)}))
+    assert daemon.tracker.calibration == scenario
+
+
+async def test_truth_is_the_simulators(daemon: Daemon) -> None:
+    truth = await daemon.truth()
+    assert truth is not None
+    assert {(a.id, a.x, a.y) for a in truth} == {
+        (i, x, y) for i, (x, y) in load_scenario("paper-exp1").truth().items()
+    }
