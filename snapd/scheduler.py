@@ -203,6 +203,8 @@ class RoundScheduler:
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await task
+        except Exception:  # the round task died of a bug: say so, and let the stop go on
+            log.exception("the round task had died")
 
     # -- the round task --------------------------------------------------------------------------
 
