@@ -54,7 +54,9 @@ async def schemathesis(
     found = re.search(r"(\d+) generated", text)
     cases = int(found.group(1)) if found else 0
     code = proc.returncode if proc.returncode is not None else -1
-    tail = "\n".join(text.splitlines()[-40:])
+    # The FAILURES section whole (what failed and how to reproduce it), else the last lines.
+    start = text.find("= FAILURES =")
+    tail = text[text.rfind("\n", 0, start) + 1 :] if start >= 0 else "\n".join(text.splitlines()[-40:])
     return SchemathesisResult(exit_code=code, cases=cases, passed=code == 0, summary=tail)
 
 

@@ -86,7 +86,10 @@ async def load(workdir: Path, *, clients: int, duration_s: float, warmup_s: floa
     """``clients`` concurrent clients for ``warmup_s + duration_s`` while continuous rounds run."""
     result = LoadResult(clients=clients, duration_s=duration_s)
     t0 = time.monotonic()
-    async with rig(workdir, seed=31) as r:
+    # The shipped relay and serial timeouts (config/snapd.toml), not the tests' 3x tighter ones:
+    # a deadline missed here must be the load's doing, not a test setting's.
+    shipped = {"SNAPD_RELAY__ANSWER_TIMEOUT_S": "1.0", "SNAPD_SERIAL__ACK_TIMEOUT_S": "0.25"}
+    async with rig(workdir, seed=31, env=shipped) as r:
         before = await r.daemon.metrics()
         status, started = await r.daemon.post("/api/v1/rounds", {"polls": 10, "continuous": True})
         if status != 202:
