@@ -1,0 +1,89 @@
+"""The models of the SNAP queries (``/api/v1/query/...``): parameters and answers."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import Field
+
+from snapd import query
+from snapd.http.schema_base import Coordinate, OutModel, QueryModel, SensorId
+
+ROUND_ID_MAX = 999_999_999_999
+"""The largest round id a request may name (12 digits, as in the path): the store's ids are
+64-bit, and a larger number must be a 422, not an overflow in SQLite (a 500)."""
+
+
+class _OnPositions(QueryModel):
+    round: int | None = Field(
+        default=None,
+        ge=1,
+        le=ROUND_ID_MAX,
+        description="query that round's final positions instead of the latest ones",
+    )
+
+
+class NearestQuery(_OnPositions):
+    x: Coordinate
+    y: Coordinate
+
+
+class WithinQuery(_OnPositions):
+    x: Coordinate
+    y: Coordinate
+    r: Annotated[float, Field(gt=0, le=1e6, allow_inf_nan=False)]
+
+
+class RegionQuery(_OnPositions):
+    """Any two opposite corners: the bounds are sorted, so xmax below xmin is the same box."""
+
+    xmin: Coordinate
+    ymin: Coordinate
+    xmax: Coordinate
+    ymax: Coordinate
+
+
+class DistanceQuery(_OnPositions):
+    a: SensorId
+    b: SensorId
+
+
+class HitOut(OutModel):
+    id: int
+    x: float
+    y: float
+    distance: float = Field(description="metres from the query point (a region: from its centre)")
+    distance_sd: float = Field(description="first-order standard deviation of the distance, metres")
+    p_inside: float | None = Field(description="probability that the sensor is inside (within, region)")
+
+    @classmethod
+    def from_domain(cls, h: query.Hit) -> HitOut:
+        return cls(id=h.id, x=h.x, y=h.y, distance=h.distance, distance_sd=h.distance_sd, p_inside=h.p_inside)
+
+
+class QueryOut(OutModel):
+    """A query's answer in the frame of the positions it was computed on."""
+
+    frame: Literal["relative", "absolute"]
+    stage: Literal["none", "streaming", "final"]
+    round: int | None
+    nodes: list[HitOut]
+    excluded: list[int] = Field(description="sensors left out because they are not localizable")
+
+
+class NearestOut(QueryOut):
+    nearest: HitOut | None = Field(description="the nearest sensor, or null when none is localized")
+
+
+class DistanceOut(OutModel):
+    frame: Literal["relative", "absolute"]
+    stage: Literal["none", "streaming", "final"]
+    round: int | None
+    a: int
+    b: int
+    distance: float
+    distance_sd: float
+
+
+# Bounds far beyond any radio (a = -10 n_p, c = RSSI at 1 m in dBm or ADC counts): they only stop
+# numbers that would make the estimator overflow.

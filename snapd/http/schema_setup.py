@@ -1,0 +1,122 @@
+"""The models of the calibration and anchors (``/api/v1/calibration``, ``/api/v1/anchors``):
+bounded on the way in, as they are on the way out (what a file allowed is shown, never refused)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import AfterValidator, Field, RootModel, field_validator
+
+from snapd.estimator.calibration import Calibration
+from snapd.http.schema_base import BodyModel, Coordinate, OutModel, SensorId
+from snapd.service import Anchor
+
+
+def _nonzero(value: float) -> float:
+    if value == 0.0:
+        raise ValueError("a = 0 means RSSI does not depend on distance")
+    return value
+
+
+# a = 0 is no model at all; the schema says so too ("not": {"const": 0}).
+Slope = Annotated[
+    float,
+    Field(ge=-1000, le=1000, allow_inf_nan=False, json_schema_extra={"not": {"const": 0}}),
+    AfterValidator(_nonzero),
+]
+Level = Annotated[float, Field(ge=-1e5, le=1e5, allow_inf_nan=False)]
+Scale = Annotated[float, Field(gt=0, le=1e6, allow_inf_nan=False)]
+Spread = Annotated[float, Field(gt=0, le=1000, allow_inf_nan=False)]
+Offset = Annotated[float, Field(ge=-1000, le=1000, allow_inf_nan=False)]
+
+
+NodeKey = Annotated[str, Field(pattern=r"^[1-9][0-9]{0,4}$")]
+
+
+class NodeCalibrationIn(BodyModel):
+    a: Slope | None = None
+    b: Scale | None = None
+    c: Level | None = None
+    tx_offset_db: Offset = 0.0
+
+
+class CalibrationIn(BodyModel):
+    """The body of PUT /api/v1/calibration: the calibration TOML's ``[calibration]`` table as JSON."""
+
+    unit: Literal["dbm", "adc"] = "dbm"
+    a: Slope = -23.0
+    b: Scale = 1.0
+    c: Level = -37.7
+    sigma_db: Spread = 3.9
+    nodes: dict[NodeKey, NodeCalibrationIn] = Field(
+        default_factory=dict,
+        description="per-sensor entries by id",
+        json_schema_extra={"additionalProperties": False},
+    )
+
+
+class NodeCalibrationOut(OutModel):
+    a: float | None = None
+    b: float | None = None
+    c: float | None = None
+    tx_offset_db: float = 0.0
+
+
+class CalibrationOut(OutModel):
+    """The calibration in use (INTERFACE.md: the TOML's content as JSON)."""
+
+    unit: Literal["dbm", "adc"]
+    a: float
+    b: float
+    c: float
+    sigma_db: float
+    nodes: dict[str, NodeCalibrationOut]
+
+    @classmethod
+    def from_domain(cls, cal: Calibration) -> CalibrationOut:
+        return cls(
+            unit=cal.unit,
+            a=cal.a,
+            b=cal.b,
+            c=cal.c,
+            sigma_db=cal.sigma_db,
+            nodes={
+                str(node_id): NodeCalibrationOut(a=n.a, b=n.b, c=n.c, tx_offset_db=n.tx_offset_db)
+                for node_id, n in sorted(cal.nodes.items())
+            },
+        )
+
+
+class AnchorIn(BodyModel):
+    id: SensorId
+    x: Coordinate
+    y: Coordinate
+
+
+class AnchorsIn(RootModel[list[AnchorIn]]):
+    """The body of PUT /api/v1/anchors: ``[{"id", "x", "y"}]`` (an empty list: none); each id at
+    most once (JSON Schema cannot say "unique by id": a repeated id is a 422)."""
+
+    @field_validator("root")
+    @classmethod
+    def _unique(cls, anchors: list[AnchorIn]) -> list[AnchorIn]:
+        seen: set[int] = set()
+        for anchor in anchors:
+            if anchor.id in seen:
+                raise ValueError(f"sensor {anchor.id} is listed twice")
+            seen.add(anchor.id)
+        return anchors
+
+
+class AnchorOut(OutModel):
+    id: int
+    x: float
+    y: float
+
+    @classmethod
+    def from_domain(cls, a: Anchor) -> AnchorOut:
+        return cls(id=a.id, x=a.x, y=a.y)
+
+
+class AnchorsOut(RootModel[list[AnchorOut]]):
+    """Anchors (or the simulator's true positions): ``[{"id", "x", "y"}]``, metres."""
