@@ -8,13 +8,19 @@ before is lost.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
 
 from benchmarks.reliability import storage
 
-pytestmark = pytest.mark.slow
+# As root the suite mounts a real tiny tmpfs; the fallback for other users (RLIMIT_FSIZE, chmod)
+# has not been run on a CI machine, so it is not what this test relies on.
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(os.geteuid() != 0, reason="needs root to mount a small tmpfs"),
+]
 
 
 async def test_a_full_disk_fails_the_round_clearly_and_loses_nothing(tmp_path: Path) -> None:
