@@ -147,12 +147,14 @@ async def test_link_down_and_daemon_unreachable_are_shown(
     open_page: PageOpener, canned: tuple[CannedDaemon, str]
 ) -> None:
     daemon, url = canned
-    page, _ = await open_page(url)
+    page, _ = await open_page(f"{url}?health_ms=300")
     await daemon.wait_subscribed()
+    daemon.link = "down"  # as a real daemon, health and the event agree
     daemon.publish("link", {"state": "down", "reason": "EOF"})
     await page.wait_for_selector("#banner[data-kind='link']")
     assert "link to the relay is down (EOF)" in await page.inner_text("#banner")
     assert await page.get_attribute("#link-state", "data-state") == "down"
+    daemon.link = "up"
     daemon.publish("link", {"state": "up", "reason": "opened"})
     await page.wait_for_selector("#banner", state="hidden")
     # The event stream lost (and not coming back) while health still answers.

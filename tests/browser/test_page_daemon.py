@@ -22,6 +22,7 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.asyncio(loop_sc
 SCENARIO = "paper-exp1"
 SENSORS = [1, 2, 3, 4, 5]  # the scenario's motes (sensor 1 is also the relay)
 TIME_SCALE = 20
+POLLS = 20  # per sensor: a round of a few seconds, long enough to watch it stream
 TOKEN = "page-test-token"
 ROUND_TIMEOUT_MS = 60_000  # bounded waits in the browser; the rounds take a few seconds
 
@@ -62,13 +63,23 @@ async def daemon(tmp_path: Path) -> AsyncIterator[Daemon]:
         await d.child.stop()
 
 
-async def estimates(page: Any) -> dict[str, list[float]]:
-    """The map's sensors by id: their estimated (x, y) in metres, as drawn."""
-    result: dict[str, list[float]] = await page.eval_on_selector_all(
-        "#map g.sensor",
-        "els => Object.fromEntries(els.map(e => [e.dataset.id, [+e.dataset.x, +e.dataset.y]]))",
-    )
-    return result
+# Records, at every change of the page while round 1 is running, whether a sensor was
+# highlighted active and whether any sensor's estimate moved (its metres, not the view refitting).
+# An observer rather than polling from the test: it sees every state, however short.
+WATCH_ROUND_JS = """() => {
+    window.roundSeen = { running: false, active: false, moved: false };
+    const first = {};
+    new MutationObserver(() => {
+        if (!/^Round 1: running/.test(document.querySelector('#round-state').textContent)) return;
+        window.roundSeen.running = true;
+        if (document.querySelector('#map g.sensor.active')) window.roundSeen.active = true;
+        for (const e of document.querySelectorAll('#map g.sensor')) {
+            const where = e.dataset.x + ',' + e.dataset.y;
+            if (!(e.dataset.id in first)) first[e.dataset.id] = where;
+            else if (first[e.dataset.id] !== where) window.roundSeen.moved = true;
+        }
+    }).observe(document.body, { subtree: true, childList: true, characterData: true });
+}"""
 
 
 async def round_state(page: Any) -> str:
@@ -80,32 +91,19 @@ async def test_page_follows_a_round_on_the_real_daemon(open_page: PageOpener, da
     page, log = await open_page(daemon.url)
     await page.wait_for_selector("#link-state[data-state='up']", timeout=ROUND_TIMEOUT_MS)
     assert log.errors == []  # loaded and drawn with no console error
-    await page.fill("#polls", "5")
+    await page.evaluate(WATCH_ROUND_JS)
+    await page.fill("#polls", str(POLLS))
     await page.click("#start")
     # The daemon wants its token: the page asks, then retries the start with it.
     await page.wait_for_selector("#token-box:not([hidden])")
     await page.fill("#token", TOKEN)
     await page.press("#token", "Enter")
     await page.wait_for_function(
-        "/^Round 1: (pending|running)/.test(document.querySelector('#round-state').textContent)"
-    )
-    # While the round streams, the sensors appear and move with no reload.
-    await page.wait_for_selector("#map g.sensor.active", timeout=ROUND_TIMEOUT_MS)
-    await page.wait_for_function(
-        "document.querySelectorAll('#map g.sensor').length >= 3", timeout=ROUND_TIMEOUT_MS
-    )
-    # Moved: a sensor's estimate itself changed (not just the view refitted around a newcomer).
-    first = await estimates(page)
-    await page.wait_for_function(
-        """first => [...document.querySelectorAll('#map g.sensor')].some(e => e.dataset.id in first
-               && (+e.dataset.x !== first[e.dataset.id][0] || +e.dataset.y !== first[e.dataset.id][1]))""",
-        arg=first,
-        timeout=ROUND_TIMEOUT_MS,
-    )
-    await page.wait_for_function(
         "document.querySelector('#round-state').textContent.startsWith('Round 1: complete')",
         timeout=ROUND_TIMEOUT_MS,
     )
+    # While it ran, the active sensor was highlighted and the sensors moved, with no reload.
+    assert await page.evaluate("window.roundSeen") == {"running": True, "active": True, "moved": True}
     # Every sensor is on the map with its id, in the frame the daemon names, with its links.
     ids = await page.eval_on_selector_all("#map g.sensor", "els => els.map(e => Number(e.dataset.id)).sort()")
     assert ids == SENSORS
@@ -147,7 +145,7 @@ async def test_page_shows_the_link_down_when_the_simulator_dies(
         device = await processes.read_device_path(sim)
         daemon = await run_daemon(tmp_path, device)
         try:
-            page, log = await open_page(daemon.url)
+            page, log = await open_page(f"{daemon.url}?health_ms=300")
             await page.wait_for_selector("#link-state[data-state='up']", timeout=ROUND_TIMEOUT_MS)
             assert await page.is_hidden("#banner")
             await sim.kill()

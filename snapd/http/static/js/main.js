@@ -279,6 +279,13 @@ function downloadCsv() {
   $("download-csv").href = `data:text/csv;charset=utf-8,${encodeURIComponent(csv)}`;
 }
 
+// How often health is polled: 3 s, or `?health_ms=N` in the page's URL (200 ms to 60 s), for a
+// screen on a slow link that should poll less, or a test that should notice faster.
+function healthInterval() {
+  const asked = Number(new URLSearchParams(location.search).get("health_ms"));
+  return Number.isFinite(asked) && asked > 0 ? Math.min(60000, Math.max(200, asked)) : 3000;
+}
+
 function wire() {
   $("round-form").addEventListener("submit", startRound);
   $("stop").addEventListener("click", stopRound);
@@ -296,6 +303,7 @@ function wire() {
   }
   new ResizeObserver(redraw).observe($("map"));
   connectLive({
+    healthIntervalMs: healthInterval(),
     onEvent,
     onStream: (open) => {
       state.streamUp = open;
