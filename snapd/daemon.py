@@ -190,6 +190,7 @@ class Daemon:
         )
         self._discovery.start()
         await self._start_http()
+        self._tracker.warm_up()  # after the API answers: the worker's imports compete for the CPU
         if self.demo:
             self._demo_task = asyncio.get_running_loop().create_task(self._demo(), name="demo rounds")
 

@@ -172,12 +172,15 @@ class Tracker:
         self.settings = settings
         self._on_positions = on_positions
         self._executor = self._new_executor()
-        self._executor.submit(_warm_up)
         self.solve_timing = Timing()
         self.update_timing = Timing()
         self.failures = 0
         self.worker_restarts = 0
         self._pending: set[asyncio.Future[_Result]] = set()
+
+    def warm_up(self) -> None:
+        """Start the worker now (it imports the estimator), rather than at the first report."""
+        self._executor.submit(_warm_up)
 
     @staticmethod
     def _new_executor() -> ProcessPoolExecutor:
