@@ -32,15 +32,25 @@ class SchemathesisResult:
 
 
 async def schemathesis(
-    base: str, workdir: Path, *, examples: int, seed: int = 1, token: str = "", timeout_s: float = 900.0
+    base: str,
+    workdir: Path,
+    *,
+    examples: int,
+    seed: int = 1,
+    token: str = "",
+    phases: str | None = None,
+    timeout_s: float = 900.0,
 ) -> SchemathesisResult:
-    """``schemathesis run`` on the daemon's /openapi.json (every phase; the SSE stream excluded:
-    it never ends). Checks: no 5xx, responses match their schema, status and content type."""
+    """``schemathesis run`` on the daemon's /openapi.json (every phase unless ``phases``; the SSE
+    stream excluded: it never ends). Checks: no 5xx, responses match their schema, status and
+    content type."""
     cmd = [sys.executable, "-m", "schemathesis.cli", "run", f"{base}/openapi.json", "-n", str(examples)]
     cmd += ["--seed", str(seed), "-w", "1", "--checks", CHECKS, "--exclude-path", "/api/v1/events"]
     cmd += ["--request-timeout", "10", "--no-color", "--suppress-health-check", "all"]
     if token:
         cmd += ["-H", f"Authorization: Bearer {token}"]
+    if phases:
+        cmd += ["--phases", phases]
     proc = await asyncio.create_subprocess_exec(
         *cmd, cwd=workdir, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT
     )
@@ -198,23 +208,36 @@ class ApiReport:
 
 
 async def run_api(
-    workdir: Path, *, examples: int, slow: int, hold_s: float, body_limit: int = 4096
+    workdir: Path,
+    *,
+    examples: int,
+    slow: int,
+    hold_s: float,
+    body_limit: int = 4096,
+    phases: str | None = None,
+    one_daemon: bool = False,
 ) -> ApiReport:
-    """schemathesis against a daemon without a token; the rest against one with a token."""
+    """schemathesis against a daemon without a token, the rest against one with a token; with
+    ``one_daemon`` (the quick run) schemathesis also runs on the second, sending the token."""
     report = ApiReport()
     open_dir, token_dir = workdir / "open", workdir / "token"
     for d in (open_dir, token_dir):
         d.mkdir(parents=True, exist_ok=True)
-    plain = DaemonProcess(open_dir, ["--serial", SIM_URL])
-    try:
-        await plain.start()
-        report.schemathesis = await schemathesis(plain.base, open_dir, examples=examples)
-    finally:
-        await plain.close()
+    if not one_daemon:
+        plain = DaemonProcess(open_dir, ["--serial", SIM_URL])
+        try:
+            await plain.start()
+            report.schemathesis = await schemathesis(plain.base, open_dir, examples=examples, phases=phases)
+        finally:
+            await plain.close()
     env = {"SNAPD_HTTP__MAX_BODY_BYTES": str(body_limit)}
     guarded = DaemonProcess(token_dir, ["--serial", SIM_URL], env=env, token="s3cret-token")
     try:
         await guarded.start()
+        if one_daemon:
+            report.schemathesis = await schemathesis(
+                guarded.base, token_dir, examples=examples, token=guarded.token, phases=phases
+            )
         report.unauthorized = await unauthorized(guarded)
         report.oversized = await oversized(guarded, body_limit)
         report.slow = await slow_clients(guarded, clients=slow, hold_s=hold_s)

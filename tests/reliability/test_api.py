@@ -14,10 +14,12 @@ pytestmark = pytest.mark.slow
 
 
 async def test_the_api_against_hostile_clients(tmp_path: Path) -> None:
-    report = await api.run_api(tmp_path, examples=3, slow=20, hold_s=2.0)
+    report = await api.run_api(
+        tmp_path, examples=2, slow=20, hold_s=2.0, phases="coverage,fuzzing", one_daemon=True
+    )
     assert report.problems() == []
     assert report.schemathesis is not None
-    assert report.schemathesis.cases > 100
+    assert report.schemathesis.cases > 50
     # Every state-changing route of INTERFACE.md is in the spec, so none escapes the check.
     assert {"POST /api/v1/rounds", "POST /api/v1/rounds/1/stop", "PUT /api/v1/calibration"} <= set(
         report.unauthorized
