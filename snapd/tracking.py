@@ -38,6 +38,9 @@ log = logging.getLogger(__name__)
 
 Stage = Literal["streaming", "final"]
 
+MIN_PLACED = 3
+"""Streaming positions are published once this many sensors are localizable (a triangle)."""
+
 
 class SolveFailed(SnapdError):
     """The batch solve could not place the sensors (the estimator's message)."""
@@ -107,7 +110,9 @@ def _update_in_worker(
         result = estimator.positions()
     except SnapdError as err:
         return _Result(None, time.perf_counter() - started, str(err))
-    return _Result(result if result.nodes else None, time.perf_counter() - started)
+    # Until the stream has laid out a triangle, its positions say nothing: the last ones stand.
+    placed = sum(1 for n in result.nodes if n.localizable)
+    return _Result(result if placed >= MIN_PLACED else None, time.perf_counter() - started)
 
 
 def _solve_in_worker(
@@ -208,7 +213,8 @@ class Tracker:
         """Queue one report's stored samples for the recursive estimator (never blocks).
 
         Its positions (stage ``streaming``) come back through ``on_positions`` on the event loop
-        once it has laid out some sensors.
+        once at least ``MIN_PLACED`` sensors are localizable; until then the previous positions
+        (the last round's final ones) stay on the API.
         """
         if not self.settings.streaming or not samples:
             return
