@@ -57,3 +57,10 @@ async def test_without_config_or_serial_it_runs_the_simulated_network(tmp_path: 
         status, health = await daemon.get("/api/v1/health")
         assert status == 200
         assert health["serial"] == "sim://paper-exp1"
+        # the demo's continuous rounds start by themselves, in real time: positions within seconds
+        positions = await daemon.wait_for(
+            "/api/v1/positions",
+            lambda p: p["stage"] != "none" and sum(n["localizable"] for n in p["nodes"]) >= 3,
+            timeout_s=30,
+        )
+        assert positions["round"] == 1
