@@ -229,7 +229,6 @@ async function startRound(event) {
     const round = await postJson("rounds", body);
     if (round && round.id !== undefined) {
       state.round = { ...round };
-      state.links = new LinkAccumulator(round.id);
       const fresh = await getJson(`rounds/${round.id}`);
       if (fresh && state.round.id === fresh.id) state.round = { ...state.round, ...fresh };
     }
