@@ -60,6 +60,10 @@ from snapd.estimator.streaming_report import streaming_positions
 from snapd.estimator.streaming_solve import gauss_newton
 
 LinkMode = Literal["merge", "separate"]
+# A start is computed from the very links the filter then applies: a prior as tight as the start's
+# real error would count them twice (95 % ellipses held 82 % of the true positions instead of 88 % in
+# a 10-sensor simulation, benchmarks/recursive_coverage.py). Ten median ranges: a mere regularizer.
+START_SIGMA_RANGES = 10.0
 # Below this flatness (smallest / largest spread) a start or a set of peers counts as collinear.
 FLAT_LIMIT = 0.05
 Relinearize = Literal["never", "ekf", "iterated"]
@@ -79,7 +83,7 @@ class RecursiveOptions:
     iterations : iterations of the iterated update
     relinearize_every : a Gauss-Newton re-solve from the link means every max(this, n) reports; 0: never
     process_noise_m2_per_s : random-walk variance growth of moving sensors, m^2/s per axis
-    start_sigma_m : std of the prior on a start position (default: the median range, at least 1 m)
+    start_sigma_m : std of the prior on a start position (default: ten median ranges, at least 10 m)
     anchor_sigma_m : std of the anchor priors
     min_links : links to localized sensors before a sensor is admitted
     min_bootstrap : sensors in the first group before the filter starts (a noisy triangle can be
@@ -302,7 +306,7 @@ class RecursiveEstimator:
             return  # wait for more sensors: a flat layout cannot be bent into 2-D by the solve
         members = set(core)
         d = [r for (u, v), r in self.book.ranges().items() if u in members and v in members]
-        sigma = self.options.start_sigma_m or max(1.0, float(np.median(d)))
+        sigma = self.options.start_sigma_m or START_SIGMA_RANGES * max(1.0, float(np.median(d)))
         self._set_state(core, start, sigma)
         self._set_gauge()
         self.P = LowRankCovariance(np.diag(self.prior_var), max_rank=self.options.max_rank)
@@ -376,7 +380,7 @@ class RecursiveEstimator:
         pts = np.array([self.x[2 * self.index[p] : 2 * self.index[p] + 2] for p in peers])
         d = np.array([ranges[self.book.pair(node_id, p)] for p in peers])
         guess = multilaterate(pts, d)
-        sigma = self.options.start_sigma_m or max(1.0, float(np.median(d)))
+        sigma = self.options.start_sigma_m or START_SIGMA_RANGES * max(1.0, float(np.median(d)))
         dense = self.P.dense()
         n = dense.shape[0]
         grown = np.zeros((n + 2, n + 2))
