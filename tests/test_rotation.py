@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import random
 from collections import Counter
 from collections.abc import AsyncIterator, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
 
@@ -24,7 +26,7 @@ from snapd.rotation import (
     wire_round_id,
 )
 from snapd.service import RoundProgress, RoundState
-from tests.ptyrelay import PtyRelay, pty_relay
+from tests.fakes.pty import PtyRelay
 
 FAST = RotationSettings(
     discover_window_s=0.2,
@@ -61,7 +63,9 @@ class Rig:
 
 
 async def _rig(pty: PtyRelay, settings: RotationSettings = FAST) -> AsyncIterator[Rig]:
-    link = SerialLink(pty.path, ack_timeout_s=0.1, max_retries=2, reconnect_min_s=0.05, rng=random.Random(1))
+    link = SerialLink(
+        str(pty.path), ack_timeout_s=0.1, max_retries=2, reconnect_min_s=0.05, rng=random.Random(1)
+    )
     relay = RelayClient(
         link, answer_timeout_s=0.2, broadcast_window_s=0.1, passive_on_up=True, rng=random.Random(2)
     )
@@ -75,9 +79,20 @@ async def _rig(pty: PtyRelay, settings: RotationSettings = FAST) -> AsyncIterato
         await link.stop()
 
 
+@contextlib.asynccontextmanager
+async def plugged(tmp_path: Path) -> AsyncIterator[PtyRelay]:
+    """A fake relay (sensors 1-4) behind a real pty, reached through a symlink."""
+    pty = PtyRelay(tmp_path / "relay", node_ids=(1, 2, 3, 4))
+    pty.plug()
+    try:
+        yield pty
+    finally:
+        pty.unplug()
+
+
 @pytest.fixture
-async def rig() -> AsyncIterator[Rig]:
-    async with pty_relay((1, 2, 3, 4)) as pty:
+async def rig(tmp_path: Path) -> AsyncIterator[Rig]:
+    async with plugged(tmp_path) as pty:
         async for r in _rig(pty):
             yield r
 
@@ -263,12 +278,11 @@ async def test_a_lost_active_done_is_recovered_by_the_identical_resend(rig: Rig)
     assert len(obs.samples_seen) == 4 * 3 * 2 * 2
 
 
-async def test_link_lost_for_good_fails_the_round() -> None:
-    async with pty_relay((1, 2, 3, 4)) as pty:
+async def test_link_lost_for_good_fails_the_round(tmp_path: Path) -> None:
+    async with plugged(tmp_path) as pty:
         async for rig in _rig(pty):
             await rig.rotation.discover()
-            pty.paused = True  # the relay no longer answers: every send ends NotAcknowledged/LinkDown
-            pty.close()
+            pty.unplug()  # and never plugged back
             outcome = await asyncio.wait_for(
                 rig.rotation.run_round(1, RoundPlan(polls=2, give_up=0), Observer()), 10.0
             )
@@ -278,7 +292,7 @@ async def test_link_lost_for_good_fails_the_round() -> None:
 
 async def test_a_relay_that_stops_acknowledging_fails_the_round(rig: Rig) -> None:
     await rig.rotation.discover()
-    rig.pty.paused = True  # the port stays open, but no frame is ever acknowledged again
+    rig.pty.relay.drop_serial_acks = 1 << 30  # the port stays open, but no frame is acknowledged again
     outcome = await asyncio.wait_for(
         rig.rotation.run_round(1, RoundPlan(polls=2, give_up=0), Observer()), 10.0
     )

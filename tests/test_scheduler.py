@@ -21,7 +21,7 @@ from snapd.service import Conflict, EventHub, InvalidRequest, RoundRequest, Roun
 from snapd.store.aio import AsyncStore
 from snapd.store.database import Store
 from snapd.tracking import Tracker
-from tests.ptyrelay import PtyRelay, pty_relay
+from tests.fakes.pty import PtyRelay
 
 FAST = RotationSettings(
     discover_window_s=0.2,
@@ -47,9 +47,11 @@ class Rig:
 
 @pytest.fixture
 async def rig(tmp_path: Path) -> AsyncIterator[Rig]:
-    async with pty_relay((1, 2, 3, 4)) as pty:
+    pty = PtyRelay(tmp_path / "relay", node_ids=(1, 2, 3, 4))
+    pty.plug()
+    try:
         link = SerialLink(
-            pty.path, ack_timeout_s=0.1, max_retries=2, reconnect_min_s=0.05, rng=random.Random(1)
+            str(pty.path), ack_timeout_s=0.1, max_retries=2, reconnect_min_s=0.05, rng=random.Random(1)
         )
         relay = RelayClient(link, answer_timeout_s=0.2, broadcast_window_s=0.1, rng=random.Random(2))
         store = await AsyncStore.open(tmp_path)
@@ -71,6 +73,8 @@ async def rig(tmp_path: Path) -> AsyncIterator[Rig]:
             await link.stop()
             await tracker.close()
             await store.close()
+    finally:
+        pty.unplug()
 
 
 async def _ended(rig: Rig, round_id: int) -> RoundState:
