@@ -184,7 +184,9 @@ class RoundScheduler:
         self._rotation.request_stop()
         task = self._task
         if task is not None:
-            with contextlib.suppress(TimeoutError):
+            # Not ended in time, or its task died of a bug (``alive`` tells the watchdog):
+            # either way the answer is the round as it stands.
+            with contextlib.suppress(Exception):
                 await asyncio.wait_for(asyncio.shield(task), self._stop_wait_s)
         return await self.get_round(round_id)
 
