@@ -73,7 +73,8 @@ async def rig(
         await sim.close()
 
 
-async def _samples_at_least(daemon: DaemonProcess, round_id: int, n: int, timeout_s: float = 60.0) -> Any:
+async def samples_at_least(daemon: DaemonProcess, round_id: int, n: int, timeout_s: float = 60.0) -> Any:
+    """The round once it stored ``n`` samples (or ended): the moment to inject a mid-round fault."""
     return await daemon.wait_for(
         f"/api/v1/rounds/{round_id}",
         lambda r: r["progress"]["samples"] >= n or r["state"] in ("complete", "failed", "stopped"),
@@ -81,7 +82,8 @@ async def _samples_at_least(daemon: DaemonProcess, round_id: int, n: int, timeou
     )
 
 
-def _tally(result: FaultResult, ended: dict[str, Any]) -> None:
+def tally(result: FaultResult, ended: dict[str, Any]) -> None:
+    """Count an ended round in the result's rounds started, complete and failed."""
     result.rounds_started += 1
     if ended["state"] == "complete":
         result.rounds_complete += 1
@@ -89,7 +91,7 @@ def _tally(result: FaultResult, ended: dict[str, Any]) -> None:
         result.rounds_failed += 1
 
 
-async def _finish(
+async def finish(
     result: FaultResult, r: Rig, t0: float, *, lifetime_rounds: set[int] | None = None
 ) -> FaultResult:
     """received from the daemon's counter, then stored and checks from the file."""
@@ -114,7 +116,7 @@ async def rounds_with(
         started = await r.daemon.start_round(polls, timeout_s=round_timeout_s)
         if during is not None:
             await during(started["id"])
-        _tally(result, await r.daemon.wait_round(started["id"], timeout_s=round_timeout_s))
+        tally(result, await r.daemon.wait_round(started["id"], timeout_s=round_timeout_s))
 
 
 async def unplug(workdir: Path, *, count: int, polls: int = 10, down_s: float = 0.3) -> FaultResult:
@@ -127,7 +129,7 @@ async def unplug(workdir: Path, *, count: int, polls: int = 10, down_s: float = 
     async with rig(workdir, seed=11) as r:
 
         async def pull(round_id: int) -> None:
-            await _samples_at_least(r.daemon, round_id, 20)
+            await samples_at_least(r.daemon, round_id, 20)
             r.sim.unplug()
             await r.daemon.wait_for("/api/v1/health", lambda h: h["link"] == "down", timeout_s=20)
             await asyncio.sleep(down_s)
@@ -137,7 +139,7 @@ async def unplug(workdir: Path, *, count: int, polls: int = 10, down_s: float = 
             result.recover_s.append(time.monotonic() - t)
 
         await rounds_with(r, result, count, polls=polls, during=pull)
-        return await _finish(result, r, t0)
+        return await finish(result, r, t0)
 
 
 async def sigkill(workdir: Path, *, count: int, polls: int = 40) -> FaultResult:
@@ -153,7 +155,7 @@ async def sigkill(workdir: Path, *, count: int, polls: int = 40) -> FaultResult:
         lost_before = 0
         for _ in range(count):
             started = await r.daemon.start_round(polls)
-            seen = await _samples_at_least(r.daemon, started["id"], 30)
+            seen = await samples_at_least(r.daemon, started["id"], 30)
             shown = int(seen["progress"]["samples"])
             r.daemon.kill(signal.SIGKILL)
             t = time.monotonic()
@@ -161,7 +163,7 @@ async def sigkill(workdir: Path, *, count: int, polls: int = 40) -> FaultResult:
             await r.daemon.wait_for("/api/v1/nodes", lambda b: len(b["nodes"]) >= SENSORS, timeout_s=60)
             result.recover_s.append(time.monotonic() - t)
             cut = await r.daemon.wait_round(started["id"], timeout_s=10)
-            _tally(result, cut)
+            tally(result, cut)
             if cut["state"] != "failed" or cut.get("reason") != "restarted":
                 result.notes.append(f"round {cut['id']} after a kill: {cut['state']} {cut.get('reason')}")
             status, page = await r.daemon.get(f"/api/v1/measurements?round={started['id']}&limit=1")
@@ -169,10 +171,10 @@ async def sigkill(workdir: Path, *, count: int, polls: int = 40) -> FaultResult:
                 lost_before += 1
         result.checks["every sample shown stored before a kill is kept"] = lost_before == 0
         final = await r.daemon.start_round(10)
-        _tally(result, await r.daemon.wait_round(final["id"]))
+        tally(result, await r.daemon.wait_round(final["id"]))
         # Samples in flight at a kill (sent, not yet committed) are lost by design: the relay does
         # not acknowledge reports. Counted (sent - stored), not a failure.
-        return await _finish(result, r, t0, lifetime_rounds={int(final["wire_id"])})
+        return await finish(result, r, t0, lifetime_rounds={int(final["wire_id"])})
 
 
 async def noise(workdir: Path, *, byte_noise: float, rounds: int, polls: int = 10) -> FaultResult:
@@ -182,7 +184,7 @@ async def noise(workdir: Path, *, byte_noise: float, rounds: int, polls: int = 1
     # Discovery under heavy noise may not hear every sensor: three are enough for a round.
     async with rig(workdir, seed=17, byte_noise=byte_noise, sensors=3) as r:
         await rounds_with(r, result, rounds, polls=polls, round_timeout_s=300)
-        done = await _finish(result, r, t0)
+        done = await finish(result, r, t0)
         done.notes.append(f"{r.tap.corrupted_bytes} bytes corrupted")
         return done
 
@@ -193,7 +195,7 @@ async def radio_loss(workdir: Path, *, prob: float, rounds: int, polls: int = 10
     t0 = time.monotonic()
     async with rig(workdir, scenario_with(RadioLoss(prob=prob)), seed=19) as r:
         await rounds_with(r, result, rounds, polls=polls, round_timeout_s=300)
-        return await _finish(result, r, t0)
+        return await finish(result, r, t0)
 
 
 async def dead_sensors(workdir: Path, *, rounds: int, polls: int = 10) -> FaultResult:
@@ -207,7 +209,7 @@ async def dead_sensors(workdir: Path, *, rounds: int, polls: int = 10) -> FaultR
             nonlocal killed
             if killed:
                 return
-            await _samples_at_least(r.daemon, round_id, 10)
+            await samples_at_least(r.daemon, round_id, 10)
             r.sim.network.kill(4)
             killed = True
 
@@ -216,7 +218,7 @@ async def dead_sensors(workdir: Path, *, rounds: int, polls: int = 10) -> FaultR
         if status == 200:
             failed = sorted({n for rd in last["rounds"] for n in rd["progress"]["failed_nodes"]})
             result.notes.append(f"failed nodes {failed}")
-        return await _finish(result, r, t0)
+        return await finish(result, r, t0)
 
 
 async def silent_relay(workdir: Path, *, silent_s: float = 5.0) -> FaultResult:
@@ -261,9 +263,9 @@ async def silent_relay(workdir: Path, *, silent_s: float = 5.0) -> FaultResult:
         result.recover_s.append(time.monotonic() - t)
         r = Rig(sim, tap, daemon)
         if status == 202:  # the round asked for while silent runs once the relay answers
-            _tally(result, await daemon.wait_round(body["id"], timeout_s=120))
+            tally(result, await daemon.wait_round(body["id"], timeout_s=120))
         await rounds_with(r, result, 1, polls=5)
-        return await _finish(result, r, t0)
+        return await finish(result, r, t0)
     finally:
         if not closed:
             loop.remove_reader(master)

@@ -166,7 +166,7 @@ def _calibration_seeds() -> list[bytes]:
     return [calibration_to_toml(cal).encode(), calibration_to_toml(adc, comment="fit").encode()]
 
 
-class _Scratch:
+class Scratch:
     """One scratch file for the file-reading targets (on tmpfs when there is one)."""
 
     def __init__(self) -> None:
@@ -183,7 +183,7 @@ class _Scratch:
         self.path.unlink(missing_ok=True)
 
 
-def make_targets(scratch: _Scratch) -> dict[str, Target]:
+def make_targets(scratch: Scratch) -> dict[str, Target]:
     def csv(data: bytes) -> object:
         return read_measurements_csv(scratch.write(data))
 
@@ -322,7 +322,7 @@ def fuzz_all(
 ) -> list[FuzzResult]:
     """Every target (or those ``only`` names, short names as in SHORT_NAMES) with ``inputs`` each."""
     wanted = None if only is None else {SHORT_NAMES.get(n, n) for n in only}
-    scratch = _Scratch()
+    scratch = Scratch()
     try:
         targets = make_targets(scratch)
         return [

@@ -18,7 +18,7 @@ from pathlib import Path
 import aiohttp
 
 from benchmarks.reliability.daemon import rss_bytes
-from benchmarks.reliability.faults import _finish, rig
+from benchmarks.reliability.faults import finish, rig
 from benchmarks.reliability.ledger import FaultResult
 
 PATHS = (
@@ -145,5 +145,5 @@ async def load(workdir: Path, *, clients: int, duration_s: float, warmup_s: floa
             rounds.rounds_started += 1
             rounds.rounds_complete += rd["state"] == "complete"
             rounds.rounds_failed += rd["state"] == "failed"
-        result.rounds = await _finish(rounds, r, t0)
+        result.rounds = await finish(rounds, r, t0)
     return result

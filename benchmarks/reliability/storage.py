@@ -21,7 +21,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-from benchmarks.reliability.faults import _finish, _samples_at_least, _tally, rig
+from benchmarks.reliability.faults import finish, rig, samples_at_least, tally
 from benchmarks.reliability.ledger import DB_NAME, FaultResult, read_store
 
 
@@ -84,10 +84,10 @@ async def full_disk(workdir: Path, *, polls: int = 40) -> FaultResult:
         state = mount / "state"
         async with rig(workdir, state_dir=state) as r:
             first = await r.daemon.start_round(10)
-            _tally(result, await r.daemon.wait_round(first["id"]))
+            tally(result, await r.daemon.wait_round(first["id"]))
             before = read_store(state).samples
             cut = await r.daemon.start_round(polls)
-            await _samples_at_least(r.daemon, cut["id"], 20)
+            await samples_at_least(r.daemon, cut["id"], 20)
             if can_mount():
                 filler = _fill(mount, 64 << 20)
             else:
@@ -95,7 +95,7 @@ async def full_disk(workdir: Path, *, polls: int = 40) -> FaultResult:
                 _limit_file_size(r.daemon.pid, size)
                 result.notes.append("RLIMIT_FSIZE")
             ended = await r.daemon.wait_round(cut["id"])
-            _tally(result, ended)
+            tally(result, ended)
             result.notes.append(f"cut round {ended['state']} ({ended.get('reason')})")
             status, body = await r.daemon.post("/api/v1/rounds", {"polls": 5})
             result.notes.append(f"POST while full: {status} {str(body)[:80]}")
@@ -108,10 +108,10 @@ async def full_disk(workdir: Path, *, polls: int = 40) -> FaultResult:
             else:
                 _limit_file_size(r.daemon.pid, resource.RLIM_INFINITY)
             again = await r.daemon.start_round(10)
-            _tally(result, await r.daemon.wait_round(again["id"]))
+            tally(result, await r.daemon.wait_round(again["id"]))
             result.recover_s.append(time.monotonic() - t)
             result.refused_ok = True
-            done = await _finish(result, r, t0)
+            done = await finish(result, r, t0)
             after = read_store(state).samples
             done.checks["every earlier sample kept"] = all(after.get(k) == v for k, v in before.items())
             done.checks["the cut round failed store_failed"] = ended.get("reason") == "store_failed"
@@ -156,7 +156,7 @@ async def read_only(workdir: Path, *, polls: int = 10) -> FaultResult:
 
         async with rig(workdir, state_dir=state) as r:
             first = await r.daemon.start_round(polls)
-            _tally(result, await r.daemon.wait_round(first["id"]))
+            tally(result, await r.daemon.wait_round(first["id"]))
             await r.daemon.close()  # SIGTERM: a clean stop, no file left open
             before = read_store(state).samples
             protect(True)
@@ -176,9 +176,9 @@ async def read_only(workdir: Path, *, polls: int = 10) -> FaultResult:
             await r.daemon.start()
             await r.daemon.wait_for("/api/v1/nodes", lambda b: len(b["nodes"]) >= 5, timeout_s=60)
             again = await r.daemon.start_round(polls)
-            _tally(result, await r.daemon.wait_round(again["id"]))
+            tally(result, await r.daemon.wait_round(again["id"]))
             result.recover_s.append(time.monotonic() - t)
-            done = await _finish(result, r, t0, lifetime_rounds={int(again["wire_id"])})
+            done = await finish(result, r, t0, lifetime_rounds={int(again["wire_id"])})
             after = read_store(state).samples
             done.checks["every earlier sample kept"] = all(after.get(k) == v for k, v in before.items())
             return done

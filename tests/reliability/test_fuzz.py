@@ -15,7 +15,7 @@ MEMORY_SLACK = 2 << 20
 
 @pytest.fixture(scope="module")
 def targets() -> Iterator[dict[str, fuzz.Target]]:
-    scratch = fuzz._Scratch()
+    scratch = fuzz.Scratch()
     try:
         yield fuzz.make_targets(scratch)
     finally:
