@@ -16,23 +16,23 @@ pytestmark = pytest.mark.slow
 
 async def test_the_relay_unplugged_and_plugged_back_during_rounds(tmp_path: Path) -> None:
     result = await faults.unplug(tmp_path, count=3, polls=5)
-    assert result.problems() == []
-    assert result.rounds_complete == 3
-    assert len(result.recover_s) == 3
-    assert result.received == result.stored > 0
+    assert result.problems() == [], result
+    assert result.rounds_complete == 3, result
+    assert len(result.recover_s) == 3, result
+    assert result.received == result.stored > 0, result
 
 
 async def test_sigkill_mid_round_then_restart_keeps_every_stored_sample(tmp_path: Path) -> None:
     result = await faults.sigkill(tmp_path, count=3, polls=40)
-    assert result.problems() == []
-    assert result.checks["every sample shown stored before a kill is kept"]
-    assert result.rounds_failed == 3  # each cut round: failed, reason "restarted"
-    assert result.rounds_complete == 1  # the clean round after the last restart
-    assert result.notes == ["3x"]  # no cut round in another state
+    assert result.problems() == [], result
+    assert result.checks["every sample shown stored before a kill is kept"], result
+    assert result.rounds_failed == 3, result  # each cut round: failed, reason "restarted"
+    assert result.rounds_complete == 1, result  # the clean round after the last restart
+    assert result.notes == ["3x"], result  # no cut round in another state
 
 
 async def test_line_noise_on_one_percent_of_bytes_stores_no_corrupted_sample(tmp_path: Path) -> None:
     result = await faults.noise(tmp_path, byte_noise=0.01, rounds=1, polls=5)
-    assert result.problems() == []
-    assert result.foreign == 0
-    assert 0 < result.stored <= result.sent
+    assert result.problems() == [], result
+    assert result.foreign == 0, result
+    assert 0 < result.stored <= result.sent, result
