@@ -1,8 +1,10 @@
 """Which per-node offsets the data support (ESTIMATION.md: the paper's biased sensor 5).
 
 Estimating an offset for every node costs efficiency when the sensors are not biased: each offset
-trades against the node's distances. ``auto`` therefore keeps only offsets that are significant
-after a first solve with all of them free, and solves again with the others held at zero.
+trades against the node's distances. ``solve`` keeps the offsets only when a likelihood-ratio
+test says they explain the data (``identifiable`` counts them); ``significant`` tells which
+single offsets stand out (a per-node test, used for reporting and by callers who want a sparse
+set).
 """
 
 from __future__ import annotations
@@ -58,3 +60,9 @@ def significant(problem: Problem, result: BatchResult) -> npt.NDArray[np.bool_]:
         keep = test(t + r, vt + vr + 2.0 * ctr)
         return np.concatenate([keep, keep])
     return np.concatenate([test(t, vt), test(r, vr)])
+
+
+def identifiable(problem: Problem) -> int:
+    """Number of offset unknowns the data can see: n if only ``t_i + r_i`` is visible, else 2n - 1."""
+    n = problem.n_nodes
+    return n if bool(problem.links.symmetric.all()) else max(2 * n - 1, 1)

@@ -11,6 +11,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy import stats
 
 from snapd.estimator import batch, offsets, starts
 from snapd.estimator.api import LocateOptions, Positions
@@ -204,23 +205,19 @@ def fit(
 def _keep_significant_offsets(
     problem: batch.Problem, result: batch.BatchResult, opts: LocateOptions
 ) -> tuple[batch.Problem, batch.BatchResult]:
-    """Solve again with only the significant offsets free (none: without offsets)."""
-    free = offsets.significant(problem, result)
-    n = problem.n_nodes
-    if not free.any():
-        plain = replace(problem, offsets=False)
-        return plain, batch.levenberg_marquardt(plain, result.positions, max_iterations=opts.max_iterations)
-    sparse = replace(problem, offset_free=free)
-    state = np.concatenate(
-        [
-            result.positions.reshape(-1),
-            np.where(free[:n], result.tx_offset, 0.0),
-            np.where(free[n:], result.rx_offset, 0.0),
-        ]
-    )
-    return sparse, batch.levenberg_marquardt(
-        sparse, result.positions, max_iterations=opts.max_iterations, state=state
-    )
+    """Keep the offsets only when they explain the data significantly better (likelihood ratio).
+
+    Without offsets the model has k fewer unknowns (n where only t_i + r_i is visible, else 2n);
+    the offsets stay when twice the cost difference exceeds the 99 % chi-square quantile with k
+    degrees of freedom. Unbiased networks then keep the efficiency of the smaller model; a real
+    office (Patwari's 44 devices: 2 x 74.6 against 68.7) keeps its offsets.
+    """
+    plain = replace(problem, offsets=False)
+    without = batch.levenberg_marquardt(plain, result.positions, max_iterations=opts.max_iterations)
+    k = offsets.identifiable(problem)
+    if 2.0 * (without.cost - result.cost) > float(stats.chi2.ppf(0.99, k)):
+        return problem, result
+    return plain, without
 
 
 def run(

@@ -77,35 +77,40 @@ def non_rigid_nodes(
     )
     Q, _ = np.linalg.qr(trivial.T)
     flex = null - (null @ Q) @ Q.T
-    moving = np.zeros(n, dtype=bool)
-    if flex.size:
-        U, sv, _ = np.linalg.svd(flex.T, full_matrices=False)
-        for f in U[:, sv > 1e-6].T:
-            moving |= _moving_part(f, trivial)
-    return rank, active[moving]
+    if not flex.size:
+        return rank, np.zeros(0, dtype=np.intp)
+    U, sv, _ = np.linalg.svd(flex.T, full_matrices=False)
+    basis = U[:, sv > 1e-6]
+    if not basis.size:
+        return rank, np.zeros(0, dtype=np.intp)
+    return rank, active[~_main_rigid_body(p, basis)]
 
 
-def _moving_part(flex: FloatArray, trivial: FloatArray) -> npt.NDArray[np.bool_]:
-    """Nodes that move in a flex relative to the largest part that moves rigidly.
+def _main_rigid_body(p: FloatArray, flexes: FloatArray) -> npt.NDArray[np.bool_]:
+    """The largest set of nodes whose mutual distances no flex changes.
 
-    A flex is defined up to a trivial motion; the one that leaves the most nodes still is found
-    by refitting the trivial motion to the half of the nodes that move least, a few times.
+    Two nodes are rigidly together when every flex leaves their distance unchanged to first
+    order: ``(p_i - p_j) . (f_i - f_j) = 0``. Starting from the node rigidly together with the
+    most others, the nodes that disagree with the most members are dropped until every pair left
+    is together (a greedy clique): that is the main body, the rest can move against it.
     """
-    n = flex.shape[0] // 2
-    resid = flex.copy()
-    for _ in range(6):
-        norms = np.hypot(resid[0::2], resid[1::2])
-        still = norms <= np.median(norms)
-        rows = np.repeat(still, 2)
-        coef, *_ = np.linalg.lstsq(trivial.T[rows], flex[rows], rcond=None)
-        resid = flex - trivial.T @ coef
-    norms = np.hypot(resid[0::2], resid[1::2])
-    peak = float(norms.max()) if n else 0.0
-    return (
-        np.asarray(norms > 1e-4 * max(peak, 1e-300), dtype=np.bool_)
-        if peak > 1e-9
-        else np.zeros(n, dtype=np.bool_)
-    )
+    n = p.shape[0]
+    f = flexes.T.reshape(flexes.shape[1], n, 2)  # (k, n, 2)
+    dp = p[:, None, :] - p[None, :, :]  # (n, n, 2)
+    stretch = np.zeros((n, n))
+    for fk in f:
+        df = fk[:, None, :] - fk[None, :, :]
+        stretch += np.einsum("ijk,ijk->ij", dp, df) ** 2
+    scale = max(float(stretch.max()), 1e-300)
+    together = stretch <= 1e-10 * scale
+    seed = int(np.argmax(together.sum(axis=1)))
+    main = together[seed].copy()
+    while True:
+        idx = np.flatnonzero(main)
+        apart = (~together[np.ix_(idx, idx)]).sum(axis=1)
+        if apart.max(initial=0) == 0:
+            return np.asarray(main, dtype=np.bool_)
+        main[idx[int(np.argmax(apart))]] = False
 
 
 def flip_ambiguous(

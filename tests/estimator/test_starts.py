@@ -1,0 +1,91 @@
+"""Starts: the paper's trilateration by hand (eq. 2-3 and the d3k test), MDS, MDS-MAP, SMACOF."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from snapd.estimator.coordinates import aligned_rmse
+from snapd.estimator.starts import PairRanges, classical_mds, mds_map, smacof, trilateration
+
+
+def _ranges(points: np.ndarray, pairs: list[tuple[int, int]] | None = None) -> PairRanges:
+    n = points.shape[0]
+    if pairs is None:
+        pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+    i = np.array([p[0] for p in pairs], dtype=np.intp)
+    j = np.array([p[1] for p in pairs], dtype=np.intp)
+    return PairRanges(n, i, j, np.hypot(*(points[i] - points[j]).T))
+
+
+def _by_hand(d12: float, d13: float, d23: float) -> tuple[float, float]:
+    x = (d13**2 - d23**2 + d12**2) / (2 * d12)  # eq. 2
+    return x, math.sqrt(d13**2 - x**2)  # eq. 3, the positive root
+
+
+def test_the_papers_worked_example_sensors_3_and_4() -> None:
+    # Sensor 1 at (0, 0), sensor 2 at (d12, 0) = (4, 0). Sensor 3: d13 = 3, d23 = 5.
+    # By hand: x3 = (9 - 25 + 16) / 8 = 0, y3 = sqrt(9 - 0) = 3.
+    assert _by_hand(4.0, 3.0, 5.0) == (0.0, 3.0)
+    # Sensor 4: d14 = 5, d24 = 3: x4 = (25 - 9 + 16) / 8 = 4, y4 = +-sqrt(25 - 16) = +-3.
+    # d34 = 4 matches (4, 3) (its distance to sensor 3 is 4), not (4, -3) (sqrt(52) = 7.21).
+    D = {(0, 1): 4.0, (0, 2): 3.0, (1, 2): 5.0, (0, 3): 5.0, (1, 3): 3.0, (2, 3): 4.0}
+    pairs = sorted(D)
+    r = PairRanges(
+        4,
+        np.array([p[0] for p in pairs], dtype=np.intp),
+        np.array([p[1] for p in pairs], dtype=np.intp),
+        np.array([D[p] for p in pairs]),
+    )
+    np.testing.assert_allclose(trilateration(r), [[0, 0], [4, 0], [0, 3], [4, 3]], atol=1e-12)
+    # The same circles with d34 = sqrt(52): the d3k test picks the lower intersection.
+    D[(2, 3)] = math.sqrt(52.0)
+    r = PairRanges(r.n_nodes, r.i, r.j, np.array([D[p] for p in pairs]))
+    np.testing.assert_allclose(trilateration(r)[3], [4, -3], atol=1e-12)
+
+
+def test_trilateration_clips_circles_that_miss() -> None:
+    # d13 + d23 < d12: no intersection; sensor 3 goes on the baseline at x = d13, not beyond.
+    r = PairRanges(3, np.array([0, 0, 1]), np.array([1, 2, 2]), np.array([10.0, 2.0, 3.0]))
+    np.testing.assert_allclose(trilateration(r)[2], [2.0, 0.0])
+
+
+def test_trilateration_of_noise_free_ranges_is_exact_in_the_papers_frame() -> None:
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(0, 10, (9, 2))
+    out = trilateration(_ranges(pts))
+    assert out[0] == pytest.approx([0.0, 0.0])
+    assert out[1, 1] == pytest.approx(0.0)
+    assert out[2, 1] > 0.0
+    assert aligned_rmse(out, pts) < 1e-9
+
+
+def test_classical_mds_and_mds_map_recover_noise_free_layouts() -> None:
+    rng = np.random.default_rng(4)
+    pts = rng.uniform(0, 10, (12, 2))
+    assert aligned_rmse(classical_mds(_ranges(pts).matrix().toarray()), pts) < 1e-9
+    # A grid with only short pairs: shortest paths are exact along rows and columns.
+    grid = np.array([[x, y] for x in range(6) for y in range(6)], dtype=float)
+    near = [(i, j) for i in range(36) for j in range(i + 1, 36) if np.hypot(*(grid[i] - grid[j])) < 1.5]
+    approx = mds_map(_ranges(grid, near))
+    assert aligned_rmse(approx, grid) < 0.5
+    assert aligned_rmse(mds_map(_ranges(grid, near), landmarks=8), grid) < 0.6
+
+
+def test_smacof_refines_mds_map_to_the_exact_layout() -> None:
+    grid = np.array([[x, y] for x in range(6) for y in range(6)], dtype=float)
+    near = [(i, j) for i in range(36) for j in range(i + 1, 36) if np.hypot(*(grid[i] - grid[j])) < 2.3]
+    r = _ranges(grid, near)
+    start = mds_map(r)
+    refined = smacof(r, start, iterations=2000, tol=1e-12)
+    assert aligned_rmse(refined, grid) < min(1e-3, aligned_rmse(start, grid))
+
+
+def test_disconnected_parts_are_laid_out_apart() -> None:
+    pts = np.array([[0, 0], [1, 0], [0, 1], [50, 50], [51, 50], [50, 51]], dtype=float)
+    r = _ranges(pts, [(0, 1), (0, 2), (1, 2), (3, 4), (3, 5), (4, 5)])
+    out = mds_map(r)
+    assert np.isfinite(out).all()
+    assert aligned_rmse(out[:3], pts[:3]) < 1e-9

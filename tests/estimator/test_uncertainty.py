@@ -1,0 +1,136 @@
+"""Covariances, ellipses, bounds, trust flags and bidirectional modes."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from snapd.estimator.api import LocateOptions, locate
+from snapd.estimator.bidirectional import links_for
+from snapd.estimator.calibration import Calibration
+from snapd.estimator.coordinates import relative_frame
+from snapd.estimator.model import Measurements
+from snapd.estimator.synthetic import random_layout, simulate
+from snapd.estimator.trust import non_rigid_nodes
+from snapd.estimator.uncertainty import CHI2_2_95, ellipse, fisher_information, predict_bound, relative_bound
+
+CAL = Calibration(a=-23.0, c=-37.7, sigma_db=2.3)
+
+
+def test_ellipse_axes_and_angle() -> None:
+    major, minor, angle = ellipse(np.array([[4.0, 0.0], [0.0, 1.0]]))
+    assert major == pytest.approx(2.0 * math.sqrt(CHI2_2_95))
+    assert minor == pytest.approx(math.sqrt(CHI2_2_95))
+    assert abs(angle) % 180.0 == pytest.approx(0.0, abs=1e-9)
+
+
+def test_fisher_information_is_patwaris() -> None:
+    pos = np.array([[0.0, 0.0], [2.0, 0.0]])
+    F = fisher_information(pos, np.array([0]), np.array([1]), -23.0, 2.3).toarray()
+    b = (23.0 / (2.3 * math.log(10))) ** 2
+    assert F[0, 0] == pytest.approx(b / 2.0**2)
+    assert F[0, 2] == pytest.approx(-b / 2.0**2)
+    assert F[1, 1] == pytest.approx(0.0)
+
+
+def test_predicted_bound_grows_with_noise_and_falls_with_anchors() -> None:
+    layout = {
+        k + 1: (float(x), float(y))
+        for k, (x, y) in enumerate(random_layout(12, 10.0, np.random.default_rng(1)))
+    }
+    low = predict_bound(layout, CAL)
+    high = predict_bound(layout, Calibration(a=-23.0, sigma_db=4.6))
+    assert all(high[k] == pytest.approx(2.0 * low[k]) for k in layout)
+    anchored = predict_bound(layout, CAL, anchors=[1, 2, 3, 4])
+    assert anchored[1] < 1e-6
+    assert predict_bound(layout, CAL, max_range_m=6.0)[5] >= low[5]
+
+
+@pytest.mark.slow
+def test_95_ellipses_cover_the_truth_about_95_percent_in_simulation() -> None:
+    # The covariance computation itself (plain least squares, where the linearized theory is
+    # exact to first order), in the reported relative frame. The defaults' coverage (Huber,
+    # offsets) is lower and measured in benchmarks/estimator_accuracy.py.
+    inside = total = 0
+    for seed in range(8):
+        rng = np.random.default_rng(seed)
+        truth = random_layout(20, 12.0, rng)
+        meas = simulate(truth, a=CAL.a, c=CAL.c, sigma_db=CAL.sigma_db, rng=rng)
+        p = locate(meas, CAL, options=LocateOptions(offsets="off", huber_k=None, start="mds"))
+        ref = relative_frame(truth, 0, 1, 2).apply(truth)
+        for k, node in enumerate(p.nodes[2:], start=2):
+            e = np.array([node.x, node.y]) - ref[k]
+            inside += int(float(e @ np.linalg.solve(np.array(node.cov), e)) <= CHI2_2_95)
+            total += 1
+    assert 0.88 <= inside / total <= 0.99
+
+
+def test_repeated_samples_do_not_make_covariances_shrink_without_limit() -> None:
+    rng = np.random.default_rng(9)
+    truth = random_layout(10, 10.0, rng)
+    few = simulate(
+        truth,
+        a=CAL.a,
+        c=CAL.c,
+        sigma_db=CAL.sigma_db,
+        rng=np.random.default_rng(1),
+        samples=2,
+        sigma_fast_db=2.0,
+    )
+    many = simulate(
+        truth,
+        a=CAL.a,
+        c=CAL.c,
+        sigma_db=CAL.sigma_db,
+        rng=np.random.default_rng(1),
+        samples=200,
+        sigma_fast_db=2.0,
+    )
+    var_few = np.mean([np.trace(np.array(n.cov)) for n in locate(few, CAL).nodes[3:]])
+    var_many = np.mean([np.trace(np.array(n.cov)) for n in locate(many, CAL).nodes[3:]])
+    # 100x the samples: only the fast part shrinks (2.3² + 2²/k), not the static shadowing.
+    assert 0.5 < var_many / var_few < 1.0
+
+
+def test_bidirectional_modes() -> None:
+    m = Measurements.from_arrays([1, 1, 2], [2, 2, 1], [-50.0, -52.0, -60.0])
+    assert links_for(m, "separate").size == 2
+    merged = links_for(m, "merge")
+    averaged = links_for(m, "average")
+    assert merged.mean[0] == pytest.approx(-54.0)  # (-50 - 52 - 60) / 3
+    assert averaged.mean[0] == pytest.approx(-55.5)  # (-51 + -60) / 2
+    assert links_for(m, "separate", first=1).count.tolist() == [1, 1]
+
+
+def test_rigidity_finds_the_flexible_part() -> None:
+    # A rigid triangle-strip plus node 5 hanging on one link: only node 5 can move.
+    pos = np.array([[0, 0], [1, 0], [0, 1], [1, 1], [3, 3]], dtype=float)
+    i = np.array([0, 0, 1, 1, 2, 3])
+    j = np.array([1, 2, 2, 3, 3, 4])
+    rank, moving = non_rigid_nodes(pos, i, j, np.arange(5))
+    assert rank == 2 * 5 - 4
+    assert moving.tolist() == [4]
+
+
+def test_flip_ambiguous_node_is_flagged() -> None:
+    # Node 5 is measured only by three collinear sensors (1, 6, 2): its mirror image across
+    # their line fits just as well. Every other node sees non-collinear neighbours.
+    truth = np.array([[0, 0], [8, 0], [4, 6], [2, 3], [4, -3], [4, 0]], dtype=float)
+    pairs = [(0, 1), (0, 2), (1, 2), (0, 3), (1, 3), (2, 3), (0, 5), (1, 5), (2, 5), (0, 4), (1, 4), (5, 4)]
+    tx = [a + 1 for a, _ in pairs]
+    rx = [b + 1 for _, b in pairs]
+    s = [CAL.c + CAL.a * math.log10(math.dist(truth[a], truth[b])) for a, b in pairs]
+    p = locate(Measurements.from_arrays(tx, rx, s), CAL, options=LocateOptions(offsets="off")).by_id()
+    assert "flip_ambiguous" in p[5].flags
+    assert not p[5].localizable
+    assert all(p[k].localizable for k in (1, 2, 3, 4, 6))
+
+
+def test_relative_bound_matches_the_papers_scaling() -> None:
+    pts = random_layout(10, 10.0, np.random.default_rng(2))
+    i, j = np.triu_indices(10, 1)
+    b1 = relative_bound(fisher_information(pts, i, j, -23.0, 2.0))
+    b2 = relative_bound(fisher_information(pts, i, j, -23.0, 4.0))
+    np.testing.assert_allclose(b2, 2.0 * b1)
