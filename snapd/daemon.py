@@ -72,6 +72,8 @@ class Daemon:
         self.settings = settings
         self.demo = demo
         self._demo_task: asyncio.Task[None] | None = None
+        self._demo_running = False
+        """The demo's continuous series is what runs now (a user's round replaces it)."""
         self.url = serial_url(settings)
         self.hub = EventHub()
         self.sim: EmbeddedSimulator | None = None
@@ -165,6 +167,7 @@ class Daemon:
             max_retries=s.serial.max_retries,
             reconnect_min_s=s.serial.reconnect_min_s,
             reconnect_max_s=s.serial.reconnect_max_s,
+            baudrate=s.serial.baudrate,
         )
         self._relay = RelayClient(
             self._link,
@@ -201,8 +204,10 @@ class Daemon:
         except SnapdError as err:
             log.warning("demo: no rounds started: %s", err)
             return
+        self._demo_running = True
         log.info(
-            "demo: continuous rounds from round %d (POST /api/v1/rounds/%d/stop stops them)",
+            "demo: continuous rounds from round %d (POST /api/v1/rounds/%d/stop stops them;"
+            " a POST /api/v1/rounds replaces them)",
             started.id,
             started.id,
         )
@@ -349,6 +354,13 @@ class Daemon:
         return self.scheduler.positions
 
     async def start_round(self, request: RoundRequest) -> Round:
+        current = self.scheduler.current
+        if self._demo_running and current is not None and not current.state.final:
+            # The demo's rounds only keep the map alive until someone asks for a round: the
+            # user's request takes over instead of meeting a 409 from a series nobody started.
+            log.info("demo: round %d stopped for the requested round", current.id)
+            self._demo_running = False
+            await self.scheduler.stop_round(current.id)
         return await self.scheduler.start_round(request)
 
     async def stop_round(self, round_id: int) -> Round:

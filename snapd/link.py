@@ -20,7 +20,7 @@ from typing import TypeVar
 
 from snapd import frames
 from snapd.errors import SnapdError
-from snapd.transport import Connection, Opener, PortBusy, open_serial, parse_serial_url
+from snapd.transport import DEFAULT_BAUD, Connection, Opener, PortBusy, open_serial, parse_serial_url
 
 TRACE = 5
 """A logging level below DEBUG: every raw byte in and out."""
@@ -105,14 +105,18 @@ class SerialLink:
         write_timeout_s: float = 2.0,
         rng: random.Random | None = None,
         tap: Callable[[str, bytes], None] | None = None,
+        baudrate: int = DEFAULT_BAUD,
     ) -> None:
+        """``baudrate`` applies to a URL that names none (a plain device path)."""
         if isinstance(opener, str):
             url = opener
-            parse_serial_url(url)  # a bad URL is a ConfigError now, not a reconnect loop later
+            parse_serial_url(
+                url, baudrate=baudrate
+            )  # a bad URL is a ConfigError now, not a reconnect loop later
             self.name = url
 
             async def open_url() -> Connection:
-                return await open_serial(url)
+                return await open_serial(url, baudrate=baudrate)
 
             self._opener: Opener = open_url
         else:

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import asyncio
+import os
 import random
+import termios
 from collections.abc import AsyncIterator
 from pathlib import Path
 
@@ -149,3 +151,16 @@ async def test_fail_fast_start_names_a_missing_device(tmp_path: Path) -> None:
 def test_a_bad_url_is_a_config_error_at_construction() -> None:
     with pytest.raises(ConfigError, match="serial URL 'serial@/dev/ttyUSB0:mica9'"):
         SerialLink("serial@/dev/ttyUSB0:mica9")
+
+
+async def test_a_plain_device_path_opens_at_the_configured_baud_rate() -> None:
+    master, slave = os.openpty()
+    link = SerialLink(os.ttyname(slave), baudrate=115200, reconnect_min_s=0.01)
+    try:
+        await link.start()
+        await link.wait_up(5)
+        assert termios.tcgetattr(slave)[5] == termios.B115200
+    finally:
+        await link.stop()
+        os.close(master)
+        os.close(slave)

@@ -64,3 +64,11 @@ async def test_without_config_or_serial_it_runs_the_simulated_network(tmp_path: 
             timeout_s=30,
         )
         assert positions["round"] == 1
+        # a user's round replaces the demo's series instead of meeting a 409
+        status, started = await daemon.post("/api/v1/rounds", {"polls": 2})
+        assert status == 202, started
+        assert started["id"] > positions["round"]
+        status, rounds = await daemon.get("/api/v1/rounds")
+        assert status == 200
+        demo = next(r for r in rounds["rounds"] if r["id"] == positions["round"])
+        assert demo["state"] in ("complete", "stopped")
