@@ -157,11 +157,13 @@ PAPER_LAYOUTS = {
 def paper(args: argparse.Namespace) -> None:
     print("paper: 5 sensors, sensor 5 transmits 6 dB hot, sigma_dB/n_p = 1.0, 50 samples per direction")
     print(
-        f"  {'layout':10s} {'trials':>6s} {'within 1 m: snapd':>18s} {'oracle':>7s} {'ratio':>6s} {'offsets off':>11s} {'sensor 5 offset dB (median)':>28s}"
+        f"  {'layout':10s} {'trials':>6s} {'within 1 m: snapd':>18s} {'oracle':>7s} {'ratio':>6s}"
+        f" {'offsets kept':>12s} {'offsets on':>10s} {'sensor 5 tx offset dB (on, median)':>35s}"
     )
+    bias = np.array([0.0, 0.0, 0.0, 0.0, 6.0])
     for name, truth in PAPER_LAYOUTS.items():
-        hits, hits_oracle, hits_plain, found = [], [], [], []
-        bias = np.array([0.0, 0.0, 0.0, 0.0, 6.0])
+        hits, hits_oracle, hits_on, found, kept = [], [], [], [], []
+        rel_truth = relative_frame(truth, 0, 1, 2).apply(truth)
         for t in range(args.trials * 5):
             rng = np.random.default_rng(77 + t)
             cal = Calibration(a=-23.0, c=-45.0, sigma_db=2.3)
@@ -175,23 +177,22 @@ def paper(args: argparse.Namespace) -> None:
                 sigma_fast_db=2.0,
                 tx_offset_db=bias,
             )
-            opts = LocateOptions(bidirectional="separate", offsets="on", covariance=False)
-            p = locate(meas, cal, options=opts)
-            frame = relative_frame(truth, 0, 1, 2)
-            rel_truth = frame.apply(truth)
-            err = np.hypot(*(_xy(p) - rel_truth).T)
-            hits.append(float((err <= 1.0).mean()))
-            found.append(p.nodes[4].tx_offset_db or 0.0)
-            plain = locate(
-                meas, cal, options=LocateOptions(bidirectional="separate", offsets="off", covariance=False)
+            # snapd's defaults with the directions kept apart (a transmitter's bias shows in one).
+            p = locate(meas, cal, options=LocateOptions(bidirectional="separate", covariance=False))
+            hits.append(float((np.hypot(*(_xy(p) - rel_truth).T) <= 1.0).mean()))
+            kept.append(float(bool(p.info["offsets"])))
+            on = locate(
+                meas, cal, options=LocateOptions(bidirectional="separate", offsets="on", covariance=False)
             )
-            hits_plain.append(float((np.hypot(*(_xy(plain) - rel_truth).T) <= 1.0).mean()))
+            hits_on.append(float((np.hypot(*(_xy(on) - rel_truth).T) <= 1.0).mean()))
+            found.append(on.nodes[4].tx_offset_db or 0.0)
             o = oracle(meas, cal, truth, tx_offset=bias)
             o_rel = relative_frame(o, 0, 1, 2).apply(o)
             hits_oracle.append(float((np.hypot(*(o_rel - rel_truth).T) <= 1.0).mean()))
-        a, b, c = float(np.mean(hits)), float(np.mean(hits_oracle)), float(np.mean(hits_plain))
+        a, b = float(np.mean(hits)), float(np.mean(hits_oracle))
         print(
-            f"  {name:10s} {len(hits):6d} {a:18.2f} {b:7.2f} {a / b:6.2f} {c:11.2f} {float(np.median(found)):28.2f}"
+            f"  {name:10s} {len(hits):6d} {a:18.3f} {b:7.3f} {a / b:6.3f} {float(np.mean(kept)):12.2f}"
+            f" {float(np.mean(hits_on)):10.3f} {float(np.median(found)):35.2f}"
         )
 
 

@@ -15,9 +15,9 @@ from snapd.estimator.coordinates import RigidMap, frame_nodes, relative_frame
 from snapd.estimator.model import FloatArray, IntArray, Measurements, predict_rssi
 from snapd.estimator.solve import Fit
 
-# Dense covariances, bounds and rigidity up to this many nodes; above, covariances come from the
-# sparse factorization and the bound is skipped (it needs a pseudo-inverse).
-BOUND_LIMIT = 2000
+# The per-node bound needs a dense pseudo-inverse: up to this many nodes (measured: about 40 s at
+# 2000 nodes on this machine); above, crb_m is left out.
+BOUND_LIMIT = 1000
 
 
 def _frame(
