@@ -18,7 +18,7 @@ links' shadowing, so links of sensors declared moving are not pooled (each repor
 measurement at the full variance) and their positions get process noise.
 
 **Relinearization.** Each update is an iterated EKF step (``relinearize="iterated"``); every
-``max(relinearize_every, n)`` reports the whole state is re-solved by Gauss-Newton from the link
+``max(relinearize_every, 2n)`` reports the whole state is re-solved by Gauss-Newton from the link
 means (the sufficient statistics, not the raw samples) and the priors, which also restores the
 covariance to the inverse information at the new linearization point.
 
@@ -64,6 +64,9 @@ LinkMode = Literal["merge", "separate"]
 # real error would count them twice (95 % ellipses held 82 % of the true positions instead of 88 % in
 # a 10-sensor simulation, benchmarks/recursive_coverage.py). Ten median ranges: a mere regularizer.
 START_SIGMA_RANGES = 10.0
+# The iterated update stops once an iteration moves no coordinate by more than this (0.1 mm: far
+# below any position's uncertainty; iterating to 1e-9 m only burns time).
+ITERATION_TOL_M = 1e-4
 # Below this flatness (smallest / largest spread) a start or a set of peers counts as collinear.
 FLAT_LIMIT = 0.05
 Relinearize = Literal["never", "ekf", "iterated"]
@@ -81,7 +84,7 @@ class RecursiveOptions:
     relinearize : "iterated" (iterated EKF per update), "ekf" (one linearization per update),
         "never" (linearized once at the start: the linear RLS of eq. 11-14)
     iterations : iterations of the iterated update
-    relinearize_every : a Gauss-Newton re-solve from the link means every max(this, n) reports; 0: never
+    relinearize_every : a Gauss-Newton re-solve from the link means every max(this, 2n) reports; 0: never
     process_noise_m2_per_s : random-walk variance growth of moving sensors, m^2/s per axis
     start_sigma_m : std of the prior on a start position (default: ten median ranges, at least 10 m)
     anchor_sigma_m : std of the anchor priors
@@ -154,7 +157,7 @@ class RecursiveEstimator:
         self.relinearizations = 0
         self._since_relin = 0
         self._t_last: float | None = None
-        self._mds_size = 0  # links known at the last MDS restart (repeated when 25 % more)
+        self._mds_size = 0  # links known at the last MDS restart (repeated when 50 % more)
 
     # -- construction from a known start (tests, warm restarts) ---------------------------------
 
@@ -229,8 +232,12 @@ class RecursiveEstimator:
         applied += len(rows)
         self._since_relin += 1
         every = self.options.relinearize_every
-        if every and self.options.relinearize != "never" and self._since_relin >= max(every, len(self.ids)):
-            self.relinearize(restart=self.book.size >= 1.25 * self._mds_size)
+        if (
+            every
+            and self.options.relinearize != "never"
+            and self._since_relin >= max(every, 2 * len(self.ids))
+        ):
+            self.relinearize(restart=self.book.size >= 1.5 * self._mds_size)
         return applied
 
     def _predict(self, t: float | None) -> None:
@@ -288,7 +295,7 @@ class RecursiveEstimator:
                 return self._link_model(keys, cols, xc)
 
         iterations = self.options.iterations if mode == "iterated" else 1
-        self.x = update_columns(self.x, self.P, cols, model, z, R, iterations=iterations)
+        self.x = update_columns(self.x, self.P, cols, model, z, R, iterations=iterations, tol=ITERATION_TOL_M)
 
     # -- bootstrap, admission, relinearization -------------------------------------------------------
 
@@ -415,7 +422,7 @@ class RecursiveEstimator:
 
         With ``restart`` also from a fresh MDS-MAP + SMACOF layout of all link means, keeping the
         better likelihood (the periodic relinearizations restart only when the number of links has
-        grown by a quarter since the last restart).
+        grown by half since the last restart).
         """
         if self.P is None:
             return
@@ -425,7 +432,7 @@ class RecursiveEstimator:
         if restart and not moving_idx and len(self.ids) > 4:
             # A second start from MDS-MAP of all link means: the sequence of admissions is the
             # paper's trilateration, the weakest start (ESTIMATION.md 2); keep the better likelihood.
-            # Repeated only once the links have grown by a quarter: it costs far more than a step.
+            # Repeated only once the links have grown by half: it costs far more than a step.
             self._mds_size = self.book.size
             start = self._mds_start(self.ids)
             if start is not None:
