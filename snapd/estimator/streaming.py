@@ -157,7 +157,7 @@ class RecursiveEstimator:
         self.relinearizations = 0
         self._since_relin = 0
         self._t_last: float | None = None
-        self._mds_size = 0  # links known at the last MDS restart (repeated when 50 % more)
+        self._mds_size = 0  # links known at the last MDS restart (repeated when 25 % more)
 
     # -- construction from a known start (tests, warm restarts) ---------------------------------
 
@@ -237,7 +237,7 @@ class RecursiveEstimator:
             and self.options.relinearize != "never"
             and self._since_relin >= max(every, 2 * len(self.ids))
         ):
-            self.relinearize(restart=self.book.size >= 1.5 * self._mds_size)
+            self.relinearize(restart=self.book.size >= 1.25 * self._mds_size)
         return applied
 
     def _predict(self, t: float | None) -> None:
@@ -422,7 +422,7 @@ class RecursiveEstimator:
 
         With ``restart`` also from a fresh MDS-MAP + SMACOF layout of all link means, keeping the
         better likelihood (the periodic relinearizations restart only when the number of links has
-        grown by half since the last restart).
+        grown by a quarter since the last restart).
         """
         if self.P is None:
             return
@@ -432,7 +432,7 @@ class RecursiveEstimator:
         if restart and not moving_idx and len(self.ids) > 4:
             # A second start from MDS-MAP of all link means: the sequence of admissions is the
             # paper's trilateration, the weakest start (ESTIMATION.md 2); keep the better likelihood.
-            # Repeated only once the links have grown by half: it costs far more than a step.
+            # Repeated only once the links have grown by a quarter: it costs far more than a step.
             self._mds_size = self.book.size
             start = self._mds_start(self.ids)
             if start is not None:
