@@ -8,7 +8,7 @@ inside the timed calls) and GTSAM iSAM2 fed the same reports (one range factor p
 sigma proportional to distance, new sensors inserted at their true position plus 1 m of noise
 with a weak prior: a start more favourable than snapd's own). Large network (degree about 12):
 the per-report update at full state size (started from the truth plus 1 m of noise, so that every
-sensor is in the state), one relinearization timed on its own, and the amortized cost beside the
+sensor is in the state), one relinearization timed on its own (one per max(20, 2n) reports), and the amortized cost beside the
 report rate of the serial link.
 """
 
@@ -104,7 +104,7 @@ def large(n: int) -> None:
     est.relinearize(restart=True)
     restart = time.perf_counter() - t
     per = statistics.mean(times)
-    amortized = per + relin / max(RecursiveOptions().relinearize_every, n)
+    amortized = per + relin / max(RecursiveOptions().relinearize_every, 2 * n)
     print(
         f"N = {n} (degree {net.degree:.1f}, state {est.x.shape[0]}): update per report mean {per * 1e3:.2f} ms, "
         f"median {statistics.median(times) * 1e3:.2f} ms; one relinearization {relin:.2f} s "
