@@ -180,12 +180,23 @@ class Positions:
         return {n.id: (n.x, n.y) for n in self.nodes}
 
     def to_json(self) -> dict[str, Any]:
+        """INTERFACE.md's positions JSON; a non-finite number in ``info`` becomes null."""
         return {
             "frame": self.frame,
             "stage": self.stage,
             "nodes": [n.to_json() for n in self.nodes],
-            "info": dict(self.info),
+            "info": _finite(dict(self.info)),
         }
+
+
+def _finite(value: Any) -> Any:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
 
 
 def locate(
