@@ -1,4 +1,8 @@
-"""The paper's RSSI-to-distance model (eq. 1), ``s = a * log10(b * d) + c``, and its conversions."""
+"""The paper's RSSI-to-distance model (eq. 1), ``s = a * log10(b * d) + c``, and its conversions.
+
+Fitting it to samples at known positions is ``snapd.estimator.calibration_fit`` (it needs
+``model.py``, which imports this module); packaged environment profiles are ``snapd.profiles``.
+"""
 
 from __future__ import annotations
 
