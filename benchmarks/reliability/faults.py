@@ -193,7 +193,11 @@ async def radio_loss(workdir: Path, *, prob: float, rounds: int, polls: int = 10
     """Extra radio loss of ``prob`` on every frame between the sensors."""
     result = FaultResult(f"radio loss {prob:.0%}", notes=[f"{rounds} rounds"])
     t0 = time.monotonic()
-    async with rig(workdir, scenario_with(RadioLoss(prob=prob)), seed=19) as r:
+    # Discovery under loss may miss a sensor (its ANNOUNCE lost): three are enough for a round.
+    async with rig(workdir, scenario_with(RadioLoss(prob=prob)), seed=19, sensors=3) as r:
+        await asyncio.sleep(1.0)  # the rest of the discovery window
+        _, found = await r.daemon.get("/api/v1/nodes")
+        result.notes.append(f"{len(found['nodes'])} sensors discovered")
         await rounds_with(r, result, rounds, polls=polls, round_timeout_s=300)
         return await finish(result, r, t0)
 
