@@ -96,6 +96,9 @@ def execute(args: argparse.Namespace) -> int:
     calibration = read_calibration_toml(args.calibration) if args.calibration else Calibration()
     samples = read_measurements_csv(args.measurements)
     anchors = read_positions_csv(args.anchors) if args.anchors else None
+    if options.frame == "absolute" and len(anchors or {}) < 3:
+        where = args.anchors or "--anchors"
+        raise InputFileError(where, f"the absolute frame needs at least 3 anchors, got {len(anchors or {})}")
     try:
         measurements = Measurements.from_samples(samples, calibration)
         if anchors:

@@ -112,8 +112,10 @@ def test_bad_calibration_and_anchors_are_clear_errors(tmp_path: Path) -> None:
     with pytest.raises(SnapdError, match="sensor 77 has no measurements"):
         _run([str(meas), "--anchors", str(anchors)])
     anchors.write_text("id,x,y\n1,0,0\n", encoding="utf-8")
-    with pytest.raises(SnapdError, match="at least 3 anchors"):
+    with pytest.raises(SnapdError, match=r"a\.csv: the absolute frame needs at least 3 anchors"):
         _run([str(meas), "--anchors", str(anchors), "--frame", "absolute"])
+    with pytest.raises(SnapdError, match="--anchors"):
+        _run([str(meas), "--frame", "absolute"])
     with pytest.raises(SnapdError, match="first_readings"):
         _run([str(meas), "--first-readings", "0"])
 
