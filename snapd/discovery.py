@@ -2,7 +2,8 @@
 
 Discovery shares a lock with the rounds, so that it never runs during one (a round that asks
 for rounds while discovery runs stays ``pending``). When fewer than three usable sensors
-answer, it tries again after a backoff doubling from ``retry_min_s`` to ``retry_max_s``.
+answer, or ids are missing below the highest one (a lost ANNOUNCE; at most ``GAP_RETRIES``
+times), it tries again after a backoff doubling from ``retry_min_s`` to ``retry_max_s``.
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ from snapd.service import NodeInfo
 log = logging.getLogger(__name__)
 
 MIN_SENSORS = 3
+GAP_RETRIES = 3
+"""Extra discoveries for sensors missing from the ids 1..highest, before rounds go on without them."""
 
 
 def node_info(known: KnownNode, *, state: str = "idle") -> NodeInfo:
@@ -96,26 +99,40 @@ class DiscoveryTask:
 
     async def _run(self) -> None:
         delay = self.settings.retry_min_s
+        gap_tries = 0
         while True:
             await self._link.wait_up()
             self._relinked.clear()
             found = await self._discover_once()
-            if found >= MIN_SENSORS:
-                delay = self.settings.retry_min_s
+            missing = missing_ids(found)
+            if len(found) >= MIN_SENSORS and (not missing or gap_tries >= GAP_RETRIES):
+                delay, gap_tries = self.settings.retry_min_s, 0
                 await self._relinked.wait()  # the relay was away: the node set may have changed
                 continue
-            log.info("%d usable sensors found: discovering again in %.1f s", found, delay)
+            if len(found) >= MIN_SENSORS:
+                # Ids run from 1 without gaps (the paper's rule): a gap is a sensor whose
+                # ANNOUNCE was lost, worth a few more looks before rounds go on without it.
+                gap_tries += 1
+                log.info("sensor(s) %s did not answer: discovering again in %.1f s", missing, delay)
+            else:
+                log.info("%d usable sensors found: discovering again in %.1f s", len(found), delay)
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._relinked.wait(), delay)
             delay = min(delay * 2, self.settings.retry_max_s)
 
-    async def _discover_once(self) -> int:
+    async def _discover_once(self) -> set[int]:
+        """The eligible sensors known after one discovery (those found before included)."""
         async with self._lock:
             try:
                 nodes = await self._rotation.discover()
             except (LinkError, AnswerTimeout) as err:
                 log.warning("discovery failed: %s", err)
-                return 0
+                return set()
         self.rounds += 1
         await self._on_nodes([node_info(k) for k in nodes.values()])
-        return sum(1 for k in nodes.values() if k.eligible)
+        return {k.id for k in nodes.values() if k.eligible}
+
+
+def missing_ids(found: set[int]) -> list[int]:
+    """The ids below the highest one found that did not answer (sensor ids run 1, 2, 3, ...)."""
+    return [i for i in range(1, max(found, default=0)) if i not in found]
