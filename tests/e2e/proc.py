@@ -17,25 +17,13 @@ from typing import Any
 
 import aiohttp
 
+from benchmarks.reliability.daemon import FAST_ENV as RELIABILITY_FAST_ENV
+
 REPO = Path(__file__).resolve().parents[2]
 
-# Host-side deadlines for a simulator at time scale 20: the sensors' 100 ms poll interval is
-# 5 ms of wall time, so every wait can be short and each round takes a second or two.
-FAST_ENV = {
-    "SNAPD_DISCOVERY__LISTEN_S": "0.4",
-    "SNAPD_DISCOVERY__BACKOFF_MS": "300",
-    "SNAPD_DISCOVERY__RETRY_MIN_S": "0.2",
-    "SNAPD_DISCOVERY__RETRY_MAX_S": "1.0",
-    "SNAPD_RELAY__ANSWER_TIMEOUT_S": "0.3",
-    "SNAPD_RELAY__BROADCAST_WINDOW_S": "0.2",
-    "SNAPD_SERIAL__ACK_TIMEOUT_S": "0.1",
-    "SNAPD_SERIAL__RECONNECT_MIN_S": "0.05",
-    "SNAPD_SERIAL__RECONNECT_MAX_S": "0.2",
-    "SNAPD_ROUND__ACTIVE_DONE_MARGIN_S": "1.0",
-    "SNAPD_ROUND__LINK_WAIT_S": "5.0",
-    "SNAPD_LOG__FORMAT": "text",
-    "SNAPD_LOG__LEVEL": "info",
-}
+# The reliability suite's fast host-side deadlines (simulator at time scale 20), with a shorter
+# wait for a lost link so that the link-lost tests end sooner.
+FAST_ENV = {**RELIABILITY_FAST_ENV, "SNAPD_ROUND__LINK_WAIT_S": "5.0"}
 SIM_URL = "sim://paper-exp1?time_scale=20&seed=5"
 
 
