@@ -28,8 +28,10 @@ from snapd.estimator.model import (
     link_channel,
 )
 
-# With more nodes than this, only the MDS-MAP start (and one short SMACOF) is tried: each extra
-# start is another full solve.
+# With more nodes than this, only one start is tried (MDS-MAP refined by weighted SMACOF): each
+# extra start is another full solve. Landmark MDS-MAP alone folds large sparse networks (aligned
+# RMSE 27 m at N = 2000, degree 14) and the solve does not unfold them; SMACOF on the measured
+# pairs does (docs/benchmarks.md, "Estimator accuracy").
 MULTI_START_LIMIT = 1000
 
 
@@ -83,7 +85,7 @@ def start_names(option: str, n_nodes: int) -> tuple[str, ...]:
     """The starts that an option tries, in order (the best final likelihood wins)."""
     if option == "auto":
         if n_nodes > MULTI_START_LIMIT:
-            return ("mds-map",)
+            return ("smacof",)
         return ("mds-map", "smacof", "smacof-unweighted")
     if option == "multi":
         return ("mds-map", "smacof", "smacof-unweighted", "trilateration")

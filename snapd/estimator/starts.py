@@ -222,11 +222,28 @@ def smacof(
     ``w_ij = d_ij ** -weight_power``: 2 matches log-normal ranges (std proportional to d), 0 is
     the unweighted stress of scikit-learn's SMACOF. The Guttman transform solves with the
     weighted Laplacian V, factorized once (sparse LU, one node grounded): cost per iteration is
-    linear in the number of pairs. Disconnected graphs are returned unchanged.
+    linear in the number of pairs. A disconnected graph is refined one connected part at a time,
+    each part keeping its start centroid (their relative placement is unknowable); parts of fewer
+    than three nodes keep their start.
     """
     n = ranges.n_nodes
-    if n < 3 or _components(ranges)[0] > 1:
+    if n < 3:
         return start.copy()
+    count, labels = _components(ranges)
+    if count > 1:
+        out = start.copy()
+        for c in range(count):
+            idx = np.flatnonzero(labels == c)
+            if idx.shape[0] >= 3:
+                part = smacof(
+                    _subranges(ranges, idx),
+                    start[idx],
+                    weight_power=weight_power,
+                    iterations=iterations,
+                    tol=tol,
+                )
+                out[idx] = part + start[idx].mean(axis=0)
+        return out
     w = ranges.d ** (-weight_power) if weight_power else np.ones_like(ranges.d)
     i, j = ranges.i, ranges.j
     W = sp.coo_matrix((w, (i, j)), shape=(n, n))

@@ -1,0 +1,55 @@
+"""The large-network start: landmark MDS-MAP alone folds sparse networks; SMACOF unfolds them.
+
+Exercised on an 800-node network by lowering the two thresholds (landmark MDS-MAP and the single
+start of large networks) so the test stays fast: the same code path as N = 2000 and beyond.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from benchmarks.synthetic import make_network
+from snapd.estimator import batch, solve, starts
+from snapd.estimator.api import LocateOptions, locate
+from snapd.estimator.bidirectional import links_for
+from snapd.estimator.coordinates import aligned_rmse
+from snapd.estimator.model import Measurements, link_channel
+
+
+def test_large_sparse_network_is_not_left_folded(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(solve, "MULTI_START_LIMIT", 100)
+    monkeypatch.setattr(starts, "LANDMARK_THRESHOLD", 100)
+    # Seed 0 at degree ~13: landmark MDS-MAP then the solve ends at 63 m aligned RMSE (measured).
+    net = make_network(800, degree=12.0, seed=0)
+    meas = Measurements.from_samples(net.samples, net.calibration)
+    truth = np.array([net.positions[int(i)] for i in meas.node_ids])
+    opts = LocateOptions(covariance=False, offsets="off")
+    assert solve.start_names("auto", 800) == ("smacof",)
+    got = locate(meas, net.calibration, options=opts).by_id()
+    est = np.array([(got[int(i)].x, got[int(i)].y) for i in meas.node_ids])
+    # The oracle: the same likelihood solved from the true layout.
+    links = links_for(meas, "average")
+    channel = link_channel(links, net.calibration, meas.node_ids)
+    none = np.zeros(0, dtype=np.intp)
+    problem = solve.make_problem(links, channel, net.calibration, opts, none, np.zeros((0, 2)), False)
+    oracle = batch.levenberg_marquardt(problem, truth.copy(), max_iterations=opts.max_iterations)
+    oracle_rmse = aligned_rmse(oracle.positions, truth)
+    assert aligned_rmse(est, truth) < 2.0 * oracle_rmse
+
+
+def test_smacof_refines_each_connected_part() -> None:
+    rng = np.random.default_rng(3)
+    a = rng.uniform(0.0, 10.0, size=(6, 2))
+    b = rng.uniform(0.0, 10.0, size=(5, 2)) + 100.0
+    points = np.vstack([a, b])
+    pairs = [(i, j) for i in range(6) for j in range(i + 1, 6)]
+    pairs += [(i, j) for i in range(6, 11) for j in range(i + 1, 11)]
+    i = np.array([p[0] for p in pairs], dtype=np.intp)
+    j = np.array([p[1] for p in pairs], dtype=np.intp)
+    ranges = starts.PairRanges(11, i, j, np.hypot(*(points[i] - points[j]).T))
+    start = points + rng.normal(0.0, 2.0, size=points.shape)
+    refined = starts.smacof(ranges, start, iterations=2000, tol=1e-12)
+    for part in (slice(0, 6), slice(6, 11)):
+        assert aligned_rmse(refined[part], points[part]) < 1e-3 < aligned_rmse(start[part], points[part])
+        assert np.allclose(refined[part].mean(axis=0), start[part].mean(axis=0))
