@@ -252,21 +252,26 @@ def smacof(
     lu = spla.splu(sp.csc_matrix(V[1:, 1:]))
     X = start - start[0]
 
-    def stress(P: FloatArray) -> float:
-        dd = np.hypot(*(P[i] - P[j]).T)
-        return float((w * (dd - ranges.d) ** 2).sum())
+    def lengths(P: FloatArray) -> FloatArray:
+        return np.asarray(np.hypot(*(P[i] - P[j]).T), dtype=np.float64)
 
-    prev = stress(X)
+    dd = lengths(X)
+    prev = float((w * (dd - ranges.d) ** 2).sum())
     for _ in range(iterations):
-        dd = np.maximum(np.hypot(*(X[i] - X[j]).T), 1e-12)
-        bij = w * ranges.d / dd
-        Bm = sp.coo_matrix((bij, (i, j)), shape=(n, n))
-        Bm = sp.csr_matrix(Bm + Bm.T)
-        Bmat = sp.diags(np.asarray(Bm.sum(axis=1)).ravel()) - Bm
-        rhs = Bmat @ X
+        # The Guttman right-hand side B(X) X, row i = sum_j b_ij (x_i - x_j), gathered per pair
+        # (no sparse matrix built per iteration: the conversions cost more than the arithmetic).
+        bij = w * ranges.d / np.maximum(dd, 1e-12)
+        push = bij[:, None] * (X[i] - X[j])
+        rhs = np.column_stack(
+            [
+                np.bincount(i, push[:, c], minlength=n) - np.bincount(j, push[:, c], minlength=n)
+                for c in (0, 1)
+            ]
+        )
         Xn = np.zeros_like(X)
         Xn[1:] = lu.solve(np.ascontiguousarray(rhs[1:]))
-        cur = stress(Xn)
+        dd = lengths(Xn)
+        cur = float((w * (dd - ranges.d) ** 2).sum())
         X = Xn
         if prev - cur <= tol * max(prev, 1e-12):
             break
