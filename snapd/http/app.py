@@ -44,6 +44,13 @@ async def page(request: web.Request) -> web.Response:
     return web.Response(text=_PLACEHOLDER, content_type="text/html")
 
 
+async def _revalidate_page_files(request: web.Request, response: web.StreamResponse) -> None:
+    """The page and its modules are revalidated on every load (a 304 when unchanged), so that a
+    browser never runs old and new modules of the page together after an upgrade."""
+    if request.path == "/" or request.path.startswith("/static/"):
+        response.headers["Cache-Control"] = "no-cache"
+
+
 async def openapi_json(request: web.Request) -> web.Response:
     return web.Response(body=request.app[OPENAPI_KEY], content_type="application/json")
 
@@ -97,5 +104,6 @@ def make_app(service: Service, settings: Settings) -> web.Application:
     app.router.add_get("/", page, name="page")
     if STATIC_DIR.is_dir():
         app.router.add_static("/static/", STATIC_DIR, name="static")
+    app.on_response_prepare.append(_revalidate_page_files)
     app.on_shutdown.append(_end_streams)
     return app

@@ -154,6 +154,16 @@ async def test_the_page_and_static_files(client: Client) -> None:
     assert page.status == 200
     assert page.content_type == "text/html"
     assert "snapd" in await page.text()
+    assert page.headers["Cache-Control"] == "no-cache"
+    module = await client.get("/static/js/main.js")
+    assert module.status == 200
+    assert module.headers["Cache-Control"] == "no-cache"  # revalidated: no stale module after an upgrade
+    again = await client.get(
+        "/static/js/main.js", headers={"If-Modified-Since": module.headers["Last-Modified"]}
+    )
+    assert again.status == 304
+    api = await client.get("/api/v1/health")
+    assert api.headers.get("Cache-Control") != "no-cache"
 
 
 async def test_queries_on_a_past_round(client: Client, service: FakeService) -> None:
