@@ -105,12 +105,25 @@ class CalibrationFit:
     def summary(self) -> str:
         """Several lines for a person: the fit in the paper's form, its quality, its warnings."""
         cal, net = self.calibration, self.network
+        if self.unit == "dbm":
+            slope = (
+                f"path-loss exponent n_p = {net.path_loss_exponent:.3f} +- {net.a_stderr / 10:.3f}, "
+                f"RSSI at 1 m = {net.c:.2f} +- {net.c_stderr:.2f}"
+            )
+            spread = f"; sigma/n_p = {cal.sigma_db / abs(net.path_loss_exponent):.2f}"
+        else:
+            # In raw CC1000 counts a is no path-loss exponent (a higher reading is a weaker
+            # signal, and the scale depends on the battery): say what the numbers are instead.
+            slope = (
+                f"slope a = {net.a:.3f} +- {net.a_stderr:.3f} ADC counts per decade of distance, "
+                f"reading at 1 m = {net.c:.2f} +- {net.c_stderr:.2f} (fit with --unit dbm for n_p)"
+            )
+            spread = ""
         lines = [
             f"eq. 1: s = {cal.a:.3f} * log10({cal.b:g} * d) + {cal.c:.3f}  ({self.unit}, d in m)",
-            f"path-loss exponent n_p = {net.path_loss_exponent:.3f} +- {net.a_stderr / 10:.3f}, "
-            f"RSSI at 1 m = {net.c:.2f} +- {net.c_stderr:.2f}",
-            f"sigma_db = {cal.sigma_db:.3f} (static, per link), fast fading {self.sigma_fast_db:.3f}; "
-            f"sigma/n_p = {cal.sigma_db / abs(net.path_loss_exponent):.2f}",
+            slope,
+            f"sigma_db = {cal.sigma_db:.3f} (static, per link, in {self.unit}), "
+            f"fast fading {self.sigma_fast_db:.3f}{spread}",
             f"{self.links} links from {self.samples} samples, d = {self.distance_range_m[0]:.2f} .. "
             f"{self.distance_range_m[1]:.2f} m, R^2 = {net.r_squared:.3f}, rmse {net.rmse_db:.3f}",
         ]

@@ -159,6 +159,11 @@ def test_adc_readings_fit_in_adc_and_in_dbm() -> None:
     assert in_adc.unit == "adc"
     assert in_adc.calibration.unit == "adc"
     assert in_adc.network.a > 0  # a higher ADC value is a weaker signal
+    # In ADC counts a is no path-loss exponent: the summary must not call it one.
+    assert "path-loss exponent" not in in_adc.summary()
+    assert "ADC counts per decade" in in_adc.summary()
+    assert f"path-loss exponent n_p = {in_dbm.network.path_loss_exponent:.3f}" in in_dbm.summary()
+    assert in_dbm.network.path_loss_exponent == pytest.approx(2.5, abs=0.3)
 
 
 def test_adc_without_battery_cannot_become_dbm() -> None:
