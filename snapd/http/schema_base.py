@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any, Self
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 
@@ -28,7 +28,13 @@ SensorId = Annotated[int, Field(ge=1, le=65534), BeforeValidator(whole_number)]
 class OutModel(BaseModel):
     """An answer: built from domain values by ``from_domain``, never from a request."""
 
-    model_config = ConfigDict(frozen=True)
+    model_config = ConfigDict(frozen=True, from_attributes=True)
+
+    @classmethod
+    def from_domain(cls, value: Any) -> Self:
+        """The answer read from the domain value's attributes of the same names (an answer whose
+        fields are not plain copies overrides this)."""
+        return cls.model_validate(value, from_attributes=True)
 
 
 class BodyModel(BaseModel):

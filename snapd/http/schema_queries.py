@@ -6,7 +6,6 @@ from typing import Annotated, Literal
 
 from pydantic import Field
 
-from snapd import query
 from snapd.http.schema_base import Coordinate, OutModel, QueryModel, SensorId
 
 ROUND_ID_MAX = 999_999_999_999
@@ -55,10 +54,6 @@ class HitOut(OutModel):
     distance: float = Field(description="metres from the query point (a region: from its centre)")
     distance_sd: float = Field(description="first-order standard deviation of the distance, metres")
     p_inside: float | None = Field(description="probability that the sensor is inside (within, region)")
-
-    @classmethod
-    def from_domain(cls, h: query.Hit) -> HitOut:
-        return cls(id=h.id, x=h.x, y=h.y, distance=h.distance, distance_sd=h.distance_sd, p_inside=h.p_inside)
 
 
 class QueryOut(OutModel):

@@ -14,7 +14,6 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BeforeValidator, Field
 
-from snapd.files import Sample
 from snapd.http.schema_base import BodyModel, OutModel, QueryModel, whole_number
 from snapd.http.schema_queries import (
     ROUND_ID_MAX,
@@ -38,14 +37,10 @@ from snapd.http.schema_setup import (
     NodeCalibrationOut,
 )
 from snapd.service import (
-    Health,
-    LinkStatus,
     MeasurementsPage,
-    NodeInfo,
     NodePosition,
     Positions,
     Round,
-    RoundProgress,
 )
 
 __all__ = [
@@ -101,10 +96,6 @@ class LinkOut(OutModel):
     state: Literal["up", "down"]
     reason: str
 
-    @classmethod
-    def from_domain(cls, link: LinkStatus) -> LinkOut:
-        return cls(state=link.state, reason=link.reason)
-
 
 class HealthOut(OutModel):
     status: Literal["ok"]
@@ -114,18 +105,6 @@ class HealthOut(OutModel):
     nodes: int
     uptime_s: float
     version: str
-
-    @classmethod
-    def from_domain(cls, h: Health) -> HealthOut:
-        return cls(
-            status=h.status,
-            link=h.link,
-            serial=h.serial,
-            round=h.round,
-            nodes=h.nodes,
-            uptime_s=h.uptime_s,
-            version=h.version,
-        )
 
 
 class NodeOut(OutModel):
@@ -138,20 +117,6 @@ class NodeOut(OutModel):
     fw_version: int | None
     relay: bool
     warning: str | None
-
-    @classmethod
-    def from_domain(cls, n: NodeInfo) -> NodeOut:
-        return cls(
-            id=n.id,
-            last_seen=n.last_seen,
-            battery_mv=n.battery_mv,
-            rssi_kind=n.rssi_kind,
-            tx_power=n.tx_power,
-            state=n.state,
-            fw_version=n.fw_version,
-            relay=n.relay,
-            warning=n.warning,
-        )
 
 
 class NodesOut(OutModel):
@@ -218,17 +183,6 @@ class ProgressOut(OutModel):
     reports_lost: int
     failed_nodes: list[int]
 
-    @classmethod
-    def from_domain(cls, p: RoundProgress) -> ProgressOut:
-        return cls(
-            nodes_total=p.nodes_total,
-            nodes_done=p.nodes_done,
-            active=p.active,
-            samples=p.samples,
-            reports_lost=p.reports_lost,
-            failed_nodes=list(p.failed_nodes),
-        )
-
 
 class RoundOut(OutModel):
     id: int
@@ -273,19 +227,6 @@ class SampleOut(OutModel):
     t: float | None = Field(description="seconds since the epoch")
     battery_mv: int | None
     tx_power: int | None
-
-    @classmethod
-    def from_domain(cls, s: Sample) -> SampleOut:
-        return cls(
-            tx=s.tx,
-            rx=s.rx,
-            rssi=s.rssi,
-            kind=s.kind,
-            seq=s.seq,
-            t=s.t,
-            battery_mv=s.battery_mv,
-            tx_power=s.tx_power,
-        )
 
 
 class MeasurementsOut(OutModel):
