@@ -15,8 +15,8 @@ import contextlib
 import random
 import time
 
-from snapd import frames
-from snapd import messages as m
+from snapd.wire import frames
+from snapd.wire import messages as m
 
 TARGET_MB_S = 0.6
 

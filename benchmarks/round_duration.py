@@ -20,13 +20,13 @@ import asyncio
 from collections.abc import Sequence
 
 from snapd.files import Sample
-from snapd.link import SerialLink
-from snapd.relay import RelayClient
 from snapd.rotation import Phase, Rotation, RotationSettings, RoundPlan
 from snapd.service import RoundProgress, RoundState
 from snapd.sim import EmbeddedSimulator
 from snapd.sim.sweep import POLL_PAYLOAD, REPLY_PAYLOAD
 from snapd.sim.timing import airtime_s
+from snapd.wire.link import SerialLink
+from snapd.wire.relay import RelayClient
 
 
 class Clock:

@@ -18,12 +18,12 @@ import math
 import time
 from dataclasses import dataclass
 
-from snapd import frames
-from snapd import messages as m
 from snapd.sim import EmbeddedSimulator
 from snapd.sim.probe import Heard, SimHost
 from snapd.sim.sweep import POLL_PAYLOAD, REPLY_PAYLOAD
 from snapd.sim.timing import airtime_s
+from snapd.wire import frames
+from snapd.wire import messages as m
 
 SET_ACTIVE_PAYLOAD = 9
 ACK_PAYLOAD = 4

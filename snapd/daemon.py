@@ -33,9 +33,7 @@ from snapd.inputs import (
     rotation_settings,
     serial_url,
 )
-from snapd.link import LinkEvent, LinkState, SerialLink
 from snapd.metrics import collect_metrics
-from snapd.relay import RelayClient
 from snapd.rotation import Rotation
 from snapd.scheduler import RoundScheduler
 from snapd.service import (
@@ -59,6 +57,8 @@ from snapd.sim.embedded import EmbeddedSimulator
 from snapd.store.aio import AsyncStore
 from snapd.store.database import Store
 from snapd.tracking import Tracker
+from snapd.wire.link import LinkEvent, LinkState, SerialLink
+from snapd.wire.relay import RelayClient
 
 log = logging.getLogger(__name__)
 

@@ -15,10 +15,10 @@ from collections.abc import Awaitable, Callable, Sequence
 from datetime import UTC, datetime
 
 from snapd.config import DiscoverySettings
-from snapd.link import LinkError, LinkEvent, LinkState, SerialLink
-from snapd.relay import AnswerTimeout
 from snapd.rotation import KnownNode, Rotation
 from snapd.service import NodeInfo
+from snapd.wire.link import LinkError, LinkEvent, LinkState, SerialLink
+from snapd.wire.relay import AnswerTimeout
 
 log = logging.getLogger(__name__)
 

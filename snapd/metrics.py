@@ -6,16 +6,16 @@ Only reads counters that the parts keep; the HTTP layer renders them (Prometheus
 from __future__ import annotations
 
 from snapd.eventhub import EventHub
-from snapd.link import LinkState, SerialLink
-from snapd.relay import RelayClient
 from snapd.rotation import Rotation
 from snapd.scheduler import RoundScheduler
 from snapd.service import Metric
 from snapd.tracking import Tracker
+from snapd.wire.link import LinkState, SerialLink
+from snapd.wire.relay import RelayClient
 
 # Counters of the link and relay whose names already say what they count.
-_LINK_HELP = "serial link counter (snapd.link.SerialLink.counters)"
-_RELAY_HELP = "relay client counter (snapd.relay.RelayClient.counters)"
+_LINK_HELP = "serial link counter (snapd.wire.link.SerialLink.counters)"
+_RELAY_HELP = "relay client counter (snapd.wire.relay.RelayClient.counters)"
 _ROTATION_HELP = "round engine counter (snapd.rotation.Rotation.counters)"
 
 

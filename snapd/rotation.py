@@ -1,7 +1,7 @@
 """One round (PROTOCOL.md section 4): discovery, configuration, each sensor active in turn.
 
-The engine talks to the network only through ``RelayOps`` (``snapd.relay.RelayClient`` implements
-it) and watches the link through ``LinkWatch`` (``snapd.link.SerialLink``), so that its tests run
+The engine talks to the network only through ``RelayOps`` (``snapd.wire.relay.RelayClient`` implements
+it) and watches the link through ``LinkWatch`` (``snapd.wire.link.SerialLink``), so that its tests run
 against the simulator over a real pty. It owns no task: its owner (the daemon) awaits
 ``Rotation.run_round`` and persists what the round produces through the ``RoundObserver`` it
 passes in. Every deadline is a ``*_s`` field of ``RotationSettings``.
@@ -19,17 +19,6 @@ from dataclasses import replace
 from typing import TypeVar
 
 from snapd.files import Sample
-from snapd.link import LinkDown, LinkError, LinkEvent, LinkState, NotAcknowledged
-from snapd.messages import (
-    FW_VERSION,
-    AckStatus,
-    ActiveDone,
-    Configure,
-    Message,
-    RssiReport,
-    SetActive,
-)
-from snapd.relay import AnswerTimeout
 from snapd.rounds import (
     FailReason,
     KnownNode,
@@ -46,6 +35,17 @@ from snapd.rounds import (
 )
 from snapd.service import RoundState
 from snapd.tally import LINK_LOST, STOP, Mark, Sweep, Tally
+from snapd.wire.link import LinkDown, LinkError, LinkEvent, LinkState, NotAcknowledged
+from snapd.wire.messages import (
+    FW_VERSION,
+    AckStatus,
+    ActiveDone,
+    Configure,
+    Message,
+    RssiReport,
+    SetActive,
+)
+from snapd.wire.relay import AnswerTimeout
 
 log = logging.getLogger(__name__)
 

@@ -11,9 +11,9 @@ from enum import StrEnum
 from typing import Protocol
 
 from snapd.files import Sample
-from snapd.link import LinkEvent, LinkState
-from snapd.messages import FW_VERSION, AckStatus, Announce, Configure, Message, RssiKind, SetActive
 from snapd.service import RoundProgress, RoundState
+from snapd.wire.link import LinkEvent, LinkState
+from snapd.wire.messages import FW_VERSION, AckStatus, Announce, Configure, Message, RssiKind, SetActive
 
 MAX_WIRE_ROUND = 65535
 
@@ -62,7 +62,7 @@ class KnownNode:
 
 
 class RelayOps(Protocol):
-    """The relay operations a round needs (``snapd.relay.RelayClient`` has them all)."""
+    """The relay operations a round needs (``snapd.wire.relay.RelayClient`` has them all)."""
 
     def subscribe(self, callback: Callable[[int, Message], None]) -> Callable[[], None]: ...
 
@@ -94,7 +94,7 @@ class RelayOps(Protocol):
 
 
 class LinkWatch(Protocol):
-    """What a round needs to know of the link (``snapd.link.SerialLink`` has it)."""
+    """What a round needs to know of the link (``snapd.wire.link.SerialLink`` has it)."""
 
     @property
     def state(self) -> LinkState: ...

@@ -20,7 +20,6 @@ from snapd.config import RoundSettings
 from snapd.errors import SnapdError
 from snapd.eventhub import EventHub
 from snapd.files import Sample
-from snapd.link import LinkState
 from snapd.rotation import LinkWatch, Phase, Rotation, RoundPlan
 from snapd.service import (
     Conflict,
@@ -36,6 +35,7 @@ from snapd.service import (
 from snapd.store.aio import AsyncStore
 from snapd.store.database import Store, StoreError
 from snapd.tracking import Tracker
+from snapd.wire.link import LinkState
 
 log = logging.getLogger(__name__)
 

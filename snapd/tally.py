@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import asyncio
 
-from snapd.messages import ActiveDone, RssiReport
 from snapd.rounds import Phase, RoundObserver
 from snapd.service import RoundProgress
+from snapd.wire.messages import ActiveDone, RssiReport
 
 
 class Mark:

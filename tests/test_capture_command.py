@@ -11,11 +11,11 @@ from pathlib import Path
 
 import pytest
 
-from snapd import frames
-from snapd import messages as m
-from snapd.capture import replay
 from snapd.commands import capture as command
 from snapd.errors import EXIT_USAGE, SnapdError
+from snapd.wire import frames
+from snapd.wire import messages as m
+from snapd.wire.capture import replay
 from tests.fakes.sessions import CAPTURES
 
 

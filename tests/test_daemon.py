@@ -13,9 +13,9 @@ from snapd.config import Settings, load_settings
 from snapd.daemon import Daemon
 from snapd.errors import InputFileError
 from snapd.files import write_calibration_toml
-from snapd.link import LinkState
 from snapd.sim import load_scenario
 from snapd.store.database import Store
+from snapd.wire.link import LinkState
 from tests.e2e.proc import FAST_ENV, free_port
 from tests.fakes.harness import wait_until
 

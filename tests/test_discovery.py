@@ -6,12 +6,12 @@ import asyncio
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from snapd import messages as m
 from snapd.config import DiscoverySettings
 from snapd.discovery import GAP_RETRIES, DiscoveryTask, missing_ids
-from snapd.link import LinkEvent
 from snapd.rounds import KnownNode
 from snapd.service import NodeInfo
+from snapd.wire import messages as m
+from snapd.wire.link import LinkEvent
 from tests.fakes.harness import wait_until
 
 

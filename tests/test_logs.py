@@ -9,8 +9,8 @@ import tempfile
 
 import pytest
 
-from snapd.link import TRACE
 from snapd.logs import priority, setup_logging, under_journal
+from snapd.wire.link import TRACE
 
 
 @pytest.fixture(autouse=True)
@@ -51,9 +51,9 @@ def test_journal_lines_carry_the_priority_on_every_line() -> None:
 def test_text_lines_have_time_and_level_and_trace_shows_raw_bytes() -> None:
     out = io.StringIO()
     setup_logging("trace", "text", stream=out)
-    logging.getLogger("snapd.link").log(TRACE, "rx %s", "7e 45")
+    logging.getLogger("snapd.wire.link").log(TRACE, "rx %s", "7e 45")
     (line,) = out.getvalue().splitlines()
-    assert line.endswith("TRACE   snapd.link: rx 7e 45")
+    assert line.endswith("TRACE   snapd.wire.link: rx 7e 45")
     assert line[2] == ":"  # HH:MM:SS.mmm first
 
 

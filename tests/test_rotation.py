@@ -12,10 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from snapd import messages as m
 from snapd.files import Sample
-from snapd.link import SerialLink
-from snapd.relay import RelayClient
 from snapd.rotation import (
     Phase,
     Rotation,
@@ -26,6 +23,9 @@ from snapd.rotation import (
     wire_round_id,
 )
 from snapd.service import RoundProgress, RoundState
+from snapd.wire import messages as m
+from snapd.wire.link import SerialLink
+from snapd.wire.relay import RelayClient
 from tests.fakes.pty import PtyRelay
 
 FAST = RotationSettings(

@@ -9,11 +9,11 @@ from dataclasses import dataclass
 import pytest
 
 from snapd.files import Sample
-from snapd.link import SerialLink
-from snapd.relay import RelayClient
 from snapd.rotation import Phase, Rotation, RotationSettings, RoundPlan
 from snapd.service import RoundProgress, RoundState
 from snapd.sim import EmbeddedSimulator
+from snapd.wire.link import SerialLink
+from snapd.wire.relay import RelayClient
 
 TIME_SCALE = 20.0
 

@@ -10,18 +10,18 @@ from pathlib import Path
 
 import pytest
 
-from snapd import messages as m
 from snapd.config import EstimatorSettings, RoundSettings
 from snapd.estimator.calibration import Calibration
 from snapd.eventhub import EventHub
-from snapd.link import SerialLink
-from snapd.relay import RelayClient
 from snapd.rotation import Rotation, RotationSettings
 from snapd.scheduler import RoundScheduler
 from snapd.service import Conflict, InvalidRequest, RoundRequest, RoundState
 from snapd.store.aio import AsyncStore
 from snapd.store.database import Store
 from snapd.tracking import Tracker
+from snapd.wire import messages as m
+from snapd.wire.link import SerialLink
+from snapd.wire.relay import RelayClient
 from tests.fakes.pty import PtyRelay
 
 FAST = RotationSettings(

@@ -100,8 +100,8 @@ def test_the_pty_path_is_the_first_line_of_stdout(tmp_path: Path) -> None:
 async def test_tcp_serves_like_ser2net_and_prints_its_url() -> None:
     import asyncio
 
-    from snapd import frames
-    from snapd import messages as m
+    from snapd.wire import frames
+    from snapd.wire import messages as m
 
     proc = await asyncio.create_subprocess_exec(
         sys.executable, "-m", "snapd.cli", "sim", "paper-exp1", "--tcp", "127.0.0.1:0",

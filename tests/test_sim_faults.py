@@ -9,10 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from snapd import frames
-from snapd import messages as m
 from snapd.sim import EmbeddedSimulator
 from snapd.sim.probe import Heard, SimHost
+from snapd.wire import frames
+from snapd.wire import messages as m
 
 SCALE = 50.0
 BCAST = frames.BROADCAST

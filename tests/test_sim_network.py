@@ -8,11 +8,11 @@ import itertools
 
 import pytest
 
-from snapd import frames
-from snapd import messages as m
 from snapd.sim import load_scenario
 from snapd.sim.network import SimNetwork
 from snapd.sim.timing import SimClock, airtime_s
+from snapd.wire import frames
+from snapd.wire import messages as m
 
 SCALE = 200.0
 

@@ -6,10 +6,10 @@ from collections.abc import AsyncIterator, Callable
 
 import pytest
 
-from snapd import frames
-from snapd import messages as m
 from snapd.sim import EmbeddedSimulator
 from snapd.sim.probe import Heard, SimHost
+from snapd.wire import frames
+from snapd.wire import messages as m
 
 SCALE = 50.0
 BCAST = frames.BROADCAST

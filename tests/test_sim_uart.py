@@ -7,9 +7,9 @@ from collections.abc import Callable
 from hypothesis import given
 from hypothesis import strategies as st
 
-from snapd import frames
-from snapd import messages as m
 from snapd.sim.uart import RelayUart
+from snapd.wire import frames
+from snapd.wire import messages as m
 
 
 class InstantClock:

@@ -16,10 +16,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
-from snapd import frames, messages
 from snapd.errors import SnapdError
 from snapd.sim import EmbeddedSimulator
 from snapd.sim.scenario import Scenario
+from snapd.wire import frames, messages
 
 ExchangeKey = tuple[int, int, int, int]
 """(wire round, active sensor, peer, seq): the identity of one exchange, as the daemon keys it."""

@@ -14,11 +14,11 @@ import contextlib
 import sys
 from typing import TextIO
 
-from snapd import frames
-from snapd import messages as m
-from snapd.capture import CaptureWriter, Replay, replay
 from snapd.errors import UsageError
-from snapd.link import SerialLink
+from snapd.wire import frames
+from snapd.wire import messages as m
+from snapd.wire.capture import CaptureWriter, Replay, replay
+from snapd.wire.link import SerialLink
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

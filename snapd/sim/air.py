@@ -15,11 +15,11 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 
-from snapd.frames import AmPacket
 from snapd.sim.mote import Mote
 from snapd.sim.radio import BoolArray, BurstLoss, FloatArray, IntArray, RadioChannel, pa_output_dbm
 from snapd.sim.scenario import Timing
 from snapd.sim.timing import SimClock, airtime_s
+from snapd.wire.frames import AmPacket
 
 
 class Timeline:

@@ -25,12 +25,12 @@ from urllib.parse import parse_qsl, urlsplit
 
 from snapd.errors import ConfigError, SnapdError, UsageError
 from snapd.estimator.calibration import Calibration
-from snapd.frames import AmPacket
 from snapd.sim.faults import Unplug
 from snapd.sim.network import SimNetwork
 from snapd.sim.scenario import Scenario, load_scenario
 from snapd.sim.timing import SimClock
 from snapd.sim.uart import RelayUart
+from snapd.wire.frames import AmPacket
 
 log = logging.getLogger(__name__)
 

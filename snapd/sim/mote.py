@@ -5,8 +5,8 @@ from __future__ import annotations
 import asyncio
 from dataclasses import dataclass
 
-from snapd import messages as m
 from snapd.sim.scenario import NodeSpec
+from snapd.wire import messages as m
 
 POWER_UP_INTERVAL_MS = 100
 POWER_UP_TIMEOUT_MS = 50

@@ -16,8 +16,6 @@ from collections.abc import Callable
 
 import numpy as np
 
-from snapd import messages as m
-from snapd.frames import BROADCAST, SNAP_ADDRESS, AmPacket
 from snapd.sim.air import Air, Timeline
 from snapd.sim.faults import Biased, Dead, Dies, RadioLoss
 from snapd.sim.mote import Mote, Sweep
@@ -25,6 +23,8 @@ from snapd.sim.radio import BurstLoss, RadioChannel, pa_output_dbm
 from snapd.sim.scenario import Scenario
 from snapd.sim.sweep import LinkState, SweepArgs, SweepPlan, plan_sweep
 from snapd.sim.timing import SimClock, airtime_s
+from snapd.wire import messages as m
+from snapd.wire.frames import BROADCAST, SNAP_ADDRESS, AmPacket
 
 log = logging.getLogger(__name__)
 

@@ -1,4 +1,4 @@
-"""A bare host-side driver for exercising the simulator: the project's codec over a tty, no snapd.link.
+"""A bare host-side driver for exercising the simulator: the project's codec over a tty, no snapd.wire.link.
 
 It speaks PROTOCOL.md's host side at its simplest: stop-and-wait host frames (resent until
 ACKed) and a log of every message from the motes. Tests and benchmarks use it to look at the
@@ -13,7 +13,7 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from snapd import frames, messages
+from snapd.wire import frames, messages
 
 
 @dataclass(frozen=True, slots=True)

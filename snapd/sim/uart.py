@@ -16,9 +16,9 @@ from collections import Counter, deque
 from collections.abc import Callable
 from typing import Protocol
 
-from snapd.frames import AckFrame, AmPacket, FrameDecoder, FrameError, HostFrame, MoteFrame, encode_frame
 from snapd.sim.faults import Duplicates, Fault, LineNoise
 from snapd.sim.timing import SimClock, serial_time_s
+from snapd.wire.frames import AckFrame, AmPacket, FrameDecoder, FrameError, HostFrame, MoteFrame, encode_frame
 
 log = logging.getLogger(__name__)
 

@@ -6,7 +6,7 @@ import asyncio
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
-from snapd.transport import Connection
+from snapd.wire.transport import Connection
 from tests.fakes.relay import FakeRelay
 from tests.fakes.transport import PERFECT, FakeConnection, WireProfile
 

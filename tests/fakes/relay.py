@@ -13,8 +13,8 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
-from snapd import frames
-from snapd import messages as m
+from snapd.wire import frames
+from snapd.wire import messages as m
 
 SweepRssi = Callable[[int, int, int], tuple[int, int]]
 """(active, peer, seq) -> (rssi_at_active, rssi_at_peer)."""

@@ -12,10 +12,10 @@ import random
 import tempfile
 from pathlib import Path
 
-from snapd import messages as m
-from snapd.capture import CaptureWriter
-from snapd.link import SerialLink
-from snapd.relay import RelayClient
+from snapd.wire import messages as m
+from snapd.wire.capture import CaptureWriter
+from snapd.wire.link import SerialLink
+from snapd.wire.relay import RelayClient
 from tests.fakes.harness import FakeOpener, wait_until
 from tests.fakes.pty import PtyRelay
 

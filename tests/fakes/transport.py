@@ -1,4 +1,4 @@
-"""A fake serial port: a ``snapd.transport.Connection`` wired to a device-side callback.
+"""A fake serial port: a ``snapd.wire.transport.Connection`` wired to a device-side callback.
 
 What the host writes reaches ``device`` (a ``FakeRelay.feed``, say); what the device sends with
 ``to_host`` is read by the host. Both directions go through the same imperfections: chunking
@@ -73,7 +73,7 @@ class FakeConnection:
         """The host's pending or next read sees end of stream."""
         self._inbox.put_nowait((b"", False))
 
-    # -- snapd.transport.Connection -------------------------------------------------------------
+    # -- snapd.wire.transport.Connection -------------------------------------------------------------
 
     async def read(self) -> bytes:
         item = await self._inbox.get()

@@ -8,7 +8,7 @@ from collections.abc import Iterator
 import pytest
 
 from benchmarks.reliability import fuzz
-from snapd.frames import FrameDecoder
+from snapd.wire.frames import FrameDecoder
 
 MEMORY_SLACK = 2 << 20
 

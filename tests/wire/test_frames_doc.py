@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from snapd import frames
-from snapd import messages as m
+from snapd.wire import frames
+from snapd.wire import messages as m
 
-DOC = Path(__file__).resolve().parent.parent / "docs" / "protocol.md"
+DOC = Path(__file__).resolve().parents[2] / "docs" / "protocol.md"
 ROW = re.compile(r"^\| (?P<what>[^|]+) \| `(?P<hex>7e [0-9a-f ]+ 7e)` \|$", re.MULTILINE)
 VECTORS = [(m_.group("what"), bytes.fromhex(m_.group("hex"))) for m_ in ROW.finditer(DOC.read_text())]
 

@@ -18,9 +18,9 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import TypeVar
 
-from snapd import frames
 from snapd.errors import SnapdError
-from snapd.transport import DEFAULT_BAUD, Connection, Opener, PortBusy, open_serial, parse_serial_url
+from snapd.wire import frames
+from snapd.wire.transport import DEFAULT_BAUD, Connection, Opener, PortBusy, open_serial, parse_serial_url
 
 TRACE = 5
 """A logging level below DEBUG: every raw byte in and out."""

@@ -11,12 +11,12 @@ from pathlib import Path
 
 import pytest
 
-from snapd import frames
-from snapd import messages as m
 from snapd.errors import ConfigError
-from snapd.link import LinkEvent, LinkState, SerialLink
-from snapd.relay import RelayClient
-from snapd.transport import PortBusy, PortUnavailable
+from snapd.wire import frames
+from snapd.wire import messages as m
+from snapd.wire.link import LinkEvent, LinkState, SerialLink
+from snapd.wire.relay import RelayClient
+from snapd.wire.transport import PortBusy, PortUnavailable
 from tests.fakes.harness import wait_until
 from tests.fakes.pty import PtyRelay
 

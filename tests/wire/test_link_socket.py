@@ -5,9 +5,9 @@ from __future__ import annotations
 import asyncio
 import random
 
-from snapd import messages as m
-from snapd.link import LinkState, SerialLink
-from snapd.relay import RelayClient
+from snapd.wire import messages as m
+from snapd.wire.link import LinkState, SerialLink
+from snapd.wire.relay import RelayClient
 from tests.fakes.harness import wait_until
 from tests.fakes.relay import FakeRelay
 

@@ -10,10 +10,10 @@ from dataclasses import dataclass
 
 import pytest
 
-from snapd import frames
-from snapd import messages as m
-from snapd.link import LinkDown, SerialLink
-from snapd.relay import AnswerTimeout, RelayClient
+from snapd.wire import frames
+from snapd.wire import messages as m
+from snapd.wire.link import LinkDown, SerialLink
+from snapd.wire.relay import AnswerTimeout, RelayClient
 from tests.fakes.harness import FakeOpener, wait_until
 from tests.fakes.relay import FakeRelay
 from tests.fakes.transport import MATRIX, WireProfile
@@ -162,7 +162,7 @@ async def test_drops_are_counted_and_bad_payloads_named(
         packet = frames.AmPacket(frames.SNAP_ADDRESS, 2, group, am_type, payload)
         conn.to_host(frames.encode_frame(frames.MoteFrame(packet)))
 
-    with caplog.at_level(logging.WARNING, logger="snapd.relay"):
+    with caplog.at_level(logging.WARNING, logger="snapd.wire.relay"):
         mote(0x23, m.AmType.ACTIVE_DONE, bytes(8))  # another network's frame
         mote(0x22, 0x42, b"\x01")  # an AM type this protocol does not know
         mote(0x22, m.AmType.ACTIVE_DONE, bytes(3))  # too short

@@ -6,8 +6,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from snapd import frames
-from snapd import messages as m
+from snapd.wire import frames
+from snapd.wire import messages as m
 
 u8 = st.integers(0, 0xFF)
 u16 = st.integers(0, 0xFFFF)

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from snapd import frames as f
+from snapd.wire import frames as f
 
 u8 = st.integers(0, 0xFF)
 u16 = st.integers(0, 0xFFFF)

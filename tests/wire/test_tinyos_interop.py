@@ -17,7 +17,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from tinyos3 import tos
 
-from snapd import frames
+from snapd.wire import frames
 
 u8 = st.integers(0, 0xFF)
 u16 = st.integers(0, 0xFFFF)

@@ -22,8 +22,8 @@ from pathlib import Path
 from types import TracebackType
 from typing import IO, Any, Self
 
-from snapd import frames
 from snapd.errors import InputFileError
+from snapd.wire import frames
 
 FORMAT = "snapd-capture"
 VERSION = 1

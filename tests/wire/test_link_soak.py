@@ -6,9 +6,9 @@ import random
 
 import pytest
 
-from snapd import frames
-from snapd import messages as m
-from snapd.link import LinkDown, LinkState, SerialLink
+from snapd.wire import frames
+from snapd.wire import messages as m
+from snapd.wire.link import LinkDown, LinkState, SerialLink
 from tests.fakes.harness import FakeOpener, wait_until
 from tests.fakes.transport import WireProfile
 

@@ -9,12 +9,12 @@ from pathlib import Path
 
 import pytest
 
-from snapd import frames
-from snapd import messages as m
-from snapd.capture import CaptureWriter, Chunk, Event, read_capture, replay
 from snapd.errors import InputFileError
-from snapd.link import SerialLink
-from snapd.relay import RelayClient
+from snapd.wire import frames
+from snapd.wire import messages as m
+from snapd.wire.capture import CaptureWriter, Chunk, Event, read_capture, replay
+from snapd.wire.link import SerialLink
+from snapd.wire.relay import RelayClient
 from tests.fakes.harness import FakeOpener
 from tests.fakes.sessions import CAPTURES, corrupt, record_round
 

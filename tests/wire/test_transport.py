@@ -12,7 +12,14 @@ from pathlib import Path
 import pytest
 
 from snapd.errors import ConfigError
-from snapd.transport import Connection, PortBusy, PortUnavailable, SerialUrl, open_serial, parse_serial_url
+from snapd.wire.transport import (
+    Connection,
+    PortBusy,
+    PortUnavailable,
+    SerialUrl,
+    open_serial,
+    parse_serial_url,
+)
 
 
 @pytest.mark.parametrize(

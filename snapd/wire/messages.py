@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 from typing import ClassVar, Self
 
-from snapd.frames import DEFAULT_GROUP, AmPacket
+from snapd.wire.frames import DEFAULT_GROUP, AmPacket
 
 FW_VERSION = 1
 

@@ -17,10 +17,10 @@ import random
 from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 
-from snapd import frames
-from snapd import messages as m
 from snapd.errors import SnapdError
-from snapd.link import LinkDown, LinkError, LinkEvent, LinkState, SerialLink
+from snapd.wire import frames
+from snapd.wire import messages as m
+from snapd.wire.link import LinkDown, LinkError, LinkEvent, LinkState, SerialLink
 
 log = logging.getLogger(__name__)
 

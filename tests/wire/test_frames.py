@@ -2,7 +2,7 @@ from __future__ import annotations
 
 import pytest
 
-from snapd import frames as f
+from snapd.wire import frames as f
 
 
 def _hex(s: str) -> bytes:

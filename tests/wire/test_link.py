@@ -9,10 +9,10 @@ import random
 
 import pytest
 
-from snapd import frames
-from snapd import messages as m
-from snapd.link import TRACE, LinkDown, LinkEvent, LinkState, NotAcknowledged, SerialLink, backoff_delays
-from snapd.transport import PortUnavailable
+from snapd.wire import frames
+from snapd.wire import messages as m
+from snapd.wire.link import TRACE, LinkDown, LinkEvent, LinkState, NotAcknowledged, SerialLink, backoff_delays
+from snapd.wire.transport import PortUnavailable
 from tests.fakes.harness import FakeOpener, wait_until
 from tests.fakes.transport import MATRIX, WireProfile
 
@@ -236,7 +236,7 @@ async def test_open_failures_are_survived_whatever_they_raise(caplog: pytest.Log
         failures=[PortUnavailable("/dev/x", "gone"), RuntimeError("backend bug"), OSError("EIO")]
     )
     link = SerialLink(opener, reconnect_min_s=0.001, reconnect_max_s=0.004)
-    with caplog.at_level(logging.WARNING, logger="snapd.link"):
+    with caplog.at_level(logging.WARNING, logger="snapd.wire.link"):
         await link.start()
         await link.wait_up(5)
     try:
@@ -307,7 +307,7 @@ async def test_stop_fails_a_pending_send_and_ends_the_supervisor() -> None:
 
 async def test_trace_level_logs_raw_bytes(caplog: pytest.LogCaptureFixture) -> None:
     opener = FakeOpener()
-    with caplog.at_level(TRACE, logger="snapd.link"):
+    with caplog.at_level(TRACE, logger="snapd.wire.link"):
         link = await _started(opener, rng=random.Random(0))
         try:
             await link.send(_packet(1))
@@ -348,7 +348,7 @@ async def test_a_bug_in_the_supervisor_costs_one_connection_not_the_link(
 
     opener = FakeOpener()
     link = SerialLink(opener, reconnect_min_s=0.001, rng=FailsOnce())
-    with caplog.at_level(logging.ERROR, logger="snapd.link"):
+    with caplog.at_level(logging.ERROR, logger="snapd.wire.link"):
         await link.start()
         await link.wait_up(5)
     try:
