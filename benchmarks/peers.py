@@ -25,6 +25,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from benchmarks.shared_data import PATWARI44
+from snapd.domain import Sample
 from snapd.estimator.api import LocateOptions, locate
 from snapd.estimator.calibration import Calibration
 from snapd.estimator.calibration_fit import fit_calibration
@@ -32,7 +33,7 @@ from snapd.estimator.coordinates import aligned_rmse
 from snapd.estimator.starts import classical_mds
 from snapd.estimator.streaming import RecursiveEstimator, RecursiveOptions
 from snapd.estimator.uncertainty import fisher_information, node_covariances, relative_bound
-from snapd.files import Sample, read_measurements_csv, read_positions_csv
+from snapd.files import read_measurements_csv, read_positions_csv
 
 DATA = PATWARI44
 CORNERS = (1, 11, 36, 44)

@@ -19,9 +19,8 @@ import argparse
 import asyncio
 from collections.abc import Sequence
 
-from snapd.files import Sample
+from snapd.domain import RoundProgress, RoundState, Sample
 from snapd.rotation import Phase, Rotation, RotationSettings, RoundPlan
-from snapd.service import RoundProgress, RoundState
 from snapd.sim import EmbeddedSimulator
 from snapd.sim.sweep import POLL_PAYLOAD, REPLY_PAYLOAD
 from snapd.sim.timing import airtime_s

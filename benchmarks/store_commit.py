@@ -18,7 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from snapd.files import Sample
+from snapd.domain import Sample
 from snapd.store import Store
 
 RADIO_SAMPLES_PER_S = 20.0

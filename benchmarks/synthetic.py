@@ -22,14 +22,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
+from snapd.domain import Sample
 from snapd.estimator.calibration import Calibration
-from snapd.files import (
-    Sample,
-    positions_rows,
-    write_calibration_toml,
-    write_measurements_csv,
-    write_positions_csv,
-)
+from snapd.files import positions_rows, write_calibration_toml, write_measurements_csv, write_positions_csv
 
 
 @dataclass(frozen=True, slots=True)

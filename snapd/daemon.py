@@ -21,22 +21,7 @@ from aiohttp import web
 from snapd import __version__
 from snapd.config import Settings, resolve_state_dir
 from snapd.discovery import DiscoveryTask, node_info
-from snapd.errors import ConfigError, SnapdError, UsageError
-from snapd.estimator.calibration import Calibration
-from snapd.eventhub import EventHub
-from snapd.files import read_calibration_toml, read_positions_csv
-from snapd.inputs import (
-    Sources,
-    anchor_problems,
-    calibration_problems,
-    estimator_inputs,
-    rotation_settings,
-    serial_url,
-)
-from snapd.metrics import collect_metrics
-from snapd.rotation import Rotation
-from snapd.scheduler import RoundScheduler
-from snapd.service import (
+from snapd.domain import (
     ROUNDS_PAGE_MAX,
     Anchor,
     Conflict,
@@ -53,6 +38,21 @@ from snapd.service import (
     RoundRequest,
     RoundsPage,
 )
+from snapd.errors import ConfigError, SnapdError, UsageError
+from snapd.estimator.calibration import Calibration
+from snapd.eventhub import EventHub
+from snapd.files import read_calibration_toml, read_positions_csv
+from snapd.inputs import (
+    Sources,
+    anchor_problems,
+    calibration_problems,
+    estimator_inputs,
+    rotation_settings,
+    serial_url,
+)
+from snapd.metrics import collect_metrics
+from snapd.rotation import Rotation
+from snapd.scheduler import RoundScheduler
 from snapd.sim.embedded import EmbeddedSimulator
 from snapd.store.aio import AsyncStore
 from snapd.store.database import Store
@@ -77,7 +77,7 @@ def _cursor(after: str | None) -> int | None:
 
 
 class Daemon:
-    """snapd's running state; see the module docstring. Implements ``snapd.service.Service``."""
+    """snapd's running state; see the module docstring. Implements ``snapd.http.service.Service``."""
 
     def __init__(self, settings: Settings, *, demo: bool = False) -> None:
         """``demo``: start continuous rounds as soon as the link is up (``snapd run`` without a

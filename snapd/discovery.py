@@ -15,8 +15,8 @@ from collections.abc import Awaitable, Callable, Sequence
 from datetime import UTC, datetime
 
 from snapd.config import DiscoverySettings
+from snapd.domain import NodeInfo
 from snapd.rotation import KnownNode, Rotation
-from snapd.service import NodeInfo
 from snapd.wire.link import LinkError, LinkEvent, LinkState, SerialLink
 from snapd.wire.relay import AnswerTimeout
 

@@ -30,7 +30,7 @@ from collections import deque
 from collections.abc import AsyncIterator, Iterable
 from dataclasses import replace
 
-from snapd.service import Event, ResetReason, StreamReset
+from snapd.domain import Event, ResetReason, StreamReset
 
 _ID = re.compile(r"([0-9a-f]{1,32})-([0-9]{1,19})")
 

@@ -16,26 +16,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+from snapd.domain import Sample
 from snapd.errors import InputFileError
 from snapd.estimator.calibration import Calibration, NodeCalibration, Unit
 
 RSSI_KINDS = ("dbm", "adc")
 MEASUREMENT_COLUMNS = ("tx", "rx", "rssi", "round", "seq", "t", "kind", "battery_mv", "tx_power")
-
-
-@dataclass(frozen=True, slots=True)
-class Sample:
-    """One RSSI sample: ``rx`` measured ``rssi`` of a frame that ``tx`` transmitted."""
-
-    tx: int
-    rx: int
-    rssi: float
-    kind: str = "dbm"
-    round: int | None = None
-    seq: int | None = None
-    t: float | None = None
-    battery_mv: int | None = None
-    tx_power: int | None = None
 
 
 def _open_text(path: str | Path) -> str:

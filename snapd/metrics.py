@@ -5,10 +5,10 @@ Only reads counters that the parts keep; the HTTP layer renders them (Prometheus
 
 from __future__ import annotations
 
+from snapd.domain import Metric
 from snapd.eventhub import EventHub
 from snapd.rotation import Rotation
 from snapd.scheduler import RoundScheduler
-from snapd.service import Metric
 from snapd.tracking import Tracker
 from snapd.wire.link import LinkState, SerialLink
 from snapd.wire.relay import RelayClient

@@ -7,7 +7,7 @@ the difference (``P_a + P_b`` for two sensors: the published covariances are mar
 cross-covariance of two estimates is unknown and taken as zero). Membership of a disc or a
 rectangle comes with the probability of being inside, integrated from the full 2-D Gaussian
 (not linearized). Sensors that are not localizable are left out and listed as ``excluded``.
-No asyncio, no I/O: pure functions of ``snapd.service.Positions``.
+No asyncio, no I/O: pure functions of ``snapd.domain.Positions``.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtr
 
-from snapd.service import Cov2, NodePosition, Positions
+from snapd.domain import Cov2, NodePosition, Positions
 
 # Gauss-Legendre nodes on [-1, 1]: exact for polynomials of degree < 128, and the integrands below
 # are smooth in the standardized variable over at most 16 standard deviations.

@@ -18,7 +18,7 @@ from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import replace
 from typing import TypeVar
 
-from snapd.files import Sample
+from snapd.domain import RoundState, Sample
 from snapd.rounds import (
     FailReason,
     KnownNode,
@@ -33,7 +33,6 @@ from snapd.rounds import (
     unwrap_seq,
     wire_round_id,
 )
-from snapd.service import RoundState
 from snapd.tally import LINK_LOST, STOP, Mark, Sweep, Tally
 from snapd.wire.link import LinkDown, LinkError, LinkEvent, LinkState, NotAcknowledged
 from snapd.wire.messages import (

@@ -10,8 +10,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Protocol
 
-from snapd.files import Sample
-from snapd.service import RoundProgress, RoundState
+from snapd.domain import RoundProgress, RoundState, Sample
 from snapd.wire.link import LinkEvent, LinkState
 from snapd.wire.messages import FW_VERSION, AckStatus, Announce, Configure, Message, RssiKind, SetActive
 
@@ -57,7 +56,7 @@ class KnownNode:
 
     @property
     def rssi_kind(self) -> str:
-        """``dbm`` or ``adc``, the unit of ``files.Sample.kind``."""
+        """``dbm`` or ``adc``, the unit of ``domain.Sample.kind``."""
         return "adc" if self.announce.rssi_kind == RssiKind.ADC else "dbm"
 
 

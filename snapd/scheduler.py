@@ -17,11 +17,7 @@ from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 
 from snapd.config import RoundSettings
-from snapd.errors import SnapdError
-from snapd.eventhub import EventHub
-from snapd.files import Sample
-from snapd.rotation import LinkWatch, Phase, Rotation, RoundPlan
-from snapd.service import (
+from snapd.domain import (
     Conflict,
     Event,
     InvalidRequest,
@@ -30,8 +26,12 @@ from snapd.service import (
     RoundProgress,
     RoundRequest,
     RoundState,
+    Sample,
     UnknownRound,
 )
+from snapd.errors import SnapdError
+from snapd.eventhub import EventHub
+from snapd.rotation import LinkWatch, Phase, Rotation, RoundPlan
 from snapd.store.aio import AsyncStore
 from snapd.store.database import Store, StoreError
 from snapd.tracking import Tracker

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import asyncio
 
+from snapd.domain import RoundProgress
 from snapd.rounds import Phase, RoundObserver
-from snapd.service import RoundProgress
 from snapd.wire.messages import ActiveDone, RssiReport
 
 

@@ -27,13 +27,12 @@ from functools import partial
 from typing import Literal
 
 from snapd.config import EstimatorSettings
+from snapd.domain import NodePosition, Positions, Sample
 from snapd.errors import SnapdError
 from snapd.estimator import api as est
 from snapd.estimator.calibration import Calibration
 from snapd.estimator.model import HUBER_K
 from snapd.estimator.streaming import RecursiveEstimator, RecursiveOptions
-from snapd.files import Sample
-from snapd.service import NodePosition, Positions
 
 log = logging.getLogger(__name__)
 

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from snapd.domain import Event, LinkStatus, StreamReset
 from snapd.eventhub import EventHub, parse_event_id
-from snapd.service import Event, LinkStatus, StreamReset
 
 
 def _link(reason: str) -> Event:

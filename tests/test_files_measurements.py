@@ -8,8 +8,9 @@ from pathlib import Path
 
 import pytest
 
+from snapd.domain import Sample
 from snapd.errors import InputFileError
-from snapd.files import Sample, read_measurements_csv
+from snapd.files import read_measurements_csv
 
 
 def _read(tmp_path: Path, text: str) -> list[Sample]:

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from snapd import query
-from snapd.service import NodePosition, Positions
+from snapd.domain import NodePosition, Positions
 
 COV = ((0.5, 0.3), (0.3, 0.4))  # correlated: the 2-D integral must not treat x and y apart
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from snapd.files import Sample
+from snapd.domain import RoundProgress, RoundState, Sample
 from snapd.rotation import (
     Phase,
     Rotation,
@@ -22,7 +22,6 @@ from snapd.rotation import (
     unwrap_seq,
     wire_round_id,
 )
-from snapd.service import RoundProgress, RoundState
 from snapd.wire import messages as m
 from snapd.wire.link import SerialLink
 from snapd.wire.relay import RelayClient

@@ -8,9 +8,8 @@ from dataclasses import dataclass
 
 import pytest
 
-from snapd.files import Sample
+from snapd.domain import RoundProgress, RoundState, Sample
 from snapd.rotation import Phase, Rotation, RotationSettings, RoundPlan
-from snapd.service import RoundProgress, RoundState
 from snapd.sim import EmbeddedSimulator
 from snapd.wire.link import SerialLink
 from snapd.wire.relay import RelayClient

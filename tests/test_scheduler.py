@@ -11,11 +11,11 @@ from pathlib import Path
 import pytest
 
 from snapd.config import EstimatorSettings, RoundSettings
+from snapd.domain import Conflict, InvalidRequest, RoundRequest, RoundState
 from snapd.estimator.calibration import Calibration
 from snapd.eventhub import EventHub
 from snapd.rotation import Rotation, RotationSettings
 from snapd.scheduler import RoundScheduler
-from snapd.service import Conflict, InvalidRequest, RoundRequest, RoundState
 from snapd.store.aio import AsyncStore
 from snapd.store.database import Store
 from snapd.tracking import Tracker

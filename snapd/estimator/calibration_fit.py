@@ -271,7 +271,7 @@ def fit_calibration(
 
     Parameters
     ----------
-    samples : RSSI samples (``snapd.files.Sample`` or any ``SampleLike``); ADC and dBm may be mixed
+    samples : RSSI samples (``snapd.domain.Sample`` or any ``SampleLike``); ADC and dBm may be mixed
         when ``battery_mv`` allows the conversion
     positions : true positions by sensor id, metres
     unit : the calibration's unit; default: the samples' own kind when they share one

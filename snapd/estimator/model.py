@@ -46,7 +46,7 @@ class MeasurementError(UsageError):
 
 
 class SampleLike(Protocol):
-    """Anything with the fields of one RSSI sample (``snapd.files.Sample`` is one)."""
+    """Anything with the fields of one RSSI sample (``snapd.domain.Sample`` is one)."""
 
     @property
     def tx(self) -> int: ...
@@ -179,7 +179,7 @@ class Measurements:
         *,
         nodes: Iterable[int] = (),
     ) -> Measurements:
-        """From sample objects (``snapd.files.Sample`` or any ``SampleLike``).
+        """From sample objects (``snapd.domain.Sample`` or any ``SampleLike``).
 
         Readings are converted to the calibration's unit (ADC <-> dBm with the measuring sensor's
         battery voltage). Exact repeats (same tx, rx, ``round``, ``seq`` and ``t``, when the sample

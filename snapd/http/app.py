@@ -10,6 +10,7 @@ from pathlib import Path
 from aiohttp import web
 
 from snapd.config import Settings, is_loopback
+from snapd.domain import Metric
 from snapd.errors import ConfigError
 from snapd.http import metrics, openapi
 from snapd.http.events import ENCODED_KEY, EncodedEvents, events
@@ -24,7 +25,7 @@ from snapd.http.keys import (
 )
 from snapd.http.middleware import auth_middleware, error_middleware
 from snapd.http.routes import ENDPOINTS
-from snapd.service import Metric, Service
+from snapd.http.service import Service
 
 STATIC_DIR = Path(str(resources.files("snapd.http").joinpath("static")))
 OPENAPI_KEY = web.AppKey("openapi", bytes)

@@ -20,9 +20,9 @@ from typing import Any
 from aiohttp import web
 from pydantic import BaseModel
 
+from snapd.domain import Event, LinkStatus, NodeInfo, Positions, Round, StreamReset
 from snapd.http import schemas as s
 from snapd.http.keys import CLOSING_KEY, SERVICE_KEY, SETTINGS_KEY, STATS_KEY
-from snapd.service import Event, LinkStatus, NodeInfo, Positions, Round, StreamReset
 
 RETRY_MS = 2000  # how long a browser's EventSource waits before it reconnects
 LAST_EVENT_ID_MAX = 100  # characters of a Last-Event-ID read (ours are 36 at most)

@@ -9,8 +9,9 @@ from dataclasses import dataclass, field
 from aiohttp import web
 
 from snapd.config import Settings
+from snapd.domain import Positions
 from snapd.http.schemas import PositionsOut
-from snapd.service import Positions, Service
+from snapd.http.service import Service
 
 
 @dataclass

@@ -14,10 +14,10 @@ from typing import Any
 from aiohttp import web
 from pydantic import ValidationError
 
+from snapd.domain import Conflict, InvalidRequest, UnknownRound
 from snapd.errors import SnapdError
 from snapd.http.keys import SETTINGS_KEY, STATS_KEY
 from snapd.http.schemas import ErrorOut
-from snapd.service import Conflict, InvalidRequest, UnknownRound
 
 log = logging.getLogger("snapd.http")
 

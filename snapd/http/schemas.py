@@ -1,7 +1,7 @@
 """The HTTP API's pydantic models: what every request carries and every answer holds.
 
 The OpenAPI document is generated from these (``snapd.http.openapi``). Requests forbid unknown
-keys; answers are built from the domain dataclasses of ``snapd.service`` by ``from_domain``.
+keys; answers are built from the domain dataclasses of ``snapd.domain`` by ``from_domain``.
 This module holds the status models (health, nodes, positions, rounds, measurements) and
 re-exports the query models (``schema_queries``) and the calibration and anchors models
 (``schema_setup``), so that ``schemas.X`` names every model.
@@ -14,6 +14,15 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BeforeValidator, Field
 
+from snapd.domain import (
+    ROUNDS_PAGE_DEFAULT,
+    ROUNDS_PAGE_MAX,
+    MeasurementsPage,
+    NodePosition,
+    Positions,
+    Round,
+    RoundsPage,
+)
 from snapd.http.schema_base import BodyModel, OutModel, QueryModel, whole_number
 from snapd.http.schema_queries import (
     ROUND_ID_MAX,
@@ -35,15 +44,6 @@ from snapd.http.schema_setup import (
     CalibrationOut,
     NodeCalibrationIn,
     NodeCalibrationOut,
-)
-from snapd.service import (
-    ROUNDS_PAGE_DEFAULT,
-    ROUNDS_PAGE_MAX,
-    MeasurementsPage,
-    NodePosition,
-    Positions,
-    Round,
-    RoundsPage,
 )
 
 __all__ = [

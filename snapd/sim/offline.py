@@ -1,7 +1,7 @@
 """Measurements without the protocol: a round computed directly, the paper's calibration phase,
 and large fields (thousands of sensors) that version 1's single hop cannot run.
 
-Every function returns ``snapd.files.Sample`` rows (the measurements CSV) and is deterministic
+Every function returns ``snapd.domain.Sample`` rows (the measurements CSV) and is deterministic
 for a given seed.
 """
 
@@ -12,7 +12,8 @@ import math
 
 import numpy as np
 
-from snapd.files import PositionRow, Sample
+from snapd.domain import Sample
+from snapd.files import PositionRow
 from snapd.sim.faults import Biased, Dead
 from snapd.sim.radio import FloatArray, RadioChannel, pa_output_dbm, quantize, receive_probability
 from snapd.sim.scenario import Scenario

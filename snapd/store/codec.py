@@ -9,9 +9,9 @@ from dataclasses import asdict
 from datetime import UTC, datetime
 from typing import Any, Literal, cast
 
+from snapd.domain import Anchor, Cov2, NodePosition, Positions, RoundProgress
 from snapd.estimator.calibration import Calibration
 from snapd.files import calibration_from_dict, calibration_to_dict
-from snapd.service import Anchor, Cov2, NodePosition, Positions, RoundProgress
 
 
 def to_epoch(when: datetime | None) -> float | None:

@@ -16,9 +16,9 @@ from dataclasses import replace
 from pathlib import Path
 from typing import IO, Any, TypeVar
 
+from snapd.domain import Anchor, NodeInfo, Positions, Round, RoundProgress, RoundState, Sample
 from snapd.estimator.calibration import Calibration
-from snapd.files import Sample, write_measurements_csv
-from snapd.service import Anchor, NodeInfo, Positions, Round, RoundProgress, RoundState
+from snapd.files import write_measurements_csv
 from snapd.store import codec
 from snapd.store.connection import DB_NAME, Database, StoreError
 

@@ -13,9 +13,9 @@ import pytest_asyncio
 from aiohttp import web
 
 from snapd.config import load_settings
+from snapd.domain import Event, NodeInfo
 from snapd.eventhub import EventHub
 from snapd.http import make_app
-from snapd.service import Event, NodeInfo
 from tests.browser.pages import PageOpener
 from tests.http_api.fake_service import T0, FakeService
 

@@ -11,14 +11,9 @@ import numpy as np
 import pytest
 
 from snapd.commands import calibrate
+from snapd.domain import Sample
 from snapd.errors import SnapdError
-from snapd.files import (
-    PositionRow,
-    Sample,
-    read_calibration_toml,
-    write_measurements_csv,
-    write_positions_csv,
-)
+from snapd.files import PositionRow, read_calibration_toml, write_measurements_csv, write_positions_csv
 from snapd.profiles import list_profiles, load_profile
 
 

@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 
 from snapd.cli import main
-from snapd.files import Sample, read_measurements_csv
-from snapd.service import RoundState
+from snapd.domain import RoundState, Sample
+from snapd.files import read_measurements_csv
 from snapd.store import Store
 
 

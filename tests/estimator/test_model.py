@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from snapd.domain import Sample
 from snapd.estimator.calibration import Calibration, NodeCalibration, dbm_to_adc
 from snapd.estimator.model import (
     MeasurementError,
@@ -17,7 +18,6 @@ from snapd.estimator.model import (
     predict_rssi,
     rssi_jacobian,
 )
-from snapd.files import Sample
 
 
 @dataclass

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from benchmarks.synthetic import Network, make_network, reports
+from snapd.domain import Sample
 from snapd.estimator.api import Positions, locate
 from snapd.estimator.calibration import Calibration
 from snapd.estimator.coordinates import aligned_rmse, relative_frame
@@ -17,7 +18,6 @@ from snapd.estimator.model import Links, MeasurementError, link_channel, predict
 from snapd.estimator.recursive import update
 from snapd.estimator.streaming import RecursiveEstimator, RecursiveOptions, region_factor
 from snapd.estimator.streaming_links import LinkBook, report_values
-from snapd.files import Sample
 
 FIXED = ((1, 0), (1, 1), (2, 1))  # the relative frame: sensor 1 at the origin, sensor 2 on +x
 

@@ -7,10 +7,7 @@ from collections.abc import Sequence
 from dataclasses import replace
 from datetime import UTC, datetime
 
-from snapd.estimator.calibration import Calibration
-from snapd.eventhub import EventHub
-from snapd.files import Sample
-from snapd.service import (
+from snapd.domain import (
     Anchor,
     Conflict,
     Event,
@@ -26,8 +23,11 @@ from snapd.service import (
     RoundRequest,
     RoundsPage,
     RoundState,
+    Sample,
     UnknownRound,
 )
+from snapd.estimator.calibration import Calibration
+from snapd.eventhub import EventHub
 from snapd.store import StoreError
 
 T0 = datetime(2026, 12, 12, 8, 0, tzinfo=UTC)

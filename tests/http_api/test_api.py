@@ -7,9 +7,8 @@ from dataclasses import replace
 
 import pytest
 
+from snapd.domain import Anchor, Sample
 from snapd.estimator.calibration import Calibration
-from snapd.files import Sample
-from snapd.service import Anchor
 from tests.http_api.conftest import Client
 from tests.http_api.fake_service import FakeService
 

@@ -9,10 +9,10 @@ from aiohttp import web
 from aiohttp.test_utils import TestClient
 
 from snapd.config import load_settings
+from snapd.domain import Event, LinkStatus, NodeInfo
 from snapd.eventhub import EventHub
 from snapd.http import make_app
 from snapd.http.events import EncodedEvents, encode
-from snapd.service import Event, LinkStatus, NodeInfo
 from tests.http_api.conftest import Client, ClientMaker
 from tests.http_api.fake_service import FakeService
 

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+from snapd.domain import Metric
 from snapd.http.metrics import CONTENT_TYPE, parse, render
-from snapd.service import Metric
 from tests.http_api.conftest import Client
 
 

@@ -6,7 +6,7 @@ import asyncio
 import threading
 from pathlib import Path
 
-from snapd.files import Sample
+from snapd.domain import Sample
 from snapd.store import AsyncStore, Store
 
 

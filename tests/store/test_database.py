@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pytest
 
+from snapd.domain import Anchor, NodeInfo, NodePosition, Positions, RoundProgress, RoundState, Sample
 from snapd.errors import ConfigError
 from snapd.estimator.calibration import Calibration, NodeCalibration
-from snapd.files import Sample, read_measurements_csv
-from snapd.service import Anchor, NodeInfo, NodePosition, Positions, RoundProgress, RoundState
+from snapd.files import read_measurements_csv
 from snapd.store import DB_NAME, Store, StoreError, wire_id
 from snapd.store.schema import SCHEMA_VERSION
 

@@ -70,7 +70,7 @@ def test_a_full_state_dir_is_a_store_error_and_loses_no_committed_sample(tmp_pat
         tmp_path / "state",
         "256k",
         """
-from snapd.files import Sample
+from snapd.domain import Sample
 from snapd.store import Store, StoreError
 store = Store.open(D)
 r = store.create_round(polls=1, give_up=0)

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
+from snapd.domain import Sample
 from snapd.errors import ConfigError
-from snapd.files import Sample
 from snapd.store import Store, schema
 
 

@@ -1,8 +1,8 @@
-"""The service's domain values: round states."""
+"""The domain values: round states."""
 
 from __future__ import annotations
 
-from snapd.service import RoundState
+from snapd.domain import RoundState
 
 
 def test_final_states() -> None:
