@@ -56,7 +56,7 @@ def real(_: argparse.Namespace) -> None:
     if not (DATA / "measurements.csv").exists():
         print(f"real: skipped ({DATA} not found)")
         return
-    from snapd.files import read_measurements_csv, read_positions_csv
+    from snapd.formats import read_measurements_csv, read_positions_csv
 
     samples = read_measurements_csv(DATA / "measurements.csv")
     truth = read_positions_csv(DATA / "positions.csv")

@@ -24,7 +24,7 @@ import numpy as np
 
 from snapd.estimator.model import Measurements
 from snapd.estimator.starts import PairRanges, mds_map
-from snapd.files import read_calibration_toml, read_measurements_csv
+from snapd.formats import read_calibration_toml, read_measurements_csv
 
 
 def main(argv: list[str]) -> int:

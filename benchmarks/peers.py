@@ -33,7 +33,7 @@ from snapd.estimator.coordinates import aligned_rmse
 from snapd.estimator.starts import classical_mds
 from snapd.estimator.streaming import RecursiveEstimator, RecursiveOptions
 from snapd.estimator.uncertainty import fisher_information, node_covariances, relative_bound
-from snapd.files import read_measurements_csv, read_positions_csv
+from snapd.formats import read_measurements_csv, read_positions_csv
 
 DATA = PATWARI44
 CORNERS = (1, 11, 36, 44)

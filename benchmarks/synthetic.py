@@ -24,7 +24,7 @@ from scipy.spatial import cKDTree
 
 from snapd.domain import Sample
 from snapd.estimator.calibration import Calibration
-from snapd.files import positions_rows, write_calibration_toml, write_measurements_csv, write_positions_csv
+from snapd.formats import positions_rows, write_calibration_toml, write_measurements_csv, write_positions_csv
 
 
 @dataclass(frozen=True, slots=True)

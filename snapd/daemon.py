@@ -41,7 +41,7 @@ from snapd.domain import (
 from snapd.errors import ConfigError, SnapdError, UsageError
 from snapd.estimator.calibration import Calibration
 from snapd.eventhub import EventHub
-from snapd.files import read_calibration_toml, read_positions_csv
+from snapd.formats import read_calibration_toml, read_positions_csv
 from snapd.inputs import (
     Sources,
     anchor_problems,

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from snapd.config import EstimatorSettings, Settings
 from snapd.domain import Anchor
 from snapd.estimator.calibration import Calibration
-from snapd.files import read_calibration_toml, read_positions_csv
+from snapd.formats import read_calibration_toml, read_positions_csv
 from snapd.rotation import RotationSettings
 from snapd.sim.embedded import EmbeddedSimulator
 from snapd.store.aio import AsyncStore

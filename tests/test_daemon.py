@@ -12,7 +12,7 @@ import pytest
 from snapd.config import Settings, load_settings
 from snapd.daemon import Daemon
 from snapd.errors import InputFileError
-from snapd.files import write_calibration_toml
+from snapd.formats import write_calibration_toml
 from snapd.sim import load_scenario
 from snapd.store.database import Store
 from snapd.wire.link import LinkState

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from snapd.cli import main
-from snapd.files import read_measurements_csv, read_positions_csv, read_positions_rows
+from snapd.formats import read_measurements_csv, read_positions_csv, read_positions_rows
 
 
 def test_list_names_every_scenario(capsys: pytest.CaptureFixture[str]) -> None:

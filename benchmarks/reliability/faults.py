@@ -22,7 +22,7 @@ from typing import Any
 from benchmarks.reliability.daemon import DaemonProcess
 from benchmarks.reliability.ledger import FaultResult, read_store
 from benchmarks.reliability.wire import WireTap, tap_simulator
-from snapd.files import write_calibration_toml
+from snapd.formats import write_calibration_toml
 from snapd.sim import EmbeddedSimulator, load_scenario
 from snapd.sim.faults import Dead, Fault, RadioLoss
 from snapd.sim.scenario import Scenario

@@ -31,7 +31,7 @@ from types import FrameType
 from snapd.config import load_settings
 from snapd.errors import ConfigError, InputFileError
 from snapd.estimator.calibration import Calibration, NodeCalibration
-from snapd.files import calibration_to_toml, parse_calibration_toml, read_measurements_csv
+from snapd.formats import calibration_to_toml, parse_calibration_toml, read_measurements_csv
 from snapd.wire import frames, messages
 
 SPECIAL_BYTES = (0x00, 0x7E, 0x7D, 0x5E, 0x5D, 0x44, 0x45, 0x43, 0xFF, 0x80, 0x0A, 0x0D, 0x22, 0x2C)

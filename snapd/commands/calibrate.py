@@ -7,8 +7,13 @@ import sys
 
 from snapd.errors import UsageError
 from snapd.estimator.calibration_fit import CalibrationError, CalibrationFit, fit_calibration
-from snapd.files import calibration_to_toml, read_measurements_csv, read_positions_csv
-from snapd.profiles import list_profiles, load_profile
+from snapd.formats import (
+    calibration_to_toml,
+    list_profiles,
+    load_profile,
+    read_measurements_csv,
+    read_positions_csv,
+)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

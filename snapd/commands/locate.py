@@ -19,7 +19,7 @@ from snapd.estimator.api import (
 )
 from snapd.estimator.calibration import Calibration
 from snapd.estimator.model import MeasurementError, Measurements
-from snapd.files import read_calibration_toml, read_measurements_csv, read_positions_csv
+from snapd.formats import read_calibration_toml, read_measurements_csv, read_positions_csv
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

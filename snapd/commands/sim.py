@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from snapd.errors import UsageError
-from snapd.files import write_measurements_csv, write_positions_csv
+from snapd.formats import write_measurements_csv, write_positions_csv
 from snapd.sim import EmbeddedSimulator, builtin_scenarios, load_scenario, serve_tcp
 from snapd.sim.offline import calibration_session, field_samples, round_samples
 from snapd.sim.scenario import Scenario

@@ -1,7 +1,7 @@
 """The paper's RSSI-to-distance model (eq. 1), ``s = a * log10(b * d) + c``, and its conversions.
 
 Fitting it to samples at known positions is ``snapd.estimator.calibration_fit`` (it needs
-``model.py``, which imports this module); packaged environment profiles are ``snapd.profiles``.
+``model.py``, which imports this module); packaged environment profiles are ``snapd.formats``.
 """
 
 from __future__ import annotations

@@ -20,7 +20,7 @@ from pydantic import BaseModel, ValidationError
 from snapd import query
 from snapd.domain import Anchor, Positions, RoundRequest
 from snapd.errors import InputFileError
-from snapd.files import calibration_from_dict
+from snapd.formats import calibration_from_dict
 from snapd.http import schemas as s
 from snapd.http.keys import POSITIONS_CACHE_KEY, SERVICE_KEY
 from snapd.http.middleware import ApiError, validation_detail

@@ -8,7 +8,7 @@ from typing import Annotated, Literal
 from pydantic import AfterValidator, Field, RootModel, field_validator
 
 from snapd.estimator.calibration import Calibration
-from snapd.files import calibration_to_dict
+from snapd.formats import calibration_to_dict
 from snapd.http.schema_base import BodyModel, Coordinate, OutModel, SensorId
 
 

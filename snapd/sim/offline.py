@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from snapd.domain import Sample
-from snapd.files import PositionRow
+from snapd.formats import PositionRow
 from snapd.sim.faults import Biased, Dead
 from snapd.sim.radio import FloatArray, RadioChannel, pa_output_dbm, quantize, receive_probability
 from snapd.sim.scenario import Scenario

@@ -20,7 +20,7 @@ import numpy as np
 
 from snapd.errors import InputFileError
 from snapd.estimator.calibration import Calibration
-from snapd.files import PositionRow, calibration_from_dict
+from snapd.formats import PositionRow, calibration_from_dict
 from snapd.sim.faults import Fault, parse_faults
 from snapd.sim.radio import RadioParams, Wall
 from snapd.sim.tables import TableReader

@@ -11,7 +11,7 @@ from typing import Any, Literal, cast
 
 from snapd.domain import Anchor, Cov2, NodePosition, Positions, RoundProgress
 from snapd.estimator.calibration import Calibration
-from snapd.files import calibration_from_dict, calibration_to_dict
+from snapd.formats import calibration_from_dict, calibration_to_dict
 
 
 def to_epoch(when: datetime | None) -> float | None:

@@ -13,8 +13,14 @@ import pytest
 from snapd.commands import calibrate
 from snapd.domain import Sample
 from snapd.errors import SnapdError
-from snapd.files import PositionRow, read_calibration_toml, write_measurements_csv, write_positions_csv
-from snapd.profiles import list_profiles, load_profile
+from snapd.formats import (
+    PositionRow,
+    list_profiles,
+    load_profile,
+    read_calibration_toml,
+    write_measurements_csv,
+    write_positions_csv,
+)
 
 
 def main(argv: list[str]) -> int:

@@ -8,7 +8,7 @@ import pytest
 
 from snapd.cli import main
 from snapd.domain import RoundState, Sample
-from snapd.files import read_measurements_csv
+from snapd.formats import read_measurements_csv
 from snapd.store import Store
 
 

@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 
-from snapd.files import write_calibration_toml
+from snapd.formats import write_calibration_toml
 from snapd.sim import EmbeddedSimulator
 from tests.e2e.proc import SIM_URL, Daemon, kill, running_daemon
 

@@ -13,7 +13,7 @@ import pytest
 from snapd.domain import Anchor, NodeInfo, NodePosition, Positions, RoundProgress, RoundState, Sample
 from snapd.errors import ConfigError
 from snapd.estimator.calibration import Calibration, NodeCalibration
-from snapd.files import read_measurements_csv
+from snapd.formats import read_measurements_csv
 from snapd.store import DB_NAME, Store, StoreError, wire_id
 from snapd.store.schema import SCHEMA_VERSION
 

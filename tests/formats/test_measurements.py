@@ -10,7 +10,7 @@ import pytest
 
 from snapd.domain import Sample
 from snapd.errors import InputFileError
-from snapd.files import read_measurements_csv
+from snapd.formats import read_measurements_csv
 
 
 def _read(tmp_path: Path, text: str) -> list[Sample]:

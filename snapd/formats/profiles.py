@@ -14,7 +14,7 @@ from importlib import resources
 
 from snapd.errors import UsageError
 from snapd.estimator.calibration import Calibration
-from snapd.files import parse_calibration_toml
+from snapd.formats.calibration import parse_calibration_toml
 
 _PACKAGE_DIR = "data/environments"
 

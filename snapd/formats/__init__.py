@@ -1,0 +1,48 @@
+"""snapd's file formats (docs/formats.md): measurements CSV, positions CSV, calibration TOML, and
+the packaged environment profiles. Readers raise ``InputFileError`` naming the file, the line and
+the field; writers take plain domain values. No numpy here: this is the edge where text becomes
+typed values."""
+
+from snapd.formats.calibration import (
+    calibration_from_dict,
+    calibration_to_dict,
+    calibration_to_toml,
+    parse_calibration_toml,
+    read_calibration_toml,
+    write_calibration_toml,
+)
+from snapd.formats.measurements import (
+    MEASUREMENT_COLUMNS,
+    RSSI_KINDS,
+    read_measurements_csv,
+    write_measurements_csv,
+)
+from snapd.formats.positions import (
+    PositionRow,
+    positions_rows,
+    read_positions_csv,
+    read_positions_rows,
+    write_positions_csv,
+)
+from snapd.formats.profiles import Profile, list_profiles, load_profile
+
+__all__ = [
+    "MEASUREMENT_COLUMNS",
+    "RSSI_KINDS",
+    "PositionRow",
+    "Profile",
+    "calibration_from_dict",
+    "calibration_to_dict",
+    "calibration_to_toml",
+    "list_profiles",
+    "load_profile",
+    "parse_calibration_toml",
+    "positions_rows",
+    "read_calibration_toml",
+    "read_measurements_csv",
+    "read_positions_csv",
+    "read_positions_rows",
+    "write_calibration_toml",
+    "write_measurements_csv",
+    "write_positions_csv",
+]

@@ -1,0 +1,105 @@
+"""The measurements CSV: one RSSI sample a row (docs/formats.md)."""
+
+from __future__ import annotations
+
+import csv
+import gc
+from collections.abc import Iterable
+from pathlib import Path
+from typing import IO
+
+from snapd.domain import Sample
+from snapd.errors import InputFileError
+from snapd.formats.cells import cell_rows, float_cell, format_cell, int_cell, whole_cell
+
+RSSI_KINDS = ("dbm", "adc")
+MEASUREMENT_COLUMNS = ("tx", "rx", "rssi", "round", "seq", "t", "kind", "battery_mv", "tx_power")
+
+
+def read_measurements_csv(path: str | Path) -> list[Sample]:
+    """Every sample of a measurements CSV; raises InputFileError on the first bad field.
+
+    One pass over the rows' cells by column position (a file of 10,000 sensors has some 300,000
+    rows); a field that does not parse goes through ``_int`` / ``_float`` for the error."""
+    # The rows and samples hold no reference cycles: the cyclic collector, which would walk the
+    # growing lists again and again (0.7 s of 1.8 s at 285,000 rows), is paused while they are built.
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        return _measurements(path)
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
+def _measurements(path: str | Path) -> list[Sample]:
+    rows, header = cell_rows(path, ("tx", "rx", "rssi"))
+    column = {h: k for k, h in enumerate(header)}  # a repeated name: its last column, as in _rows
+    at_tx, at_rx, at_rssi = column["tx"], column["rx"], column["rssi"]
+    # A missing optional column reads the empty cell appended after the header's width.
+    width = len(header)
+    at_kind, at_t, at_round, at_seq, at_battery, at_power = (
+        column.get(name, width) for name in ("kind", "t", "round", "seq", "battery_mv", "tx_power")
+    )
+    samples: list[Sample] = []
+    for line, row in rows:
+        cells = [*row[:width], ""]
+        tx = whole_cell(path, line, "tx", cells[at_tx].strip())
+        rx = whole_cell(path, line, "rx", cells[at_rx].strip())
+        if tx == rx:
+            raise InputFileError(
+                str(path), f"tx and rx are both {tx}: a sensor cannot measure itself", line=line
+            )
+        rssi = float_cell(path, line, "rssi", cells[at_rssi].strip())
+        kind = (cells[at_kind].strip() or "dbm").lower()
+        if kind not in RSSI_KINDS:
+            raise InputFileError(
+                str(path), f"{kind!r} is not one of {', '.join(RSSI_KINDS)}", line=line, field="kind"
+            )
+        t_text = cells[at_t].strip()
+        round_text, seq_text = cells[at_round].strip(), cells[at_seq].strip()
+        battery_text, power_text = cells[at_battery].strip(), cells[at_power].strip()
+        samples.append(
+            Sample(
+                tx,
+                rx,
+                rssi,
+                kind,
+                int_cell(path, line, "round", round_text) if round_text else None,
+                int_cell(path, line, "seq", seq_text) if seq_text else None,
+                float_cell(path, line, "t", t_text) if t_text else None,
+                int_cell(path, line, "battery_mv", battery_text) if battery_text else None,
+                int_cell(path, line, "tx_power", power_text) if power_text else None,
+            )
+        )
+    if not samples:
+        raise InputFileError(str(path), "no measurements after the header")
+    return samples
+
+
+def write_measurements_csv(out: str | Path | IO[str], samples: Iterable[Sample]) -> None:
+    """Write samples with every INTERFACE.md column (empty where unknown)."""
+
+    def write(stream: IO[str]) -> None:
+        writer = csv.writer(stream, lineterminator="\n")
+        writer.writerow(MEASUREMENT_COLUMNS)
+        for s in samples:
+            writer.writerow(
+                [
+                    s.tx,
+                    s.rx,
+                    format_cell(s.rssi),
+                    format_cell(s.round),
+                    format_cell(s.seq),
+                    format_cell(s.t),
+                    s.kind,
+                    format_cell(s.battery_mv),
+                    format_cell(s.tx_power),
+                ]
+            )
+
+    if isinstance(out, str | Path):
+        with open(out, "w", encoding="utf-8", newline="") as stream:
+            write(stream)
+    else:
+        write(out)
