@@ -20,7 +20,7 @@ import asyncio
 from collections.abc import Sequence
 
 from snapd.domain import RoundProgress, RoundState, Sample
-from snapd.rotation import Phase, Rotation, RotationSettings, RoundPlan
+from snapd.rounds.engine import Phase, Rotation, RotationSettings, RoundPlan
 from snapd.sim import EmbeddedSimulator
 from snapd.sim.sweep import POLL_PAYLOAD, REPLY_PAYLOAD
 from snapd.sim.timing import airtime_s

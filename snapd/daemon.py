@@ -20,7 +20,6 @@ from aiohttp import web
 
 from snapd import __version__
 from snapd.config import Settings, resolve_state_dir
-from snapd.discovery import DiscoveryTask, node_info
 from snapd.domain import (
     ROUNDS_PAGE_MAX,
     Anchor,
@@ -51,7 +50,8 @@ from snapd.inputs import (
     serial_url,
 )
 from snapd.metrics import collect_metrics
-from snapd.rotation import Rotation
+from snapd.rounds.discovery import DiscoveryTask, node_info
+from snapd.rounds.engine import Rotation
 from snapd.scheduler import RoundScheduler
 from snapd.sim.embedded import EmbeddedSimulator
 from snapd.store.aio import AsyncStore

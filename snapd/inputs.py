@@ -11,7 +11,7 @@ from snapd.config import EstimatorSettings, Settings
 from snapd.domain import Anchor
 from snapd.estimator.calibration import Calibration
 from snapd.formats import read_calibration_toml, read_positions_csv
-from snapd.rotation import RotationSettings
+from snapd.rounds.engine import RotationSettings
 from snapd.sim.embedded import EmbeddedSimulator
 from snapd.store.aio import AsyncStore
 from snapd.store.database import Store

@@ -37,7 +37,7 @@ def priority(levelno: int) -> int:
 
 
 class JournalFormatter(logging.Formatter):
-    """``<6>snapd.rotation: message``: journald stores the time and parses the priority."""
+    """``<6>snapd.rounds.engine: message``: journald stores the time and parses the priority."""
 
     def format(self, record: logging.LogRecord) -> str:
         text = f"{record.name}: {record.getMessage()}"
@@ -48,7 +48,7 @@ class JournalFormatter(logging.Formatter):
 
 
 class TextFormatter(logging.Formatter):
-    """``08:40:01.123 INFO  snapd.rotation: message`` (UTC), for a terminal."""
+    """``08:40:01.123 INFO  snapd.rounds.engine: message`` (UTC), for a terminal."""
 
     def __init__(self) -> None:
         super().__init__("%(asctime)s.%(msecs)03d %(levelname)-7s %(name)s: %(message)s", "%H:%M:%S")

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from snapd.domain import Metric
 from snapd.eventhub import EventHub
-from snapd.rotation import Rotation
+from snapd.rounds.engine import Rotation
 from snapd.scheduler import RoundScheduler
 from snapd.tracking import Tracker
 from snapd.wire.link import LinkState, SerialLink
@@ -16,7 +16,7 @@ from snapd.wire.relay import RelayClient
 # Counters of the link and relay whose names already say what they count.
 _LINK_HELP = "serial link counter (snapd.wire.link.SerialLink.counters)"
 _RELAY_HELP = "relay client counter (snapd.wire.relay.RelayClient.counters)"
-_ROTATION_HELP = "round engine counter (snapd.rotation.Rotation.counters)"
+_ROTATION_HELP = "round engine counter (snapd.rounds.engine.Rotation.counters)"
 
 
 def collect_metrics(

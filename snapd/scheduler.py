@@ -31,7 +31,7 @@ from snapd.domain import (
 )
 from snapd.errors import SnapdError
 from snapd.eventhub import EventHub
-from snapd.rotation import LinkWatch, Phase, Rotation, RoundPlan
+from snapd.rounds.engine import LinkWatch, Phase, Rotation, RoundPlan
 from snapd.store.aio import AsyncStore
 from snapd.store.database import Store, StoreError
 from snapd.tracking import Tracker

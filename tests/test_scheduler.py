@@ -14,7 +14,7 @@ from snapd.config import EstimatorSettings, RoundSettings
 from snapd.domain import Conflict, InvalidRequest, RoundRequest, RoundState
 from snapd.estimator.calibration import Calibration
 from snapd.eventhub import EventHub
-from snapd.rotation import Rotation, RotationSettings
+from snapd.rounds.engine import Rotation, RotationSettings
 from snapd.scheduler import RoundScheduler
 from snapd.store.aio import AsyncStore
 from snapd.store.database import Store

@@ -7,9 +7,9 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from snapd.config import DiscoverySettings
-from snapd.discovery import GAP_RETRIES, DiscoveryTask, missing_ids
 from snapd.domain import NodeInfo
-from snapd.rounds import KnownNode
+from snapd.rounds.discovery import GAP_RETRIES, DiscoveryTask, missing_ids
+from snapd.rounds.plan import KnownNode
 from snapd.wire import messages as m
 from snapd.wire.link import LinkEvent
 from tests.fakes.harness import wait_until

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from snapd.domain import RoundProgress, RoundState, Sample
-from snapd.rotation import (
+from snapd.rounds.engine import (
     Phase,
     Rotation,
     RotationSettings,

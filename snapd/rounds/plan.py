@@ -1,6 +1,6 @@
 """What a round is made of, with no I/O: its settings, plan, phases and outcome, the relay and
 link protocols it runs against, and the wire arithmetic (round ids, ACTIVE_DONE deadlines,
-report_seq unwrapping). ``snapd.rotation`` is the engine that runs it.
+report_seq unwrapping). ``snapd.rounds.engine`` is the engine that runs it.
 """
 
 from __future__ import annotations

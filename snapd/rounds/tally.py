@@ -11,7 +11,7 @@ from __future__ import annotations
 import asyncio
 
 from snapd.domain import RoundProgress
-from snapd.rounds import Phase, RoundObserver
+from snapd.rounds.plan import Phase, RoundObserver
 from snapd.wire.messages import ActiveDone, RssiReport
 
 

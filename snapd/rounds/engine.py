@@ -19,7 +19,7 @@ from dataclasses import replace
 from typing import TypeVar
 
 from snapd.domain import RoundState, Sample
-from snapd.rounds import (
+from snapd.rounds.plan import (
     FailReason,
     KnownNode,
     LinkWatch,
@@ -33,7 +33,7 @@ from snapd.rounds import (
     unwrap_seq,
     wire_round_id,
 )
-from snapd.tally import LINK_LOST, STOP, Mark, Sweep, Tally
+from snapd.rounds.tally import LINK_LOST, STOP, Mark, Sweep, Tally
 from snapd.wire.link import LinkDown, LinkError, LinkEvent, LinkState, NotAcknowledged
 from snapd.wire.messages import (
     FW_VERSION,

@@ -16,7 +16,7 @@ from datetime import UTC, datetime
 
 from snapd.config import DiscoverySettings
 from snapd.domain import NodeInfo
-from snapd.rotation import KnownNode, Rotation
+from snapd.rounds.engine import KnownNode, Rotation
 from snapd.wire.link import LinkError, LinkEvent, LinkState, SerialLink
 from snapd.wire.relay import AnswerTimeout
 

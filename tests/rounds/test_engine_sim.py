@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import pytest
 
 from snapd.domain import RoundProgress, RoundState, Sample
-from snapd.rotation import Phase, Rotation, RotationSettings, RoundPlan
+from snapd.rounds.engine import Phase, Rotation, RotationSettings, RoundPlan
 from snapd.sim import EmbeddedSimulator
 from snapd.wire.link import SerialLink
 from snapd.wire.relay import RelayClient
