@@ -207,7 +207,7 @@ EventData = Round | Positions | NodeInfo | LinkStatus | StreamReset
 @dataclass(frozen=True, slots=True)
 class Event:
     """One server-sent event: ``kind`` is its SSE ``event:`` name, ``id`` its SSE ``id:`` (set by
-    ``EventHub.publish``: ``"<boot>-<n>"``, see ``snapd.eventhub``)."""
+    ``EventHub.publish``: ``"<boot>-<n>"``, see ``snapd.daemon.events``)."""
 
     kind: Literal["round", "positions", "link", "node", "reset"]
     data: EventData

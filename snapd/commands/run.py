@@ -13,9 +13,9 @@ import argparse
 import asyncio
 
 from snapd.config import load_settings
-from snapd.inputs import DEFAULT_SIM_URL
+from snapd.daemon.inputs import DEFAULT_SIM_URL
+from snapd.daemon.runner import run_daemon
 from snapd.logs import setup_logging
-from snapd.runner import run_daemon
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

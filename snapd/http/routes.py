@@ -17,10 +17,10 @@ from typing import TypeVar
 from aiohttp import web
 from pydantic import BaseModel, ValidationError
 
-from snapd import query
 from snapd.domain import Anchor, Positions, RoundRequest
 from snapd.errors import InputFileError
 from snapd.formats import calibration_from_dict
+from snapd.http import query
 from snapd.http import schemas as s
 from snapd.http.keys import POSITIONS_CACHE_KEY, SERVICE_KEY
 from snapd.http.middleware import ApiError, validation_detail

@@ -1,6 +1,6 @@
 """The daemon as the HTTP layer sees it: the ``Service`` protocol.
 
-``snapd.http`` talks to the daemon only through ``Service``; the daemon (``snapd.daemon``)
+``snapd.http`` talks to the daemon only through ``Service``; the daemon (``snapd.daemon.core``)
 implements it, and tests implement it in memory. Methods are coroutines so that an implementation
 may read the store on a worker thread; none of them may block the event loop. Errors are those of
 ``snapd.domain``.
@@ -78,7 +78,7 @@ class Service(Protocol):
     ) -> contextlib.AbstractAsyncContextManager[EventStream]:
         """``async with service.subscribe_events(last_id) as events: async for event in events:``;
         leaving the block unsubscribes. ``last_event_id`` (a client's SSE ``Last-Event-ID``)
-        asks for the events after it. ``snapd.eventhub.EventHub.subscribe`` implements it."""
+        asks for the events after it. ``snapd.daemon.events.EventHub.subscribe`` implements it."""
         ...
 
     async def truth(self) -> Sequence[Anchor] | None:

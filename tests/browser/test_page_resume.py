@@ -13,8 +13,8 @@ import pytest_asyncio
 from aiohttp import web
 
 from snapd.config import load_settings
+from snapd.daemon.events import EventHub
 from snapd.domain import Event, NodeInfo
-from snapd.eventhub import EventHub
 from snapd.http import make_app
 from tests.browser.pages import PageOpener
 from tests.http_api.fake_service import T0, FakeService

@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from dataclasses import replace
 from datetime import UTC, datetime
 
+from snapd.daemon.events import EventHub
 from snapd.domain import (
     Anchor,
     Conflict,
@@ -27,7 +28,6 @@ from snapd.domain import (
     UnknownRound,
 )
 from snapd.estimator.calibration import Calibration
-from snapd.eventhub import EventHub
 from snapd.store import StoreError
 
 T0 = datetime(2026, 12, 12, 8, 0, tzinfo=UTC)

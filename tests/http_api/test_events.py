@@ -9,8 +9,8 @@ from aiohttp import web
 from aiohttp.test_utils import TestClient
 
 from snapd.config import load_settings
+from snapd.daemon.events import EventHub
 from snapd.domain import Event, LinkStatus, NodeInfo
-from snapd.eventhub import EventHub
 from snapd.http import make_app
 from snapd.http.events import EncodedEvents, encode
 from tests.http_api.conftest import Client, ClientMaker

@@ -17,11 +17,12 @@ import signal
 from collections.abc import Mapping
 from pathlib import Path
 
-from snapd import __version__, systemd
+from snapd import __version__
 from snapd.config import Settings, load_settings
-from snapd.daemon import Daemon
+from snapd.daemon import systemd
+from snapd.daemon.core import Daemon
+from snapd.daemon.inputs import DEFAULT_SIM_URL, serial_url
 from snapd.errors import SnapdError
-from snapd.inputs import DEFAULT_SIM_URL, serial_url
 from snapd.logs import LEVELS
 
 log = logging.getLogger("snapd")

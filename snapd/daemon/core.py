@@ -20,6 +20,18 @@ from aiohttp import web
 
 from snapd import __version__
 from snapd.config import Settings, resolve_state_dir
+from snapd.daemon.events import EventHub
+from snapd.daemon.inputs import (
+    Sources,
+    anchor_problems,
+    calibration_problems,
+    estimator_inputs,
+    rotation_settings,
+    serial_url,
+)
+from snapd.daemon.metrics import collect_metrics
+from snapd.daemon.scheduler import RoundScheduler
+from snapd.daemon.worker import Tracker
 from snapd.domain import (
     ROUNDS_PAGE_MAX,
     Anchor,
@@ -39,24 +51,12 @@ from snapd.domain import (
 )
 from snapd.errors import ConfigError, SnapdError, UsageError
 from snapd.estimator.calibration import Calibration
-from snapd.eventhub import EventHub
 from snapd.formats import read_calibration_toml, read_positions_csv
-from snapd.inputs import (
-    Sources,
-    anchor_problems,
-    calibration_problems,
-    estimator_inputs,
-    rotation_settings,
-    serial_url,
-)
-from snapd.metrics import collect_metrics
 from snapd.rounds.discovery import DiscoveryTask, node_info
 from snapd.rounds.engine import Rotation
-from snapd.scheduler import RoundScheduler
 from snapd.sim.embedded import EmbeddedSimulator
 from snapd.store.aio import AsyncStore
 from snapd.store.database import Store
-from snapd.tracking import Tracker
 from snapd.wire.link import LinkEvent, LinkState, SerialLink
 from snapd.wire.relay import RelayClient
 

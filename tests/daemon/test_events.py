@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from snapd.daemon.events import EventHub, parse_event_id
 from snapd.domain import Event, LinkStatus, StreamReset
-from snapd.eventhub import EventHub, parse_event_id
 
 
 def _link(reason: str) -> Event:

@@ -17,7 +17,7 @@ import socket
 import time
 from collections.abc import Mapping
 
-log = logging.getLogger("snapd.systemd")
+log = logging.getLogger("snapd.daemon.systemd")
 
 
 def _address(env: Mapping[str, str]) -> str | None:

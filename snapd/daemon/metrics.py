@@ -5,11 +5,11 @@ Only reads counters that the parts keep; the HTTP layer renders them (Prometheus
 
 from __future__ import annotations
 
+from snapd.daemon.events import EventHub
+from snapd.daemon.scheduler import RoundScheduler
+from snapd.daemon.worker import Tracker
 from snapd.domain import Metric
-from snapd.eventhub import EventHub
 from snapd.rounds.engine import Rotation
-from snapd.scheduler import RoundScheduler
-from snapd.tracking import Tracker
 from snapd.wire.link import LinkState, SerialLink
 from snapd.wire.relay import RelayClient
 

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from snapd import query
 from snapd.domain import NodePosition, Positions
+from snapd.http import query
 
 COV = ((0.5, 0.3), (0.3, 0.4))  # correlated: the 2-D integral must not treat x and y apart
 

@@ -10,7 +10,7 @@ import aiohttp
 import pytest
 
 from snapd.config import Settings, load_settings
-from snapd.daemon import Daemon
+from snapd.daemon.core import Daemon
 from snapd.errors import InputFileError
 from snapd.formats import write_calibration_toml
 from snapd.sim import load_scenario

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from snapd import systemd
+from snapd.daemon import systemd
 
 
 @pytest.fixture

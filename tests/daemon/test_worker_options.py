@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 from snapd.config import EstimatorSettings
+from snapd.daemon.worker import locate_options, recursive_options
 from snapd.estimator.model import HUBER_K
-from snapd.tracking import locate_options, recursive_options
 
 
 def test_the_recursive_estimator_gets_the_batch_solves_loss_and_offsets_policy() -> None:

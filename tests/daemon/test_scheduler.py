@@ -11,14 +11,14 @@ from pathlib import Path
 import pytest
 
 from snapd.config import EstimatorSettings, RoundSettings
+from snapd.daemon.events import EventHub
+from snapd.daemon.scheduler import RoundScheduler
+from snapd.daemon.worker import Tracker
 from snapd.domain import Conflict, InvalidRequest, RoundRequest, RoundState
 from snapd.estimator.calibration import Calibration
-from snapd.eventhub import EventHub
 from snapd.rounds.engine import Rotation, RotationSettings
-from snapd.scheduler import RoundScheduler
 from snapd.store.aio import AsyncStore
 from snapd.store.database import Store
-from snapd.tracking import Tracker
 from snapd.wire import messages as m
 from snapd.wire.link import SerialLink
 from snapd.wire.relay import RelayClient

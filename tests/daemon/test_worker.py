@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from snapd.tracking import WORKER_BLAS_THREADS, Tracker
+from snapd.daemon.worker import WORKER_BLAS_THREADS, Tracker
 
 
 def _worker_env(name: str) -> str | None:

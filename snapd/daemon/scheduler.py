@@ -17,6 +17,8 @@ from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 
 from snapd.config import RoundSettings
+from snapd.daemon.events import EventHub
+from snapd.daemon.worker import Tracker
 from snapd.domain import (
     Conflict,
     Event,
@@ -30,11 +32,9 @@ from snapd.domain import (
     UnknownRound,
 )
 from snapd.errors import SnapdError
-from snapd.eventhub import EventHub
 from snapd.rounds.engine import LinkWatch, Phase, Rotation, RoundPlan
 from snapd.store.aio import AsyncStore
 from snapd.store.database import Store, StoreError
-from snapd.tracking import Tracker
 from snapd.wire.link import LinkState
 
 log = logging.getLogger(__name__)
