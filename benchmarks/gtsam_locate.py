@@ -16,7 +16,7 @@ import os
 import sys
 import time
 
-# The same as `snapd locate` (snapd/cli.py): one OpenBLAS thread for the numpy parts shared with
+# The same as `snapd locate` (snapd/cli/main.py): one OpenBLAS thread for the numpy parts shared with
 # snapd (reading, the MDS-MAP start); GTSAM's own linear algebra (Eigen, TBB) is not affected.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 

@@ -1,5 +1,5 @@
 """``python -m snapd ...``: the ``snapd`` command, for a checkout without the console script."""
 
-from snapd.cli import main
+from snapd.cli.main import main
 
 raise SystemExit(main())

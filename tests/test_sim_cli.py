@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from snapd.cli import main
+from snapd.cli.main import main
 from snapd.formats import read_measurements_csv, read_positions_csv, read_positions_rows
 
 

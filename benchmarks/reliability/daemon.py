@@ -72,7 +72,7 @@ def rss_bytes(pid: int) -> int:
 
 
 class DaemonProcess:
-    """``python -m snapd.cli run`` on a fixed loopback port and state directory.
+    """``python -m snapd.cli.main run`` on a fixed loopback port and state directory.
 
     ``start()`` waits for /api/v1/health; ``kill()`` signals our child only; ``start()`` again
     restarts it on the same state directory and port.

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import aiohttp
 
-SNAPD = [sys.executable, "-c", "import sys; from snapd.cli import main; sys.exit(main())"]
+SNAPD = [sys.executable, "-c", "import sys; from snapd.cli.main import main; sys.exit(main())"]
 STOP_WAIT_S = 10.0
 
 

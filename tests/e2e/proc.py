@@ -78,7 +78,7 @@ async def _body(resp: aiohttp.ClientResponse) -> Any:
 def spawn(
     args: Sequence[str], *, state_dir: Path, env: Mapping[str, str] | None = None, log_path: Path
 ) -> subprocess.Popen[bytes]:
-    """``python -m snapd.cli run ARGS`` with stdout and stderr to ``log_path``."""
+    """``python -m snapd.cli.main run ARGS`` with stdout and stderr to ``log_path``."""
     full_env = {**os.environ, **FAST_ENV, **(env or {})}
     full_env.pop("JOURNAL_STREAM", None)
     out = log_path.open("ab")

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from snapd.commands import locate as command
+from snapd.cli import locate as command
 from snapd.errors import EXIT_USAGE, SnapdError
 from snapd.estimator.synthetic import random_layout, simulate
 

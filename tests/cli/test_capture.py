@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from snapd.commands import capture as command
+from snapd.cli import capture as command
 from snapd.errors import EXIT_USAGE, SnapdError
 from snapd.wire import frames
 from snapd.wire import messages as m
@@ -90,7 +90,7 @@ def test_usage_errors_are_user_errors_with_exit_2(argv: list[str], message: str)
 
 
 def test_the_command_is_registered() -> None:
-    from snapd.cli import COMMANDS
+    from snapd.cli.main import COMMANDS
 
     assert "capture" in COMMANDS
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from snapd.commands import calibrate
+from snapd.cli import calibrate
 from snapd.domain import Sample
 from snapd.errors import SnapdError
 from snapd.formats import (
@@ -24,7 +24,7 @@ from snapd.formats import (
 
 
 def main(argv: list[str]) -> int:
-    """The CLI's contract for this one command (snapd.cli converts SnapdError the same way)."""
+    """The CLI's contract for this one command (snapd.cli.main converts SnapdError the same way)."""
     parser = argparse.ArgumentParser(prog="snapd calibrate")
     calibrate.configure(parser)
     assert argv[0] == "calibrate"

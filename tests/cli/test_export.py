@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from snapd.cli import main
+from snapd.cli.main import main
 from snapd.domain import RoundState, Sample
 from snapd.formats import read_measurements_csv
 from snapd.store import Store

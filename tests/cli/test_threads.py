@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from snapd import cli
+from snapd.cli import main as cli
 
 
 def test_locate_gets_one_blas_thread(monkeypatch: pytest.MonkeyPatch) -> None:

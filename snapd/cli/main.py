@@ -1,4 +1,4 @@
-"""The ``snapd`` command line: one subcommand per module in ``snapd.commands``.
+"""The ``snapd`` command line: one subcommand per module in ``snapd.cli``.
 
 Every subcommand module has ``configure(parser)`` and ``execute(args) -> int``. Errors meant for
 the user (``SnapdError``) become one line on stderr and their exit code; anything else is a bug,
@@ -35,7 +35,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _command_module(name: str) -> ModuleType:
-    return importlib.import_module(f"snapd.commands.{name}")
+    return importlib.import_module(f"snapd.cli.{name}")
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:

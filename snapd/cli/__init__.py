@@ -1,0 +1,2 @@
+"""The ``snapd`` command line: ``main`` dispatches to one module per subcommand here, each with
+``configure(parser)`` and ``execute(args) -> int``."""

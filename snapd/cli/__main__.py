@@ -1,0 +1,5 @@
+"""``python -m snapd.cli ...``: the ``snapd`` command."""
+
+from snapd.cli.main import main
+
+raise SystemExit(main())

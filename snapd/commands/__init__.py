@@ -1,1 +1,0 @@
-"""One module per ``snapd`` subcommand: ``configure(parser)`` and ``execute(args) -> int``."""
