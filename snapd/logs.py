@@ -2,7 +2,7 @@
 
 Under systemd (stderr connected to the journal, ``JOURNAL_STREAM``), each line starts with
 ``<N>``, the syslog priority journald reads (sd-daemon(3)); on a terminal a line carries the time
-and the level. The ``trace`` level (``snapd.wire.link.TRACE``, below DEBUG) shows every raw byte.
+and the level. The ``trace`` level (``TRACE``, below DEBUG) shows every raw byte.
 """
 
 from __future__ import annotations
@@ -14,7 +14,9 @@ import time
 from collections.abc import Mapping
 from typing import IO, Literal
 
-from snapd.wire.link import TRACE
+TRACE = 5
+"""A logging level below DEBUG: the wire's raw bytes in and out (``snapd.wire.link``)."""
+logging.addLevelName(TRACE, "TRACE")
 
 LEVELS: Mapping[str, int] = {
     "trace": TRACE,

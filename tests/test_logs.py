@@ -9,8 +9,7 @@ import tempfile
 
 import pytest
 
-from snapd.logs import priority, setup_logging, under_journal
-from snapd.wire.link import TRACE
+from snapd.logs import TRACE, priority, setup_logging, under_journal
 
 
 @pytest.fixture(autouse=True)

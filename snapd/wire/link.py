@@ -19,12 +19,9 @@ from dataclasses import dataclass
 from typing import TypeVar
 
 from snapd.errors import SnapdError
+from snapd.logs import TRACE
 from snapd.wire import frames
 from snapd.wire.transport import DEFAULT_BAUD, Connection, Opener, PortBusy, open_serial, parse_serial_url
-
-TRACE = 5
-"""A logging level below DEBUG: every raw byte in and out."""
-logging.addLevelName(TRACE, "TRACE")
 
 log = logging.getLogger(__name__)
 _T = TypeVar("_T")

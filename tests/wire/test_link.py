@@ -9,9 +9,10 @@ import random
 
 import pytest
 
+from snapd.logs import TRACE
 from snapd.wire import frames
 from snapd.wire import messages as m
-from snapd.wire.link import TRACE, LinkDown, LinkEvent, LinkState, NotAcknowledged, SerialLink, backoff_delays
+from snapd.wire.link import LinkDown, LinkEvent, LinkState, NotAcknowledged, SerialLink, backoff_delays
 from snapd.wire.transport import PortUnavailable
 from tests.fakes.harness import FakeOpener, wait_until
 from tests.fakes.transport import MATRIX, WireProfile

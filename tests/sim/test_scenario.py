@@ -11,7 +11,7 @@ from snapd.errors import ConfigError, InputFileError
 from snapd.sim import builtin_scenarios, load_scenario, parse_sim_url
 from snapd.sim.faults import Biased, Dead
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 GOOD = """
 [scenario]
