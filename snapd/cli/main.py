@@ -24,6 +24,11 @@ COMMANDS: dict[str, str] = {
     "calibrate": "fit the RSSI-to-distance calibration from measurements with known positions",
     "export": "a stored round as measurements CSV",
     "capture": "record a serial port's raw traffic to JSON lines, or replay a recording",
+    "status": "ask a running daemon: its link, sensors, round and positions",
+    "nodes": "ask a running daemon: the sensors it knows",
+    "positions": "ask a running daemon: its latest positions, once or as they change (--watch)",
+    "rounds": "tell a running daemon: start, stop or list rounds",
+    "calibration": "ask or tell a running daemon: show, set or reset its calibration",
 }
 
 
