@@ -5,19 +5,27 @@ BIN := $(VENV)/bin
 
 .PHONY: run test lint bench browser systemd-tools reliability
 
-$(BIN)/snapd: pyproject.toml
-	$(PY) -m venv $(VENV)
-	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test,browser]'
-	touch $(BIN)/snapd
+# Two venv stamps: `make run` installs what running needs (the runtime dependencies only), and
+# the test targets add the test and browser extras to the same venv without rebuilding it.
+RUN_STAMP := $(VENV)/.snapd-run
+TEST_STAMP := $(VENV)/.snapd-test
 
-run: $(BIN)/snapd
+$(RUN_STAMP): pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet -e .
+	touch $@
+
+$(TEST_STAMP): $(RUN_STAMP)
+	$(BIN)/pip install --quiet -e '.[test,browser]'
+	touch $@
+
+run: $(RUN_STAMP)
 	$(BIN)/snapd run
 
 browser:
 	@bash scripts/install-browser
 
-lint: $(BIN)/snapd
+lint: $(TEST_STAMP)
 	$(BIN)/ruff check snapd tests benchmarks
 	$(BIN)/ruff format --check snapd tests benchmarks
 	$(BIN)/mypy
@@ -28,14 +36,14 @@ systemd-tools:
 		&& apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq systemd >/dev/null; } \
 		|| echo "systemd-analyze missing and not root: the unit file test is skipped"
 
-test: $(BIN)/snapd browser systemd-tools lint
+test: $(TEST_STAMP) browser systemd-tools lint
 	$(BIN)/python -m pytest
 
-bench: $(BIN)/snapd
+bench: $(TEST_STAMP)
 	$(BIN)/pip install --quiet -e '.[bench]'
 	$(BIN)/python -m benchmarks
 
 # The long reliability runs (docs/reliability.md): faults, fuzzing, API, load, hardening. The quick
 # part runs in `make test` (tests/reliability).
-reliability: $(BIN)/snapd
+reliability: $(TEST_STAMP)
 	$(BIN)/python -m benchmarks.reliability
