@@ -12,7 +12,7 @@ TEST_STAMP := $(VENV)/.snapd-test
 
 $(RUN_STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
-	$(BIN)/pip install --quiet -e .
+	$(BIN)/pip install --quiet --no-compile -e .
 	touch $@
 
 $(TEST_STAMP): $(RUN_STAMP)
