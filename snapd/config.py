@@ -12,15 +12,18 @@ named ``*_s`` (seconds) or an int named ``*_ms`` where it goes on the wire in mi
 from __future__ import annotations
 
 import ipaddress
+import math
 import os
 import re
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Any, Literal, Self
 
 from pydantic import (
     BaseModel,
+    BeforeValidator,
     ConfigDict,
     Field,
     ValidationError,
@@ -30,6 +33,7 @@ from pydantic import (
 )
 
 from snapd.errors import ConfigError
+from snapd.estimator.api import Bidirectional, Frame, LocateOptions, Offsets, Shadowing, Solver, Start
 
 ENV_PREFIX = "SNAPD_"
 ENV_SEPARATOR = "__"
@@ -146,14 +150,128 @@ class StoreSettings(_Section):
     busy_timeout_s: Seconds = 5.0
 
 
+LOCATE_DEFAULTS = LocateOptions()
+"""The one home of the solver's defaults: ``[estimator]`` and ``snapd locate`` read them here."""
+
+LOCATE_SETTINGS = (
+    "start",
+    "solver",
+    "bidirectional",
+    "frame",
+    "offsets",
+    "shadowing",
+    "huber_k",
+    "offset_sigma_db",
+    "anchor_sigma_m",
+    "first_readings",
+)
+"""The ``LocateOptions`` fields that ``[estimator]`` and ``snapd locate`` expose, under their names
+(``--huber-k`` on the command line, ``huber_k`` in TOML, ``SNAPD_ESTIMATOR__HUBER_K``)."""
+
+NO_VALUE = {"huber_k": "none", "first_readings": "all"}
+"""How a ``None`` of ``LocateOptions`` is spelled in TOML, the environment and on the command line
+(TOML has no null): ``huber_k = "none"`` is plain least squares, ``first_readings = "all"``."""
+
+_RENAMED = {
+    "estimator.loss": 'estimator.huber_k (a number such as 1.345 for "huber", "none" for "linear")',
+    "estimator.node_offsets": 'estimator.offsets ("auto", "on" or "off")',
+}
+"""Settings of earlier versions and what replaced them (named in the error, exit 78)."""
+
+
+def huber_k_value(value: object) -> float | Literal["none"]:
+    """A Huber threshold: a positive number, or "none" (plain least squares). ValueError otherwise."""
+    if isinstance(value, str) and value.strip().lower() == "none":
+        return "none"
+    number = _number(value, 'a positive number or "none" (plain least squares)')
+    if not number > 0.0:
+        raise ValueError(f'must be a positive number or "none" (plain least squares), not {value!r}')
+    return number
+
+
+def first_readings_value(value: object) -> int | Literal["all"]:
+    """How many first readings of each link the start uses: a whole number >= 1, or "all"."""
+    if isinstance(value, str) and value.strip().lower() == "all":
+        return "all"
+    number = _number(value, 'a whole number of readings (1 or more) or "all"')
+    if not number.is_integer() or number < 1:
+        raise ValueError(f'must be a whole number of readings (1 or more) or "all", not {value!r}')
+    return int(number)
+
+
+def positive_value(value: object) -> float:
+    """A positive finite number (a std in dB or metres). ValueError otherwise."""
+    number = _number(value, "a positive number")
+    if not number > 0.0:
+        raise ValueError(f"must be a positive number, not {value!r}")
+    return number
+
+
+def _number(value: object, wanted: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | str):
+        raise ValueError(f"must be {wanted}, not {value!r}")
+    try:
+        number = float(value)
+    except ValueError:
+        raise ValueError(f"must be {wanted}, not {value!r}") from None
+    if not math.isfinite(number):
+        raise ValueError(f"must be {wanted}, not {value!r}")
+    return number
+
+
+def _spelled_huber_k(value: float | None) -> float | Literal["none"]:
+    return "none" if value is None else value
+
+
+def _spelled_first_readings(value: int | None) -> int | Literal["all"]:
+    return "all" if value is None else value
+
+
+VALUE_PARSERS: dict[str, Callable[[object], object]] = {
+    "huber_k": huber_k_value,
+    "first_readings": first_readings_value,
+    "offset_sigma_db": positive_value,
+    "anchor_sigma_m": positive_value,
+}
+"""The parsers of the solver settings that are not a choice (the command line's too)."""
+
+HuberK = Annotated[float | Literal["none"], BeforeValidator(huber_k_value)]
+FirstReadings = Annotated[int | Literal["all"], BeforeValidator(first_readings_value)]
+PositiveStd = Annotated[float, BeforeValidator(positive_value)]
+
+
 class EstimatorSettings(_Section):
     calibration: str = ""  # a calibration TOML; "" = the one stored, else the scenario's or the default
     anchors: str = ""  # a positions CSV of anchors; "" = the ones stored (none: relative frame)
-    start: Literal["mds", "trilateration"] = "mds"
-    bidirectional: Literal["average", "pool", "separate"] = "separate"
-    loss: Literal["huber", "linear"] = "huber"
-    node_offsets: bool = True
     streaming: bool = True  # feed every sample to the recursive estimator during a round
+    # The batch solve's choices: LocateOptions' fields and defaults (``snapd locate``'s flags).
+    start: Start = LOCATE_DEFAULTS.start
+    solver: Solver = LOCATE_DEFAULTS.solver
+    bidirectional: Bidirectional = LOCATE_DEFAULTS.bidirectional
+    frame: Frame = LOCATE_DEFAULTS.frame
+    offsets: Offsets = LOCATE_DEFAULTS.offsets
+    shadowing: Shadowing = LOCATE_DEFAULTS.shadowing
+    huber_k: HuberK = _spelled_huber_k(LOCATE_DEFAULTS.huber_k)
+    offset_sigma_db: PositiveStd = LOCATE_DEFAULTS.offset_sigma_db
+    anchor_sigma_m: PositiveStd = LOCATE_DEFAULTS.anchor_sigma_m
+    first_readings: FirstReadings = _spelled_first_readings(LOCATE_DEFAULTS.first_readings)
+
+    def locate_options(self, *, covariance: bool = True) -> LocateOptions:
+        """The batch solve's options: these settings, the rest LocateOptions' defaults."""
+        return replace(
+            LOCATE_DEFAULTS,
+            start=self.start,
+            solver=self.solver,
+            bidirectional=self.bidirectional,
+            frame=self.frame,
+            offsets=self.offsets,
+            shadowing=self.shadowing,
+            huber_k=None if self.huber_k == "none" else self.huber_k,
+            offset_sigma_db=self.offset_sigma_db,
+            anchor_sigma_m=self.anchor_sigma_m,
+            first_readings=None if self.first_readings == "all" else self.first_readings,
+            covariance=covariance,
+        )
 
 
 class LogSettings(_Section):
@@ -275,6 +393,13 @@ def load_settings(
     for dotted, override in (overrides or {}).items():
         _set_dotted(data, dotted, override, "command line")
         origin[dotted] = "command line"
+    for dotted, replacement in _RENAMED.items():
+        section, _, key = dotted.partition(".")
+        table = data.get(section)
+        if isinstance(table, dict) and key in table:
+            raise ConfigError(
+                f"{origin.get(dotted, source)}: {dotted}: no longer a setting: use {replacement}"
+            )
     try:
         return Settings.model_validate(data)
     except ValidationError as err:

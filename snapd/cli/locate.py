@@ -7,18 +7,12 @@ import json
 import sys
 from typing import Any
 
+from snapd.cli import solver_flags
+from snapd.config import EstimatorSettings, load_settings
 from snapd.errors import InputFileError, UsageError
-from snapd.estimator.api import (
-    BIDIRECTIONAL_CHOICES,
-    FRAME_CHOICES,
-    OFFSET_CHOICES,
-    SOLVER_CHOICES,
-    START_CHOICES,
-    LocateOptions,
-    locate,
-)
+from snapd.estimator.api import LocateOptions, locate
 from snapd.estimator.calibration import Calibration
-from snapd.estimator.model import MeasurementError, Measurements
+from snapd.estimator.model import MeasurementError
 from snapd.formats import read_calibration_toml, read_measurements_csv, read_positions_csv
 
 
@@ -36,58 +30,28 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "-o", "--output", metavar="OUT.json", help="write the positions JSON here (default: stdout)"
     )
     parser.add_argument(
-        "--start",
-        choices=START_CHOICES,
-        default="auto",
-        help="initial layout: auto (MDS-MAP and SMACOF, best likelihood), the paper's trilateration, "
-        "mds, mds-map, smacof, multi (all of them)",
-    )
-    parser.add_argument(
-        "--solver",
-        choices=SOLVER_CHOICES,
-        default="ml",
-        help="ml (maximum likelihood on RSSI, robust, per-node offsets; default), ranges (std "
-        "proportional to distance), gauss-newton (the paper's eq. 10, equal weights)",
-    )
-    parser.add_argument(
-        "--bidirectional",
-        choices=BIDIRECTIONAL_CHOICES,
-        default="average",
-        help="readings A->B and B->A: average (default), merge, separate (the paper's three modes)",
-    )
-    parser.add_argument(
-        "--frame",
-        choices=FRAME_CHOICES,
-        default="auto",
-        help="relative (sensor 1 at the origin, 2 on +x, 3 above), absolute (needs >= 3 anchors), "
-        "auto (absolute when there are >= 3 anchors)",
-    )
-    parser.add_argument(
-        "--offsets",
-        choices=OFFSET_CHOICES,
-        default="auto",
-        help="estimate per-sensor transmit/receive offsets",
-    )
-    parser.add_argument(
-        "--first-readings",
-        type=int,
-        metavar="K",
-        help="start from the mean of only the first K readings of each link (the paper: 5)",
+        "--config",
+        metavar="FILE",
+        help="read the [estimator] settings (solver choices, calibration, anchors) from this snapd.toml",
     )
     parser.add_argument("--no-covariance", action="store_true", help="skip covariances and bounds (faster)")
+    solver_flags.add_arguments(parser)
 
 
-def _options(args: argparse.Namespace) -> LocateOptions:
+def _settings(args: argparse.Namespace) -> EstimatorSettings:
+    """The [estimator] settings as the daemon would read them (file, SNAPD_ESTIMATOR__*), with
+    this command line's flags on top."""
+    given = solver_flags.overrides(args)
+    if args.calibration:
+        given["estimator.calibration"] = args.calibration
+    if args.anchors:
+        given["estimator.anchors"] = args.anchors
+    return load_settings(args.config, overrides=given).estimator
+
+
+def _options(settings: EstimatorSettings, args: argparse.Namespace) -> LocateOptions:
     try:
-        return LocateOptions(
-            start=args.start,
-            solver=args.solver,
-            bidirectional=args.bidirectional,
-            frame=args.frame,
-            offsets=args.offsets,
-            first_readings=args.first_readings,
-            covariance=not args.no_covariance,
-        )
+        return settings.locate_options(covariance=not args.no_covariance)
     except MeasurementError as err:
         raise UsageError(str(err)) from None
 
@@ -114,20 +78,22 @@ def positions_text(doc: dict[str, Any]) -> str:
 
 
 def execute(args: argparse.Namespace) -> int:
-    options = _options(args)
-    calibration = read_calibration_toml(args.calibration) if args.calibration else Calibration()
+    settings = _settings(args)
+    options = _options(settings, args)
+    calibration = read_calibration_toml(settings.calibration) if settings.calibration else Calibration()
     samples = read_measurements_csv(args.measurements)
-    anchors = read_positions_csv(args.anchors) if args.anchors else None
+    anchors = read_positions_csv(settings.anchors) if settings.anchors else None
     if options.frame == "absolute" and len(anchors or {}) < 3:
-        where = args.anchors or "--anchors"
+        where = settings.anchors or "--anchors"
         raise InputFileError(where, f"the absolute frame needs at least 3 anchors, got {len(anchors or {})}")
+    if anchors:
+        measured = {s.tx for s in samples} | {s.rx for s in samples}
+        for node_id in anchors:
+            if node_id not in measured:
+                raise InputFileError(settings.anchors, f"sensor {node_id} has no measurements", field="id")
     try:
-        measurements = Measurements.from_samples(samples, calibration)
-        if anchors:
-            for node_id in anchors:
-                if not (measurements.node_ids == node_id).any():
-                    raise InputFileError(args.anchors, f"sensor {node_id} has no measurements", field="id")
-        positions = locate(measurements, calibration, anchors=anchors, options=options)
+        # Exactly the daemon's call (snapd.daemon.worker): the samples as read, in their order.
+        positions = locate(samples, calibration, anchors=anchors, options=options)
     except MeasurementError as err:
         raise InputFileError(args.measurements, str(err)) from None
     text = positions_text(positions.to_json())

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 
+from snapd.cli import solver_flags
 from snapd.config import load_settings
 from snapd.daemon.inputs import DEFAULT_SIM_URL
 from snapd.daemon.runner import run_daemon
@@ -32,6 +33,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--state-dir", metavar="DIR", help="where the SQLite database lives")
     parser.add_argument("--calibration", metavar="FILE", help="a calibration TOML to use")
     parser.add_argument("--anchors", metavar="FILE", help="a positions CSV of anchor sensors")
+    solver_flags.add_arguments(parser)
 
 
 def overrides(args: argparse.Namespace) -> dict[str, object]:
@@ -43,9 +45,10 @@ def overrides(args: argparse.Namespace) -> dict[str, object]:
         "calibration": "estimator.calibration",
         "anchors": "estimator.anchors",
     }
-    return {
+    given = {
         dotted: getattr(args, name) for name, dotted in mapping.items() if getattr(args, name) is not None
     }
+    return given | solver_flags.overrides(args)
 
 
 def execute(args: argparse.Namespace) -> int:

@@ -19,7 +19,7 @@ from collections.abc import Callable, Sequence
 from aiohttp import web
 
 from snapd import __version__
-from snapd.config import Settings, resolve_state_dir
+from snapd.config import LOCATE_SETTINGS, Settings, resolve_state_dir
 from snapd.daemon.events import EventHub
 from snapd.daemon.inputs import (
     Sources,
@@ -305,6 +305,16 @@ class Daemon:
         if self._tracker is not None:
             self._tracker.settings = est
             self._tracker.use(calibration=calibration, anchors=anchors)
+        changed = {
+            k: v
+            for k, v in est.model_dump().items()
+            if getattr(old.estimator, k) != v and k in LOCATE_SETTINGS
+        }
+        if changed:
+            log.info(
+                "estimator settings from the next round: %s",
+                ", ".join(f"{k} = {v!r}" for k, v in changed.items()),
+            )
         for section in ("serial", "http", "store"):
             if getattr(old, section) != getattr(settings, section):
                 log.warning("[%s] changed: it takes effect at the next start, not on reload", section)

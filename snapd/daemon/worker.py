@@ -31,7 +31,6 @@ from snapd.domain import NodePosition, Positions, Sample
 from snapd.errors import SnapdError
 from snapd.estimator import api as est
 from snapd.estimator.calibration import Calibration
-from snapd.estimator.model import HUBER_K
 from snapd.estimator.streaming import RecursiveEstimator, RecursiveOptions
 
 log = logging.getLogger(__name__)
@@ -46,24 +45,15 @@ class SolveFailed(SnapdError):
     """The batch solve could not place the sensors (the estimator's message)."""
 
 
-def locate_options(settings: EstimatorSettings) -> est.LocateOptions:
-    """The batch solve's options from the ``[estimator]`` settings."""
-    bidirectional: est.Bidirectional = "merge" if settings.bidirectional == "pool" else settings.bidirectional
-    return est.LocateOptions(
-        start=settings.start,
-        bidirectional=bidirectional,
-        huber_k=HUBER_K if settings.loss == "huber" else None,
-        offsets="auto" if settings.node_offsets else "off",
-    )
-
-
 def recursive_options(settings: EstimatorSettings) -> RecursiveOptions:
-    """The recursive estimator's options from the same settings (its relinearization uses the loss
-    and the offsets policy the batch solve does)."""
+    """The recursive estimator's options from the same settings: its relinearization follows the
+    batch solve's link mode (average and merge pool a pair's directions, separate keeps them
+    apart), Huber threshold, offsets policy and anchor priors."""
     return RecursiveOptions(
         link_mode="separate" if settings.bidirectional == "separate" else "merge",
-        huber_k=HUBER_K if settings.loss == "huber" else None,
-        offsets="auto" if settings.node_offsets else "off",
+        huber_k=None if settings.huber_k == "none" else settings.huber_k,
+        offsets=settings.offsets,
+        anchor_sigma_m=settings.anchor_sigma_m,
     )
 
 
@@ -274,7 +264,7 @@ class Tracker:
             list(samples),
             self.calibration,
             dict(self.anchors),
-            locate_options(self.settings),
+            self.settings.locate_options(),
         )
         try:
             result = await self._submit(job)

@@ -12,6 +12,7 @@ import pytest
 from snapd.config import Settings, load_settings
 from snapd.daemon.core import Daemon
 from snapd.errors import InputFileError
+from snapd.estimator.api import LocateOptions
 from snapd.formats import write_calibration_toml
 from snapd.sim import load_scenario
 from snapd.store.database import Store
@@ -90,6 +91,9 @@ async def test_reload_applies_settings_and_a_bad_file_changes_nothing(daemon: Da
     write_calibration_toml(cal, scenario)
     daemon.reload(_settings(tmp_path, **{"estimator.calibration": str(cal)}))
     assert daemon.tracker.calibration == scenario
+    # The solver's choices too: the next round's batch solve and stream take them.
+    daemon.reload(_settings(tmp_path, **{"estimator.start": "mds", "estimator.huber_k": "none"}))
+    assert daemon.tracker.settings.locate_options() == LocateOptions(start="mds", huber_k=None)
 
 
 async def test_truth_is_the_simulators(daemon: Daemon) -> None:

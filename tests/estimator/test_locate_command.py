@@ -116,7 +116,7 @@ def test_bad_calibration_and_anchors_are_clear_errors(tmp_path: Path) -> None:
         _run([str(meas), "--anchors", str(anchors), "--frame", "absolute"])
     with pytest.raises(SnapdError, match="--anchors"):
         _run([str(meas), "--frame", "absolute"])
-    with pytest.raises(SnapdError, match="first_readings"):
+    with pytest.raises(SystemExit):  # argparse: "argument --first-readings: must be a whole number ..."
         _run([str(meas), "--first-readings", "0"])
 
 
