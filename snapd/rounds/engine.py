@@ -37,6 +37,7 @@ from snapd.rounds.tally import LINK_LOST, STOP, Mark, Sweep, Tally
 from snapd.wire.link import LinkDown, LinkError, LinkEvent, LinkState, NotAcknowledged
 from snapd.wire.messages import (
     FW_VERSION,
+    FW_VERSION_CHANNELS,
     AckStatus,
     ActiveDone,
     Configure,
@@ -129,19 +130,23 @@ class Rotation:
     # -- discovery -------------------------------------------------------------------------------
 
     async def discover(self) -> dict[int, KnownNode]:
-        """DISCOVER and collect ANNOUNCEs; a sensor with fw_version != 1 is listed, not eligible."""
+        """DISCOVER and collect ANNOUNCEs; a sensor of a version other than 1 or 2 (with its home
+        channel) is listed, not eligible."""
         s = self.settings
         announces = await self._relay.discover(window_s=s.discover_window_s, backoff_ms=s.discover_backoff_ms)
         now = self._clock()
         for src, ann in sorted(announces.items()):
-            if ann.fw_version != FW_VERSION:
+            known = KnownNode(id=src, announce=ann, last_seen=now)
+            if not known.eligible:
                 log.warning(
-                    "sensor %d announces protocol version %d, not %d: listed, left out of rounds",
+                    "sensor %d announces protocol version %d, not %d or %d with a home channel:"
+                    " listed, left out of rounds",
                     src,
                     ann.fw_version,
                     FW_VERSION,
+                    FW_VERSION_CHANNELS,
                 )
-            self.nodes[src] = KnownNode(id=src, announce=ann, last_seen=now)
+            self.nodes[src] = known
         log.info("discovered %d sensors: %s", len(announces), sorted(announces))
         return dict(self.nodes)
 

@@ -43,7 +43,8 @@ def wire_round_id(number: int) -> int:
 
 @dataclass(frozen=True, slots=True)
 class KnownNode:
-    """A sensor as its last ANNOUNCE described it; ``eligible``: it speaks protocol version 1."""
+    """A sensor as its last ANNOUNCE described it; ``eligible``: it speaks protocol version 1, or
+    version 2 with its home channel (docs/protocol.md section 10)."""
 
     id: int
     announce: Announce
@@ -52,7 +53,16 @@ class KnownNode:
 
     @property
     def eligible(self) -> bool:
-        return self.announce.fw_version == FW_VERSION
+        return self.announce.fw_version == FW_VERSION or self.announce.channels
+
+    @property
+    def channels(self) -> bool:
+        """It can be sent to another channel and comes home by itself (version 2)."""
+        return self.announce.channels
+
+    @property
+    def home_channel(self) -> int | None:
+        return self.announce.home_channel
 
     @property
     def rssi_kind(self) -> str:

@@ -108,7 +108,7 @@ class Air:
 
     def heard(self, src: Mote, dst: Mote, t: float) -> bool:
         """Whether ``dst`` receives a frame ``src`` sends at ``t`` (the radio model, drawn once)."""
-        if not (self.alive(src.index, t) and self.alive(dst.index, t)):
+        if not (self.alive(src.index, t) and self.alive(dst.index, t)) or src.channel != dst.channel:
             return False
         b = np.array([dst.index])
         when = np.array([t])
@@ -118,6 +118,7 @@ class Air:
             src.spec.positions(when),
             dst.spec.positions(when),
             np.array([pa_output_dbm(src.tx_power)]),
+            src.channel,
         )
         power = power + self.radio.fading(src.index, b, when[None, :])[0] + self.radio.noise((1,))
         ok = bool(self.radio.received(power)[0])

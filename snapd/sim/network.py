@@ -60,7 +60,9 @@ class SimNetwork:
                 self.dead_at[self.index[f.node]] = f.at_s
             elif isinstance(f, RadioLoss):
                 loss_faults.append(f)
-        self.radio = RadioChannel(scenario.radio, n, self.rng, bias)
+        self.radio = RadioChannel(
+            scenario.radio, n, self.rng, bias, home_channel=scenario.channel, channel_seed=seed
+        )
         losses = [
             BurstLoss(n, f.prob, f.burst, self.rng, None if f.node is None else self.index[f.node])
             for f in loss_faults
@@ -70,7 +72,7 @@ class SimNetwork:
             self.timeline, self.radio, scenario.timing, losses, self.dead_at, self.prng, self.counts
         )
         self.motes = [
-            Mote(spec=s, index=k, channel=scenario.channel, tx_power=s.tx_power)
+            Mote(spec=s, index=k, channel=scenario.channel, tx_power=s.tx_power, home=scenario.channel)
             for k, s in enumerate(scenario.nodes)
         ]
         self.relay = self.motes[self.index[scenario.relay]]
@@ -102,20 +104,35 @@ class SimNetwork:
             self.counts["foreign_group"] += 1
             return
         relay = self.relay
+        relay.heard_at = self.timeline.now()
+        switching = relay.retune_at > self.timeline.now()
+        if packet.dest in (relay.spec.id, BROADCAST) and self._retunes(relay, packet):
+            # the relay's switch starts from the moment it took the order from its serial port
+            relay.retune_at = self.timeline.now() + m.RELAY_SWITCH_MS / 1000.0
         if packet.dest in (relay.spec.id, BROADCAST):
             self.timeline.later(self.scenario.timing.processing_ms / 1000.0, self._handle, relay, packet)
         if packet.dest != relay.spec.id:
-            # PROTOCOL.md 2: every host frame not for the relay goes on the air, broadcast included.
-            if packet.dest == BROADCAST:
-                targets = [mo for mo in self.motes if mo is not relay]
+            if switching:
+                # docs/protocol.md 7.1: frames taken while the relay retunes go on the air after it.
+                self.timeline.at(relay.retune_at + 1e-4, self._send_on, packet)
             else:
-                targets = [mo for mo in self.motes if mo.spec.id == packet.dest]
-            self.counts["radio_from_relay"] += 1
-            self.air.transmit(relay, targets, packet, self._arrive, unicast=packet.dest != BROADCAST)
+                self._send_on(packet)
+
+    def _send_on(self, packet: AmPacket) -> None:
+        """PROTOCOL.md 2: every host frame not for the relay goes on the air, broadcast included."""
+        relay = self.relay
+        if packet.dest == BROADCAST:
+            targets = [mo for mo in self.motes if mo is not relay]
+        else:
+            targets = [mo for mo in self.motes if mo.spec.id == packet.dest]
+        self.counts["radio_from_relay"] += 1
+        self.air.transmit(relay, targets, packet, self._arrive, unicast=packet.dest != BROADCAST)
 
     # -- the radio ------------------------------------------------------------------------
 
     def _arrive(self, target: Mote, src: Mote, packet: AmPacket) -> None:
+        if packet.group == self.scenario.group:
+            target.heard_at = self.timeline.now()
         if target is self.relay and packet.dest == SNAP_ADDRESS:
             self._forward(packet)
             return
@@ -142,7 +159,10 @@ class SimNetwork:
 
     # -- the commands ---------------------------------------------------------------------
 
-    def _ack(self, mote: Mote, packet: AmPacket, acked: m.AmType, round_id: int, status: m.AckStatus) -> None:
+    def _ack(
+        self, mote: Mote, packet: AmPacket, acked: m.AmType, round_id: int, status: m.AckStatus
+    ) -> float:
+        """Send the ACK; the delay (s) after which it leaves."""
         self.counts[f"ack_{status.name.lower()}"] += 1
         delay = self.scenario.timing.processing_ms / 1000.0
         if packet.dest == BROADCAST:
@@ -150,6 +170,7 @@ class SimNetwork:
             delay = self.prng.uniform(0.0, self.scenario.timing.ack_delay_max_ms / 1000.0)
         ack = m.Ack(acked_type=int(acked), round=round_id, status=int(status))
         self.timeline.later(delay, self._to_host, mote, ack)
+        return delay
 
     def _handle(self, mote: Mote, packet: AmPacket) -> None:
         if not self.alive(mote.index) or self.timeline.closed:
@@ -193,23 +214,97 @@ class SimNetwork:
             mote,
             m.Announce(
                 nonce=nonce,
-                fw_version=m.FW_VERSION,
+                fw_version=mote.fw_version,
                 rssi_kind=int(kind),
                 battery_mv=mote.spec.battery_at(self.timeline.now()),
                 tx_power=mote.tx_power,
                 flags=m.ANNOUNCE_FLAG_RELAY if mote is self.relay else 0,
+                home_channel=mote.home if mote.fw_version == m.FW_VERSION_CHANNELS else None,
             ),
         )
 
     def _configure(self, mote: Mote, packet: AmPacket, c: m.Configure) -> None:
-        bad = c.reply_timeout_ms == 0 or c.tx_power == 0 or c.channel not in (0, mote.channel)
+        if mote.fw_version == m.FW_VERSION_CHANNELS:
+            wrong_channel = c.channel != 0 and c.channel not in self.scenario.channels
+        else:
+            wrong_channel = c.channel not in (0, mote.channel)
+        bad = c.reply_timeout_ms == 0 or c.tx_power == 0 or wrong_channel
         if bad:
             self._ack(mote, packet, m.AmType.CONFIGURE, 0, m.AckStatus.BAD_ARGUMENTS)
             return
         mote.tx_power = c.tx_power
         mote.poll_interval_ms = c.poll_interval_ms
         mote.reply_timeout_ms = c.reply_timeout_ms
-        self._ack(mote, packet, m.AmType.CONFIGURE, 0, m.AckStatus.OK)
+        delay = self._ack(mote, packet, m.AmType.CONFIGURE, 0, m.AckStatus.OK)
+        if mote.fw_version == m.FW_VERSION_CHANNELS and c.channel != 0:
+            if c.channel == mote.channel:
+                mote.lease_at = self.timeline.now()
+            else:
+                self._order_retune(mote, c.channel, delay)
+
+    # -- channels (version 2, docs/protocol.md section 7) ---------------------------------
+
+    def _retunes(self, mote: Mote, packet: AmPacket) -> bool:
+        """Whether this packet will send a version 2 node to another channel."""
+        if mote.fw_version != m.FW_VERSION_CHANNELS:
+            return False
+        try:
+            message = m.decode_message(packet.am_type, packet.payload)
+        except m.MessageError:
+            return False
+        if isinstance(message, m.Configure):
+            return message.channel not in (0, mote.channel) and message.channel in self.scenario.channels
+        return (
+            isinstance(message, m.SetPassive)
+            and message.round == 0
+            and packet.dest == BROADCAST
+            and mote.away
+        )
+
+    def _order_retune(self, mote: Mote, channel: int, ack_delay_s: float) -> None:
+        """Retune once the ACK has left; the relay SWITCH_MS after the order reached it."""
+        now = self.timeline.now()
+        if mote is self.relay:
+            if mote.retune_at <= now:
+                mote.retune_at = now + m.RELAY_SWITCH_MS / 1000.0
+            self.timeline.at(mote.retune_at, self._retune, mote, channel)
+            return
+        after = ack_delay_s + self.scenario.timing.mac_backoff_ms / 1000.0 + airtime_s(4)
+        self.timeline.later(after, self._retune, mote, channel)
+
+    def _retune(self, mote: Mote, channel: int) -> None:
+        if not self.alive(mote.index) or self.timeline.closed:
+            return
+        if mote.sweep is not None:  # a sweep never outlives the channel it ran on
+            mote.sweep.task.cancel()
+            mote.sweep = None
+            self.counts["sweeps_aborted"] += 1
+        now = self.timeline.now()
+        mote.channel = channel
+        mote.heard_at = mote.lease_at = now
+        mote.away_epoch += 1
+        self.counts["retunes_home" if channel == mote.home else "retunes_away"] += 1
+        if mote.away:
+            self._arm_away(mote)
+
+    def _arm_away(self, mote: Mote) -> None:
+        due = min(mote.heard_at + m.CHANNEL_QUIET_S, mote.lease_at + m.CHANNEL_LEASE_S)
+        self.timeline.at(max(due, self.timeline.now()), self._away_check, mote, mote.away_epoch)
+
+    def _away_check(self, mote: Mote, epoch: int) -> None:
+        if epoch != mote.away_epoch or not mote.away:
+            return
+        now = self.timeline.now()
+        if any(mo.sweep is not None and mo.channel == mote.channel for mo in self.motes):
+            mote.heard_at = now  # a sweep on this channel: POLLs every poll interval
+        if now >= mote.lease_at + m.CHANNEL_LEASE_S - 1e-9:
+            self.counts["home_by_lease"] += 1
+            self._retune(mote, mote.home)
+        elif now >= mote.heard_at + m.CHANNEL_QUIET_S - 1e-9:
+            self.counts["home_by_quiet"] += 1
+            self._retune(mote, mote.home)
+        else:
+            self._arm_away(mote)
 
     def _set_active(self, mote: Mote, packet: AmPacket, c: m.SetActive) -> None:
         if c.round == 0 or c.polls == 0 or c.first > c.last:
@@ -249,7 +344,14 @@ class SimNetwork:
             sweep.task.cancel()
             mote.sweep = None
             self.counts["sweeps_aborted"] += 1
-        self._ack(mote, packet, m.AmType.SET_PASSIVE, c.round, m.AckStatus.OK)
+        delay = self._ack(mote, packet, m.AmType.SET_PASSIVE, c.round, m.AckStatus.OK)
+        if (
+            mote.fw_version == m.FW_VERSION_CHANNELS
+            and c.round == 0
+            and packet.dest == BROADCAST
+            and mote.away
+        ):
+            self._order_retune(mote, mote.home, delay)  # docs/protocol.md 7.1: "told"
 
     # -- the sweep ------------------------------------------------------------------------
 
@@ -265,11 +367,20 @@ class SimNetwork:
             band_mhz=self.scenario.radio.band_mhz,
             timing=self.scenario.timing,
             extra_loss=self.air.extra_loss if self.air.losses else None,
+            channel=np.array([mo.channel for mo in self.motes], dtype=np.int64),
         )
 
     def plan(self, mote: Mote, c: m.SetActive, t0: float) -> SweepPlan:
         ids = [i for i in range(c.first, c.last + 1) if i != mote.spec.id] if c.last - c.first < 70000 else []
-        present = np.array([self.index[i] for i in ids if i in self.index], dtype=np.int64)
+        # A sensor on another channel is as good as absent: it costs polls and timeouts.
+        present = np.array(
+            [
+                self.index[i]
+                for i in ids
+                if i in self.index and self.motes[self.index[i]].channel == mote.channel
+            ],
+            dtype=np.int64,
+        )
         args = SweepArgs(
             active=mote.index,
             peers=present,

@@ -9,6 +9,11 @@ Received power of a frame from node i at node j, at time t (dB):
   PA setting; o_tx, o_rx static per-node offsets (a biased sensor adds to o_tx);
 - W_ij: the loss of every wall the line of sight crosses;
 - S_ij = S_ji: static log-normal shadowing (symmetric), A_ij: its smaller asymmetric part;
+  on a channel c other than the home channel, S_ij(c) = C_ij + M_ij(c): a part C common to
+  all channels and a frequency-selective multipath part M per (link, channel), with
+  Var C / Var S = ``channel_shared`` (0.63, measured at 2.4 GHz: 6.1 dB shared, 4.7 dB per
+  channel). The home channel's S_ij is exactly the single-channel draw (C and M(home) are
+  drawn conditionally on it), so one-channel results do not depend on the split;
 - F, D: temporally correlated fading of the (undirected) link, two AR(1) processes, one fast and
   one slow (drift), with the correlation times fitted to real Mica2 traces (``traces.py``);
 - e: white measurement noise of each reading.
@@ -35,6 +40,11 @@ BoolArray = npt.NDArray[np.bool_]
 
 MIN_DISTANCE_M = 0.1
 """Distances below this are clamped (two motes cannot share a spot; log10 would blow up)."""
+
+CHANNEL_SHARED = 6.1**2 / (6.1**2 + 4.7**2)
+"""The 2.4 GHz measurement (8 channels, all pairs): per link 6.1 dB shared by all channels and
+4.7 dB per (link, channel); 0.627 of the variance is shared. Used for the CC1000 at 433 MHz
+too, for want of a measurement there (docs/simulator.md)."""
 
 _PA_TABLE = ((0x01, -20.0), (0x0F, -5.0), (0x80, 0.0), (0xFF, 10.0))
 """CC1000 PA_POW register -> output power (dBm) at 433 MHz, interpolated between these points
@@ -78,6 +88,8 @@ class RadioParams:
     loss_width_db: float = 1.5
     nominal_tx_power: int = 0x80
     band_mhz: int = 433
+    channel_shared: float = CHANNEL_SHARED
+    """Share of the link shadowing's variance common to every channel (the rest is per channel)."""
     walls: tuple[Wall, ...] = ()
 
     @property
@@ -148,26 +160,69 @@ class RadioChannel:
     the same values. Fading state is kept per undirected link: (value, time of last draw).
     """
 
-    def __init__(self, params: RadioParams, n: int, rng: np.random.Generator, tx_bias_db: FloatArray) -> None:
+    def __init__(
+        self,
+        params: RadioParams,
+        n: int,
+        rng: np.random.Generator,
+        tx_bias_db: FloatArray,
+        *,
+        home_channel: int = 1,
+        channel_seed: int = 0,
+    ) -> None:
         self.params = params
         self.n = n
         self.rng = rng
         upper = np.triu(rng.normal(0.0, params.shadowing_db, (n, n)), 1)
-        self.shadow: FloatArray = upper + upper.T + rng.normal(0.0, params.asymmetry_db, (n, n))
+        self._symmetric: FloatArray = upper + upper.T
+        self.shadow: FloatArray = self._symmetric + rng.normal(0.0, params.asymmetry_db, (n, n))
         np.fill_diagonal(self.shadow, 0.0)
         self.tx_offset: FloatArray = rng.normal(0.0, params.tx_offset_db, n) + tx_bias_db
         self.rx_offset: FloatArray = rng.normal(0.0, params.rx_offset_db, n)
         self._fast = _Ar1(n, params.fading_db, params.fading_tau_s, rng)
         self._slow = _Ar1(n, params.drift_db, params.drift_tau_s, rng)
+        self.home_channel = home_channel
+        # The other channels' draws come from a generator of their own, so that a one-channel
+        # run draws exactly what it drew before channels existed.
+        self._channel_rng = np.random.default_rng([channel_seed, 0x15])
+        self._common: FloatArray | None = None
+        self._shadows: dict[int, FloatArray] = {home_channel: self.shadow}
+
+    def shadow_on(self, channel: int) -> FloatArray:
+        """The static shadowing matrix on ``channel`` (the home channel's is ``shadow``)."""
+        got = self._shadows.get(channel)
+        if got is not None:
+            return got
+        prm, n = self.params, self.n
+        rho = min(max(prm.channel_shared, 0.0), 1.0)
+        if self._common is None:
+            # C given S(home) = C + M(home): E[C | S] = rho S, Var[C | S] = rho (1 - rho) sigma^2.
+            z = np.triu(self._channel_rng.normal(0.0, 1.0, (n, n)), 1)
+            z = z + z.T
+            self._common = rho * self._symmetric + math.sqrt(rho * (1.0 - rho)) * prm.shadowing_db * z
+        m = np.triu(self._channel_rng.normal(0.0, math.sqrt(1.0 - rho) * prm.shadowing_db, (n, n)), 1)
+        asymmetric = self.shadow - self._symmetric
+        out: FloatArray = self._common + m + m.T + asymmetric
+        np.fill_diagonal(out, 0.0)
+        self._shadows[channel] = out
+        return out
 
     def mean_power(
-        self, tx: IntArray, rx: IntArray, p_tx: FloatArray, p_rx: FloatArray, tx_power_dbm: FloatArray
+        self,
+        tx: IntArray,
+        rx: IntArray,
+        p_tx: FloatArray,
+        p_rx: FloatArray,
+        tx_power_dbm: FloatArray,
+        channel: int | None = None,
     ) -> FloatArray:
         """Static received power (dBm) of frames from ``tx[k]`` at ``rx[k]``, shape (M,).
 
         ``p_tx`` and ``p_rx`` are the positions, shape (M, 2), at the time of each frame (a moving
-        node has a position per time); ``tx_power_dbm[k]`` is the transmitter's PA output.
+        node has a position per time); ``tx_power_dbm[k]`` is the transmitter's PA output;
+        ``channel`` the radio channel (None: the home channel).
         """
+        shadow = self.shadow if channel is None else self.shadow_on(channel)
         prm = self.params
         d = np.maximum(np.hypot(*(p_rx - p_tx).T), MIN_DISTANCE_M)
         nominal = pa_output_dbm(prm.nominal_tx_power)
@@ -178,7 +233,7 @@ class RadioChannel:
             + self.rx_offset[rx]
             - 10.0 * prm.n_p * np.log10(d)
             - wall_loss_db(p_tx, p_rx, prm.walls)
-            + self.shadow[tx, rx]
+            + shadow[tx, rx]
         )
         return power
 

@@ -26,6 +26,7 @@ from snapd.sim.radio import RadioParams, Wall
 from snapd.sim.tables import TableReader
 
 RSSI_KINDS = ("dbm", "adc")
+BANDS_MHZ = (315, 433, 868, 915, 2400)
 
 
 @dataclass(frozen=True, slots=True)
@@ -43,6 +44,8 @@ class NodeSpec:
     """Walk the path again and again (else stay at its last point)."""
     drain_mv_per_h: float = 0.0
     """How fast the battery runs down: CC1000 ADC readings of the same signal rise as it does."""
+    protocol: int = 1
+    """The protocol version the sensor speaks: 1, or 2 (channels, docs/protocol.md section 7)."""
 
     def battery_at(self, t: float) -> int:
         """Supply voltage (mV) at simulated time ``t``; a Mica2 browns out near 1.8 V."""
@@ -98,6 +101,9 @@ class Scenario:
     baudrate: int
     group: int
     channel: int
+    """The home channel: where every mote powers up and returns to."""
+    channels: tuple[int, ...]
+    """The channels the motes' radio can tune to (the home channel first)."""
     area: tuple[float, float]
     offline: bool
     """True for fields too large for the single-hop protocol: measurements only."""
@@ -139,9 +145,10 @@ class Scenario:
 _TOP = {"scenario", "radio", "timing", "nodes", "generate", "faults", "calibration"}
 _SCENARIO_KEYS = {
     "name", "description", "relay", "rssi_kind", "seed", "time_scale", "baudrate", "group", "channel",
-    "area", "offline",
+    "area", "offline", "protocol", "channels",
 }  # fmt: skip
-_NODE_KEYS = {"id", "x", "y", "battery_mv", "tx_power", "path", "loop", "drain_mv_per_h"}
+_NODE_KEYS = {"id", "x", "y", "battery_mv", "tx_power", "path", "loop", "drain_mv_per_h", "protocol"}
+PROTOCOLS = (1, 2)
 _GENERATE_KEYS = {"count", "width", "height", "min_spacing", "battery_mv", "tx_power"}
 _WALL_KEYS = {"x1", "y1", "x2", "y2", "loss_db"}
 
@@ -156,13 +163,17 @@ def _radio(source: str, raw: Any) -> RadioParams:
             continue
         default = getattr(defaults, f.name)
         if isinstance(default, int):
-            values[f.name] = r.integer(f.name, default, lo=0, hi=1000)
+            values[f.name] = r.integer(f.name, default, lo=0, hi=10_000 if f.name == "band_mhz" else 1000)
         else:
             lo = 0.0 if f.name.endswith(("_db", "_s")) or f.name == "n_p" else -math.inf
             values[f.name] = r.number(f.name, default, lo=lo)
     for key in ("fading_tau_s", "drift_tau_s", "loss_width_db", "n_p"):
         if key in values and values[key] <= 0.0:
             raise r.fail(key, "must be positive")
+    if not 0.0 <= values.get("channel_shared", 0.5) <= 1.0:
+        raise r.fail("channel_shared", "must be a share between 0 and 1")
+    if values.get("band_mhz", 433) not in BANDS_MHZ:
+        raise r.fail("band_mhz", f"must be one of {', '.join(map(str, BANDS_MHZ))}")
     walls = raw.get("walls", [])
     if not isinstance(walls, list):
         raise r.fail("walls", "must be an array of tables ([[radio.walls]])")
@@ -199,7 +210,7 @@ def _path(r: TableReader) -> tuple[tuple[float, float, float], ...]:
     return tuple(points)
 
 
-def _nodes(source: str, raw: Any) -> list[NodeSpec]:
+def _nodes(source: str, raw: Any, protocol: int) -> list[NodeSpec]:
     if not isinstance(raw, list):
         raise InputFileError(source, "must be an array of tables ([[nodes]])", field="nodes")
     out: list[NodeSpec] = []
@@ -219,12 +230,35 @@ def _nodes(source: str, raw: Any) -> list[NodeSpec]:
                 path=path,
                 loop=r.boolean("loop", False),
                 drain_mv_per_h=r.number("drain_mv_per_h", 0.0, lo=0.0, hi=10_000.0),
+                protocol=_protocol(r, protocol),
             )
         )
     return out
 
 
-def _generate(source: str, raw: Any, seed: int) -> list[NodeSpec]:
+def _protocol(r: TableReader, default: int) -> int:
+    value = r.integer("protocol", default, lo=1, hi=255)
+    if value not in PROTOCOLS:
+        raise r.fail("protocol", f"must be 1 or 2, not {value}")
+    return value
+
+
+def _channels(s: TableReader, home: int) -> tuple[int, ...]:
+    raw = s.table.get("channels", [home])
+    ok = isinstance(raw, list) and raw and all(isinstance(c, int) and not isinstance(c, bool) for c in raw)
+    if not ok:
+        raise s.fail("channels", f"must be a list of channel numbers 1..255, not {raw!r}")
+    bad = [c for c in raw if not 1 <= c <= 255]
+    if bad:
+        raise s.fail("channels", f"{bad[0]} is not a channel (1..255)")
+    if len(set(raw)) != len(raw):
+        raise s.fail("channels", "a channel appears twice")
+    if home not in raw:
+        raise s.fail("channels", f"the home channel {home} (scenario.channel) is not among them")
+    return (home, *[c for c in raw if c != home])
+
+
+def _generate(source: str, raw: Any, seed: int, protocol: int) -> list[NodeSpec]:
     """Sensors scattered at random (seeded), at least ``min_spacing`` apart (by rejection)."""
     r = TableReader(source, "generate", raw, _GENERATE_KEYS)
     count = r.integer("count", None, lo=1, hi=65534)
@@ -253,7 +287,10 @@ def _generate(source: str, raw: Any, seed: int) -> list[NodeSpec]:
             continue
         pts.append((x, y))
         grid.setdefault((cx, cy), []).append((x, y))
-    return [NodeSpec(id=k + 1, x=x, y=y, battery_mv=battery, tx_power=power) for k, (x, y) in enumerate(pts)]
+    return [
+        NodeSpec(id=k + 1, x=x, y=y, battery_mv=battery, tx_power=power, protocol=protocol)
+        for k, (x, y) in enumerate(pts)
+    ]
 
 
 def parse_scenario(doc: Mapping[str, Any], source: str) -> Scenario:
@@ -267,7 +304,12 @@ def parse_scenario(doc: Mapping[str, Any], source: str) -> Scenario:
     seed = s.integer("seed", 1, lo=0)
     if ("nodes" in doc) == ("generate" in doc):
         raise InputFileError(source, "give exactly one of [[nodes]] and [generate]", field="nodes")
-    nodes = _nodes(source, doc["nodes"]) if "nodes" in doc else _generate(source, doc["generate"], seed)
+    protocol = _protocol(s, 1)
+    nodes = (
+        _nodes(source, doc["nodes"], protocol)
+        if "nodes" in doc
+        else _generate(source, doc["generate"], seed, protocol)
+    )
     ids = [n.id for n in nodes]
     dup = sorted({i for i in ids if ids.count(i) > 1}) if len(set(ids)) != len(ids) else []
     if dup:
@@ -289,6 +331,7 @@ def parse_scenario(doc: Mapping[str, Any], source: str) -> Scenario:
         raise InputFileError(
             source, "no [calibration] table: a scenario carries its calibration", field="calibration"
         )
+    home = s.integer("channel", 1, lo=1, hi=255)
     return Scenario(
         name=s.string("name", Path(source).stem),
         source=source,
@@ -299,7 +342,8 @@ def parse_scenario(doc: Mapping[str, Any], source: str) -> Scenario:
         time_scale=s.number("time_scale", 1.0, lo=1e-3, hi=1e6),
         baudrate=s.integer("baudrate", 57600, lo=300, hi=4_000_000),
         group=s.integer("group", 0x22, hi=255),
-        channel=s.integer("channel", 1, lo=1, hi=255),
+        channel=home,
+        channels=_channels(s, home),
         area=(float(area[0]), float(area[1])),
         offline=s.boolean("offline", False),
         nodes=tuple(nodes),

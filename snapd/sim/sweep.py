@@ -73,6 +73,8 @@ class LinkState:
     timing: Timing
     extra_loss: Callable[[int, IntArray, int], BoolArray] | None = None
     """(active, peers, n_polls) -> lost[peer, poll] from a radio-loss fault, or None."""
+    channel: IntArray | None = None
+    """The channel each node is tuned to (None: all on the home channel)."""
 
 
 def _positions(specs: list[NodeSpec], idx: IntArray, t: FloatArray) -> FloatArray:
@@ -132,8 +134,9 @@ def plan_sweep(args: SweepArgs, t0: float, radio: RadioChannel, links: LinkState
     pos_a = links.specs[a].positions(t_nom).reshape(-1, 2)
     pos_p = _positions(links.specs, args.peers, t_nom).reshape(-1, 2)
     fade = radio.fading(a, args.peers, t_nom).ravel()
-    to_peer = radio.mean_power(a_idx, p_idx, pos_a, pos_p, links.tx_power_dbm[a_idx]) + fade
-    to_active = radio.mean_power(p_idx, a_idx, pos_p, pos_a, links.tx_power_dbm[p_idx]) + fade
+    channel = None if links.channel is None else int(links.channel[a])
+    to_peer = radio.mean_power(a_idx, p_idx, pos_a, pos_p, links.tx_power_dbm[a_idx], channel) + fade
+    to_active = radio.mean_power(p_idx, a_idx, pos_p, pos_a, links.tx_power_dbm[p_idx], channel) + fade
     to_peer = (to_peer + radio.noise(to_peer.shape)).reshape(shape)
     to_active = (to_active + radio.noise(to_active.shape)).reshape(shape)
 

@@ -14,6 +14,18 @@ from typing import ClassVar, Self
 from snapd.wire.frames import DEFAULT_GROUP, AmPacket
 
 FW_VERSION = 1
+"""The protocol version of ``../shared/PROTOCOL.md``; sensors of this version are measured on
+their home channel only."""
+FW_VERSION_CHANNELS = 2
+"""Version 2 (docs/protocol.md section 7): a node that can be sent to another channel and comes
+home by itself; its ANNOUNCE carries its home channel."""
+FW_VERSIONS = (FW_VERSION, FW_VERSION_CHANNELS)
+CHANNEL_QUIET_S = 30.0
+"""Version 2: a node away from home that heard nothing of its network this long goes home."""
+CHANNEL_LEASE_S = 600.0
+"""Version 2: a node goes home at the latest this long after the CONFIGURE that named its channel."""
+RELAY_SWITCH_MS = 250
+"""Version 2: the relay retunes this long after it took the order from its serial port."""
 
 
 class AmType(IntEnum):
@@ -98,21 +110,55 @@ class Discover(_Fixed):
 
 @dataclass(frozen=True, slots=True)
 class Announce(_Fixed):
+    """8 bytes in version 1; version 2 appends ``home_channel`` (9 bytes, docs/protocol.md 7.1)."""
+
     AM_TYPE: ClassVar[AmType] = AmType.ANNOUNCE
     _STRUCT: ClassVar[struct.Struct] = struct.Struct(">HBBHBB")
+    _STRUCT_V2: ClassVar[struct.Struct] = struct.Struct(">HBBHBBB")
     nonce: int
     fw_version: int
     rssi_kind: int
     battery_mv: int
     tx_power: int
     flags: int
+    home_channel: int | None = None
+    """The channel the node powers up on and returns to (1..255); None in a version 1 ANNOUNCE."""
 
     def _fields(self) -> tuple[int, ...]:
-        return (self.nonce, self.fw_version, self.rssi_kind, self.battery_mv, self.tx_power, self.flags)
+        head = (self.nonce, self.fw_version, self.rssi_kind, self.battery_mv, self.tx_power, self.flags)
+        return head if self.home_channel is None else (*head, self.home_channel)
+
+    def to_payload(self) -> bytes:
+        if self.home_channel is None:
+            return _Fixed.to_payload(self)
+        if self.home_channel == 0:
+            raise MessageError(f"ANNOUNCE: home_channel 0 is not a channel in {self!r}")
+        try:
+            return self._STRUCT_V2.pack(*self._fields())
+        except struct.error as err:
+            raise MessageError(f"ANNOUNCE: a field is out of range in {self!r}: {err}") from err
+
+    @classmethod
+    def from_payload(cls, payload: bytes) -> Self:
+        if len(payload) == cls._STRUCT_V2.size:
+            announce = cls(*cls._STRUCT_V2.unpack(payload))
+            if announce.home_channel == 0:
+                raise MessageError("ANNOUNCE: home_channel 0 is not a channel")
+            return announce
+        if len(payload) != cls._STRUCT.size:
+            raise PayloadLengthError(
+                cls.AM_TYPE.name, f"{cls._STRUCT.size} or {cls._STRUCT_V2.size}", len(payload)
+            )
+        return cls(*cls._STRUCT.unpack(payload))
 
     @property
     def is_relay(self) -> bool:
         return bool(self.flags & ANNOUNCE_FLAG_RELAY)
+
+    @property
+    def channels(self) -> bool:
+        """This node can be sent to another channel (version 2 with a home channel)."""
+        return self.fw_version == FW_VERSION_CHANNELS and self.home_channel is not None
 
 
 @dataclass(frozen=True, slots=True)

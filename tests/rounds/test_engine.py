@@ -209,6 +209,7 @@ async def test_a_sensor_of_another_protocol_version_is_listed_and_left_out(rig: 
 
     def answer(node: object, message: m.Message) -> None:
         if isinstance(message, m.Discover) and getattr(node, "node_id", 0) == 4:
+            # version 2 without its home channel byte is no version snapd speaks
             rig.pty.relay._reply(4, m.Announce(message.nonce, 2, m.RssiKind.DBM, 3000, 15, 0))
             return
         original(node, message)  # type: ignore[arg-type]

@@ -38,8 +38,9 @@ class SimRig:
 
 
 @pytest.fixture
-async def sim_rig() -> AsyncIterator[SimRig]:
-    sim = await EmbeddedSimulator.start("paper-exp1", seed=5, time_scale=TIME_SCALE)
+async def sim_rig(request: pytest.FixtureRequest) -> AsyncIterator[SimRig]:
+    scenario = getattr(request, "param", "paper-exp1")
+    sim = await EmbeddedSimulator.start(scenario, seed=5, time_scale=TIME_SCALE)
     link = SerialLink(sim.device_path, ack_timeout_s=0.1, reconnect_min_s=0.05, rng=random.Random(1))
     relay = RelayClient(link, answer_timeout_s=0.3, broadcast_window_s=0.15, rng=random.Random(2))
     settings = RotationSettings(
@@ -76,6 +77,18 @@ async def test_a_round_over_the_simulator_measures_every_link(sim_rig: SimRig) -
     exchanges = [(active, s.tx, s.rx, s.seq) for active, s in obs.samples_seen]
     assert len(exchanges) == len(set(exchanges))
     assert sim_rig.relay.pending_waiters == 0
+
+
+@pytest.mark.parametrize("sim_rig", ["lab-2g4"], indirect=True)
+async def test_version_2_sensors_take_part_in_a_round_on_their_home_channel(sim_rig: SimRig) -> None:
+    await sim_rig.rotation.discover()
+    nodes = sim_rig.rotation.nodes
+    assert len(nodes) == 10
+    assert all(n.eligible and n.channels and n.home_channel == 26 for n in nodes.values())
+    outcome = await sim_rig.rotation.run_round(1, RoundPlan(polls=2, give_up=0), Observer())
+    assert outcome.state is RoundState.COMPLETE, outcome.detail
+    assert outcome.progress.nodes_done == 10
+    assert sim_rig.sim.network.counts["retunes_away"] == 0  # a one-channel round stays home
 
 
 async def test_the_relay_unplugged_mid_round_and_back(sim_rig: SimRig) -> None:

@@ -16,7 +16,7 @@ exchanges = st.builds(m.Exchange, u16, u16, i16, i16)
 
 MESSAGES: dict[type[m.Message], st.SearchStrategy[m.Message]] = {
     m.Discover: st.builds(m.Discover, u16, u16),
-    m.Announce: st.builds(m.Announce, u16, u8, u8, u16, u8, u8),
+    m.Announce: st.builds(m.Announce, u16, u8, u8, u16, u8, u8, st.none() | st.integers(1, 0xFF)),
     m.Configure: st.builds(m.Configure, u8, u8, u16, u16),
     m.SetActive: st.builds(m.SetActive, u16, u16, u16, u16, u8),
     m.SetPassive: st.builds(m.SetPassive, u16),
@@ -63,10 +63,32 @@ def test_round_trip_through_payload_and_frame(cls: type[m.Message], data: st.Dat
 def test_types_and_sizes_follow_the_protocol_table(cls: type[m.Message], entry: tuple[int, int]) -> None:
     am_type, size = entry
     assert am_type == cls.AM_TYPE
+    if cls is m.Announce:  # version 2 appends one byte: 8 or 9 (docs/protocol.md 7.1)
+        size += 1
+        with pytest.raises(m.PayloadLengthError, match="expected 8 or 9"):
+            m.decode_message(am_type, bytes(size - 2))
     with pytest.raises(m.PayloadLengthError, match=f"{cls.AM_TYPE.name}: payload of {size + 1} bytes"):
         m.decode_message(am_type, bytes(size + 1))
-    with pytest.raises(m.PayloadLengthError, match=f"expected {size}"):
-        m.decode_message(am_type, bytes(size - 1))
+    if cls is not m.Announce:
+        with pytest.raises(m.PayloadLengthError, match=f"expected {size}"):
+            m.decode_message(am_type, bytes(size - 1))
+
+
+def test_announce_version_2_carries_the_home_channel_and_never_channel_0() -> None:
+    v1 = m.Announce(0x1234, 1, 1, 3000, 15, 0)
+    assert len(v1.to_payload()) == 8
+    assert v1.home_channel is None
+    assert not v1.channels
+    v2 = m.Announce(0x1234, 2, 1, 3000, 15, 0, home_channel=26)
+    assert v2.to_payload().hex() == "1234020" + "10bb80f001a"
+    assert v2.channels
+    assert m.decode_message(m.AmType.ANNOUNCE, v2.to_payload()) == v2
+    with pytest.raises(m.MessageError, match="home_channel 0 is not a channel"):
+        m.decode_message(m.AmType.ANNOUNCE, bytes.fromhex("123402010bb80f0000"))
+    with pytest.raises(m.MessageError, match="home_channel 0"):
+        m.Announce(1, 2, 1, 3000, 15, 0, home_channel=0).to_payload()
+    # version 2 without a home channel is not a version 2 that can change channels
+    assert not m.Announce(1, 2, 1, 3000, 15, 0).channels
 
 
 def test_payloads_are_big_endian_and_signed_where_the_table_says() -> None:
