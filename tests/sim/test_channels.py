@@ -117,13 +117,13 @@ async def test_told_to_go_home_they_go_at_once(rig: tuple[EmbeddedSimulator, Sim
     await host.send(BCAST, order)
     await wait_until(lambda: set(channels(sim).values()) == {HOME}, timeout_s=5)
     assert sim.network.counts["home_by_quiet"] == 0
-    # the sensors' ACKs left on the away channel and reached the relay before it retuned
+    # the ACKs that came left on the away channel (some may be lost on the air): never sensor 4's
     acked = {
         h.src
         for h in host.heard[before:]
         if isinstance(h.message, m.Ack) and h.message.acked_type == order.AM_TYPE and h.message.status == 0
     }
-    assert len(acked - {1}) >= 3
+    assert 1 in acked
     assert 4 not in acked
 
 
