@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: run test lint bench browser systemd-tools reliability
+.PHONY: run test lint bench browser systemd-tools reliability deb check-deb
 
 # Two venv stamps: `make run` installs what running needs (the runtime dependencies only), and
 # the test targets add the test and browser extras to the same venv without rebuilding it.
@@ -38,6 +38,16 @@ systemd-tools:
 
 test: $(TEST_STAMP) browser systemd-tools lint
 	$(BIN)/python -m pytest
+	bash scripts/check-deb
+
+# wsn-snapd_VERSION_ARCH.deb (debian/, dh-virtualenv), built in a temporary copy of the tree; as
+# root it installs the build tools (debian/control's Build-Depends) when they are missing.
+deb:
+	bash scripts/build-deb
+
+# Build, install, check and purge the package (as root; `make test` ends with it).
+check-deb:
+	bash scripts/check-deb
 
 bench: $(TEST_STAMP)
 	$(BIN)/pip install --quiet -e '.[bench]'

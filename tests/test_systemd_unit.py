@@ -13,9 +13,11 @@ import pytest
 SYSTEMD = Path(__file__).resolve().parents[1] / "systemd"
 UNIT = SYSTEMD / "wsn-snapd.service"
 RULE = SYSTEMD / "99-snapd-relay.rules"
-# CI has no snapd in /usr/local/bin: the one message allowed.
+VENV_SNAPD = "/opt/venvs/wsn-snapd/bin/snapd"
+# CI has no snapd in /opt/venvs/wsn-snapd (scripts/check-deb verifies the installed unit, where
+# it is): the one message allowed.
 _ABSENT_BINARY = re.compile(
-    r"^wsn-snapd\.service: Command /usr/local/bin/snapd is not executable: No such file"
+    rf"^wsn-snapd\.service: Command {re.escape(VENV_SNAPD)} is not executable: No such file"
 )
 
 
@@ -58,7 +60,8 @@ def test_the_unit_has_the_promised_settings() -> None:
     ]:
         assert d[key] == [value], key
     assert "char-ttyUSB rw" in d["DeviceAllow"]
-    assert d["ExecStart"][0].split()[1:3] == ["run", "--config"]
+    # The venv of the Debian package and of the README's install by hand, and the conffile.
+    assert d["ExecStart"][0].split() == [VENV_SNAPD, "run", "--config", "/etc/wsn-snapd/snapd.toml"]
 
 
 _RULE_PAIR = re.compile(r'^[A-Z_]+(\{[A-Za-z_]+\})?(==|!=|\+=|=|:=)"[^"]*"$')
