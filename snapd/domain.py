@@ -76,6 +76,28 @@ class RoundState(enum.StrEnum):
         return self in (RoundState.COMPLETE, RoundState.STOPPED, RoundState.FAILED)
 
 
+class CalibrationSource(enum.StrEnum):
+    """Where the calibration in use came from (health, the first log line, positions)."""
+
+    HANDED = "handed"  # a calibration TOML handed over: --calibration FILE or [estimator] calibration
+    STORED = "stored"  # PUT /api/v1/calibration, kept in the state directory
+    SCENARIO = "scenario"  # the simulated scenario's own (sim://NAME)
+    DEFAULT = "default"  # the built-in model (a = -23, c = -37.7 dBm, sigma 3.9 dB)
+    REFINED = "refined"  # fitted by the estimator itself (self-calibration; reserved)
+
+
+@dataclass(frozen=True, slots=True)
+class CalibrationOrigin:
+    """The calibration in use: ``source``, and ``name`` (the file's path when handed, the
+    scenario's name for a scenario's; None for the others)."""
+
+    source: CalibrationSource = CalibrationSource.DEFAULT
+    name: str | None = None
+
+    def __str__(self) -> str:
+        return self.source.value if self.name is None else f"{self.source.value} ({self.name})"
+
+
 @dataclass(frozen=True, slots=True)
 class Health:
     status: Literal["ok"] = "ok"
@@ -85,6 +107,7 @@ class Health:
     nodes: int = 0  # sensors known
     uptime_s: float = 0.0
     version: str = ""
+    calibration: CalibrationOrigin = field(default_factory=CalibrationOrigin)
 
 
 @dataclass(frozen=True, slots=True)

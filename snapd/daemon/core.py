@@ -15,6 +15,7 @@ import logging
 import re
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 
 from aiohttp import web
 
@@ -35,6 +36,8 @@ from snapd.daemon.worker import Tracker
 from snapd.domain import (
     ROUNDS_PAGE_MAX,
     Anchor,
+    CalibrationOrigin,
+    CalibrationSource,
     Conflict,
     Event,
     EventStream,
@@ -54,7 +57,8 @@ from snapd.estimator.calibration import Calibration
 from snapd.formats import read_calibration_toml, read_positions_csv
 from snapd.rounds.discovery import DiscoveryTask, node_info
 from snapd.rounds.engine import Rotation
-from snapd.sim.embedded import EmbeddedSimulator
+from snapd.sim.embedded import EmbeddedSimulator, resolve_scenario
+from snapd.sim.scenario import Scenario
 from snapd.store.aio import AsyncStore
 from snapd.store.database import Store
 from snapd.wire.link import LinkEvent, LinkState, SerialLink
@@ -79,10 +83,19 @@ def _cursor(after: str | None) -> int | None:
 class Daemon:
     """snapd's running state; see the module docstring. Implements ``snapd.http.service.Service``."""
 
-    def __init__(self, settings: Settings, *, demo: bool = False) -> None:
+    def __init__(
+        self,
+        settings: Settings,
+        *,
+        demo: bool = False,
+        announce: Callable[[CalibrationOrigin | None], None] | None = None,
+    ) -> None:
         """``demo``: start continuous rounds as soon as the link is up (``snapd run`` without a
-        configuration or a serial port, so that positions show within seconds)."""
+        configuration or a serial port, so that positions show within seconds). ``announce``:
+        called once at start, before anything else is logged, with the calibration in use (None
+        when the start fails before it is known): the first log line."""
         self.settings = settings
+        self._announce_once = announce
         self.demo = demo
         self._demo_task: asyncio.Task[None] | None = None
         self._demo_running = False
@@ -103,7 +116,7 @@ class Daemon:
         self.bound: tuple[str, int] | None = None
         self._time_scale = 1.0
         """The simulator's time scale (simulated seconds per wall second); 1 on a real network."""
-        self.sources = Sources("default", "none")
+        self.sources = Sources(CalibrationOrigin(), "none")
 
     # -- the parts (present between start and stop) ---------------------------------------------
 
@@ -143,10 +156,11 @@ class Daemon:
         """Bring every part up; raises SnapdError (a bad state dir, port, file) with a clear message."""
         s = self.settings
         state_dir = resolve_state_dir(s)
-        self._store = await AsyncStore.open(state_dir, busy_timeout_s=s.store.busy_timeout_s)
         try:
+            self._store = await AsyncStore.open(state_dir, busy_timeout_s=s.store.busy_timeout_s)
             await self._start_parts()
         except BaseException:
+            self._announce()  # what it was to run against, before the error that stopped it
             await self.stop()
             raise
         log.info(
@@ -156,23 +170,33 @@ class Daemon:
             self.sources.anchors,
         )
 
+    def _announce(self, calibration: CalibrationOrigin | None = None) -> None:
+        if self._announce_once is not None:
+            announce, self._announce_once = self._announce_once, None
+            announce(calibration)
+
     async def _start_parts(self) -> None:
         s = self.settings
+        device = self.url
+        time_scale = 1.0
+        scenario: tuple[Scenario, int, float, int] | None = None
+        if self.url.startswith(SIM_SCHEME):
+            try:
+                scenario = resolve_scenario(self.url, seed=None, time_scale=None, baudrate=None)
+            except UsageError as err:  # an unknown scenario or a bad scenario file
+                raise ConfigError(f"serial.url: {err}") from None
+        calibration, anchors, self.sources = await estimator_inputs(
+            self.settings.estimator, self.store, scenario[0] if scenario else None
+        )
+        self._announce(self.sources.calibration)
         interrupted = self.store.store.interrupted
         if interrupted:
             log.warning("rounds cut off by a restart, marked failed: %s", interrupted)
-        device = self.url
-        time_scale = 1.0
-        if self.url.startswith(SIM_SCHEME):
-            try:
-                self.sim = await EmbeddedSimulator.start(self.url)
-            except UsageError as err:  # an unknown scenario or a bad scenario file
-                raise ConfigError(f"serial.url: {err}") from None
+        if scenario is not None:
+            sc, seed, scale, baud = scenario
+            self.sim = await EmbeddedSimulator.start(sc, seed=seed, time_scale=scale, baudrate=baud)
             device = self.sim.device_path
             time_scale = self.sim.core.clock.time_scale
-        calibration, anchors, self.sources = await estimator_inputs(
-            self.settings.estimator, self.store, self.sim
-        )
         self._tracker = Tracker(calibration, anchors, s.estimator, on_positions=self._on_positions)
         self._link = SerialLink(
             device,
@@ -305,6 +329,9 @@ class Daemon:
         if self._tracker is not None:
             self._tracker.settings = est
             self._tracker.use(calibration=calibration, anchors=anchors)
+            if calibration is not None:
+                origin = CalibrationOrigin(CalibrationSource.HANDED, est.calibration)
+                self.sources = replace(self.sources, calibration=origin)
         changed = {
             k: v
             for k, v in est.model_dump().items()
@@ -353,6 +380,7 @@ class Daemon:
             nodes=len(self._rotation.nodes) if self._rotation is not None else 0,
             uptime_s=time.monotonic() - self._started,
             version=__version__,
+            calibration=self.sources.calibration,
         )
 
     async def nodes(self) -> Sequence[NodeInfo]:
@@ -432,6 +460,7 @@ class Daemon:
             raise InvalidRequest("; ".join(problems))
         await self.store.call(Store.set_calibration, calibration)
         self.tracker.use(calibration=calibration)
+        self.sources = replace(self.sources, calibration=CalibrationOrigin(CalibrationSource.STORED))
         log.info(
             "calibration replaced over the API (a=%g, c=%g, sigma=%g)",
             calibration.a,

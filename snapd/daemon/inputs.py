@@ -8,11 +8,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from snapd.config import EstimatorSettings, Settings
-from snapd.domain import Anchor
+from snapd.domain import Anchor, CalibrationOrigin, CalibrationSource
 from snapd.estimator.calibration import Calibration
 from snapd.formats import read_calibration_toml, read_positions_csv
 from snapd.rounds.engine import RotationSettings
-from snapd.sim.embedded import EmbeddedSimulator
+from snapd.sim.scenario import Scenario
 from snapd.store.aio import AsyncStore
 from snapd.store.database import Store
 
@@ -48,27 +48,35 @@ def serial_url(settings: Settings) -> str:
 class Sources:
     """Where the calibration and the anchors in use came from (logged at start)."""
 
-    calibration: str
+    calibration: CalibrationOrigin
     anchors: str
 
 
-async def estimator_inputs(
-    s: EstimatorSettings, store: AsyncStore, sim: EmbeddedSimulator | None
-) -> tuple[Calibration, dict[int, tuple[float, float]], Sources]:
-    """Calibration: the file, else the stored one, else the simulated scenario's, else the
-    default model. Anchors: the file, else the stored ones, else none (relative frame).
-    Raises InputFileError for a bad file."""
+def fallback_calibration(
+    s: EstimatorSettings, scenario: Scenario | None
+) -> tuple[Calibration, CalibrationOrigin]:
+    """The calibration used when none is stored: the file handed over, else the simulated
+    scenario's, else the default model. Raises InputFileError for a bad file."""
     if s.calibration:
-        calibration = read_calibration_toml(s.calibration)
-        cal_source = s.calibration
+        return read_calibration_toml(s.calibration), CalibrationOrigin(
+            CalibrationSource.HANDED, s.calibration
+        )
+    if scenario is not None:
+        return scenario.calibration, CalibrationOrigin(CalibrationSource.SCENARIO, scenario.name)
+    return Calibration(), CalibrationOrigin(CalibrationSource.DEFAULT)
+
+
+async def estimator_inputs(
+    s: EstimatorSettings, store: AsyncStore, scenario: Scenario | None
+) -> tuple[Calibration, dict[int, tuple[float, float]], Sources]:
+    """Calibration: the file handed over, else the stored one, else the simulated scenario's,
+    else the default model. Anchors: the file, else the stored ones, else none (relative frame).
+    Raises InputFileError for a bad file."""
+    stored = None if s.calibration else await store.call(Store.get_calibration)
+    if stored is not None:
+        calibration, origin = stored, CalibrationOrigin(CalibrationSource.STORED)
     else:
-        stored = await store.call(Store.get_calibration)
-        if stored is not None:
-            calibration, cal_source = stored, "stored"
-        elif sim is not None:
-            calibration, cal_source = sim.calibration, f"scenario {sim.scenario.name}"
-        else:
-            calibration, cal_source = Calibration(), "default model"
+        calibration, origin = fallback_calibration(s, scenario)
     if s.anchors:
         anchors = read_positions_csv(s.anchors)
         anchor_source = s.anchors
@@ -76,7 +84,7 @@ async def estimator_inputs(
         stored_anchors = await store.call(Store.get_anchors)
         anchors = {a.id: (a.x, a.y) for a in stored_anchors or []}
         anchor_source = "stored" if anchors else "none (relative frame)"
-    return calibration, anchors, Sources(cal_source, anchor_source)
+    return calibration, anchors, Sources(origin, anchor_source)
 
 
 def calibration_problems(cal: Calibration) -> list[str]:

@@ -22,6 +22,7 @@ from snapd.config import Settings, load_settings
 from snapd.daemon import systemd
 from snapd.daemon.core import Daemon
 from snapd.daemon.inputs import DEFAULT_SIM_URL, serial_url
+from snapd.domain import CalibrationOrigin
 from snapd.errors import SnapdError
 from snapd.logs import LEVELS
 
@@ -30,17 +31,24 @@ log = logging.getLogger("snapd")
 STATUS_EVERY_S = 5.0
 
 
-def first_line(settings: Settings, *, config_path: str | Path | None, demo: bool = False) -> str:
-    """What the daemon runs against, said before anything else."""
+def first_line(
+    settings: Settings,
+    *,
+    config_path: str | Path | None,
+    demo: bool = False,
+    calibration: CalibrationOrigin | None = None,
+) -> str:
+    """What the daemon runs against, said before anything else: the relay and the calibration
+    in use (None: not known, because the start failed before the state directory was read)."""
     url = serial_url(settings)
+    cal = "" if calibration is None else f", calibration: {calibration}"
     if not settings.serial.url:
         why = "no --config or --serial given" if config_path is None else "serial.url is empty"
         then = "; continuous rounds start at once" if demo else ""
         return (
-            f"snapd {__version__}: {why}: running the embedded simulated network {DEFAULT_SIM_URL}"
-            f" with that scenario's calibration{then}"
+            f"snapd {__version__}: {why}: running the embedded simulated network {DEFAULT_SIM_URL}{cal}{then}"
         )
-    return f"snapd {__version__}: relay on {url}"
+    return f"snapd {__version__}: relay on {url}{cal}"
 
 
 async def run_daemon(
@@ -51,10 +59,15 @@ async def run_daemon(
     demo: bool = False,
 ) -> int:
     """Run until SIGTERM or SIGINT; returns the exit code. Start-up errors raise SnapdError."""
-    log.info("%s", first_line(settings, config_path=config_path, demo=demo))
     loop = asyncio.get_running_loop()
     stopping = asyncio.Event()
-    daemon = Daemon(settings, demo=demo)
+
+    def announce(calibration: CalibrationOrigin | None) -> None:
+        # Called by the daemon as soon as it knows the calibration in use (a stored one is read
+        # from the state directory first), or before the error that stopped it earlier.
+        log.info("%s", first_line(settings, config_path=config_path, demo=demo, calibration=calibration))
+
+    daemon = Daemon(settings, demo=demo, announce=announce)
 
     def reload() -> None:
         systemd.reloading()

@@ -17,6 +17,7 @@ from pydantic import BeforeValidator, Field
 from snapd.domain import (
     ROUNDS_PAGE_DEFAULT,
     ROUNDS_PAGE_MAX,
+    CalibrationSource,
     MeasurementsPage,
     NodePosition,
     Positions,
@@ -53,6 +54,7 @@ __all__ = [
     "AnchorsIn",
     "AnchorsOut",
     "CalibrationIn",
+    "CalibrationOriginOut",
     "CalibrationOut",
     "DistanceOut",
     "DistanceQuery",
@@ -112,6 +114,14 @@ class ResetOut(OutModel):
     detail: str
 
 
+class CalibrationOriginOut(OutModel):
+    """Where the calibration in use came from: ``source``, and ``name`` (the file's path when
+    handed over, the scenario's name for a scenario's, else null)."""
+
+    source: CalibrationSource
+    name: str | None
+
+
 class HealthOut(OutModel):
     status: Literal["ok"]
     link: Literal["up", "down"]
@@ -120,6 +130,7 @@ class HealthOut(OutModel):
     nodes: int
     uptime_s: float
     version: str
+    calibration: CalibrationOriginOut
 
 
 class NodeOut(OutModel):

@@ -44,6 +44,8 @@ async def test_discover_then_a_round_locates_the_sensors(tmp_path: Path) -> None
         assert [n["relay"] for n in nodes].count(True) == 1
         health = (await daemon.get("/api/v1/health"))[1]
         assert health["link"] == "up"
+        assert health["calibration"] == {"source": "scenario", "name": "paper-exp1"}
+        assert "calibration: scenario (paper-exp1)" in daemon.log().splitlines()[0]
 
         events: list[tuple[str, dict[str, Any]]] = []
         listener = asyncio.create_task(_events(daemon, events))
