@@ -110,6 +110,12 @@ class Health:
     calibration: CalibrationOrigin = field(default_factory=CalibrationOrigin)
 
 
+NodeState = Literal["idle", "active", "passive", "failed", "unsupported"]
+"""A sensor's state: ``active`` (its turn in the running round), ``passive`` (in the running
+round, not its turn), ``failed`` (did not complete its turn in the running or the last round),
+``idle`` (no round runs), ``unsupported`` (announces another protocol version: left out)."""
+
+
 @dataclass(frozen=True, slots=True)
 class NodeInfo:
     """A known sensor, as last announced."""
@@ -119,7 +125,7 @@ class NodeInfo:
     battery_mv: int | None = None
     rssi_kind: Literal["dbm", "adc"] = "dbm"
     tx_power: int | None = None
-    state: str = "unknown"  # e.g. "idle", "active", "failed", "unsupported"
+    state: NodeState = "idle"
     fw_version: int | None = None
     relay: bool = False
     warning: str | None = None  # e.g. "protocol version 2 is not supported: left out of rounds"

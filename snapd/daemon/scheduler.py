@@ -23,6 +23,7 @@ from snapd.domain import (
     Conflict,
     Event,
     InvalidRequest,
+    NodeState,
     Positions,
     Round,
     RoundProgress,
@@ -104,7 +105,7 @@ class RoundScheduler:
     def active_node(self) -> int | None:
         return self._run.active if self._run is not None else None
 
-    def node_state(self, node: int) -> str:
+    def node_state(self, node: int) -> NodeState:
         """``active``, ``passive`` (in the running round), ``failed`` (in the running or the
         last round) or ``idle``."""
         run = self._run

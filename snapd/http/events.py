@@ -5,10 +5,17 @@ matching GET endpoint: a round, the positions, a node, or the link state). A cli
 reconnects with ``Last-Event-ID`` (an EventSource does it by itself), or with
 ``?last_event_id=`` when it cannot set headers (the header wins), gets the events it missed, or
 one ``reset`` event (``ResetOut``) when they cannot be replayed: it re-fetches the state, and
-resumes from the reset's id. A new stream starts with the ``retry:`` hint and the id to resume
-from. An idle stream gets a comment line every ``http.sse_heartbeat_s`` so that proxies keep it
-open; the stream ends when the client goes away, falls too far behind (it then resumes by
-reconnecting), or the server shuts down.
+resumes from the reset's id. A new stream starts with the ``retry:`` hint and a comment line
+naming the daemon process's boot id and, when it replays nothing, the id it starts after
+(``: boot <boot>, after <boot>-<n>``). An idle stream gets a comment line every
+``http.sse_heartbeat_s`` so that proxies keep it open; the stream ends when the client goes
+away, falls too far behind (it then resumes by reconnecting), or the server shuts down.
+
+Only events end with a blank line. A blank line after the opening or a heartbeat would make some
+clients hand out an event without data: httpx-sse does, for every blank line once it has seen
+an ``id:`` (it keeps the last id, as the standard says, and dispatches whenever one is set).
+The opening's ``retry:`` field takes effect as it is read, and is also carried by the first
+event; an ``id:`` in the opening would be one more data-less event, so the start id is a comment.
 """
 
 from __future__ import annotations
@@ -20,7 +27,7 @@ from typing import Any
 from aiohttp import web
 from pydantic import BaseModel
 
-from snapd.domain import Event, LinkStatus, NodeInfo, Positions, Round, StreamReset
+from snapd.domain import Event, EventStream, LinkStatus, NodeInfo, Positions, Round, StreamReset
 from snapd.http import schemas as s
 from snapd.http.keys import CLOSING_KEY, SERVICE_KEY, SETTINGS_KEY, STATS_KEY
 
@@ -74,6 +81,14 @@ class EncodedEvents:
 ENCODED_KEY = web.AppKey("encoded_events", EncodedEvents)
 
 
+def opening_comment(stream: EventStream) -> str:
+    """The stream's first comment line: the boot id (the part of every event id before its
+    last ``-``) and, for a stream that replays nothing, the last event published before it."""
+    boot = stream.start_id.rpartition("-")[0]
+    after = "" if stream.replayed else f", after {stream.start_id}"
+    return f": boot {boot}{after}"
+
+
 def last_event_id(request: web.Request) -> str | None:
     """The id the client resumes from: the ``Last-Event-ID`` header, else ``?last_event_id=``.
 
@@ -99,11 +114,7 @@ async def events(request: web.Request) -> web.StreamResponse:
     pending: asyncio.Future[Any] | None = None
     try:
         async with service.subscribe_events(last_event_id(request)) as stream:
-            # A stream that replays nothing says where it starts, so that a client that loses it
-            # before any event still resumes from here; one that replays must not (a client cut
-            # off during the replay resumes from the last replayed event it got).
-            start = "" if stream.replayed else f"id: {stream.start_id}\n"
-            await response.write(f"retry: {RETRY_MS}\n{start}\n".encode())
+            await response.write(f"retry: {RETRY_MS}\n{opening_comment(stream)}\n".encode())
             while not closing.is_set():
                 if pending is None:
                     pending = asyncio.ensure_future(anext(stream))
@@ -117,7 +128,7 @@ async def events(request: web.Request) -> web.StreamResponse:
                     pending = None
                     await response.write(request.app[ENCODED_KEY].encode(event))
                 elif not done:
-                    await response.write(b": keepalive\n\n")
+                    await response.write(b": keepalive\n")
     except (ConnectionResetError, StopAsyncIteration):
         pass  # the client left, or the service ended the stream
     finally:

@@ -3,6 +3,8 @@
 Every model's JSON schema goes into ``components/schemas`` (pydantic's ``$defs`` are hoisted
 there by ``ref_template``); operations refer to them. Nothing is written by hand but the
 summaries and the few non-JSON endpoints (events, metrics, the page, this document).
+Enumerations are named components too (``schema_base``). An operation's id is its handler's
+name, verb first (``get_``, ``list_``, ``start_``, ``stop_``, ``put_``, ``query_``, ``stream_``).
 """
 
 from __future__ import annotations
@@ -34,11 +36,12 @@ _ERRORS = {
     503: "the daemon cannot serve this now (e.g. its disk is full); detail says why",
 }
 
-# (method, path, summary, media type, description) of the endpoints that are not JSON.
-_OTHER: tuple[tuple[str, str, str, str, str], ...] = (
+# (method, path, operationId, summary, media type, description) of the endpoints that are not JSON.
+_OTHER: tuple[tuple[str, str, str, str, str, str], ...] = (
     (
         "GET",
         "/api/v1/events",
+        "stream_events",
         "Server-sent events",
         "text/event-stream",
         "Events `round` (RoundOut), `positions` (PositionsOut), `node` (NodeOut) and `link` (LinkOut);"
@@ -46,11 +49,12 @@ _OTHER: tuple[tuple[str, str, str, str, str], ...] = (
         " new in every daemon process). A client reconnecting with `Last-Event-ID` (or"
         " `?last_event_id=`) gets the events it missed from a bounded replay buffer, or one `reset`"
         " event (ResetOut) when they cannot be replayed: re-fetch the state, then go on. The stream"
-        " starts with a `retry:` hint; idle streams get a comment line as a heartbeat.",
+        " starts with a `retry:` hint and a comment line naming the id it starts after; idle streams"
+        " get a comment line as a heartbeat. Neither is an event: every event has data.",
     ),
-    ("GET", "/metrics", "Prometheus metrics", "text/plain", "Text exposition format 0.0.4."),
-    ("GET", "/openapi.json", "This document", "application/json", "OpenAPI 3.1."),
-    ("GET", "/", "The live map page", "text/html", "The map of the sensors' positions."),
+    ("GET", "/metrics", "get_metrics", "Prometheus metrics", "text/plain", "Text exposition format 0.0.4."),
+    ("GET", "/openapi.json", "get_openapi", "This document", "application/json", "OpenAPI 3.1."),
+    ("GET", "/", "get_page", "The live map page", "text/html", "The map of the sensors' positions."),
 )
 
 
@@ -169,11 +173,11 @@ def build(endpoints: Sequence[Endpoint], *, token_required: bool) -> dict[str, A
         if token_required and ep.method in STATE_CHANGING:
             op["security"] = [{"bearer": []}]
         paths.setdefault(ep.path, {})[ep.method.lower()] = op
-    for method, path, summary, media, description in _OTHER:
+    for method, path, operation, summary, media, description in _OTHER:
         other: dict[str, Any] = {
             "summary": summary,
             "description": description,
-            "operationId": re.sub(r"\W+", "_", path).strip("_") or "page",
+            "operationId": operation,
             "responses": {
                 "200": {"description": summary, "content": {media: {"schema": {"type": "string"}}}}
             },

@@ -75,16 +75,16 @@ def round_id(request: web.Request) -> int:
     return int(text)
 
 
-async def health(request: web.Request) -> web.Response:
+async def get_health(request: web.Request) -> web.Response:
     return json_ok(s.HealthOut.from_domain(await request.app[SERVICE_KEY].health()))
 
 
-async def nodes(request: web.Request) -> web.Response:
+async def list_nodes(request: web.Request) -> web.Response:
     found = await request.app[SERVICE_KEY].nodes()
     return json_ok(s.NodesOut(nodes=[s.NodeOut.from_domain(n) for n in found]))
 
 
-async def positions(request: web.Request) -> web.Response:
+async def get_positions(request: web.Request) -> web.Response:
     # The most polled resource: the same (frozen) Positions is serialized once, however often read.
     current = await request.app[SERVICE_KEY].positions()
     return json_bytes(request.app[POSITIONS_CACHE_KEY].json(current))
@@ -114,12 +114,12 @@ async def stop_round(request: web.Request) -> web.Response:
     return json_ok(s.RoundOut.from_domain(await request.app[SERVICE_KEY].stop_round(round_id(request))))
 
 
-async def round_positions(request: web.Request) -> web.Response:
+async def get_round_positions(request: web.Request) -> web.Response:
     found = await request.app[SERVICE_KEY].round_positions(round_id(request))
     return json_ok(s.PositionsOut.from_domain(found))
 
 
-async def measurements(request: web.Request) -> web.Response:
+async def list_measurements(request: web.Request) -> web.Response:
     q = read_query(request, s.MeasurementsQuery)
     page = await request.app[SERVICE_KEY].measurements(q.round, q.after, q.limit)
     return json_ok(s.MeasurementsOut.from_domain(page))
@@ -209,7 +209,7 @@ async def put_anchors(request: web.Request) -> web.Response:
     return json_ok(_anchors_out(used))
 
 
-async def truth(request: web.Request) -> web.Response:
+async def get_sim_truth(request: web.Request) -> web.Response:
     found = await request.app[SERVICE_KEY].truth()
     if found is None:
         raise ApiError(404, "no ground truth: this is a real sensor network, not the simulator")
@@ -235,9 +235,9 @@ class Endpoint:
 API = "/api/v1"
 
 ENDPOINTS: tuple[Endpoint, ...] = (
-    Endpoint("GET", f"{API}/health", health, "Liveness and the link's state", s.HealthOut),
-    Endpoint("GET", f"{API}/nodes", nodes, "The known sensors", s.NodesOut),
-    Endpoint("GET", f"{API}/positions", positions, "The latest positions", s.PositionsOut),
+    Endpoint("GET", f"{API}/health", get_health, "Liveness and the link's state", s.HealthOut),
+    Endpoint("GET", f"{API}/nodes", list_nodes, "The known sensors", s.NodesOut),
+    Endpoint("GET", f"{API}/positions", get_positions, "The latest positions", s.PositionsOut),
     Endpoint(
         "POST", f"{API}/rounds", start_round, "Start a round", s.RoundOut, 202, body=s.RoundIn, errors=(409,)
     ),
@@ -262,7 +262,7 @@ ENDPOINTS: tuple[Endpoint, ...] = (
     Endpoint(
         "GET",
         f"{API}/rounds/{{id}}/positions",
-        round_positions,
+        get_round_positions,
         "The final positions of a round",
         s.PositionsOut,
         errors=(404, 409),
@@ -270,7 +270,7 @@ ENDPOINTS: tuple[Endpoint, ...] = (
     Endpoint(
         "GET",
         f"{API}/measurements",
-        measurements,
+        list_measurements,
         "A round's raw samples, paged",
         s.MeasurementsOut,
         query=s.MeasurementsQuery,
@@ -326,7 +326,7 @@ ENDPOINTS: tuple[Endpoint, ...] = (
     Endpoint(
         "GET",
         f"{API}/sim/truth",
-        truth,
+        get_sim_truth,
         "The simulated network's true positions",
         s.AnchorsOut,
         errors=(404,),

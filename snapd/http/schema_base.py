@@ -1,11 +1,18 @@
-"""What the HTTP models share: number types with their bounds, and the three model bases
-(answers, strict JSON bodies, lax query strings)."""
+"""What the HTTP models share: number types with their bounds, the enumerations, and the three
+model bases (answers, strict JSON bodies, lax query strings).
+
+Each enumeration is a named type (``TypeAliasType``), so that the OpenAPI document holds it once
+under ``components/schemas`` and every field refers to it: a generated client gets one
+``Frame`` type, not one copy per model that has a frame."""
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Self
+from typing import Annotated, Any, Literal, Self
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
+from typing_extensions import TypeAliasType
+
+from snapd import domain
 
 
 def whole_number(value: object) -> object:
@@ -23,6 +30,87 @@ Finite = Annotated[float, Field(allow_inf_nan=False)]
 # a number is a typo (and squares of it would overflow).
 Coordinate = Annotated[float, Field(ge=-1e6, le=1e6, allow_inf_nan=False)]
 SensorId = Annotated[int, Field(ge=1, le=65534), BeforeValidator(whole_number)]
+
+
+Frame = TypeAliasType(
+    "Frame",
+    Annotated[
+        Literal["relative", "absolute"],
+        Field(
+            description="relative: the sensors' geometry only (any rotation, reflection and shift of it"
+            " fits the data); absolute: the anchors' frame, in metres"
+        ),
+    ],
+)
+Stage = TypeAliasType(
+    "Stage",
+    Annotated[
+        Literal["none", "streaming", "final"],
+        Field(
+            description="none: nothing estimated yet; streaming: updated as a round's samples arrive;"
+            " final: a round's closing batch solve"
+        ),
+    ],
+)
+RoundState = TypeAliasType(
+    "RoundState",
+    Annotated[
+        Literal["pending", "running", "complete", "stopped", "failed"],
+        Field(description="a round's lifecycle; complete, stopped and failed are final"),
+    ],
+)
+NodeState = TypeAliasType(
+    "NodeState",
+    Annotated[
+        domain.NodeState,
+        Field(
+            description="active: its turn in the running round; passive: in the running round, not its"
+            " turn; failed: did not complete its turn (running or last round); idle: no round runs;"
+            " unsupported: announces another protocol version, left out of rounds"
+        ),
+    ],
+)
+Flag = TypeAliasType(
+    "Flag",
+    Annotated[
+        Literal[
+            "no_links",
+            "too_few_links",
+            "disconnected",
+            "not_rigid",
+            "flip_ambiguous",
+            "outlier",
+            "biased",
+            "moving",
+        ],
+        Field(
+            description="how far to trust a position: no_links, too_few_links, disconnected, not_rigid"
+            " and flip_ambiguous make it not localizable; outlier: its links disagree with the fit;"
+            " biased: its RSSI is offset from the others'; moving: it moved during the round"
+        ),
+    ],
+)
+ResetReason = TypeAliasType(
+    "ResetReason",
+    Annotated[
+        domain.ResetReason,
+        Field(
+            description="restarted: the id is another daemon process's; too_old: more events passed than"
+            " the replay buffer keeps (http.sse_replay_events); unknown_id: not an id this daemon issued"
+        ),
+    ],
+)
+LinkState = TypeAliasType(
+    "LinkState",
+    Annotated[Literal["up", "down"], Field(description="the serial link to the relay mote")],
+)
+RssiUnit = TypeAliasType(
+    "RssiUnit",
+    Annotated[
+        Literal["dbm", "adc"],
+        Field(description="dbm: RSSI in dBm; adc: the CC1000's raw 10-bit ADC reading (higher is weaker)"),
+    ],
+)
 
 
 class OutModel(BaseModel):

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated
 
 from pydantic import Field
 
-from snapd.http.schema_base import Coordinate, OutModel, QueryModel, SensorId
+from snapd.http.schema_base import Coordinate, Frame, OutModel, QueryModel, SensorId, Stage
 
 ROUND_ID_MAX = 999_999_999_999
 """The largest round id a request may name (12 digits, as in the path): the store's ids are
@@ -59,8 +59,8 @@ class HitOut(OutModel):
 class QueryOut(OutModel):
     """A query's answer in the frame of the positions it was computed on."""
 
-    frame: Literal["relative", "absolute"]
-    stage: Literal["none", "streaming", "final"]
+    frame: Frame
+    stage: Stage
     round: int | None
     nodes: list[HitOut]
     excluded: list[int] = Field(description="sensors left out because they are not localizable")
@@ -71,8 +71,8 @@ class NearestOut(QueryOut):
 
 
 class DistanceOut(OutModel):
-    frame: Literal["relative", "absolute"]
-    stage: Literal["none", "streaming", "final"]
+    frame: Frame
+    stage: Stage
     round: int | None
     a: int
     b: int

@@ -3,13 +3,13 @@ bounded on the way in, as they are on the way out (what a file allowed is shown,
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated
 
 from pydantic import AfterValidator, Field, RootModel, field_validator
 
 from snapd.estimator.calibration import Calibration
 from snapd.formats import calibration_to_dict
-from snapd.http.schema_base import BodyModel, Coordinate, OutModel, SensorId
+from snapd.http.schema_base import BodyModel, Coordinate, OutModel, RssiUnit, SensorId
 
 
 def _nonzero(value: float) -> float:
@@ -43,7 +43,7 @@ class NodeCalibrationIn(BodyModel):
 class CalibrationIn(BodyModel):
     """The body of PUT /api/v1/calibration: the calibration TOML's ``[calibration]`` table as JSON."""
 
-    unit: Literal["dbm", "adc"] = "dbm"
+    unit: RssiUnit = "dbm"
     a: Slope = -23.0
     b: Scale = 1.0
     c: Level = -37.7
@@ -65,7 +65,7 @@ class NodeCalibrationOut(OutModel):
 class CalibrationOut(OutModel):
     """The calibration in use (INTERFACE.md: the TOML's content as JSON)."""
 
-    unit: Literal["dbm", "adc"]
+    unit: RssiUnit
     a: float
     b: float
     c: float

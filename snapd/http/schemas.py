@@ -24,7 +24,20 @@ from snapd.domain import (
     Round,
     RoundsPage,
 )
-from snapd.http.schema_base import BodyModel, OutModel, QueryModel, whole_number
+from snapd.http.schema_base import (
+    BodyModel,
+    Flag,
+    Frame,
+    LinkState,
+    NodeState,
+    OutModel,
+    QueryModel,
+    ResetReason,
+    RoundState,
+    RssiUnit,
+    Stage,
+    whole_number,
+)
 from snapd.http.schema_queries import (
     ROUND_ID_MAX,
     DistanceOut,
@@ -100,17 +113,14 @@ class EmptyIn(BodyModel):
 class LinkOut(OutModel):
     """The ``link`` event: the serial link went up or down."""
 
-    state: Literal["up", "down"]
+    state: LinkState
     reason: str
 
 
 class ResetOut(OutModel):
     """The ``reset`` event: the missed events cannot be replayed; re-fetch the state."""
 
-    reason: Literal["restarted", "too_old", "unknown_id"] = Field(
-        description="restarted: the id is another daemon process's; too_old: more events passed than"
-        " the replay buffer keeps (http.sse_replay_events); unknown_id: not an id this daemon issued"
-    )
+    reason: ResetReason
     detail: str
 
 
@@ -124,7 +134,7 @@ class CalibrationOriginOut(OutModel):
 
 class HealthOut(OutModel):
     status: Literal["ok"]
-    link: Literal["up", "down"]
+    link: LinkState
     serial: str
     round: int | None
     nodes: int
@@ -137,9 +147,9 @@ class NodeOut(OutModel):
     id: int
     last_seen: datetime | None
     battery_mv: int | None
-    rssi_kind: Literal["dbm", "adc"]
+    rssi_kind: RssiUnit
     tx_power: int | None
-    state: str
+    state: NodeState
     fw_version: int | None
     relay: bool
     warning: str | None
@@ -155,7 +165,7 @@ class NodePositionOut(OutModel):
     y: float
     cov: list[list[float]] = Field(description="2x2 covariance in m^2, in the frame of the positions")
     localizable: bool
-    flags: list[str]
+    flags: list[Flag]
 
     @classmethod
     def from_domain(cls, n: NodePosition) -> NodePositionOut:
@@ -172,8 +182,8 @@ class NodePositionOut(OutModel):
 class PositionsOut(OutModel):
     """The positions JSON of INTERFACE.md."""
 
-    frame: Literal["relative", "absolute"]
-    stage: Literal["none", "streaming", "final"]
+    frame: Frame
+    stage: Stage
     round: int | None
     updated_at: datetime | None
     nodes: list[NodePositionOut]
@@ -212,7 +222,7 @@ class ProgressOut(OutModel):
 
 class RoundOut(OutModel):
     id: int
-    state: Literal["pending", "running", "complete", "stopped", "failed"]
+    state: RoundState
     wire_id: int
     reason: str | None
     progress: ProgressOut

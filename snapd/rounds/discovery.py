@@ -15,7 +15,7 @@ from collections.abc import Awaitable, Callable, Sequence
 from datetime import UTC, datetime
 
 from snapd.config import DiscoverySettings
-from snapd.domain import NodeInfo
+from snapd.domain import NodeInfo, NodeState
 from snapd.rounds.engine import KnownNode, Rotation
 from snapd.wire.link import LinkError, LinkEvent, LinkState, SerialLink
 from snapd.wire.relay import AnswerTimeout
@@ -27,7 +27,7 @@ GAP_RETRIES = 3
 """Extra discoveries for sensors missing from the ids 1..highest, before rounds go on without them."""
 
 
-def node_info(known: KnownNode, *, state: str = "idle") -> NodeInfo:
+def node_info(known: KnownNode, *, state: NodeState = "idle") -> NodeInfo:
     """A discovered sensor as the API shows it."""
     ann = known.announce
     warning = None

@@ -7,9 +7,9 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict
 from datetime import UTC, datetime
-from typing import Any, Literal, cast
+from typing import Any, Literal, cast, get_args
 
-from snapd.domain import Anchor, Cov2, NodePosition, Positions, RoundProgress
+from snapd.domain import Anchor, Cov2, NodePosition, NodeState, Positions, RoundProgress
 from snapd.estimator.calibration import Calibration
 from snapd.formats import calibration_from_dict, calibration_to_dict
 
@@ -25,6 +25,15 @@ def from_epoch(seconds: float | None) -> datetime | None:
 def iso(when: datetime | None) -> str | None:
     """ISO 8601 in UTC with a ``Z`` (INTERFACE.md: timestamps in JSON)."""
     return None if when is None else when.astimezone(UTC).isoformat().replace("+00:00", "Z")
+
+
+def node_state(text: str) -> NodeState:
+    """A stored sensor state; one this version does not know (``unknown`` from an older
+    database) reads as ``idle``, which it is until a round runs."""
+    for state in get_args(NodeState):
+        if text == state:
+            return cast(NodeState, state)
+    return "idle"
 
 
 def progress_to_json(progress: RoundProgress) -> str:

@@ -368,7 +368,7 @@ class Store:
                 battery_mv=r["battery_mv"],
                 rssi_kind="adc" if r["rssi_kind"] == "adc" else "dbm",
                 tx_power=r["tx_power"],
-                state=str(r["state"]),
+                state=codec.node_state(str(r["state"])),
                 fw_version=r["fw_version"],
                 relay=bool(r["relay"]),
                 warning=r["warning"],

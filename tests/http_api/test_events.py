@@ -17,28 +17,42 @@ from tests.http_api.conftest import Client, ClientMaker
 from tests.http_api.fake_service import FakeService
 
 
+async def _line(response: web.StreamResponse | object) -> str:
+    raw: bytes = await response.content.readline()  # type: ignore[attr-defined]
+    return raw.decode().rstrip("\n")
+
+
+async def _opening(response: web.StreamResponse | object) -> str:
+    """A new stream's first two lines, the retry hint and a comment: the comment's text."""
+    assert await _line(response) == "retry: 2000"
+    comment = await _line(response)
+    assert comment.startswith(": boot "), comment
+    return comment[2:]
+
+
 async def _next_block(response: web.StreamResponse | object) -> dict[str, str]:
-    """The fields of the next SSE block, a comment as ':'."""
+    """The fields of the next event, or a comment line (a heartbeat) as {':': its text}.
+
+    Every blank line must end an event: a blank line after nothing, or after a comment, is what
+    makes clients such as httpx-sse hand out an event without data."""
     lines: list[str] = []
     while True:
-        raw = await response.content.readline()  # type: ignore[attr-defined]
-        line = raw.decode().rstrip("\n")
+        line = await _line(response)
         if not line:
-            if lines:
-                break
-            continue
+            assert lines, "a blank line that ends no event (or the end of the stream)"
+            break
+        if line.startswith(":") and not lines:
+            return {":": line[1:].strip()}
         lines.append(line)
-    if lines[0].startswith(":"):
-        return {":": lines[0][1:].strip()}
     return dict(line.split(": ", 1) for line in lines)
 
 
 async def _next_message(response: web.StreamResponse | object) -> tuple[str, str]:
-    """The next SSE block as (kind, value): ('event name', data), ('', retry) or (':', comment)."""
+    """The next SSE block as (kind, value): ('event name', data) or (':', comment)."""
     fields = await _next_block(response)
     if ":" in fields:
         return ":", fields[":"]
-    return fields.get("event", ""), fields.get("data", fields.get("retry", ""))
+    return fields["event"], fields["data"]
 
 
 async def _wait_subscribed(service: FakeService) -> None:
@@ -52,7 +66,7 @@ async def _wait_subscribed(service: FakeService) -> None:
 async def test_events_carry_the_api_models(client: Client, service: FakeService) -> None:
     async with client.get("/api/v1/events") as stream:
         assert stream.headers["Content-Type"] == "text/event-stream"
-        assert await _next_message(stream) == ("", "2000")  # the retry hint
+        await _opening(stream)
         await _wait_subscribed(service)
         await client.post("/api/v1/rounds", json={"polls": 4})
         service.hub.publish(Event("link", LinkStatus("down", "read error: EIO")))
@@ -81,7 +95,7 @@ async def test_idle_streams_get_heartbeats(aiohttp_client: ClientMaker, service:
     quick = load_settings(None, env={}, overrides={"http.sse_heartbeat_s": 0.02})
     client: TestClient[web.Request, web.Application] = await aiohttp_client(make_app(service, quick))
     async with client.get("/api/v1/events") as stream:
-        await _next_message(stream)
+        await _opening(stream)
         assert await _next_message(stream) == (":", "keepalive")
         service.hub.publish(Event("link", LinkStatus("up", "opened")))
         # The read pending across heartbeats still gets the event.
@@ -95,7 +109,7 @@ async def test_shutdown_ends_open_streams(aiohttp_client: ClientMaker, service: 
         make_app(service, load_settings(None, env={}))
     )
     stream = await client.get("/api/v1/events")
-    await _next_message(stream)
+    await _opening(stream)
     await _wait_subscribed(service)
     await client.app.shutdown()
     # The server ends the response: the body reaches EOF instead of hanging.
@@ -117,7 +131,7 @@ async def test_every_event_has_an_increasing_id_and_a_new_stream_says_where_it_s
     boot = service.hub.boot
     service.hub.publish(Event("link", LinkStatus("up", "before")))
     async with client.get("/api/v1/events") as stream:
-        assert await _next_block(stream) == {"retry": "2000", "id": f"{boot}-1"}
+        assert await _opening(stream) == f"boot {boot}, after {boot}-1"
         await _wait_subscribed(service)
         for k in range(3):
             service.hub.publish(Event("node", NodeInfo(id=k + 1)))
@@ -126,9 +140,9 @@ async def test_every_event_has_an_increasing_id_and_a_new_stream_says_where_it_s
 
 
 async def _read_events(client: Client, count: int, **kwargs: object) -> list[dict[str, str]]:
-    """The first ``count`` events of a new stream (its preamble checked and skipped)."""
+    """The first ``count`` events of a new stream (its opening checked and skipped)."""
     async with client.get("/api/v1/events", **kwargs) as stream:  # type: ignore[arg-type]
-        assert (await _next_block(stream))["retry"] == "2000"
+        assert ", after" not in await _opening(stream)  # it replays (or resets): no start id
         return [await _next_block(stream) for _ in range(count)]
 
 
@@ -142,7 +156,7 @@ async def _wait_unsubscribed(service: FakeService) -> None:
 
 async def test_a_client_that_reconnects_gets_what_it_missed(client: Client, service: FakeService) -> None:
     async with client.get("/api/v1/events") as stream:
-        await _next_block(stream)
+        await _opening(stream)
         await _wait_subscribed(service)
         await client.post("/api/v1/rounds", json={"polls": 4})
         seen = await _next_block(stream)

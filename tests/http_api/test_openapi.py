@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
-from typing import Any
+import ast
+import re
+from pathlib import Path
+from typing import Any, get_args
 
 import jsonschema
 from openapi_spec_validator import validate
 
+import snapd.estimator
+from snapd import domain
 from snapd.http.routes import ENDPOINTS
+from snapd.http.schema_base import Flag, NodeState
 from snapd.http.schemas import RoundIn
 from tests.http_api.conftest import Client
 from tests.http_api.fake_service import FakeService
@@ -39,6 +45,90 @@ async def test_with_a_token_the_state_changing_operations_say_so(token_client: C
     assert "401" in post["responses"]
     assert "security" not in doc["paths"]["/api/v1/rounds"]["get"]
     assert doc["components"]["securitySchemes"]["bearer"]["scheme"] == "bearer"
+
+
+def _refs(node: Any) -> list[str]:
+    if isinstance(node, dict):
+        found = [node["$ref"]] if "$ref" in node else []
+        return found + [r for value in node.values() for r in _refs(value)]
+    if isinstance(node, list):
+        return [r for value in node for r in _refs(value)]
+    return []
+
+
+def _inline_enums(node: Any, where: str = "") -> list[str]:
+    """Where an ``enum`` is written out inside a model's schema instead of referring to one."""
+    if isinstance(node, dict):
+        found = [where] if "enum" in node and len(node["enum"]) > 1 else []
+        return found + [w for key, value in node.items() for w in _inline_enums(value, f"{where}/{key}")]
+    if isinstance(node, list):
+        return [w for i, value in enumerate(node) for w in _inline_enums(value, f"{where}/{i}")]
+    return []
+
+
+async def test_enumerations_are_named_components_that_fields_refer_to(client: Client) -> None:
+    doc = await (await client.get("/openapi.json")).json()
+    schemas = doc["components"]["schemas"]
+    for name in ("Frame", "Stage", "NodeState", "RoundState", "Flag", "LinkState", "RssiUnit", "ResetReason"):
+        assert schemas[name]["type"] == "string", name
+        assert schemas[name]["description"], name
+    assert schemas["NodeState"]["enum"] == list(get_args(domain.NodeState))
+    node_out = schemas["NodeOut"]["properties"]
+    assert node_out["state"] == {"$ref": "#/components/schemas/NodeState"}
+    assert schemas["NodePositionOut"]["properties"]["flags"]["items"] == {"$ref": "#/components/schemas/Flag"}
+    for model in ("PositionsOut", "QueryOut", "NearestOut", "DistanceOut"):
+        assert schemas[model]["properties"]["frame"] == {"$ref": "#/components/schemas/Frame"}, model
+        assert schemas[model]["properties"]["stage"] == {"$ref": "#/components/schemas/Stage"}, model
+    # One enum written out in a model is one more copy in a generated client. Every reference
+    # resolves.
+    inline = [
+        w for name, schema in schemas.items() if "enum" not in schema for w in _inline_enums(schema, name)
+    ]
+    assert inline == []
+    for ref in _refs(doc["paths"]) + _refs(schemas):
+        assert ref.removeprefix("#/components/schemas/") in schemas, ref
+
+
+async def test_operation_ids_are_unique_and_verb_first(client: Client) -> None:
+    doc = await (await client.get("/openapi.json")).json()
+    ids = [op["operationId"] for ops in doc["paths"].values() for op in ops.values()]
+    assert len(ids) == len(set(ids))
+    verbs = ("get", "list", "start", "stop", "put", "delete", "query", "stream")
+    odd = [i for i in ids if not re.fullmatch(rf"({'|'.join(verbs)})_[a-z_]+", i)]
+    assert odd == []
+    assert doc["paths"]["/api/v1/events"]["get"]["operationId"] == "stream_events"
+
+
+def _flags_in_source(root: Path) -> set[str]:
+    """Every string the estimator puts into a ``flags`` value: ``flags[k].append("x")``,
+    ``flags = ("x",)`` and the like, found in its syntax tree (wherever the code moves)."""
+    found: set[str] = set()
+    for path in root.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            values: list[ast.expr] = []
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute):
+                target = ast.unparse(node.func.value)
+                if node.func.attr in ("append", "add") and "flags" in target:
+                    values = list(node.args)
+            elif isinstance(node, ast.Assign | ast.AnnAssign):
+                targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+                if any("flags" in ast.unparse(t) for t in targets) and node.value is not None:
+                    values = [node.value]
+            for value in values:
+                for leaf in ast.walk(value):
+                    if isinstance(leaf, ast.Constant) and isinstance(leaf.value, str):
+                        found.add(leaf.value)
+    return found
+
+
+def test_every_flag_the_estimator_sets_is_in_the_flag_enumeration() -> None:
+    emitted = _flags_in_source(Path(snapd.estimator.__file__).parent)
+    assert {"outlier", "moving", "too_few_links"} <= emitted  # the search finds them
+    assert emitted <= set(get_args(get_args(Flag.__value__)[0]))
+
+
+def test_node_states_are_the_domain_ones() -> None:
+    assert get_args(get_args(NodeState.__value__)[0]) == get_args(domain.NodeState)
 
 
 async def test_schemas_come_from_the_models(client: Client) -> None:

@@ -32,9 +32,9 @@ async def test_a_real_server_answers_and_shuts_down_cleanly() -> None:
             # An open event stream must not keep the server from shutting down.
             stream = await session.get(f"{base}/api/v1/events")
             assert stream.status == 200
-            assert await stream.content.readuntil(b"\n\n") == b"retry: 2000\nid: %s-1\n\n" % (
-                service.hub.boot.encode()
-            )
+            boot = service.hub.boot.encode()
+            assert await stream.content.readline() == b"retry: 2000\n"
+            assert await stream.content.readline() == b": boot %s, after %s-1\n" % (boot, boot)
             await runner.cleanup()
             assert (await stream.content.read()).strip() == b""  # EOF: the server ended it
             stream.close()
