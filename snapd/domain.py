@@ -33,6 +33,9 @@ class Sample:
     t: float | None = None
     battery_mv: int | None = None
     tx_power: int | None = None
+    channel: int | None = None
+    """The radio channel it was measured on (a label, never 0; docs/protocol.md section 10.4);
+    None when not recorded (one channel)."""
 
 
 ROUNDS_PAGE_DEFAULT = 100

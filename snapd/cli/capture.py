@@ -78,8 +78,47 @@ def describe(frame: frames.Frame) -> str:
     return f"{head} {body}"
 
 
+class _Channels:
+    """Which radio channel the network is on, as the recording shows it (docs/protocol.md
+    section 10): a version 2 ANNOUNCE names the home channel, CONFIGURE(c) moves the network to
+    c, a broadcast SET_PASSIVE(0) sends it home. Unknown (None) on a version 1 network."""
+
+    def __init__(self) -> None:
+        self.home: int | None = None
+        self.now: int | None = None
+
+    def see(self, frame: frames.Frame) -> int | None:
+        """The channel of this frame's measurements (for reports), after following it."""
+        if isinstance(frame, frames.AckFrame):
+            return None
+        try:
+            message = m.from_packet(frame.packet)
+        except m.MessageError:
+            return None
+        if isinstance(message, m.Announce) and message.home_channel is not None:
+            self.home = message.home_channel
+            self.now = self.now or message.home_channel
+        elif isinstance(frame, frames.HostFrame) and isinstance(message, m.Configure) and message.channel:
+            self.now = message.channel
+        elif (
+            isinstance(frame, frames.HostFrame)
+            and isinstance(message, m.SetPassive)
+            and message.round == 0
+            and frame.packet.dest == frames.BROADCAST
+        ):
+            self.now = self.home
+        elif isinstance(message, m.RssiReport | m.ActiveDone):
+            return self.now
+        return None
+
+
 def print_replay(result: Replay, out: TextIO) -> None:
-    lines: list[tuple[float, str]] = [(r.t, f"{r.direction} {describe(r.frame)}") for r in result.decoded]
+    channels = _Channels()
+    lines: list[tuple[float, str]] = []
+    for r in sorted(result.decoded, key=lambda record: record.t):
+        channel = channels.see(r.frame)
+        suffix = f" on channel {channel}" if channel is not None else ""
+        lines.append((r.t, f"{r.direction} {describe(r.frame)}{suffix}"))
     lines += [(t, f"{direction} DROP {what}") for t, direction, what in result.errors]
     lines += [(e.t, f"-- link {e.event}" + (f" ({e.reason})" if e.reason else "")) for e in result.events]
     for t, text in sorted(lines, key=lambda item: item[0]):

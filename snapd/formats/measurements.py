@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import csv
 import gc
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import IO
 
@@ -14,6 +14,9 @@ from snapd.formats.cells import cell_rows, float_cell, format_cell, int_cell, wh
 
 RSSI_KINDS = ("dbm", "adc")
 MEASUREMENT_COLUMNS = ("tx", "rx", "rssi", "round", "seq", "t", "kind", "battery_mv", "tx_power")
+CHANNEL_COLUMN = "channel"
+"""Optional: the radio channel a sample was measured on, an integer label from 1 (never 0).
+Written only when a sample has one, so single-channel files stay as they were."""
 
 
 def read_measurements_csv(path: str | Path) -> list[Sample]:
@@ -38,8 +41,9 @@ def _measurements(path: str | Path) -> list[Sample]:
     at_tx, at_rx, at_rssi = column["tx"], column["rx"], column["rssi"]
     # A missing optional column reads the empty cell appended after the header's width.
     width = len(header)
-    at_kind, at_t, at_round, at_seq, at_battery, at_power = (
-        column.get(name, width) for name in ("kind", "t", "round", "seq", "battery_mv", "tx_power")
+    at_kind, at_t, at_round, at_seq, at_battery, at_power, at_channel = (
+        column.get(name, width)
+        for name in ("kind", "t", "round", "seq", "battery_mv", "tx_power", CHANNEL_COLUMN)
     )
     samples: list[Sample] = []
     for line, row in rows:
@@ -59,6 +63,7 @@ def _measurements(path: str | Path) -> list[Sample]:
         t_text = cells[at_t].strip()
         round_text, seq_text = cells[at_round].strip(), cells[at_seq].strip()
         battery_text, power_text = cells[at_battery].strip(), cells[at_power].strip()
+        channel_text = cells[at_channel].strip()
         samples.append(
             Sample(
                 tx,
@@ -70,6 +75,7 @@ def _measurements(path: str | Path) -> list[Sample]:
                 float_cell(path, line, "t", t_text) if t_text else None,
                 int_cell(path, line, "battery_mv", battery_text) if battery_text else None,
                 int_cell(path, line, "tx_power", power_text) if power_text else None,
+                _channel(path, line, channel_text) if channel_text else None,
             )
         )
     if not samples:
@@ -77,26 +83,39 @@ def _measurements(path: str | Path) -> list[Sample]:
     return samples
 
 
+def _channel(path: str | Path, line: int, text: str) -> int:
+    value = int_cell(path, line, CHANNEL_COLUMN, text)
+    if value < 1:
+        raise InputFileError(
+            str(path), f"{value} is not a channel label (labels start at 1)", line=line, field=CHANNEL_COLUMN
+        )
+    return value
+
+
 def write_measurements_csv(out: str | Path | IO[str], samples: Iterable[Sample]) -> None:
-    """Write samples with every INTERFACE.md column (empty where unknown)."""
+    """Write samples with every column of docs/formats.md (empty where unknown); the ``channel``
+    column only when some sample has a channel."""
+    rows: Sequence[Sample] = samples if isinstance(samples, Sequence) else list(samples)
+    channel = any(s.channel is not None for s in rows)
 
     def write(stream: IO[str]) -> None:
         writer = csv.writer(stream, lineterminator="\n")
-        writer.writerow(MEASUREMENT_COLUMNS)
-        for s in samples:
-            writer.writerow(
-                [
-                    s.tx,
-                    s.rx,
-                    format_cell(s.rssi),
-                    format_cell(s.round),
-                    format_cell(s.seq),
-                    format_cell(s.t),
-                    s.kind,
-                    format_cell(s.battery_mv),
-                    format_cell(s.tx_power),
-                ]
-            )
+        writer.writerow((*MEASUREMENT_COLUMNS, CHANNEL_COLUMN) if channel else MEASUREMENT_COLUMNS)
+        for s in rows:
+            cells = [
+                s.tx,
+                s.rx,
+                format_cell(s.rssi),
+                format_cell(s.round),
+                format_cell(s.seq),
+                format_cell(s.t),
+                s.kind,
+                format_cell(s.battery_mv),
+                format_cell(s.tx_power),
+            ]
+            if channel:
+                cells.append(format_cell(s.channel))
+            writer.writerow(cells)
 
     if isinstance(out, str | Path):
         with open(out, "w", encoding="utf-8", newline="") as stream:

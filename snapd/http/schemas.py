@@ -278,6 +278,9 @@ class SampleOut(OutModel):
     t: float | None = Field(description="seconds since the epoch")
     battery_mv: int | None
     tx_power: int | None
+    channel: int | None = Field(
+        default=None, description="the radio channel it was measured on (a label from 1); null: not recorded"
+    )
 
 
 class MeasurementsOut(OutModel):

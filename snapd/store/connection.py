@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from snapd.errors import ConfigError, SnapdError
-from snapd.store.schema import SCHEMA_VERSION, migrate, schema_version
+from snapd.store.schema import READABLE_VERSIONS, SCHEMA_VERSION, migrate, schema_version
 
 DB_NAME = "snapd.sqlite3"
 
@@ -58,6 +58,8 @@ class Database:
         self.conn = conn
         self.path = path
         self.readonly = readonly
+        self.version = SCHEMA_VERSION
+        """The schema version in use (a read-only open of an older database keeps its own)."""
 
     @classmethod
     def open(cls, state_dir: str | Path, *, readonly: bool = False, busy_timeout_s: float = 5.0) -> Database:
@@ -113,11 +115,13 @@ class Database:
         conn.execute("PRAGMA foreign_keys = ON")
         if self.readonly:
             version = schema_version(conn)
-            if version != SCHEMA_VERSION:
+            if version not in READABLE_VERSIONS:
                 raise ConfigError(
                     f"store.state_dir: {self.path}: schema version {version}, this snapd reads"
-                    f" {SCHEMA_VERSION} (run the daemon of this version once to migrate it)"
+                    f" {', '.join(map(str, READABLE_VERSIONS))} (run the daemon of this version once"
+                    " to migrate it)"
                 )
+            self.version = version
             return
         mode = conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]
         if str(mode).lower() != "wal":
@@ -130,7 +134,7 @@ class Database:
                 f"store.state_dir: {self.path}: made by a newer snapd (schema {version},"
                 f" this one knows up to {SCHEMA_VERSION})"
             )
-        migrate(conn)
+        self.version = migrate(conn)
 
     def close(self) -> None:
         self.conn.close()

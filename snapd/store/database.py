@@ -33,7 +33,9 @@ _ROUND_COLUMNS = (
     "id, wire_id, state, reason, created_at, started_at, ended_at, polls, give_up, tx_power,"
     " continuous, progress"
 )
-_SAMPLE_COLUMNS = "id, round, tx, rx, rssi, kind, seq, t, battery_mv, tx_power"
+_SAMPLE_COLUMNS = "id, round, tx, rx, rssi, kind, seq, t, battery_mv, tx_power, channel"
+_SAMPLE_COLUMNS_1 = "id, round, tx, rx, rssi, kind, seq, t, battery_mv, tx_power, 0 AS channel"
+"""A version 1 database opened read-only (not migrated): it recorded no channel."""
 _NO_ROUND_ABOVE = 2**63 - 1  # SQLite's largest integer: "below it" is every round
 
 
@@ -49,6 +51,7 @@ class Store:
         self._db = db
         self.path = db.path
         self.readonly = db.readonly
+        self._sample_columns = _SAMPLE_COLUMNS if db.version >= 2 else _SAMPLE_COLUMNS_1
         self.interrupted: list[int] = []  # rounds marked failed ("restarted") at this open
 
     @classmethod
@@ -263,8 +266,8 @@ class Store:
         """Store the samples of one report from sensor ``active``, in one transaction.
 
         Returns those newly inserted, with ``round`` (and ``t``, if missing: now) filled in; a
-        sample whose exchange (round, active, tx, rx, seq) is already stored is left out, so a
-        duplicate report never counts twice. Every sample needs a ``seq``.
+        sample whose exchange (round, channel, active, tx, rx, seq) is already stored is left out,
+        so a duplicate report never counts twice. Every sample needs a ``seq``.
         """
         now = time.time()
         prepared = []
@@ -277,9 +280,21 @@ class Store:
             fresh: list[Sample] = []
             for s in prepared:
                 cursor = conn.execute(
-                    "INSERT INTO samples (round, active, tx, rx, seq, rssi, kind, t, battery_mv, tx_power)"
-                    " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT DO NOTHING",
-                    (round_id, active, s.tx, s.rx, s.seq, s.rssi, s.kind, s.t, s.battery_mv, s.tx_power),
+                    "INSERT INTO samples (round, active, tx, rx, seq, rssi, kind, t, battery_mv, tx_power,"
+                    " channel) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT DO NOTHING",
+                    (
+                        round_id,
+                        active,
+                        s.tx,
+                        s.rx,
+                        s.seq,
+                        s.rssi,
+                        s.kind,
+                        s.t,
+                        s.battery_mv,
+                        s.tx_power,
+                        s.channel or 0,
+                    ),
                 )
                 if cursor.rowcount == 1:
                     fresh.append(s)
@@ -302,13 +317,14 @@ class Store:
             t=float(row["t"]),
             battery_mv=row["battery_mv"],
             tx_power=row["tx_power"],
+            channel=int(row["channel"]) or None,
         )
 
     def samples_page(self, round_id: int, after: int | None, limit: int) -> tuple[list[Sample], int | None]:
         """Up to ``limit`` samples stored after the cursor (storage order) and the next cursor
         (None when this page reaches the end). A cursor is a sample's row id."""
         rows = self._read(
-            f"SELECT {_SAMPLE_COLUMNS} FROM samples WHERE round = ? AND id > ? ORDER BY id LIMIT ?",
+            f"SELECT {self._sample_columns} FROM samples WHERE round = ? AND id > ? ORDER BY id LIMIT ?",
             (round_id, after or 0, limit + 1),
         )
         page = rows[:limit]

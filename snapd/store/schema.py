@@ -70,9 +70,39 @@ MIGRATIONS: tuple[tuple[str, ...], ...] = (
             PRIMARY KEY (round, stage)
         ) STRICT""",
     ),
+    # 2: the radio channel of every sample (docs/protocol.md section 10). A sample's identity
+    # gains the channel: one round measures an exchange (active, peer, seq) once per channel.
+    # 0 is "not recorded" (every sample of a version 1 database; channel labels start at 1).
+    # SQLite cannot change a UNIQUE constraint in place: the table is rebuilt, rows and ids kept.
+    (
+        """CREATE TABLE samples_2 (
+            id INTEGER PRIMARY KEY,
+            round INTEGER NOT NULL REFERENCES rounds (id),
+            active INTEGER NOT NULL,
+            tx INTEGER NOT NULL,
+            rx INTEGER NOT NULL,
+            seq INTEGER NOT NULL,
+            rssi REAL NOT NULL,
+            kind TEXT NOT NULL CHECK (kind IN ('dbm', 'adc')),
+            t REAL NOT NULL,
+            battery_mv INTEGER,
+            tx_power INTEGER,
+            channel INTEGER NOT NULL DEFAULT 0 CHECK (channel >= 0),
+            UNIQUE (round, channel, active, tx, rx, seq)
+        ) STRICT""",
+        """INSERT INTO samples_2 (id, round, active, tx, rx, seq, rssi, kind, t, battery_mv, tx_power)
+            SELECT id, round, active, tx, rx, seq, rssi, kind, t, battery_mv, tx_power FROM samples""",
+        "DROP TABLE samples",
+        "ALTER TABLE samples_2 RENAME TO samples",
+        # The channels a round measures (a JSON list of labels; NULL: the one it was on).
+        "ALTER TABLE rounds ADD COLUMN channels TEXT",
+    ),
 )
 
 SCHEMA_VERSION = len(MIGRATIONS)
+READABLE_VERSIONS = (1, SCHEMA_VERSION)
+"""What a read-only open (``snapd export``, which must not migrate) can read: a version 1
+database has no channel column, and its samples read as channel None."""
 
 
 def schema_version(conn: sqlite3.Connection) -> int:

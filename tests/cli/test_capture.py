@@ -98,3 +98,33 @@ def test_the_command_is_registered() -> None:
 def test_recording_a_missing_device_fails_naming_it(tmp_path: Path) -> None:
     with pytest.raises(SnapdError, match=r"cannot open serial port .*ttyGONE"):
         run([str(tmp_path / "ttyGONE"), "-o", str(tmp_path / "out.jsonl"), "--duration", "1"])
+
+
+def test_replay_says_which_channel_the_reports_were_measured_on(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """docs/protocol.md section 10: the home channel from a version 2 ANNOUNCE, CONFIGURE(c)
+    moves the network, a broadcast SET_PASSIVE(0) sends it home."""
+    from snapd.wire.capture import CaptureWriter
+
+    def mote(src: int, message: m.Message) -> bytes:
+        return frames.encode_frame(frames.MoteFrame(m.to_packet(message, dest=0, src=src)))
+
+    def host(seq: int, dest: int, message: m.Message) -> bytes:
+        return frames.encode_frame(frames.HostFrame(seq, m.to_packet(message, dest=dest, src=0)))
+
+    report = m.RssiReport(5, 0, (m.Exchange(3, 0, -60, -61),))
+    path = tmp_path / "channels.jsonl"
+    t = iter(float(k) for k in range(100))
+    with CaptureWriter(path, clock=lambda: next(t)) as cap:
+        cap("rx", mote(2, m.Announce(1, 2, 1, 3000, 15, 0, home_channel=26)))
+        cap("rx", mote(2, report))
+        cap("tx", host(1, frames.BROADCAST, m.Configure(0x80, 15, 100, 50)))
+        cap("rx", mote(2, report))
+        cap("tx", host(2, frames.BROADCAST, m.SetPassive(0)))
+        cap("rx", mote(2, m.ActiveDone(5, 1, 1, 1)))
+    assert run(["--replay", str(path)]) == 0
+    lines = [
+        line for line in capsys.readouterr().out.splitlines() if "RssiReport" in line or "ActiveDone" in line
+    ]
+    assert [line.rsplit(" on channel ", 1)[-1] for line in lines] == ["26", "15", "26"]

@@ -10,7 +10,7 @@ import pytest
 
 from snapd.domain import Sample
 from snapd.errors import InputFileError
-from snapd.formats import read_measurements_csv
+from snapd.formats import read_measurements_csv, write_measurements_csv
 
 
 def _read(tmp_path: Path, text: str) -> list[Sample]:
@@ -67,3 +67,30 @@ def test_each_bad_cell_names_its_line_and_field(
 def test_no_rows_after_the_header_is_an_error(tmp_path: Path) -> None:
     with pytest.raises(InputFileError, match="no measurements after the header"):
         _read(tmp_path, "tx,rx,rssi\n\n , ,\n")
+
+
+@pytest.mark.parametrize(
+    ("cell", "problem"),
+    [("0", "0 is not a channel label (labels start at 1)"), ("-2", "-2 is not a channel label (labels start at 1)"),
+     ("eleven", "'eleven' is not a whole number")],
+)  # fmt: skip
+def test_a_bad_channel_names_its_line_and_field(tmp_path: Path, cell: str, problem: str) -> None:
+    with pytest.raises(InputFileError) as info:
+        _read(tmp_path, f"tx,rx,rssi,channel\n1,2,-50,11\n2,1,-51,{cell}\n")
+    assert (info.value.line, info.value.field, info.value.problem) == (3, "channel", problem)
+
+
+def test_the_channel_column_is_read_and_written_only_when_some_sample_has_one(tmp_path: Path) -> None:
+    got = _read(tmp_path, "tx,rx,rssi,channel\n1,2,-50,11\n2,1,-51,\n3,1,-60, 2 \n")
+    assert [s.channel for s in got] == [11, None, 2]
+    out = tmp_path / "out.csv"
+    write_measurements_csv(out, got)
+    assert out.read_text().splitlines() == [
+        "tx,rx,rssi,round,seq,t,kind,battery_mv,tx_power,channel",
+        "1,2,-50,,,,dbm,,,11",
+        "2,1,-51,,,,dbm,,,",
+        "3,1,-60,,,,dbm,,,2",
+    ]
+    assert read_measurements_csv(out) == got
+    write_measurements_csv(out, (Sample(1, 2, -50.0), Sample(2, 1, -51.0)))  # no channel: as before
+    assert out.read_text().splitlines()[0] == "tx,rx,rssi,round,seq,t,kind,battery_mv,tx_power"

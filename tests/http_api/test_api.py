@@ -96,7 +96,11 @@ async def test_no_round_while_the_link_is_down(client: Client, service: FakeServ
 async def test_measurements_paging(client: Client, service: FakeService) -> None:
     await client.post("/api/v1/rounds", json={})
     service.finish(
-        1, [Sample(tx=1 + k % 2, rx=2 - k % 2, rssi=-60.0, seq=k, t=float(k), round=1) for k in range(7)]
+        1,
+        [
+            Sample(tx=1 + k % 2, rx=2 - k % 2, rssi=-60.0, seq=k, t=float(k), round=1, channel=11 + k // 4)
+            for k in range(7)
+        ],
     )
     seen, after, pages = [], "", 0
     while True:
@@ -109,7 +113,8 @@ async def test_measurements_paging(client: Client, service: FakeService) -> None
         after = f"&after={page['next']}"
     assert pages == 3
     assert [s["seq"] for s in seen] == list(range(7))
-    assert set(seen[0]) == {"tx", "rx", "rssi", "kind", "seq", "t", "battery_mv", "tx_power"}
+    assert set(seen[0]) == {"tx", "rx", "rssi", "kind", "seq", "t", "battery_mv", "tx_power", "channel"}
+    assert [s["channel"] for s in seen] == [11, 11, 11, 11, 12, 12, 12]
     bad = await client.get("/api/v1/measurements?round=1&after=zz")
     assert (bad.status, (await bad.json())["error"]) == (422, "invalid_request")
     assert (await client.get("/api/v1/measurements?round=9")).status == 404

@@ -18,13 +18,13 @@ def test_an_old_database_is_migrated_forward_and_keeps_its_data(
         r = store.create_round(polls=3, give_up=0)
         store.add_samples(r.id, 1, [Sample(tx=2, rx=1, rssi=-50.0, seq=0, t=1.0)])
     # A later snapd with a second migration.
-    extended = (*schema.MIGRATIONS, ("ALTER TABLE samples ADD COLUMN channel INTEGER NOT NULL DEFAULT 0",))
+    extended = (*schema.MIGRATIONS, ("ALTER TABLE samples ADD COLUMN note TEXT NOT NULL DEFAULT '-'",))
     monkeypatch.setattr(schema, "MIGRATIONS", extended)
     monkeypatch.setattr(schema, "SCHEMA_VERSION", len(extended))
     with Store.open(tmp_path) as store:
         conn = store._db.conn
         assert schema.schema_version(conn) == len(extended)
-        assert [tuple(row) for row in conn.execute("SELECT rssi, channel FROM samples")] == [(-50.0, 0)]
+        assert [tuple(row) for row in conn.execute("SELECT rssi, note FROM samples")] == [(-50.0, "-")]
         assert store.count_samples(r.id) == 1
 
 
