@@ -239,7 +239,7 @@ async def test_keyboard_and_phone_width(open_page: PageOpener, canned: tuple[Can
     assert await page.evaluate("document.documentElement.scrollWidth <= window.innerWidth")
     # Tab walks through the controls, and the focused one shows an outline.
     focused: list[str] = []
-    for _ in range(12):
+    for _ in range(16):  # the skip link, 5 sensors, the zoom, the view controls, the round's
         await page.keyboard.press("Tab")
         focused.append(await page.evaluate("document.activeElement.id || document.activeElement.tagName"))
     assert "start" in focused

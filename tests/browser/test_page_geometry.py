@@ -178,3 +178,87 @@ async def test_a_dense_network_draws_its_links_as_few_paths(
     assert many["lines"] == 0
     assert 1 < many["buckets"] <= 8
     assert many["segments"] == 435
+
+
+async def test_each_sensors_best_links_are_kept(
+    open_page: PageOpener, canned: tuple[CannedDaemon, str]
+) -> None:
+    _, url = canned
+    page, _ = await open_page(url)
+    # Sensor 1 hears 2..6, with 2 strongest; the other pairs are weak.
+    links = [{"a": 1, "b": b, "rssi": -40.0 - 5 * b} for b in range(2, 7)]
+    links += [{"a": 5, "b": 6, "rssi": -90.0}, {"a": 2, "b": 3, "rssi": float("nan")}]
+    kept = await page.evaluate(
+        """async ([links, k]) => {
+            const m = await import('./static/js/links.js');
+            return m.bestPerSensor(links, k, (l) => l.rssi).map((l) => `${l.a}-${l.b}`);
+        }""",
+        [links, 2],
+    )
+    # 1's best two (1-2, 1-3); every other sensor's own best: 4 and 5 and 6 keep theirs with 1,
+    # and 5-6 is 5's (and 6's) second best. The link with no finite score is never drawn.
+    assert kept == ["1-2", "1-3", "1-4", "1-5", "1-6", "5-6"]
+    everything = await page.evaluate(
+        """async (links) => (await import('./static/js/links.js')).bestPerSensor(links, 0, (l) => l.rssi).length""",
+        links,
+    )
+    assert everything == 6
+
+
+async def test_labels_never_overlap_each_other_or_a_marker(
+    open_page: PageOpener, canned: tuple[CannedDaemon, str]
+) -> None:
+    _, url = canned
+    page, _ = await open_page(url)
+    rng = random.Random(3)
+    items = [
+        {"id": k, "x": rng.uniform(0, 300), "y": rng.uniform(0, 200), "text": str(k)} for k in range(1, 121)
+    ]
+    placed = await page.evaluate(
+        """async (items) => {
+            const g = await import('./static/js/geometry.js');
+            return [...g.placeLabels(items, { charPx: 8, heightPx: 15 }).entries()];
+        }""",
+        items,
+    )
+    by_id = {k: item for k, item in ((i["id"], i) for i in items)}
+    boxes = []
+    for node_id, at in placed:
+        item = by_id[node_id]
+        width = 8 * len(item["text"])
+        left = item["x"] + at["x"] - (width if at["anchor"] == "end" else 0)
+        top = item["y"] + at["y"] - 0.78 * 15
+        boxes.append((node_id, left, top, width, 15.0))
+    assert 20 < len(boxes) < len(items)  # crowded: some give way, many fit
+    for k, (i, x1, y1, w1, h1) in enumerate(boxes):
+        for j, x2, y2, w2, h2 in boxes[k + 1 :]:
+            assert not (
+                x1 < x2 + w2 - 1e-6 and x2 < x1 + w1 - 1e-6 and y1 < y2 + h2 - 1e-6 and y2 < y1 + h1 - 1e-6
+            ), (i, j)
+        for other in items:
+            if other["id"] == i:
+                continue
+            ox, oy = other["x"] - 7, other["y"] - 7
+            assert not (x1 < ox + 14 and ox < x1 + w1 and y1 < oy + 14 and oy < y1 + h1), (i, other["id"])
+
+
+async def test_zoom_about_a_point_keeps_it_in_place(
+    open_page: PageOpener, canned: tuple[CannedDaemon, str]
+) -> None:
+    _, url = canned
+    page, _ = await open_page(url)
+    got = await page.evaluate(
+        """async () => {
+            const g = await import('./static/js/geometry.js');
+            const base = { scale: 10, x: (m) => 100 + 10 * m, y: (m) => 200 - 10 * m };
+            const z1 = g.zoomAbout({ k: 1, tx: 0, ty: 0 }, 2, 150, 120);
+            const v = g.zoomView(base, z1);
+            // The world point under (150, 120) before the zoom: x = 5, y = 8.
+            const back = g.zoomAbout(z1, 0.25, 10, 10);
+            return { z1, at: [v.x(5), v.y(8)], scale: v.scale, back };
+        }"""
+    )
+    assert got["z1"]["k"] == 2
+    assert got["at"] == [pytest.approx(150), pytest.approx(120)]
+    assert got["scale"] == 20
+    assert got["back"] == {"k": 1, "tx": 0, "ty": 0}  # never below the fitted view

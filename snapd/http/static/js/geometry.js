@@ -156,3 +156,85 @@ export function strengthSign(calibration, rx) {
   if (!Number.isFinite(a) || a === 0) return null;
   return a < 0 ? 1 : -1;
 }
+
+/**
+ * `view` (from fitView) zoomed by `zoom` = {k, tx, ty}: screen = k * fitted + (tx, ty), in pixels.
+ * {k: 1, tx: 0, ty: 0} is the fitted view itself.
+ */
+export function zoomView(view, zoom) {
+  const { k, tx, ty } = zoom || { k: 1, tx: 0, ty: 0 };
+  return { scale: view.scale * k, x: (mx) => k * view.x(mx) + tx, y: (my) => k * view.y(my) + ty };
+}
+
+/**
+ * The zoom after scaling by `factor` about the screen point (px, py), which stays where it is;
+ * k is kept within [minK, maxK].
+ */
+export function zoomAbout(zoom, factor, px, py, minK = 1, maxK = 64) {
+  const k = Math.min(maxK, Math.max(minK, zoom.k * factor));
+  const f = k / zoom.k;
+  if (k === 1 && minK === 1) return { k: 1, tx: 0, ty: 0 }; // fully out: the fitted view again
+  return { k, tx: px - f * (px - zoom.tx), ty: py - f * (py - zoom.ty) };
+}
+
+const overlaps = (a, b) => a.x < b.x + b.w && b.x < a.x + a.w && a.y < b.y + b.h && b.y < a.y + a.h;
+
+/**
+ * Where each sensor's label goes, in pixels, so that no two labels overlap and none covers a
+ * sensor's marker: `items` = [{id, x, y, text}] (the marker's centre) in priority order (the
+ * first are placed first); each label tries right-above, right-below, left-above, left-below
+ * of its marker. Returns a Map id -> {x, y, anchor: "start" | "end"} for the labels that fit;
+ * the others give way (their sensor still has its tooltip and the table row).
+ */
+export function placeLabels(items, { charPx = 8, heightPx = 13, markerPx = 7, gapPx = 10 } = {}) {
+  const markers = items.map((it) => ({ x: it.x - markerPx, y: it.y - markerPx, w: 2 * markerPx, h: 2 * markerPx, id: it.id }));
+  // A uniform grid over the boxes keeps this near-linear for a thousand sensors.
+  const cell = 48;
+  const grid = new Map();
+  const keyOf = (i, j) => `${i},${j}`;
+  const cellsOf = (b) => {
+    const out = [];
+    for (let i = Math.floor(b.x / cell); i <= Math.floor((b.x + b.w) / cell); i += 1) {
+      for (let j = Math.floor(b.y / cell); j <= Math.floor((b.y + b.h) / cell); j += 1) out.push(keyOf(i, j));
+    }
+    return out;
+  };
+  const add = (b) => {
+    for (const key of cellsOf(b)) {
+      const list = grid.get(key);
+      if (list) list.push(b);
+      else grid.set(key, [b]);
+    }
+  };
+  const free = (b, own) => {
+    for (const key of cellsOf(b)) {
+      for (const other of grid.get(key) || []) if (other.id !== own && overlaps(b, other)) return false;
+    }
+    return true;
+  };
+  for (const m of markers) add(m);
+  const placed = new Map();
+  for (const it of items) {
+    const w = charPx * String(it.text).length;
+    // Boxes beside the marker: above right (where labels always were), below right, above
+    // left, below left; each just clear of the marker.
+    const candidates = [
+      { x: it.x + gapPx - 2, y: it.y - markerPx - heightPx + 3, anchor: "start" },
+      { x: it.x + gapPx - 2, y: it.y + markerPx - 3, anchor: "start" },
+      { x: it.x - gapPx + 2 - w, y: it.y - markerPx - heightPx + 3, anchor: "end" },
+      { x: it.x - gapPx + 2 - w, y: it.y + markerPx - 3, anchor: "end" },
+    ];
+    for (const c of candidates) {
+      const box = { x: c.x, y: c.y, w, h: heightPx, id: `label-${it.id}` };
+      if (free(box, it.id)) {
+        add(box);
+        // The text's own anchor point: its baseline, at the box's left or right edge.
+        // The text's anchor point: its baseline (about a fifth of the box above its bottom), at
+        // the box's left edge ("start") or right edge ("end").
+        placed.set(it.id, { x: c.anchor === "start" ? c.x - it.x : c.x + w - it.x, y: c.y + 0.78 * heightPx - it.y, anchor: c.anchor });
+        break;
+      }
+    }
+  }
+  return placed;
+}

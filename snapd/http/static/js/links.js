@@ -72,3 +72,27 @@ export function linksFor(accumulator, positionsById, calibration) {
       a: p.a, b: p.b, rssi: average(p.means), residual: average(p.residuals), stronger: average(p.stronger), n: p.n,
     }));
 }
+
+/**
+ * The links worth drawing when there are many: each sensor's `perSensor` best by `score` (higher
+ * is better; links without a finite score are left out), kept when either end chose it. All of
+ * them when `perSensor` is 0.
+ */
+export function bestPerSensor(links, perSensor, score) {
+  const scored = links.map((l) => ({ l, s: score(l) })).filter((x) => Number.isFinite(x.s));
+  if (!perSensor) return scored.map((x) => x.l);
+  const bySensor = new Map();
+  for (const x of scored) {
+    for (const id of [x.l.a, x.l.b]) {
+      const list = bySensor.get(id);
+      if (list) list.push(x);
+      else bySensor.set(id, [x]);
+    }
+  }
+  const kept = new Set();
+  for (const list of bySensor.values()) {
+    list.sort((p, q) => q.s - p.s);
+    for (const x of list.slice(0, perSensor)) kept.add(x.l);
+  }
+  return links.filter((l) => kept.has(l));
+}

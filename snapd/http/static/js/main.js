@@ -4,6 +4,7 @@ import { ApiError, getJson, getToken, listOf, postJson, setToken } from "./api.j
 import { LinkAccumulator } from "./links.js";
 import { connectLive } from "./live.js";
 import { drawMap, linkLegend } from "./map.js";
+import { zoomAbout } from "./geometry.js";
 import { drawAnchors, drawCalibration, drawFrame, drawOffMap, drawRound, drawStatus } from "./panel.js";
 import { drawTable, toCsv, sortRows } from "./table.js";
 import { mapModel, tableRows } from "./view.js";
@@ -27,8 +28,17 @@ const state = {
   lastContact: null,
   busy: false, // a start or stop request is in flight
   sort: { key: "id", dir: 1 },
+  zoom: { k: 1, tx: 0, ty: 0 }, // the user's zoom and pan over the fitted map (pixels)
   pendingAction: null, // the action to retry once a token is entered
 };
+
+// "auto": every link of a small network; above AUTO_THIN_ABOVE sensors, each sensor's best 3
+// (a hundred sensors hear each other over thousands of links, which would hide the sensors).
+const AUTO_THIN_ABOVE = 12;
+function linksPerSensor(choice, sensors) {
+  if (choice === "auto") return sensors > AUTO_THIN_ABOVE ? 3 : 0;
+  return Number(choice) || 0;
+}
 
 let frameRequested = false;
 function redraw() {
@@ -40,8 +50,10 @@ function redraw() {
       links: document.querySelector('input[name="links"]:checked').value,
       ellipses: $("show-ellipses").checked,
       truth: $("show-truth").checked && Boolean(state.truth),
+      zoom: state.zoom,
     };
     const model = mapModel(state);
+    options.linksPerSensor = linksPerSensor($("links-per").value, model.sensors.length);
     $("map-empty").hidden = drawMap($("map"), model, options);
     const legend = linkLegend(options.links, model.unit);
     const item = $("legend-links");
@@ -50,8 +62,15 @@ function redraw() {
       const swatch = document.createElement("span");
       swatch.className = "swatch";
       swatch.style.background = legend.gradient;
-      item.replaceChildren(swatch, ` ${legend.text}`);
+      const svg = $("map");
+      const drawn = Number(svg.dataset.linksDrawn || 0);
+      const total = Number(svg.dataset.linksTotal || 0);
+      const note = drawn < total ? `; ${drawn} of ${total} links shown (each sensor's ${options.linksPerSensor} ${options.links === "residual" ? "largest residuals" : "strongest"})` : "";
+      item.replaceChildren(swatch, ` ${legend.text}${note}`);
     }
+    $("zoom-state").textContent = state.zoom.k > 1 ? `zoom ${state.zoom.k.toFixed(1)}x` : "";
+    $("zoom-out").disabled = state.zoom.k <= 1;
+    $("zoom-fit").disabled = state.zoom.k <= 1;
     $("legend-truth").hidden = !options.truth;
     const rows = tableRows(state);
     const active = model.sensors.find((s) => s.active);
@@ -290,6 +309,59 @@ function healthInterval() {
   return Number.isFinite(asked) && asked > 0 ? Math.min(60000, Math.max(200, asked)) : 3000;
 }
 
+// --- zoom and pan: the wheel (about the pointer), dragging, and the +, − and Fit buttons.
+function wireZoom(svg) {
+  const centre = () => [svg.clientWidth / 2, svg.clientHeight / 2];
+  const zoomBy = (factor, px, py) => {
+    state.zoom = zoomAbout(state.zoom, factor, px, py);
+    redraw();
+  };
+  $("zoom-in").addEventListener("click", () => zoomBy(1.5, ...centre()));
+  $("zoom-out").addEventListener("click", () => zoomBy(1 / 1.5, ...centre()));
+  $("zoom-fit").addEventListener("click", () => {
+    state.zoom = { k: 1, tx: 0, ty: 0 };
+    redraw();
+  });
+  svg.addEventListener("wheel", (e) => {
+    e.preventDefault();
+    const box = svg.getBoundingClientRect();
+    zoomBy(Math.exp(-e.deltaY * 0.002), e.clientX - box.left, e.clientY - box.top);
+  }, { passive: false });
+  let drag = null;
+  svg.addEventListener("pointerdown", (e) => {
+    if (e.button !== 0 || state.zoom.k <= 1) return;
+    drag = { x: e.clientX, y: e.clientY, tx: state.zoom.tx, ty: state.zoom.ty };
+    svg.setPointerCapture(e.pointerId);
+    svg.classList.add("panning");
+  });
+  svg.addEventListener("pointermove", (e) => {
+    if (!drag) return;
+    state.zoom = { ...state.zoom, tx: drag.tx + e.clientX - drag.x, ty: drag.ty + e.clientY - drag.y };
+    redraw();
+  });
+  const end = () => {
+    drag = null;
+    svg.classList.remove("panning");
+  };
+  svg.addEventListener("pointerup", end);
+  svg.addEventListener("pointercancel", end);
+  // The keyboard: + and - zoom, the arrows pan, 0 fits, while the map or a sensor has the focus.
+  svg.addEventListener("keydown", (e) => {
+    const step = 40;
+    const pans = { ArrowLeft: [step, 0], ArrowRight: [-step, 0], ArrowUp: [0, step], ArrowDown: [0, -step] };
+    if (e.key === "+" || e.key === "=") zoomBy(1.5, ...centre());
+    else if (e.key === "-") zoomBy(1 / 1.5, ...centre());
+    else if (e.key === "0") {
+      state.zoom = { k: 1, tx: 0, ty: 0 };
+      redraw();
+    } else if (pans[e.key] && state.zoom.k > 1) {
+      state.zoom = { ...state.zoom, tx: state.zoom.tx + pans[e.key][0], ty: state.zoom.ty + pans[e.key][1] };
+      redraw();
+    } else return;
+    e.preventDefault();
+  });
+}
+
 function wire() {
   $("round-form").addEventListener("submit", startRound);
   $("stop").addEventListener("click", stopRound);
@@ -305,6 +377,8 @@ function wire() {
   for (const input of document.querySelectorAll('input[name="links"], #show-ellipses, #show-truth')) {
     input.addEventListener("change", redraw);
   }
+  $("links-per").addEventListener("change", redraw);
+  wireZoom($("map"));
   new ResizeObserver(redraw).observe($("map"));
   connectLive({
     healthIntervalMs: healthInterval(),

@@ -1,7 +1,8 @@
 // Draws the map into an <svg> from a view model built by main.js. Redraws everything each time:
 // a network has tens of sensors, so a full redraw costs well under a millisecond and keeps no
 // state that could drift from the data.
-import { boundingBox, ellipseExtent, fitView, scaleBar } from "./geometry.js";
+import { boundingBox, ellipseExtent, fitView, placeLabels, scaleBar, zoomView } from "./geometry.js";
+import { bestPerSensor } from "./links.js";
 
 const SVG_NS = "http://www.w3.org/2000/svg";
 const MARGIN_PX = 36;
@@ -26,6 +27,8 @@ const STATUS_TEXT = { ok: "localized", unloc: "not localizable", outlier: "outli
 // (docs/benchmarks.md has the figures).
 const LINK_DETAIL_MAX = 300;
 const LINK_LEVELS = 8;
+// Above this many sensors the ellipses are drawn as outlines only (page.css: .ellipses.dense).
+const DENSE_ABOVE = 12;
 
 // Rounds t in [0, 1] to one of `levels` steps (no rounding when levels is 0).
 const quantize = (t, levels) => (levels ? Math.round(t * (levels - 1)) / (levels - 1) : t);
@@ -50,8 +53,31 @@ function linkStyle(link, mode, range, sigma, levels) {
   return null;
 }
 
-/** Draws the links into `group`: one element each with a tooltip, or bucketed paths when many. */
-function drawLinks(group, model, mode, view, byId) {
+// The size of a label's characters, measured once on a probe label (the font is the page's).
+let metrics = null;
+function labelMetrics(svg) {
+  if (metrics) return metrics;
+  const probe = el("text", { class: "label", x: -1000, y: -1000 }, svg);
+  probe.textContent = "0000000000";
+  const box = probe.getBBox();
+  probe.remove();
+  if (!(box.width > 0)) return { charPx: 9, heightPx: 16 }; // not laid out (hidden): a safe guess
+  metrics = { charPx: box.width / 10, heightPx: box.height };
+  return metrics;
+}
+
+/** How a link ranks among its sensor's links in the chosen mode (higher is drawn first). */
+function linkScore(mode, sign) {
+  if (mode === "residual") return (l) => (Number.isFinite(l.stronger) ? Math.abs(l.stronger) : NaN);
+  return (l) => sign * l.rssi;
+}
+
+/**
+ * Draws the links into `group`: one element each with a tooltip, or bucketed paths when many;
+ * with `perSensor` > 0 only each sensor's strongest (or, by residual, most surprising) few.
+ * Returns {drawn, total}.
+ */
+function drawLinks(group, model, mode, view, byId, perSensor) {
   let min = Infinity;
   let max = -Infinity;
   for (const l of model.links) {
@@ -62,9 +88,10 @@ function drawLinks(group, model, mode, view, byId) {
     }
   }
   const range = { min, max, sign: model.sign };
-  const detailed = model.links.length <= LINK_DETAIL_MAX;
+  const shown = mode === "none" ? [] : bestPerSensor(model.links, perSensor, linkScore(mode, model.sign));
+  const detailed = shown.length <= LINK_DETAIL_MAX;
   const buckets = new Map(); // "color|width" -> path data, when not detailed
-  for (const link of model.links) {
+  for (const link of shown) {
     const style = linkStyle(link, mode, range, model.sigma, detailed ? 0 : LINK_LEVELS);
     const a = byId.get(link.a);
     const b = byId.get(link.b);
@@ -85,14 +112,15 @@ function drawLinks(group, model, mode, view, byId) {
       class: "link", x1, y1, x2, y2, stroke: style.color, "stroke-width": width, "data-link": `${link.a}-${link.b}`,
     }, group);
     const residual = Number.isFinite(link.residual)
-      ? `, residual ${link.residual >= 0 ? "+" : ""}${fmt(link.residual, 1)} ${model.unit} (${link.stronger >= 0 ? "stronger" : "weaker"} than the model at the estimated distance)`
+      ? `, residual ${link.residual >= 0 ? "+" : ""}${fmt(link.residual, 1)} ${unitName(model.unit)} (${link.stronger >= 0 ? "stronger" : "weaker"} than the model at the estimated distance)`
       : "";
-    title(line, `link ${link.a}–${link.b}: mean RSSI ${fmt(link.rssi, 1)} ${model.unit}${residual} (${link.n} samples)`);
+    title(line, `link ${link.a}–${link.b}: mean RSSI ${fmt(link.rssi, 1)} ${unitName(model.unit)}${residual} (${link.n} samples)`);
   }
   for (const [key, parts] of buckets) {
     const [color, width] = key.split("|");
     el("path", { class: "link-bucket", d: parts.join(""), stroke: color, "stroke-width": width, fill: "none" }, group);
   }
+  return { drawn: shown.length, total: model.links.length };
 }
 
 /**
@@ -129,7 +157,10 @@ export function drawMap(svg, model, options) {
     }
   }
   const box = boundingBox(points);
-  const view = fitView(box, width, height, MARGIN_PX);
+  // The fitted view, then the user's zoom and pan on top of it (in pixels).
+  const view = zoomView(fitView(box, width, height, MARGIN_PX), options.zoom);
+  const z = options.zoom || { k: 1, tx: 0, ty: 0 };
+  svg.dataset.zoom = `${z.k} ${z.tx} ${z.ty}`; // for the tests: the zoom factor and the pan (px)
   const byId = new Map(model.sensors.map((s) => [s.id, s]));
 
   // Axes through the origin: in the relative frame they are the frame's definition (sensor 1 at
@@ -138,10 +169,13 @@ export function drawMap(svg, model, options) {
   if (box.ymin <= 0 && box.ymax >= 0) el("line", { class: "axis", x1: 0, x2: width, y1: view.y(0), y2: view.y(0) }, axes);
   if (box.xmin <= 0 && box.xmax >= 0) el("line", { class: "axis", y1: 0, y2: height, x1: view.x(0), x2: view.x(0) }, axes);
 
-  drawLinks(el("g", { class: "links" }, svg), model, options.links, view, byId);
+  const linkCount = drawLinks(el("g", { class: "links" }, svg), model, options.links, view, byId, options.linksPerSensor || 0);
+  svg.dataset.linksDrawn = String(linkCount.drawn);
+  svg.dataset.linksTotal = String(linkCount.total);
 
   if (options.ellipses) {
-    const ells = el("g", { class: "ellipses", "aria-hidden": "true" }, svg);
+    const dense = model.sensors.length > DENSE_ABOVE;
+    const ells = el("g", { class: dense ? "ellipses dense" : "ellipses", "aria-hidden": "true" }, svg);
     for (const s of model.sensors) {
       if (!s.ellipse || s.ellipse.major * view.scale < 0.5) continue;
       const cx = view.x(s.x);
@@ -177,6 +211,12 @@ export function drawMap(svg, model, options) {
     }
   }
 
+  // Labels give way: placed in priority order (the active sensor, then the ones in trouble,
+  // anchors, then by id) wherever they cover no other label and no marker; the rest are left out.
+  const rank = (s) => (s.active ? 0 : s.status !== "ok" ? 1 : s.anchor ? 2 : 3);
+  const order = [...model.sensors].sort((p, q) => rank(p) - rank(q) || p.id - q.id);
+  const labels = placeLabels(order.map((s) => ({ id: s.id, x: view.x(s.x), y: view.y(s.y), text: String(s.id) })), labelMetrics(svg));
+  svg.dataset.labelsShown = String(labels.size);
   const sensors = el("g", { class: "sensors" }, svg);
   for (const s of model.sensors) {
     const classes = ["sensor", s.status];
@@ -193,8 +233,11 @@ export function drawMap(svg, model, options) {
     if (s.status === "outlier") el("path", { class: "mk outlier", d: "M0,-8 L8,0 L0,8 L-8,0 Z" }, g);
     else el("circle", { class: `mk ${s.status}`, r: 6 }, g);
     if (s.anchor) el("rect", { class: "mk anchor", x: -9, y: -9, width: 18, height: 18 }, g);
-    const text = el("text", { class: "label", x: 10, y: -9 }, g);
-    text.textContent = String(s.id);
+    const at = labels.get(s.id);
+    if (at) {
+      const text = el("text", { class: "label", x: at.x.toFixed(1), y: at.y.toFixed(1), "text-anchor": at.anchor }, g);
+      text.textContent = String(s.id);
+    }
   }
 
   if (focusedId !== null) {
@@ -216,7 +259,7 @@ export function drawMap(svg, model, options) {
 /** The legend's entry for the link mode: {gradient (CSS), text}, or null when links are hidden. */
 export function linkLegend(mode, unit) {
   if (mode === "rssi") {
-    return { gradient: "linear-gradient(90deg, rgba(40,60,90,.25), rgba(40,60,90,.85))", text: `link: weak → strong mean RSSI (${unit})` };
+    return { gradient: "linear-gradient(90deg, rgba(40,60,90,.25), rgba(40,60,90,.85))", text: `link: weak → strong mean RSSI (${unitName(unit)})` };
   }
   if (mode === "residual") {
     return {
@@ -225,4 +268,10 @@ export function linkLegend(mode, unit) {
     };
   }
   return null;
+}
+
+/** The unit of RSSI readings as a person reads it. */
+export function unitName(unit) {
+  const u = String(unit || "dbm").toLowerCase();
+  return u === "adc" ? "ADC counts" : u === "dbm" ? "dBm" : String(unit);
 }

@@ -1,8 +1,9 @@
 // The side panel and the status line: connection state, round, calibration, anchors.
-import { activeSensor, progressFraction } from "./view.js";
+import { unitName } from "./map.js";
+import { activeSensor, clockTime, progressFraction } from "./view.js";
 
 const $ = (id) => document.getElementById(id);
-const time = (d) => (d ? d.toLocaleTimeString() : "never");
+const time = (d) => (d ? clockTime(d) : "never");
 
 /** The daemon and relay-link pills, and the banner that says what is down (null state: not known yet). */
 export function drawStatus(state) {
@@ -85,10 +86,16 @@ export function drawCalibration(calibration) {
     box.textContent = "not available";
     return;
   }
-  const entries = [["model", "s = a·log10(b·d) + c"]];
-  for (const key of ["unit", "a", "b", "c", "sigma_db"]) {
-    if (calibration[key] !== undefined) entries.push([key, String(calibration[key])]);
+  // Every value in its unit: a, c and the spread are in the readings' unit (dB for dBm readings).
+  const unit = unitName(calibration.unit);
+  const spread = String(calibration.unit).toLowerCase() === "adc" ? unit : "dB";
+  const entries = [["model", "s = a·log10(b·d) + c, d in m"]];
+  const shown = { unit, a: `${calibration.a} ${spread} per decade`, b: `${calibration.b} per m`, c: `${calibration.c} ${unit}`, sigma: `${calibration.sigma_db} ${spread}` };
+  for (const [key, value] of Object.entries(shown)) {
+    const raw = key === "sigma" ? calibration.sigma_db : key === "unit" ? calibration.unit : calibration[key];
+    if (raw !== undefined && raw !== null) entries.push([key, value]);
   }
+  if (calibration.source) entries.push(["source", String(calibration.source)]);
   for (const [id, own] of Object.entries(calibration.nodes || {})) {
     // The API lists every key of a per-sensor entry; only those that differ from the network's matter.
     const set = Object.entries(own).filter(([k, v]) => v !== null && !(k === "tx_offset_db" && Number(v) === 0));
@@ -139,6 +146,6 @@ export function drawFrame(positions, anchors) {
   if (positions.stage === "none") bits.push("no estimate yet");
   else if (positions.stage) bits.push(`estimate: ${positions.stage}`);
   if (positions.round !== undefined && positions.round !== null) bits.push(`round ${positions.round}`);
-  if (positions.updated_at) bits.push(`updated ${new Date(positions.updated_at).toLocaleTimeString()}`);
+  if (positions.updated_at) bits.push(`updated ${clockTime(new Date(positions.updated_at))}`);
   stage.textContent = bits.join(" · ");
 }

@@ -70,10 +70,17 @@ export function mapModel(state) {
   };
 }
 
-/** An ISO 8601 UTC time as "YYYY-MM-DD HH:MM:SSZ" (to the second: the table is for people). */
-function utcSeconds(iso) {
+// One clock on the whole page: UTC, to the second, and said so ("UTC"), as the API's times are.
+
+/** An ISO 8601 time as "YYYY-MM-DD HH:MM:SS UTC" (the table's dates). */
+export function utcSeconds(iso) {
   const t = new Date(iso);
-  return Number.isNaN(t.getTime()) ? String(iso) : `${t.toISOString().slice(0, 19).replace("T", " ")}Z`;
+  return Number.isNaN(t.getTime()) ? String(iso) : `${t.toISOString().slice(0, 19).replace("T", " ")} UTC`;
+}
+
+/** A moment (a Date) as "HH:MM:SS UTC" (the status lines: today's times). */
+export function clockTime(date) {
+  return Number.isNaN(date.getTime()) ? "—" : `${date.toISOString().slice(11, 19)} UTC`;
 }
 
 /** The table's rows: every positioned sensor, then every known node without a position. */
