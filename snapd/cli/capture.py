@@ -15,10 +15,8 @@ import sys
 from typing import TextIO
 
 from snapd.errors import UsageError
-from snapd.wire import frames
+from snapd.wire import CaptureWriter, Replay, SerialLink, frames, replay
 from snapd.wire import messages as m
-from snapd.wire.capture import CaptureWriter, Replay, replay
-from snapd.wire.link import SerialLink
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

@@ -14,8 +14,7 @@ import asyncio
 
 from snapd.cli import solver_flags
 from snapd.config import load_settings
-from snapd.daemon.inputs import DEFAULT_SIM_URL
-from snapd.daemon.runner import run_daemon
+from snapd.daemon import DEFAULT_SIM_URL, run_daemon
 from snapd.logs import setup_logging
 
 

@@ -17,9 +17,16 @@ from pathlib import Path
 
 from snapd.errors import UsageError
 from snapd.formats import write_measurements_csv, write_positions_csv
-from snapd.sim import EmbeddedSimulator, builtin_scenarios, load_scenario, serve_tcp
-from snapd.sim.offline import calibration_session, field_samples, round_samples
-from snapd.sim.scenario import Scenario
+from snapd.sim import (
+    EmbeddedSimulator,
+    Scenario,
+    builtin_scenarios,
+    calibration_session,
+    field_samples,
+    load_scenario,
+    round_samples,
+    serve_tcp,
+)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

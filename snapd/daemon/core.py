@@ -55,14 +55,10 @@ from snapd.domain import (
 from snapd.errors import ConfigError, SnapdError, UsageError
 from snapd.estimator.calibration import Calibration
 from snapd.formats import read_calibration_toml, read_positions_csv
-from snapd.rounds.discovery import DiscoveryTask, node_info
-from snapd.rounds.engine import Rotation
-from snapd.sim.embedded import EmbeddedSimulator, resolve_scenario
-from snapd.sim.scenario import Scenario
-from snapd.store.aio import AsyncStore
-from snapd.store.database import Store
-from snapd.wire.link import LinkEvent, LinkState, SerialLink
-from snapd.wire.relay import RelayClient
+from snapd.rounds import DiscoveryTask, Rotation, node_info
+from snapd.sim import EmbeddedSimulator, Scenario, resolve_scenario
+from snapd.store import AsyncStore, Store
+from snapd.wire import LinkEvent, LinkState, RelayClient, SerialLink
 
 log = logging.getLogger(__name__)
 

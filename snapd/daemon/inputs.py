@@ -11,10 +11,9 @@ from snapd.config import EstimatorSettings, Settings
 from snapd.domain import Anchor, CalibrationOrigin, CalibrationSource
 from snapd.estimator.calibration import Calibration
 from snapd.formats import read_calibration_toml, read_positions_csv
-from snapd.rounds.engine import RotationSettings
-from snapd.sim.scenario import Scenario
-from snapd.store.aio import AsyncStore
-from snapd.store.database import Store
+from snapd.rounds import RotationSettings
+from snapd.sim import Scenario
+from snapd.store import AsyncStore, Store
 
 DEFAULT_SIM_URL = "sim://paper-exp1"
 

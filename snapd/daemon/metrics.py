@@ -9,9 +9,8 @@ from snapd.daemon.events import EventHub
 from snapd.daemon.scheduler import RoundScheduler
 from snapd.daemon.worker import Tracker
 from snapd.domain import Metric
-from snapd.rounds.engine import Rotation
-from snapd.wire.link import LinkState, SerialLink
-from snapd.wire.relay import RelayClient
+from snapd.rounds import Rotation
+from snapd.wire import LinkState, RelayClient, SerialLink
 
 # Counters of the link and relay whose names already say what they count.
 _LINK_HELP = "serial link counter (snapd.wire.link.SerialLink.counters)"

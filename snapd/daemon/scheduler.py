@@ -33,10 +33,9 @@ from snapd.domain import (
     UnknownRound,
 )
 from snapd.errors import SnapdError
-from snapd.rounds.engine import LinkWatch, Phase, Rotation, RoundPlan
-from snapd.store.aio import AsyncStore
-from snapd.store.database import Store, StoreError
-from snapd.wire.link import LinkState
+from snapd.rounds import LinkWatch, Phase, Rotation, RoundPlan
+from snapd.store import AsyncStore, Store, StoreError
+from snapd.wire import LinkState
 
 log = logging.getLogger(__name__)
 

@@ -1,1 +1,9 @@
-"""Localization rounds: the plan, the engine that runs one (discovery, configuration, each sensor active in turn), its tally, and discovery."""
+"""Localization rounds over the relay: the plan and its vocabulary (``plan``), the engine that runs
+one round - discovery, configuration, each sensor active in turn (``engine``) - its bookkeeping
+(``tally``), and the daemon's discovery task (``discovery``)."""
+
+from snapd.rounds.discovery import DiscoveryTask, node_info
+from snapd.rounds.engine import Rotation, RotationSettings
+from snapd.rounds.plan import LinkWatch, Phase, RotationSettings, RoundPlan
+
+__all__ = ["DiscoveryTask", "LinkWatch", "Phase", "Rotation", "RotationSettings", "RoundPlan", "node_info"]

@@ -17,8 +17,7 @@ from datetime import UTC, datetime
 from snapd.config import DiscoverySettings
 from snapd.domain import NodeInfo, NodeState
 from snapd.rounds.engine import KnownNode, Rotation
-from snapd.wire.link import LinkError, LinkEvent, LinkState, SerialLink
-from snapd.wire.relay import AnswerTimeout
+from snapd.wire import AnswerTimeout, LinkError, LinkEvent, LinkState, SerialLink
 
 log = logging.getLogger(__name__)
 

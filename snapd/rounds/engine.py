@@ -34,18 +34,22 @@ from snapd.rounds.plan import (
     wire_round_id,
 )
 from snapd.rounds.tally import LINK_LOST, STOP, Mark, Sweep, Tally
-from snapd.wire.link import LinkDown, LinkError, LinkEvent, LinkState, NotAcknowledged
-from snapd.wire.messages import (
+from snapd.wire import (
     FW_VERSION,
     FW_VERSION_CHANNELS,
     AckStatus,
     ActiveDone,
+    AnswerTimeout,
     Configure,
+    LinkDown,
+    LinkError,
+    LinkEvent,
+    LinkState,
     Message,
+    NotAcknowledged,
     RssiReport,
     SetActive,
 )
-from snapd.wire.relay import AnswerTimeout
 
 log = logging.getLogger(__name__)
 

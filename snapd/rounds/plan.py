@@ -11,8 +11,17 @@ from enum import StrEnum
 from typing import Protocol
 
 from snapd.domain import RoundProgress, RoundState, Sample
-from snapd.wire.link import LinkEvent, LinkState
-from snapd.wire.messages import FW_VERSION, AckStatus, Announce, Configure, Message, RssiKind, SetActive
+from snapd.wire import (
+    FW_VERSION,
+    AckStatus,
+    Announce,
+    Configure,
+    LinkEvent,
+    LinkState,
+    Message,
+    RssiKind,
+    SetActive,
+)
 
 MAX_WIRE_ROUND = 65535
 

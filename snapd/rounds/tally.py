@@ -12,7 +12,7 @@ import asyncio
 
 from snapd.domain import RoundProgress
 from snapd.rounds.plan import Phase, RoundObserver
-from snapd.wire.messages import ActiveDone, RssiReport
+from snapd.wire import ActiveDone, RssiReport
 
 
 class Mark:

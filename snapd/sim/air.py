@@ -19,7 +19,7 @@ from snapd.sim.mote import Mote
 from snapd.sim.radio import BoolArray, BurstLoss, FloatArray, IntArray, RadioChannel, pa_output_dbm
 from snapd.sim.scenario import Timing
 from snapd.sim.timing import SimClock, airtime_s
-from snapd.wire.frames import AmPacket
+from snapd.wire import AmPacket
 
 
 class Timeline:

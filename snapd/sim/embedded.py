@@ -30,7 +30,7 @@ from snapd.sim.network import SimNetwork
 from snapd.sim.scenario import Scenario, load_scenario
 from snapd.sim.timing import SimClock
 from snapd.sim.uart import RelayUart
-from snapd.wire.frames import AmPacket
+from snapd.wire import AmPacket
 
 log = logging.getLogger(__name__)
 

@@ -23,8 +23,8 @@ from snapd.sim.radio import BurstLoss, RadioChannel, pa_output_dbm
 from snapd.sim.scenario import Scenario
 from snapd.sim.sweep import LinkState, SweepArgs, SweepPlan, plan_sweep
 from snapd.sim.timing import SimClock, airtime_s
+from snapd.wire import BROADCAST, SNAP_ADDRESS, AmPacket
 from snapd.wire import messages as m
-from snapd.wire.frames import BROADCAST, SNAP_ADDRESS, AmPacket
 
 log = logging.getLogger(__name__)
 

@@ -18,7 +18,7 @@ from typing import Protocol
 
 from snapd.sim.faults import Duplicates, Fault, LineNoise
 from snapd.sim.timing import SimClock, serial_time_s
-from snapd.wire.frames import AckFrame, AmPacket, FrameDecoder, FrameError, HostFrame, MoteFrame, encode_frame
+from snapd.wire import AckFrame, AmPacket, FrameDecoder, FrameError, HostFrame, MoteFrame, encode_frame
 
 log = logging.getLogger(__name__)
 

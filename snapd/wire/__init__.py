@@ -1,1 +1,64 @@
-"""The wire: TinyOS 2.x serial frames, the ten SNAP messages, the serial transport, the stop-and-wait link and the relay client."""
+"""The wire: TinyOS 2.x serial frames (``frames``), the ten SNAP messages (``messages``), the
+serial transport (``transport``), the stop-and-wait link (``link``), the relay client (``relay``)
+and raw captures (``capture``)."""
+
+from snapd.wire import frames, messages
+from snapd.wire.capture import CaptureWriter, Replay, replay
+from snapd.wire.frames import (
+    BROADCAST,
+    SNAP_ADDRESS,
+    AckFrame,
+    AmPacket,
+    FrameDecoder,
+    FrameError,
+    HostFrame,
+    MoteFrame,
+    encode_frame,
+)
+from snapd.wire.link import LinkDown, LinkError, LinkEvent, LinkState, NotAcknowledged, SerialLink
+from snapd.wire.messages import (
+    FW_VERSION,
+    AckStatus,
+    ActiveDone,
+    Announce,
+    Configure,
+    Message,
+    RssiKind,
+    RssiReport,
+    SetActive,
+)
+from snapd.wire.relay import AnswerTimeout, RelayClient
+
+__all__ = [
+    "BROADCAST",
+    "FW_VERSION",
+    "SNAP_ADDRESS",
+    "AckFrame",
+    "AckStatus",
+    "ActiveDone",
+    "AmPacket",
+    "Announce",
+    "AnswerTimeout",
+    "CaptureWriter",
+    "Configure",
+    "FrameDecoder",
+    "FrameError",
+    "HostFrame",
+    "LinkDown",
+    "LinkError",
+    "LinkEvent",
+    "LinkState",
+    "Message",
+    "MoteFrame",
+    "NotAcknowledged",
+    "RelayClient",
+    "Replay",
+    "RssiKind",
+    "RssiReport",
+    "SerialLink",
+    "SetActive",
+    "encode_frame",
+    "frames",
+    "messages",
+    "replay",
+]
