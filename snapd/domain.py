@@ -12,7 +12,7 @@ the daemon's own trouble (-> 503 with its message); anything else is a bug (-> a
 from __future__ import annotations
 
 import enum
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Literal, Protocol
@@ -36,6 +36,48 @@ class Sample:
     channel: int | None = None
     """The radio channel it was measured on (a label, never 0; docs/protocol.md section 10.4);
     None when not recorded (one channel)."""
+    active: int | None = None  # the sensor whose sweep measured it (tx or rx); None if unknown
+
+
+SampleKey = tuple[int | None, int | None, int | float | None, int, int, int]
+
+
+def sample_key(sample: Sample) -> SampleKey | None:  # or any object with Sample's fields
+    """The one identity of a sample: two samples with the same key are one delivered twice.
+
+    The key is (round, channel, active, tx, rx, seq): an exchange is identified on the wire by
+    its round, channel, active sensor, peer and poll's seq, and gives two samples, one per direction. A
+    sample without ``active`` (a file without that column) uses its time ``t`` in its place: seq
+    numbers one sweep's polls, and the link A->B is measured in A's sweep and again in B's with the
+    same seq numbers, at other times. A sample without ``seq`` has no identity (None): it is never
+    a repeat.
+
+    The round engine drops repeated exchanges with it, the store's unique key on (round,
+    channel, active, tx, rx, seq) guarantees it, and the measurements reader's ``dedupe`` applies it to files.
+    """
+    seq = getattr(sample, "seq", None)
+    if seq is None:
+        return None
+    active = getattr(sample, "active", None)
+    sweep = active if active is not None else getattr(sample, "t", None)
+    channel = getattr(sample, "channel", None) or None  # the store's 0 is no channel
+    return (getattr(sample, "round", None), channel, sweep, int(sample.tx), int(sample.rx), int(seq))
+
+
+def dedupe(samples: Iterable[Sample]) -> tuple[list[Sample], int]:
+    """The samples without repeats (``sample_key``), first occurrence kept, and how many were dropped."""
+    seen: set[SampleKey] = set()
+    kept: list[Sample] = []
+    dropped = 0
+    for sample in samples:
+        key = sample_key(sample)
+        if key is not None:
+            if key in seen:
+                dropped += 1
+                continue
+            seen.add(key)
+        kept.append(sample)
+    return kept, dropped
 
 
 ROUNDS_PAGE_DEFAULT = 100

@@ -26,6 +26,7 @@ import numpy as np
 import numpy.typing as npt
 import scipy.sparse as sp
 
+from snapd.domain import SampleKey, sample_key
 from snapd.errors import UsageError
 from snapd.estimator.calibration import Calibration, adc_to_dbm, dbm_to_adc
 
@@ -77,24 +78,12 @@ def _to_unit(sample: SampleLike, unit: str, where: str) -> float:
     return adc_to_dbm(value, battery) if unit == "dbm" else dbm_to_adc(value, battery)
 
 
-RepeatKey = tuple[int, int, object, int, object]
+RepeatKey = SampleKey
 
 
 def repeat_key(sample: SampleLike) -> RepeatKey | None:
-    """What makes two samples one delivered twice: tx, rx, ``round``, ``seq`` and ``t`` (None
-    without a ``seq``: such samples are never repeats). ``t`` belongs to it because ``seq`` numbers
-    the polls of one sweep: in a round the link A->B is measured in A's sweep and again in B's, with
-    the same seq numbers."""
-    seq = getattr(sample, "seq", None)
-    if seq is None:
-        return None
-    return (
-        int(sample.tx),
-        int(sample.rx),
-        getattr(sample, "round", None),
-        int(seq),
-        getattr(sample, "t", None),
-    )
+    """What makes two samples one delivered twice: snapd's one rule, ``snapd.domain.sample_key``."""
+    return sample_key(sample)  # type: ignore[arg-type]  # SampleLike has Sample's fields
 
 
 @dataclass(frozen=True, slots=True)

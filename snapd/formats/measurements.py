@@ -17,6 +17,9 @@ MEASUREMENT_COLUMNS = ("tx", "rx", "rssi", "round", "seq", "t", "kind", "battery
 CHANNEL_COLUMN = "channel"
 """Optional: the radio channel a sample was measured on, an integer label from 1 (never 0).
 Written only when a sample has one, so single-channel files stay as they were."""
+ACTIVE_COLUMN = "active"
+"""Optional: the active sensor of the sweep that measured a sample (its tx or its rx), part of the
+sample's identity (``domain.sample_key``). Written only when a sample has one."""
 
 
 def read_measurements_csv(path: str | Path) -> list[Sample]:
@@ -41,9 +44,9 @@ def _measurements(path: str | Path) -> list[Sample]:
     at_tx, at_rx, at_rssi = column["tx"], column["rx"], column["rssi"]
     # A missing optional column reads the empty cell appended after the header's width.
     width = len(header)
-    at_kind, at_t, at_round, at_seq, at_battery, at_power, at_channel = (
+    at_kind, at_t, at_round, at_seq, at_battery, at_power, at_channel, at_active = (
         column.get(name, width)
-        for name in ("kind", "t", "round", "seq", "battery_mv", "tx_power", CHANNEL_COLUMN)
+        for name in ("kind", "t", "round", "seq", "battery_mv", "tx_power", CHANNEL_COLUMN, ACTIVE_COLUMN)
     )
     samples: list[Sample] = []
     for line, row in rows:
@@ -64,6 +67,15 @@ def _measurements(path: str | Path) -> list[Sample]:
         round_text, seq_text = cells[at_round].strip(), cells[at_seq].strip()
         battery_text, power_text = cells[at_battery].strip(), cells[at_power].strip()
         channel_text = cells[at_channel].strip()
+        active_text = cells[at_active].strip()
+        active = whole_cell(path, line, ACTIVE_COLUMN, active_text) if active_text else None
+        if active is not None and active not in (tx, rx):
+            raise InputFileError(
+                str(path),
+                f"active is {active}: the sweep's sensor must be tx or rx",
+                line=line,
+                field=ACTIVE_COLUMN,
+            )
         samples.append(
             Sample(
                 tx,
@@ -76,6 +88,7 @@ def _measurements(path: str | Path) -> list[Sample]:
                 int_cell(path, line, "battery_mv", battery_text) if battery_text else None,
                 int_cell(path, line, "tx_power", power_text) if power_text else None,
                 _channel(path, line, channel_text) if channel_text else None,
+                active,
             )
         )
     if not samples:
@@ -94,13 +107,19 @@ def _channel(path: str | Path, line: int, text: str) -> int:
 
 def write_measurements_csv(out: str | Path | IO[str], samples: Iterable[Sample]) -> None:
     """Write samples with every column of docs/formats.md (empty where unknown); the ``channel``
-    column only when some sample has a channel."""
+    and ``active`` columns only when some sample has one."""
     rows: Sequence[Sample] = samples if isinstance(samples, Sequence) else list(samples)
     channel = any(s.channel is not None for s in rows)
+    active = any(s.active is not None for s in rows)
+    header = (
+        *MEASUREMENT_COLUMNS,
+        *((CHANNEL_COLUMN,) if channel else ()),
+        *((ACTIVE_COLUMN,) if active else ()),
+    )
 
     def write(stream: IO[str]) -> None:
         writer = csv.writer(stream, lineterminator="\n")
-        writer.writerow((*MEASUREMENT_COLUMNS, CHANNEL_COLUMN) if channel else MEASUREMENT_COLUMNS)
+        writer.writerow(header)
         for s in rows:
             cells = [
                 s.tx,
@@ -115,6 +134,8 @@ def write_measurements_csv(out: str | Path | IO[str], samples: Iterable[Sample])
             ]
             if channel:
                 cells.append(format_cell(s.channel))
+            if active:
+                cells.append(format_cell(s.active))
             writer.writerow(cells)
 
     if isinstance(out, str | Path):

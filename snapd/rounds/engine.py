@@ -18,7 +18,7 @@ from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import replace
 from typing import TypeVar
 
-from snapd.domain import RoundState, Sample
+from snapd.domain import RoundState, Sample, SampleKey, sample_key
 from snapd.rounds.plan import (
     FailReason,
     KnownNode,
@@ -127,7 +127,7 @@ class Rotation:
         self._number = 0
         self._round_id = 0
         self._sweep: Sweep | None = None
-        self._seen: set[tuple[int, int, int, int]] = set()
+        self._seen: set[SampleKey | None] = set()
         self.counters: dict[str, int] = dict.fromkeys(_COUNTERS, 0)
         """Totals since start, for /metrics."""
 
@@ -358,17 +358,19 @@ class Rotation:
         return True
 
     def _accept(self, sweep: Sweep, report: RssiReport, tally: Tally) -> list[Sample]:
-        """The samples of a report that were never seen (exchange identity: round, active, peer, seq)."""
+        """The samples of a report that were never seen (``domain.sample_key``: an exchange's two
+        samples share its round, active sensor and seq)."""
         active = sweep.node
         samples: list[Sample] = []
         now = self._clock()
         for ex in report.exchanges:
-            key = (report.round, active, ex.peer, ex.seq)
-            if key in self._seen:
+            pair = self._samples_of(active, ex.peer, ex.seq, ex.rssi_at_active, ex.rssi_at_peer, now)
+            keys = {sample_key(s) for s in pair}
+            if keys <= self._seen:
                 self.counters["duplicate_exchanges"] += 1
                 continue
-            self._seen.add(key)
-            samples.extend(self._samples_of(active, ex.peer, ex.seq, ex.rssi_at_active, ex.rssi_at_peer, now))
+            self._seen |= keys
+            samples.extend(pair)
         if samples:  # a report all of whose exchanges were seen is a repeat, not a new report
             sweep.received_reports += 1
             sweep.highest_report = max(
@@ -394,6 +396,7 @@ class Rotation:
                     t=now,
                     battery_mv=known.announce.battery_mv if known else None,
                     tx_power=self.tx_powers.get(tx),
+                    active=active,
                 )
             )
         return out

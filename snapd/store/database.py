@@ -33,8 +33,8 @@ _ROUND_COLUMNS = (
     "id, wire_id, state, reason, created_at, started_at, ended_at, polls, give_up, tx_power,"
     " continuous, progress"
 )
-_SAMPLE_COLUMNS = "id, round, tx, rx, rssi, kind, seq, t, battery_mv, tx_power, channel"
-_SAMPLE_COLUMNS_1 = "id, round, tx, rx, rssi, kind, seq, t, battery_mv, tx_power, 0 AS channel"
+_SAMPLE_COLUMNS = "id, round, active, tx, rx, rssi, kind, seq, t, battery_mv, tx_power, channel"
+_SAMPLE_COLUMNS_1 = "id, round, active, tx, rx, rssi, kind, seq, t, battery_mv, tx_power, 0 AS channel"
 """A version 1 database opened read-only (not migrated): it recorded no channel."""
 _NO_ROUND_ABOVE = 2**63 - 1  # SQLite's largest integer: "below it" is every round
 
@@ -266,15 +266,16 @@ class Store:
         """Store the samples of one report from sensor ``active``, in one transaction.
 
         Returns those newly inserted, with ``round`` (and ``t``, if missing: now) filled in; a
-        sample whose exchange (round, channel, active, tx, rx, seq) is already stored is left out,
-        so a duplicate report never counts twice. Every sample needs a ``seq``.
+        sample already stored is left out (the unique key (round, channel, active, tx, rx, seq) is
+        ``domain.sample_key``'s, here as the guarantee), so a duplicate report never counts twice.
+        Every sample needs a ``seq``.
         """
         now = time.time()
         prepared = []
         for s in samples:
             if s.seq is None:
                 raise ValueError(f"sample {s.tx} -> {s.rx} has no seq: its exchange cannot be identified")
-            prepared.append(replace(s, round=round_id, t=now if s.t is None else s.t))
+            prepared.append(replace(s, round=round_id, t=now if s.t is None else s.t, active=active))
 
         def work(conn: sqlite3.Connection) -> list[Sample]:
             fresh: list[Sample] = []
@@ -318,6 +319,7 @@ class Store:
             battery_mv=row["battery_mv"],
             tx_power=row["tx_power"],
             channel=int(row["channel"]) or None,
+            active=int(row["active"]),
         )
 
     def samples_page(self, round_id: int, after: int | None, limit: int) -> tuple[list[Sample], int | None]:

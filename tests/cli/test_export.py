@@ -47,8 +47,8 @@ def test_export_to_stdout_from_the_environment_state_dir(
     monkeypatch.setenv("SNAPD_STORE__STATE_DIR", str(state_dir))
     assert main(["export", "1"]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert lines[0] == "tx,rx,rssi,round,seq,t,kind,battery_mv,tx_power"
-    assert lines[1:] == ["2,1,-51,1,0,5,dbm,,", "1,2,-52,1,0,5,dbm,,"]
+    assert lines[0] == "tx,rx,rssi,round,seq,t,kind,battery_mv,tx_power,active"
+    assert lines[1:] == ["2,1,-51,1,0,5,dbm,,,1", "1,2,-52,1,0,5,dbm,,,1"]
 
 
 def test_export_leaves_a_running_round_alone(state_dir: Path, tmp_path: Path) -> None:

@@ -52,12 +52,13 @@ def test_cells_are_stripped_short_rows_padded_blank_rows_skipped(tmp_path: Path)
         ("1,2,-50,,,,mw", 3, "kind", "'mw' is not one of dbm, adc"),
         ("1,2,-50,,,,,3.3v", 3, "battery_mv", "'3.3v' is not a whole number"),
         ("1,2,-50,,,,,,high", 3, "tx_power", "'high' is not a whole number"),
+        ("1,2,-50,,,,,,,7", 3, "active", "active is 7: the sweep's sensor must be tx or rx"),
     ],
 )
 def test_each_bad_cell_names_its_line_and_field(
     tmp_path: Path, row: str, line: int, field: str | None, problem: str
 ) -> None:
-    header = "tx,rx,rssi,seq,round,t,kind,battery_mv,tx_power\n"
+    header = "tx,rx,rssi,seq,round,t,kind,battery_mv,tx_power,active\n"
     with pytest.raises(InputFileError) as info:
         _read(tmp_path, header + "5,6,-40\n" + row + "\n")
     assert (info.value.line, info.value.field, info.value.problem) == (line, field, problem)
@@ -94,3 +95,13 @@ def test_the_channel_column_is_read_and_written_only_when_some_sample_has_one(tm
     assert read_measurements_csv(out) == got
     write_measurements_csv(out, (Sample(1, 2, -50.0), Sample(2, 1, -51.0)))  # no channel: as before
     assert out.read_text().splitlines()[0] == "tx,rx,rssi,round,seq,t,kind,battery_mv,tx_power"
+
+
+def test_the_active_column_round_trips(tmp_path: Path) -> None:
+    samples = [
+        Sample(1, 2, -50.0, round=3, seq=0, t=1.5, active=1),
+        Sample(2, 1, -51.0, round=3, seq=0, t=1.5),
+    ]
+    path = tmp_path / "m.csv"
+    write_measurements_csv(path, samples)
+    assert read_measurements_csv(path) == samples

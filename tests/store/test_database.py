@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from snapd.domain import Anchor, NodeInfo, NodePosition, Positions, RoundProgress, RoundState, Sample
+from snapd.domain import Anchor, NodeInfo, NodePosition, Positions, RoundProgress, RoundState, Sample, dedupe
 from snapd.errors import ConfigError
 from snapd.estimator.calibration import Calibration, NodeCalibration
 from snapd.formats import read_measurements_csv
@@ -92,7 +92,8 @@ def test_duplicates_never_count_twice(store: Store) -> None:
     r = store.create_round(polls=20, give_up=5)
     report = _exchange(1, 2, 0) + _exchange(1, 3, 0)
     fresh = store.add_samples(r.id, 1, report)
-    assert [s.round for s in fresh] == [r.id] * 4
+    assert [(s.round, s.active) for s in fresh] == [(r.id, 1)] * 4
+    assert dedupe(fresh + fresh) == (fresh, 4)  # the store's key is the one rule
     assert store.add_samples(r.id, 1, report) == []
     # A report overlapping the last one: only the new exchange is stored.
     again = store.add_samples(r.id, 1, _exchange(1, 3, 0) + _exchange(1, 3, 1))
