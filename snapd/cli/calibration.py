@@ -27,7 +27,7 @@ def execute(args: argparse.Namespace) -> int:
     client = Client(resolve_target(args))
     if args.action == "set":
         # The daemon's own reader: a bad file is refused here with its line, before any request.
-        from snapd.formats.calibration import calibration_to_dict, read_calibration_toml
+        from snapd.formats import calibration_to_dict, read_calibration_toml
 
         used = client.put("/calibration", calibration_to_dict(read_calibration_toml(args.file)))
     elif args.action == "reset":

@@ -18,6 +18,7 @@ from snapd.wire.frames import (
 from snapd.wire.link import LinkDown, LinkError, LinkEvent, LinkState, NotAcknowledged, SerialLink
 from snapd.wire.messages import (
     FW_VERSION,
+    FW_VERSION_CHANNELS,
     AckStatus,
     ActiveDone,
     Announce,
@@ -32,6 +33,7 @@ from snapd.wire.relay import AnswerTimeout, RelayClient
 __all__ = [
     "BROADCAST",
     "FW_VERSION",
+    "FW_VERSION_CHANNELS",
     "SNAP_ADDRESS",
     "AckFrame",
     "AckStatus",
