@@ -3,7 +3,7 @@ one round - discovery, configuration, each sensor active in turn (``engine``) - 
 (``tally``), and the daemon's discovery task (``discovery``)."""
 
 from snapd.rounds.discovery import DiscoveryTask, node_info
-from snapd.rounds.engine import Rotation, RotationSettings
+from snapd.rounds.engine import Rotation
 from snapd.rounds.plan import LinkWatch, Phase, RotationSettings, RoundPlan
 
 __all__ = ["DiscoveryTask", "LinkWatch", "Phase", "Rotation", "RotationSettings", "RoundPlan", "node_info"]
