@@ -71,7 +71,7 @@ def test_export_reads_a_version_1_database_read_only_without_migrating_it(tmp_pa
     version_1_database(state)
     out = tmp_path / "r1.csv"
     assert main(["export", "1", "--state-dir", str(state), "-o", str(out)]) == 0
-    assert out.read_text().splitlines()[0] == "tx,rx,rssi,round,seq,t,kind,battery_mv,tx_power"
+    assert out.read_text().splitlines()[0] == "tx,rx,rssi,round,seq,t,kind,battery_mv,tx_power,active"
     assert [(s.tx, s.rssi, s.channel) for s in read_measurements_csv(out)] == [
         (2, -51.0, None),
         (1, -52.0, None),
@@ -89,5 +89,5 @@ def test_export_writes_the_channel_column_when_samples_have_one(tmp_path: Path) 
     out = tmp_path / "r.csv"
     assert main(["export", "1", "--state-dir", str(tmp_path / "state"), "-o", str(out)]) == 0
     lines = out.read_text().splitlines()
-    assert lines[0] == "tx,rx,rssi,round,seq,t,kind,battery_mv,tx_power,channel"
+    assert lines[0] == "tx,rx,rssi,round,seq,t,kind,battery_mv,tx_power,channel,active"
     assert [s.channel for s in read_measurements_csv(out)] == [26, 11]
