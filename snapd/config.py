@@ -20,6 +20,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Any, Literal, Self
+from urllib.parse import urlsplit
 
 from pydantic import (
     BaseModel,
@@ -104,6 +105,35 @@ class RoundSettings(_Section):
     continuous_gap_s: NonNegSeconds = 0.0
 
 
+def canonical_origin(text: str) -> str:
+    """``scheme://host[:port]`` as a browser writes it in ``Origin`` (lower case, without the
+    scheme's default port); ValueError naming what is wrong."""
+    try:
+        parts = urlsplit(text.strip())
+        port = parts.port
+    except ValueError:
+        raise ValueError(f"{text!r} is not an origin (scheme://host[:port])") from None
+    if parts.scheme not in ("http", "https") or not parts.hostname:
+        raise ValueError(f"{text!r} is not an origin: it needs http:// or https:// and a host")
+    if parts.path not in ("", "/") or parts.query or parts.fragment or "@" in parts.netloc:
+        raise ValueError(f"{text!r} is not an origin: scheme://host[:port] only, no path or user")
+    default = 80 if parts.scheme == "http" else 443
+    host = f"[{parts.hostname}]" if ":" in parts.hostname else parts.hostname
+    if port is None or port == default:
+        return f"{parts.scheme}://{host}"
+    return f"{parts.scheme}://{host}:{port}"
+
+
+def origin_list(value: object) -> list[str]:
+    """A list of origins (or one string of them, comma or space separated: an environment
+    variable's), each made canonical."""
+    if isinstance(value, str):
+        value = value.replace(",", " ").split()
+    if not isinstance(value, list | tuple) or not all(isinstance(v, str) for v in value):
+        raise ValueError(f'must be a list of origins such as "https://snapd.example", not {value!r}')
+    return [canonical_origin(v) for v in value]
+
+
 class HttpSettings(_Section):
     # The token's fields come first so that the listen validator can see the token.
     api_token_file: str = ""  # read the token from this file (e.g. a systemd credential)
@@ -112,6 +142,8 @@ class HttpSettings(_Section):
     max_body_bytes: int = Field(default=1_048_576, ge=1024)
     sse_heartbeat_s: Seconds = 15.0
     sse_replay_events: int = Field(default=1000, ge=0, le=100_000)  # kept for clients that reconnect
+    # Web origins besides the daemon's own whose pages may change state (a proxy's address).
+    allowed_origins: Annotated[list[str], BeforeValidator(origin_list)] = []
 
     @field_validator("api_token")
     @classmethod

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import os
 import signal
 import socket
@@ -184,8 +185,11 @@ class DaemonProcess:
             return r.status, await (r.json() if r.content_type == "application/json" else r.text())
 
     async def post(self, path: str, body: Any = None) -> tuple[int, Any]:
+        """POST ``body`` as JSON (None: an empty body, still announced as JSON, as the API wants)."""
         assert self.session is not None
-        async with self.session.post(self.base + path, json=body, headers=self._headers()) as r:
+        data = b"" if body is None else json.dumps(body).encode()
+        headers = {"Content-Type": "application/json", **self._headers()}
+        async with self.session.post(self.base + path, data=data, headers=headers) as r:
             return r.status, await (r.json() if r.content_type == "application/json" else r.text())
 
     async def metrics(self) -> dict[str, float]:

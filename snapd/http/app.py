@@ -16,6 +16,7 @@ from snapd.http import metrics, openapi
 from snapd.http.events import ENCODED_KEY, EncodedEvents, events
 from snapd.http.keys import (
     CLOSING_KEY,
+    OWN_ORIGINS_KEY,
     POSITIONS_CACHE_KEY,
     SERVICE_KEY,
     SETTINGS_KEY,
@@ -91,6 +92,7 @@ def make_app(service: Service, settings: Settings) -> web.Application:
     app[SERVICE_KEY] = service
     app[SETTINGS_KEY] = settings
     app[STATS_KEY] = HttpStats()
+    app[OWN_ORIGINS_KEY] = {}
     app[CLOSING_KEY] = asyncio.Event()
     app[POSITIONS_CACHE_KEY] = PositionsCache()
     app[ENCODED_KEY] = EncodedEvents()

@@ -45,3 +45,5 @@ SETTINGS_KEY = web.AppKey("settings", Settings)
 STATS_KEY = web.AppKey("http_stats", HttpStats)
 # Set on shutdown: open event streams end so that the server can close.
 CLOSING_KEY = web.AppKey("closing", asyncio.Event)
+OWN_ORIGINS_KEY = web.AppKey("own_origins", dict[int, frozenset[str]])
+"""The daemon's own origins by the local port a request came in on (``middleware``)."""

@@ -1,5 +1,6 @@
-"""Middlewares: JSON errors for every 4xx, bearer-token auth, the body-size limit, and a last-resort
-catch-all that logs a bug and answers a JSON 500 instead of aiohttp's HTML page.
+"""Middlewares: JSON errors for every 4xx; the guard of state-changing requests (origin, body
+size, bearer token, content type); and a last-resort catch-all that logs a bug and answers a
+JSON 500 instead of aiohttp's HTML page.
 
 Order (outermost first): ``error_middleware`` then ``auth_middleware``; so a 401 is JSON too.
 """
@@ -16,7 +17,8 @@ from pydantic import ValidationError
 
 from snapd.domain import Conflict, InvalidRequest, UnknownRound
 from snapd.errors import SnapdError
-from snapd.http.keys import SETTINGS_KEY, STATS_KEY
+from snapd.http.keys import OWN_ORIGINS_KEY, SETTINGS_KEY, STATS_KEY
+from snapd.http.origins import is_foreign, own_origins
 from snapd.http.schemas import ErrorOut
 
 log = logging.getLogger("snapd.http")
@@ -106,15 +108,36 @@ async def error_middleware(request: web.Request, handler: Handler) -> web.Stream
     return response
 
 
+def _own_origins(request: web.Request) -> frozenset[str]:
+    """The daemon's own origins for the socket this request came in on (cached per port)."""
+    sockname = request.transport.get_extra_info("sockname") if request.transport is not None else None
+    http = request.app[SETTINGS_KEY].http
+    port = sockname[1] if isinstance(sockname, tuple) and len(sockname) >= 2 else http.port
+    cache = request.app[OWN_ORIGINS_KEY]
+    if port not in cache:
+        cache[port] = own_origins(http.host, port, http.allowed_origins)
+    return cache[port]
+
+
 @web.middleware
 async def auth_middleware(request: web.Request, handler: Handler) -> web.StreamResponse:
-    """With a token configured, every request that changes state needs ``Bearer TOKEN``; bodies
-    announced larger than the limit are refused before they are read."""
+    """What a request that changes state must pass, in this order: its ``Origin``, if it has
+    one, is the daemon's own or allowed (else 403: another web page sent it); its announced body
+    is within the limit (413); with a token configured, it carries ``Bearer TOKEN`` (401); a POST
+    or PUT says ``Content-Type: application/json``, even with an empty body (415: what a page
+    may send cross-site without asking, a form or a no-cors fetch, cannot say so)."""
+    writes = request.method not in SAFE_METHODS
+    if writes and is_foreign(request.headers.get("Origin"), _own_origins(request)):
+        raise ApiError(
+            403,
+            f"a web page at {request.headers['Origin']} may not change this daemon's state"
+            " (its own pages and http.allowed_origins may)",
+        )
     limit = request.app[SETTINGS_KEY].http.max_body_bytes
     if request.content_length is not None and request.content_length > limit:
         raise ApiError(413, f"the body is larger than {limit} bytes (http.max_body_bytes)")
     token = request.app[SETTINGS_KEY].http.api_token
-    if token and request.method not in SAFE_METHODS:
+    if token and writes:
         scheme, _, given = request.headers.get("Authorization", "").partition(" ")
         if scheme.lower() != "bearer" or not hmac.compare_digest(given.strip().encode(), token.encode()):
             raise ApiError(
@@ -122,4 +145,14 @@ async def auth_middleware(request: web.Request, handler: Handler) -> web.StreamR
                 "this request changes state: send Authorization: Bearer <http.api_token>",
                 headers={"WWW-Authenticate": 'Bearer realm="snapd"'},
             )
+    routed = request.match_info.http_exception is None  # a 404 or 405 stays one
+    if request.method in ("POST", "PUT") and routed and not _says_json(request):
+        sent = request.headers.get("Content-Type")
+        but = f", not {sent}" if sent else ""
+        raise ApiError(415, f"send Content-Type: application/json (an empty body too){but}")
     return await handler(request)
+
+
+def _says_json(request: web.Request) -> bool:
+    # aiohttp reports a missing Content-Type as application/octet-stream: look at the header.
+    return "Content-Type" in request.headers and request.content_type == "application/json"

@@ -24,13 +24,14 @@ REF = "#/components/schemas/{model}"
 STATE_CHANGING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 
 _ERRORS = {
-    400: "the body is not JSON",
+    400: "the body is not JSON, or nests deeper or holds more values than the API reads",
     401: "a token is configured and this request changes state: send Authorization: Bearer TOKEN",
+    403: "another web page sent this request (its Origin is not the daemon's own nor in http.allowed_origins)",
     404: "no such resource",
     405: "method not allowed",
     409: "conflicts with the daemon's state",
     413: "the body is larger than http.max_body_bytes",
-    415: "the body is not JSON",
+    415: "no Content-Type: application/json (needed on every POST and PUT, an empty body too)",
     422: "values that do not validate",
     500: "a bug in snapd (never expected)",
     503: "the daemon cannot serve this now (e.g. its disk is full); detail says why",
@@ -136,6 +137,10 @@ def _error_statuses(ep: Endpoint, token_required: bool) -> list[int]:
         statuses |= {400, 413, 415, 422}
     if ep.query is not None:
         statuses.add(422)
+    if ep.method in STATE_CHANGING:
+        statuses.add(403)
+    if ep.method in ("POST", "PUT"):
+        statuses.add(415)
     if token_required and ep.method in STATE_CHANGING:
         statuses.add(401)
     return sorted(statuses)

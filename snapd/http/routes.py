@@ -8,7 +8,6 @@ own errors are mapped by ``error_middleware``.
 
 from __future__ import annotations
 
-import json
 import re
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
@@ -20,7 +19,7 @@ from pydantic import BaseModel, ValidationError
 from snapd.domain import Anchor, Positions, RoundRequest
 from snapd.errors import InputFileError
 from snapd.formats import calibration_from_dict
-from snapd.http import query
+from snapd.http import bodies, query
 from snapd.http import schemas as s
 from snapd.http.keys import POSITIONS_CACHE_KEY, SERVICE_KEY
 from snapd.http.middleware import ApiError, validation_detail
@@ -42,16 +41,17 @@ def json_bytes(body: bytes, status: int = 200) -> web.Response:
 
 async def read_body(request: web.Request, model: type[M], *, empty_is: str | None = None) -> M:
     """The JSON body as ``model``; ``empty_is`` is the JSON used for an empty body (else 422)."""
-    raw = await request.read()  # aiohttp raises 413 past client_max_size
-    if request.content_type not in ("application/json", "application/octet-stream") and raw:
-        raise ApiError(415, f"send JSON (Content-Type: application/json), not {request.content_type}")
+    # aiohttp raises 413 past client_max_size; the middleware has checked the content type.
+    raw = await request.read()
     if not raw.strip():
         if empty_is is None:
             raise ApiError(422, [{"field": "(body)", "problem": "a JSON body is required"}])
         raw = empty_is.encode()
     try:
-        data = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        data = bodies.parse_json(raw)
+    except bodies.BodyLimit as err:
+        raise ApiError(400, str(err)) from None
+    except ValueError as err:  # not UTF-8, not JSON
         raise ApiError(400, f"the body is not valid JSON: {err}") from None
     try:
         return model.model_validate(data)

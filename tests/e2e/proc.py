@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import os
 import signal
 import socket
@@ -25,6 +26,7 @@ REPO = Path(__file__).resolve().parents[2]
 # wait for a lost link so that the link-lost tests end sooner.
 FAST_ENV = {**RELIABILITY_FAST_ENV, "SNAPD_ROUND__LINK_WAIT_S": "5.0"}
 SIM_URL = "sim://paper-exp1?time_scale=20&seed=5"
+JSON_HEADERS = {"Content-Type": "application/json"}
 
 
 def free_port() -> int:
@@ -52,7 +54,9 @@ class Daemon:
             return resp.status, await _body(resp)
 
     async def post(self, path: str, body: Any = None) -> tuple[int, Any]:
-        async with self.session.post(self.base + path, json=body) as resp:
+        """POST ``body`` as JSON (None: an empty body, still announced as JSON, as the API wants)."""
+        data = b"" if body is None else json.dumps(body).encode()
+        async with self.session.post(self.base + path, data=data, headers=JSON_HEADERS) as resp:
             return resp.status, await _body(resp)
 
     async def wait_for(self, path: str, check: Any, timeout_s: float = 30.0, **params: Any) -> Any:

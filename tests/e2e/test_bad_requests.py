@@ -60,6 +60,11 @@ BAD: list[tuple[str, str, dict[str, str], bytes | None, str]] = [
     ("POST", "/metrics", {}, b"", JSON),
     ("PUT", "/openapi.json", {}, b"", JSON),
     ("POST", "/api/v1/rounds", {}, b'{"polls": 20}', "text/plain"),
+    ("POST", "/api/v1/rounds", {}, b"", "text/plain"),  # what a cross-site form can send
+    ("POST", "/api/v1/rounds/1/stop", {}, b"", "application/x-www-form-urlencoded"),
+    ("POST", "/api/v1/rounds", {}, b'{"polls": ' + b"[" * 100_000 + b"]" * 100_000 + b"}", JSON),
+    ("PUT", "/api/v1/calibration", {}, b'{"nodes": ' + b'{"1": ' * 50_000 + b"0" + b"}" * 50_001, JSON),
+    ("PUT", "/api/v1/anchors", {}, b"[" + b"0," * 450_000 + b"0]", JSON),  # 900 kB of values
 ]
 
 
@@ -85,3 +90,6 @@ async def test_every_endpoint_answers_a_bad_request_with_a_json_4xx(tmp_path: Pa
         status, health = await daemon.get("/api/v1/health")
         assert status == 200
         assert health["status"] == "ok"
+        # none of it started a round, and nothing reached the log as a bug
+        assert (await daemon.get("/api/v1/rounds"))[1]["total"] == 0
+        assert "Traceback" not in daemon.log()

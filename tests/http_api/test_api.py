@@ -35,6 +35,9 @@ async def test_health_nodes_positions(client: Client) -> None:
     }
 
 
+JSON = {"Content-Type": "application/json"}
+
+
 async def test_round_lifecycle(client: Client, service: FakeService) -> None:
     started = await client.post("/api/v1/rounds", json={"polls": 5, "give_up": 2})
     assert started.status == 202
@@ -50,11 +53,11 @@ async def test_round_lifecycle(client: Client, service: FakeService) -> None:
     final = await (await client.get("/api/v1/rounds/1/positions")).json()
     assert (final["stage"], final["round"]) == ("final", 1)
     # JSON Schema's integers include 3.0.
-    assert (await (await client.post("/api/v1/rounds/1/stop")).json())["state"] == "complete"
-    # An empty body takes the defaults.
-    second = await client.post("/api/v1/rounds", data=b"")
+    assert (await (await client.post("/api/v1/rounds/1/stop", json={})).json())["state"] == "complete"
+    # An empty body (still announced as JSON) takes the defaults.
+    second = await client.post("/api/v1/rounds", data=b"", headers=JSON)
     assert (second.status, (await second.json())["polls"]) == (202, 20)
-    stopped = await client.post("/api/v1/rounds/2/stop")
+    stopped = await client.post("/api/v1/rounds/2/stop", data=b"", headers=JSON)
     assert (stopped.status, (await stopped.json())["state"]) == (200, "stopped")
     listed = (await (await client.get("/api/v1/rounds")).json())["rounds"]
     assert [(r["id"], r["state"]) for r in listed] == [(2, "stopped"), (1, "complete")]

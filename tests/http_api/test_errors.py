@@ -30,7 +30,7 @@ BAD_REQUESTS = [
     ("GET", "/api/v1/rounds/abc", 404, {}),
     ("GET", "/api/v1/rounds/99", 404, {}),
     ("GET", "/api/v1/rounds/%C2%B2", 404, {}),
-    ("POST", "/api/v1/rounds/99/stop", 404, {}),
+    ("POST", "/api/v1/rounds/99/stop", 404, {"json": {}}),
     ("GET", "/api/v1/rounds/99/positions", 404, {}),
     ("POST", "/api/v1/rounds", 422, {"json": {"polls": 0}}),
     ("POST", "/api/v1/rounds", 422, {"json": {"polls": "many"}}),
@@ -52,7 +52,7 @@ BAD_REQUESTS = [
     ("GET", "/api/v1/query/distance?a=1&b=x", 422, {}),
     ("GET", "/api/v1/query/distance?a=0&b=1", 422, {}),
     ("GET", "/api/v1/query/distance?a=1&b=99", 404, {}),
-    ("PUT", "/api/v1/calibration", 422, {"data": b""}),
+    ("PUT", "/api/v1/calibration", 422, {"data": b"", "headers": {"Content-Type": "application/json"}}),
     ("PUT", "/api/v1/calibration", 422, {"json": {"sigma_db": -1}}),
     (
         "PUT",
