@@ -1,7 +1,7 @@
 """The batch pipeline behind ``api.locate``: links, starts, the solve, the best of several starts.
 
 ``fit`` returns the raw solve (node index order, the solver's own frame or the anchors' frame);
-``run`` adds the frame, uncertainty and trust (``report.build``) and returns ``Positions``.
+``report.build`` adds the frame, uncertainty and trust and returns ``Positions``.
 """
 
 from __future__ import annotations
@@ -14,7 +14,6 @@ import numpy as np
 from scipy.special import chdtri
 
 from snapd.estimator import batch, offsets, shadowing, starts
-from snapd.estimator.api import LocateOptions, Positions
 from snapd.estimator.bidirectional import links_for
 from snapd.estimator.calibration import Calibration
 from snapd.estimator.coordinates import procrustes
@@ -29,6 +28,7 @@ from snapd.estimator.model import (
     distances,
     link_channel,
 )
+from snapd.estimator.options import LocateOptions
 
 # The shadowing slope and the solve are alternated at most this often, until the slope moves by
 # less than SLOPE_TOLERANCE (Patwari's office: 6 rounds, 0 -> 0.37).
@@ -327,19 +327,6 @@ def _keep_significant_offsets(
     if 2.0 * (without.cost - result.cost) > float(chdtri(k, 0.01)):
         return problem, result
     return plain, without
-
-
-def run(
-    meas: Measurements,
-    calibration: Calibration,
-    anchors: Mapping[int, tuple[float, float]],
-    opts: LocateOptions,
-) -> Positions:
-    """``api.locate`` without its argument conversion."""
-    from snapd.estimator.report import build
-
-    result = fit(meas, calibration, anchors, opts)
-    return build(meas, result, opts)
 
 
 def with_start(opts: LocateOptions, start: str) -> LocateOptions:

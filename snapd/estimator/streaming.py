@@ -45,7 +45,6 @@ from typing import Literal
 import numpy as np
 from scipy import special
 
-from snapd.estimator.api import Positions
 from snapd.estimator.calibration import Calibration
 from snapd.estimator.coordinates import procrustes, relative_frame
 from snapd.estimator.model import (
@@ -58,6 +57,7 @@ from snapd.estimator.model import (
 )
 from snapd.estimator.recursive import LowRankCovariance, update_columns
 from snapd.estimator.report import covariance_scale
+from snapd.estimator.results import Positions
 from snapd.estimator.starts import PairRanges, mds_map, smacof
 from snapd.estimator.streaming_links import (
     LinkBook,

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from snapd.estimator.api import Ellipse, NodePosition, Positions
+from snapd.estimator.results import Ellipse, NodePosition, Positions
 from snapd.estimator.uncertainty import REFLECTION_P, cover_mirror, ellipse, reflection_probability
 
 if TYPE_CHECKING:
