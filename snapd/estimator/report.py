@@ -106,7 +106,7 @@ def build(meas: Measurements, fit: Fit, opts: LocateOptions) -> Positions:
     if opts.covariance and active.shape[0] >= 2:
         covs, cov_method = _covariances(fit, rigid, trio, active)
         unknowns = _unknowns(fit, active)
-        scale = covariance_scale(res.residuals, p.huber_k, unknowns=unknowns)
+        scale = uncertainty.covariance_scale(res.residuals, p.huber_k, unknowns=unknowns)
         covs *= scale
         info["covariance_scale"] = scale
         if active.shape[0] <= resampling.BOOTSTRAP_LIMIT:
@@ -215,28 +215,6 @@ def _unknowns(fit: Fit, active: IntArray) -> int:
         free = p.offset_free if p.offset_free is not None else np.ones(2 * p.n_nodes, dtype=bool)
         count += int(free.sum())
     return int(count)
-
-
-def covariance_scale(residuals: FloatArray, huber_k: float | None, *, unknowns: int) -> float:
-    """Factor on the model covariance so that it stays honest: never below 1.
-
-    The Huber estimate's covariance is ``E[psi²] / E[psi']²`` times the least-squares one
-    (Huber 1981), estimated from the whitened residuals with ``m / (m - p)`` for the unknowns
-    fitted (the residuals of a fit are smaller than the noise). Plain least squares uses the
-    a-posteriori variance factor ``sum e² / (m - p)``. Residuals heavier than the calibration's
-    sigma raise the factor; lighter ones never lower it below the model's.
-    """
-    m = residuals.shape[0]
-    dof = m - unknowns
-    if dof <= 0:
-        return 1.0
-    if huber_k is None:
-        factor = float((residuals**2).sum() / dof)
-    else:
-        psi = np.clip(residuals, -huber_k, huber_k)
-        inside = float((np.abs(residuals) <= huber_k).mean())
-        factor = float((psi**2).sum() / dof) / max(inside, 0.1) ** 2
-    return max(1.0, factor)
 
 
 def _covariances(

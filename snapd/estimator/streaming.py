@@ -56,7 +56,6 @@ from snapd.estimator.model import (
     SampleLike,
 )
 from snapd.estimator.recursive import LowRankCovariance, update_columns
-from snapd.estimator.report import covariance_scale
 from snapd.estimator.results import Positions
 from snapd.estimator.starts import PairRanges, mds_map, smacof
 from snapd.estimator.streaming_links import (
@@ -68,7 +67,8 @@ from snapd.estimator.streaming_links import (
     report_values,
 )
 from snapd.estimator.streaming_report import streaming_positions
-from snapd.estimator.streaming_solve import Relinearized, solve
+from snapd.estimator.streaming_solve import FilterState, Relinearized, solve
+from snapd.estimator.uncertainty import covariance_scale
 
 LinkMode = Literal["merge", "separate"]
 # A start is computed from the very links the filter then applies: a prior as tight as the start's
@@ -540,7 +540,10 @@ class RecursiveEstimator:
         dense = self.P.dense() if moving_idx else None  # only moving sensors' marginals are needed
         huber = self.options.huber_k
         rebuild = covariance if covariance is not None else self._since_rebuild >= self._rebuild_every()
-        best = solve(self, dense, moving_idx, offsets=self.use_offsets, huber_k=huber, covariance=False)
+        state = self._filter_state()
+        best = solve(
+            self.book, state, dense, moving_idx, offsets=self.use_offsets, huber_k=huber, covariance=False
+        )
         moved = False
         if restart and not moving_idx and len(self.ids) > 4:
             # A second start from MDS-MAP of all link means: the sequence of admissions is the
@@ -549,7 +552,8 @@ class RecursiveEstimator:
             self._mds_size = self.book.size
             for start in self._mds_starts(self.ids, every=len(self.ids) <= MULTI_START_LIMIT):
                 other = solve(
-                    self,
+                    self.book,
+                    state,
                     dense,
                     moving_idx,
                     start=start.reshape(-1),
@@ -562,7 +566,8 @@ class RecursiveEstimator:
                     best, moved = other, True
             if self.options.offsets == "auto" and self._offsets_testable():
                 flipped = solve(
-                    self,
+                    self.book,
+                    state,
                     dense,
                     moving_idx,
                     start=best.x,
@@ -578,7 +583,8 @@ class RecursiveEstimator:
         self._take(best)
         if rebuild or moved:
             final = solve(
-                self,
+                self.book,
+                self._filter_state(),
                 dense,
                 moving_idx,
                 offsets=self.use_offsets,
@@ -593,6 +599,23 @@ class RecursiveEstimator:
         self.relinearizations += 1
         self._since_relin = 0
         self._relin_size = len(self.ids)
+
+    def _filter_state(self) -> FilterState:
+        anchored = (
+            np.repeat([node_id in self.anchors for node_id in self.ids], 2)
+            if self.absolute
+            else np.zeros(self.x.shape[0], dtype=bool)
+        )
+        return FilterState(
+            index=self.index,
+            x=self.x,
+            fixed=self.fixed,
+            prior_mean=self.prior_mean,
+            prior_var=self.prior_var,
+            anchored=anchored,
+            tx_offset=self.tx_offset,
+            rx_offset=self.rx_offset,
+        )
 
     def _take(self, result: Relinearized) -> None:
         self.x = result.x
@@ -626,4 +649,27 @@ class RecursiveEstimator:
 
     def positions(self) -> Positions:
         """The current estimate as the core's ``Positions`` (stage "streaming")."""
-        return streaming_positions(self)
+        # Only the 2x2 blocks: a full copy of P per report would cost O(n^2) memory traffic each time.
+        blocks = self.P.node_blocks() if self.P is not None else np.zeros((0, 2, 2))
+        # The residual variance factor of the last relinearization (never below 1): heavier residuals
+        # than the calibration's sigma widen the ellipses, as in the batch report.
+        blocks = blocks * self.covariance_scale
+        info = {
+            "method": "recursive",
+            "reports": self.reports,
+            "relinearizations": self.relinearizations,
+            "frame_nodes": list(self.frame_ids),
+            "localized": len(self.ids),
+            "covariance_scale": self.covariance_scale,
+            "offsets": self.use_offsets,
+        }
+        return streaming_positions(
+            self.book,
+            self.index,
+            self.x,
+            blocks,
+            frame_ids=self.frame_ids,
+            absolute=self.absolute,
+            moving=self.moving,
+            info=info,
+        )

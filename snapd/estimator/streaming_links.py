@@ -9,7 +9,7 @@ holds each link at ``var_k = static_var + fast_var / k`` (see ``snapd.estimator.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -122,7 +122,7 @@ class LinkBook:
         return value, 1.0 / dw
 
     def static_links(
-        self, index: dict[int, int], *, mark: bool = True
+        self, index: Mapping[int, int], *, mark: bool = True
     ) -> tuple[list[LinkKey], FloatArray, FloatArray]:
         """Every pooled link between two sensors in ``index``: keys, means, variances (unweighted);
         with ``mark`` they count as used (the caller's covariance now holds them)."""

@@ -8,33 +8,40 @@ localized: at the centroid of their localized neighbours with a covariance the s
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from collections.abc import Collection, Mapping
+from typing import Any
 
 import numpy as np
 
+from snapd.estimator.model import FloatArray
 from snapd.estimator.results import Ellipse, NodePosition, Positions
+from snapd.estimator.streaming_links import LinkBook
 from snapd.estimator.uncertainty import REFLECTION_P, cover_mirror, ellipse, reflection_probability
 
-if TYPE_CHECKING:
-    from snapd.estimator.streaming import RecursiveEstimator
 
+def streaming_positions(
+    book: LinkBook,
+    index: Mapping[int, int],
+    x: FloatArray,
+    blocks: FloatArray,
+    *,
+    frame_ids: tuple[int, ...],
+    absolute: bool,
+    moving: Collection[int],
+    info: Mapping[str, Any],
+) -> Positions:
+    """The filter's state as the core's ``Positions`` (stage "streaming").
 
-def streaming_positions(est: RecursiveEstimator) -> Positions:
-    """The current estimate as the core's ``Positions`` (stage "streaming")."""
+    ``book`` holds every sensor seen and its links; ``index`` maps the localized ones to their
+    place in the state ``x`` (2n,); ``blocks`` (n, 2, 2) are their covariances, already scaled by
+    the residual variance factor. ``frame_ids`` are the relative frame's sensors, ``absolute``
+    says the frame is the anchors'. ``info`` goes into the result's info with ``reflection_p``.
+    """
     nodes: list[NodePosition] = []
-    pos = est.x.reshape(-1, 2).copy()
+    pos = x.reshape(-1, 2).copy()
     # The relative frame's third sensor: its y's sign fixes the reflection.
-    third = (
-        est.index[est.frame_ids[2]]
-        if not est.absolute and len(est.frame_ids) == 3 and est.frame_ids[2] in est.index
-        else None
-    )
+    third = index[frame_ids[2]] if not absolute and len(frame_ids) == 3 and frame_ids[2] in index else None
     flip = -1.0 if third is not None and pos[third, 1] < 0.0 else 1.0
-    # Only the 2x2 blocks: a full copy of P per report would cost O(n^2) memory traffic each time.
-    blocks = est.P.node_blocks() if est.P is not None else np.zeros((0, 2, 2))
-    # The residual variance factor of the last relinearization (never below 1): heavier residuals
-    # than the calibration's sigma widen the ellipses, as in the batch report.
-    blocks = blocks * est.covariance_scale
     span = float(np.ptp(pos, axis=0).max()) if pos.shape[0] > 1 else 10.0
     # The relative frame's reflection rests on the sign of the third frame sensor's y: when the
     # data leave it uncertain, every ellipse also holds the node's mirror image (as in the batch
@@ -43,21 +50,21 @@ def streaming_positions(est: RecursiveEstimator) -> Positions:
     if third is not None:
         p_mirror = reflection_probability(float(pos[third, 1]), float(blocks[third, 1, 1]))
     mirror = p_mirror > REFLECTION_P
-    for node_id in sorted(est.book.nodes):
-        links = len(est.book.neighbours(node_id))
-        if node_id in est.index:
-            k = est.index[node_id]
+    for node_id in sorted(book.nodes):
+        links = len(book.neighbours(node_id))
+        if node_id in index:
+            k = index[node_id]
             cov = blocks[k].copy()
             cov[0, 1] *= flip
             cov[1, 0] *= flip
             xy = (float(pos[k, 0]), float(pos[k, 1] * flip))
             if mirror:
                 cov = cover_mirror(np.array([xy]), cov[None])[0]
-            flags: tuple[str, ...] = ("moving",) if node_id in est.moving else ()
+            flags: tuple[str, ...] = ("moving",) if node_id in moving else ()
             localizable = True
         else:
-            peers = [p for p in est.book.neighbours(node_id) if p in est.index]
-            centre = pos[[est.index[p] for p in peers]].mean(axis=0) if peers else np.zeros(2)
+            peers = [p for p in book.neighbours(node_id) if p in index]
+            centre = pos[[index[p] for p in peers]].mean(axis=0) if peers else np.zeros(2)
             xy = (float(centre[0]), float(centre[1] * flip))
             cov = np.eye(2) * max(span, 1.0) ** 2
             flags, localizable = ("too_few_links",), False
@@ -74,19 +81,9 @@ def streaming_positions(est: RecursiveEstimator) -> Positions:
                 links=links,
             )
         )
-    info = {
-        "method": "recursive",
-        "reports": est.reports,
-        "relinearizations": est.relinearizations,
-        "frame_nodes": list(est.frame_ids),
-        "localized": len(est.ids),
-        "covariance_scale": est.covariance_scale,
-        "reflection_p": p_mirror,
-        "offsets": est.use_offsets,
-    }
     return Positions(
-        frame="absolute" if est.absolute else "relative",
+        frame="absolute" if absolute else "relative",
         nodes=tuple(nodes),
         stage="streaming",
-        info=info,
+        info={**info, "reflection_p": p_mirror},
     )

@@ -21,8 +21,9 @@ the filter would hold had it been linearized there all along.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, TypeAlias
+from typing import TypeAlias
 
 import numpy as np
 import numpy.typing as npt
@@ -31,10 +32,9 @@ import scipy.sparse.linalg as spla
 
 from snapd.estimator.batch import huber_cost, huber_weights
 from snapd.estimator.model import LN10, MIN_DISTANCE_M, FloatArray, IntArray
+from snapd.estimator.streaming_links import LinkBook, LinkKey
 
-if TYPE_CHECKING:
-    from snapd.estimator.streaming import RecursiveEstimator
-    from snapd.estimator.streaming_links import LinkKey
+BoolArray: TypeAlias = npt.NDArray[np.bool_]
 
 Matrix: TypeAlias = "FloatArray | sp.csc_matrix"
 
@@ -48,6 +48,30 @@ DENSE_LIMIT = 400
 # The prior on each of t_i and r_i (the batch solve's): std 2 dB, Huber beyond half of it.
 OFFSET_SIGMA_DB = 2.0
 OFFSET_HUBER_K = 0.5
+
+
+@dataclass(frozen=True, slots=True)
+class FilterState:
+    """What a relinearization starts from: the recursive estimator's state, in state order.
+
+    Attributes
+    ----------
+    index : sensor id -> its index in the state (positions ``2 k``, ``2 k + 1``)
+    x : (2n,) positions
+    fixed : (2n,) coordinates the relative frame holds (they stay put)
+    prior_mean, prior_var : (2n,) the priors on each coordinate (variance 0: none)
+    anchored : (2n,) coordinates whose prior is an anchor's (kept at full strength)
+    tx_offset, rx_offset : (n,) the offsets held since the last relinearization
+    """
+
+    index: Mapping[int, int]
+    x: FloatArray
+    fixed: BoolArray
+    prior_mean: FloatArray
+    prior_var: FloatArray
+    anchored: BoolArray
+    tx_offset: FloatArray
+    rx_offset: FloatArray
 
 
 @dataclass(frozen=True, slots=True)
@@ -79,7 +103,8 @@ class Relinearized:
 
 
 def solve(
-    est: RecursiveEstimator,
+    book: LinkBook,
+    state: FilterState,
     P_current: FloatArray | None,
     moving_idx: list[int],
     *,
@@ -89,17 +114,18 @@ def solve(
     covariance: bool = True,
     iterations: int = 15,
 ) -> Relinearized:
-    """The relinearized solve from ``start`` (default: the current state and offsets)."""
-    n2 = est.x.shape[0]
+    """The relinearized solve of ``book``'s links from ``start`` (default: the state's positions and
+    offsets); ``P_current`` is the current covariance, needed for the moving sensors' priors."""
+    n2 = state.x.shape[0]
     n = n2 // 2
-    keys, zbar, var = est.book.static_links(est.index, mark=covariance)
+    keys, zbar, var = book.static_links(state.index, mark=covariance)
     m = len(keys)
-    u = np.array([est.index[k[0]] for k in keys], dtype=np.intp)
-    v = np.array([est.index[k[1]] for k in keys], dtype=np.intp)
-    ch = np.array([est.book.channel(k) for k in keys]).reshape(-1, 2)
+    u = np.array([state.index[k[0]] for k in keys], dtype=np.intp)
+    v = np.array([state.index[k[1]] for k in keys], dtype=np.intp)
+    ch = np.array([book.channel(k) for k in keys]).reshape(-1, 2)
     a, c = ch[:, 0], ch[:, 1]
     sd = np.sqrt(var)
-    merged = est.book.symmetric
+    merged = book.symmetric
     # Offset columns of each link (after the 2n position columns): merged o_u + o_v, else t_u + r_v.
     n_off = (n if merged else 2 * n) if offsets else 0
     if merged:
@@ -109,26 +135,23 @@ def solve(
     off_sigma = OFFSET_SIGMA_DB / math.sqrt(2.0) if merged else OFFSET_SIGMA_DB
     size = n2 + n_off
 
-    free = np.concatenate([~est.fixed, np.ones(n_off, dtype=bool)])
-    prior_mean = np.concatenate([est.prior_mean, np.zeros(n_off)])
+    free = np.concatenate([~state.fixed, np.ones(n_off, dtype=bool)])
+    prior_mean = np.concatenate([state.prior_mean, np.zeros(n_off)])
     prior_diag = np.zeros(size)
-    positive = est.prior_var > 0.0
+    positive = state.prior_var > 0.0
     # Start priors are made up (a broad regularizer at the multilaterated admission point, not
     # information): kept at full strength they would hold a large network near its admission layout,
     # a thousand weak springs that bend it (N = 1000: 17 m instead of 1.8 m). Here they only keep the
     # information regular; anchors keep theirs.
-    anchored = (
-        np.repeat([node_id in est.anchors for node_id in est.ids], 2) if est.absolute else np.zeros(n2, bool)
-    )
-    strength = np.where(anchored, 1.0, 1.0 / START_PRIOR_INFLATION)
-    prior_diag[:n2][positive] = strength[positive] / est.prior_var[positive]
+    strength = np.where(state.anchored, 1.0, 1.0 / START_PRIOR_INFLATION)
+    prior_diag[:n2][positive] = strength[positive] / state.prior_var[positive]
     blocks: list[tuple[int, FloatArray]] = []
     for k in moving_idx:
         assert P_current is not None, "moving sensors need the current covariance"
         prior_diag[2 * k : 2 * k + 2] = 0.0
         block = P_current[2 * k : 2 * k + 2, 2 * k : 2 * k + 2]
         blocks.append((2 * k, np.asarray(np.linalg.inv(block + 1e-12 * np.eye(2)), dtype=np.float64)))
-        prior_mean[2 * k : 2 * k + 2] = est.x[2 * k : 2 * k + 2]
+        prior_mean[2 * k : 2 * k + 2] = state.x[2 * k : 2 * k + 2]
     # The Jacobian's non-zero columns per link: its two positions, then its two offsets.
     cols = np.stack([2 * u, 2 * u + 1, 2 * v, 2 * v + 1], axis=1)
     if n_off:
@@ -216,7 +239,7 @@ def solve(
         grad[index[sel]] = grad_full[sel]
         return A, grad, e, w
 
-    s = np.concatenate([est.x if start is None else start, _offsets_of(est, n_off, merged)])
+    s = np.concatenate([state.x if start is None else start, _offsets_of(state, n_off, merged)])
     current = cost(s)
     free_idx = np.flatnonzero(free)
     to_free = np.full(size, -1, dtype=np.intp)
@@ -240,7 +263,7 @@ def solve(
         ):
             break
     A_all, _g, e, w = normal(s, np.arange(size, dtype=np.intp), size)
-    P = _position_covariance(A_all, n2, est.fixed) if covariance else None
+    P = _position_covariance(A_all, n2, state.fixed) if covariance else None
     off = s[n2:]
     if not n_off:
         t_off = r_off = np.zeros(n)
@@ -248,7 +271,7 @@ def solve(
         t_off = r_off = off.copy()
     else:
         t_off, r_off = off[:n].copy(), off[n:].copy()
-    unknowns = int((~est.fixed).sum()) + n_off
+    unknowns = int((~state.fixed).sum()) + n_off
     return Relinearized(s[:n2].copy(), P, current, t_off, r_off, keys, w, e, unknowns)
 
 
@@ -265,12 +288,12 @@ def _solve_spd(A: Matrix, g: FloatArray) -> FloatArray:
         return np.asarray(np.linalg.lstsq(A.toarray(), g, rcond=None)[0], dtype=np.float64)
 
 
-def _offsets_of(est: RecursiveEstimator, n_off: int, merged: bool) -> FloatArray:
+def _offsets_of(state: FilterState, n_off: int, merged: bool) -> FloatArray:
     if not n_off:
         return np.zeros(0)
     if merged:
-        return np.asarray(est.tx_offset, dtype=np.float64).copy()
-    return np.concatenate([est.tx_offset, est.rx_offset])
+        return np.asarray(state.tx_offset, dtype=np.float64).copy()
+    return np.concatenate([state.tx_offset, state.rx_offset])
 
 
 def _position_covariance(A: Matrix, n2: int, fixed: npt.NDArray[np.bool_]) -> FloatArray:

@@ -291,3 +291,25 @@ def predict_bound(
     else:
         bound = relative_bound(F, pos)
     return {k: float(bound[n_]) for n_, k in enumerate(ids)}
+
+
+def covariance_scale(residuals: FloatArray, huber_k: float | None, *, unknowns: int) -> float:
+    """Factor on the model covariance so that it stays honest: never below 1.
+
+    The Huber estimate's covariance is ``E[psi²] / E[psi']²`` times the least-squares one
+    (Huber 1981), estimated from the whitened residuals with ``m / (m - p)`` for the unknowns
+    fitted (the residuals of a fit are smaller than the noise). Plain least squares uses the
+    a-posteriori variance factor ``sum e² / (m - p)``. Residuals heavier than the calibration's
+    sigma raise the factor; lighter ones never lower it below the model's.
+    """
+    m = residuals.shape[0]
+    dof = m - unknowns
+    if dof <= 0:
+        return 1.0
+    if huber_k is None:
+        factor = float((residuals**2).sum() / dof)
+    else:
+        psi = np.clip(residuals, -huber_k, huber_k)
+        inside = float((np.abs(residuals) <= huber_k).mean())
+        factor = float((psi**2).sum() / dof) / max(inside, 0.1) ** 2
+    return max(1.0, factor)
