@@ -33,6 +33,7 @@ from snapd.estimator.model import (
     rssi_jacobian,
 )
 from snapd.estimator.normal_equations import LinearSolver, NormalAssembler, PatternGrew, UpperMatrix
+from snapd.estimator.robust import huber_cost, huber_weights
 
 Domain = Literal["rss", "range"]
 FIXED_OFFSET_SIGMA_DB = 1e-6
@@ -183,22 +184,6 @@ def prior_rows(p: Problem, v: FloatArray) -> tuple[FloatArray, sp.csr_matrix, Fl
     if not res:
         return np.zeros(0), sp.csr_matrix((0, p.n_state)), np.zeros(0)
     return np.concatenate(res), sp.csr_matrix(sp.vstack(rows)), np.concatenate(robust)
-
-
-def huber_cost(e: FloatArray, k: float | None) -> float:
-    """``sum rho(e)``: e²/2 inside ±k, k|e| - k²/2 outside (plain least squares with k None)."""
-    if k is None:
-        return float(0.5 * (e * e).sum())
-    a = np.abs(e)
-    return float(np.where(a <= k, 0.5 * e * e, k * a - 0.5 * k * k).sum())
-
-
-def huber_weights(e: FloatArray, k: float | None) -> FloatArray:
-    """IRLS weights of the Huber loss: 1 inside ±k, k/|e| outside."""
-    if k is None:
-        return np.ones_like(e)
-    a = np.abs(e)
-    return np.asarray(np.where(a <= k, 1.0, k / np.maximum(a, 1e-300)), dtype=np.float64)
 
 
 def total_cost(p: Problem, v: FloatArray) -> float:

@@ -25,6 +25,7 @@ import numpy.typing as npt
 from snapd.errors import UsageError
 from snapd.estimator.calibration import Calibration, NodeCalibration, Unit
 from snapd.estimator.model import HUBER_K, FloatArray, Links, Measurements, SampleLike, distances, group_links
+from snapd.estimator.robust import huber_weights
 
 # A fitted sigma below this is a noise-free (simulated or quantized) data set; the estimator
 # weighs links by 1/sigma^2, so a zero would make every link infinitely certain.
@@ -155,8 +156,8 @@ def _irls(
             scale = 1.4826 * float(np.median(np.abs(r - np.median(r))))
             if scale <= 1e-12:
                 break
-            u = np.abs(r) / scale
-            w = np.where(u <= huber_k, 1.0, huber_k / np.maximum(u, 1e-300))
+            u = r / scale
+            w = huber_weights(u, huber_k)
             sw = np.sqrt(w)
             new = np.linalg.lstsq(X * sw[:, None], y * sw, rcond=None)[0]
             done = bool(np.max(np.abs(new - beta)) < 1e-10)

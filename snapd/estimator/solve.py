@@ -29,6 +29,7 @@ from snapd.estimator.model import (
     link_channel,
 )
 from snapd.estimator.options import LocateOptions
+from snapd.estimator.robust import huber_weights
 
 # The shadowing slope and the solve are alternated at most this often, until the slope moves by
 # less than SLOPE_TOLERANCE (Patwari's office: 6 rounds, 0 -> 0.37).
@@ -257,7 +258,7 @@ def _slope_at(problem: batch.Problem, result: batch.BatchResult, z: FloatArray) 
     v = _state(problem, result)
     _, J = batch.link_residuals(problem, v)
     _, PJ, _ = batch.prior_rows(problem, v)
-    w = np.sqrt(batch.huber_weights(result.residuals, problem.huber_k))
+    w = np.sqrt(huber_weights(result.residuals, problem.huber_k))
     rows_links = J.toarray() * w[:, None]
     rows_prior = PJ.toarray()
     if not problem.offsets:

@@ -13,6 +13,7 @@ from snapd.estimator.bidirectional import links_for
 from snapd.estimator.calibration import Calibration
 from snapd.estimator.model import link_channel
 from snapd.estimator.normal_equations import LinearSolver, NormalAssembler, upper_of
+from snapd.estimator.robust import huber_weights
 from snapd.estimator.synthetic import random_layout, simulate
 
 CAL = Calibration(a=-23.0, c=-37.7, sigma_db=3.9)
@@ -43,8 +44,8 @@ def test_assembled_normal_equations_equal_scipy_products(offsets: bool, mode: st
     e, J = batch.link_residuals(p, v)
     pe, PJ, _ = batch.prior_rows(p, v)
     asm = NormalAssembler(p.n_state, J, PJ, p.links.tx, p.links.rx)
-    w = batch.huber_weights(e, p.huber_k)
-    pw = np.where(batch.prior_rows(p, v)[2] > 0, batch.huber_weights(pe, p.offset_huber_k), 1.0)
+    w = huber_weights(e, p.huber_k)
+    pw = np.where(batch.prior_rows(p, v)[2] > 0, huber_weights(pe, p.offset_huber_k), 1.0)
     got = _full(asm.pattern.csc(asm.gauss_newton(J, w, PJ, pw)))
     want = A.toarray()
     assert np.abs(got - want).max() <= 1e-12 * np.abs(want).max()
@@ -101,7 +102,7 @@ def test_sparse_and_dense_solves_reach_the_same_optimum(monkeypatch: pytest.Monk
 def _max_relative_gap(asm: NormalAssembler, p: Problem, v: np.ndarray, PJ: sp.csr_matrix) -> float:
     """How far the assembled Gauss-Newton matrix at ``v`` is from scipy's products, relative."""
     e, J = batch.link_residuals(p, v)
-    w = batch.huber_weights(e, p.huber_k)
+    w = huber_weights(e, p.huber_k)
     got = _full(asm.pattern.csc(asm.gauss_newton(J, w, PJ, np.ones(PJ.shape[0]))))
     want = batch._normal(p, v)[0].toarray()
     return float(np.abs(got - want).max() / np.abs(want).max())
