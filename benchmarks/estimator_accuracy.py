@@ -29,8 +29,8 @@ from collections.abc import Callable
 import numpy as np
 
 from benchmarks.shared_data import PATWARI44
-from snapd.estimator import batch
 from snapd.estimator.api import LocateOptions, Positions, locate
+from snapd.estimator.batch import solver
 from snapd.estimator.bidirectional import links_for
 from snapd.estimator.calibration import Calibration
 from snapd.estimator.coordinates import aligned_rmse, relative_frame
@@ -123,9 +123,9 @@ def oracle(
     ch = link_channel(links, cal, meas.node_ids)
     if tx_offset is not None:
         ch = type(ch)(a=ch.a, c=ch.c + tx_offset[links.tx])
-    sigma = batch.rss_sigma(links, cal.sigma_db, separate_pairs=tx_offset is not None)
-    p = batch.Problem(links, ch, sigma, huber_k=None)
-    return batch.levenberg_marquardt(p, truth, max_iterations=200).positions
+    sigma = solver.rss_sigma(links, cal.sigma_db, separate_pairs=tx_offset is not None)
+    p = solver.Problem(links, ch, sigma, huber_k=None)
+    return solver.levenberg_marquardt(p, truth, max_iterations=200).positions
 
 
 def _sim_case(n: int, ratio: float, seed: int) -> tuple[np.ndarray, Measurements, Calibration, int | None]:
@@ -143,10 +143,10 @@ def _sim_case(n: int, ratio: float, seed: int) -> tuple[np.ndarray, Measurements
 def _ls_cost(meas: Measurements, cal: Calibration, positions: np.ndarray) -> float:
     """The oracle's objective (plain least squares, true channel, no offsets) at ``positions``."""
     links = links_for(meas, "average")
-    p = batch.Problem(
-        links, link_channel(links, cal, meas.node_ids), batch.rss_sigma(links, cal.sigma_db), huber_k=None
+    p = solver.Problem(
+        links, link_channel(links, cal, meas.node_ids), solver.rss_sigma(links, cal.sigma_db), huber_k=None
     )
-    return batch.total_cost(p, batch.initial_state(p, positions))
+    return solver.total_cost(p, solver.initial_state(p, positions))
 
 
 def sim(args: argparse.Namespace) -> None:

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 
+from snapd.estimator.batch.pipeline import fit
+from snapd.estimator.batch.report import build
 from snapd.estimator.calibration import Calibration
 from snapd.estimator.model import Measurements, SampleLike
 from snapd.estimator.options import (
@@ -25,9 +27,7 @@ from snapd.estimator.options import (
     Solver,
     Start,
 )
-from snapd.estimator.report import build
 from snapd.estimator.results import Ellipse, NodePosition, Positions
-from snapd.estimator.solve import fit
 
 __all__ = [
     "BIDIRECTIONAL_CHOICES",

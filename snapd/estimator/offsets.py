@@ -7,7 +7,7 @@ test says they explain the data; ``identifiable`` counts the offsets the test is
 
 from __future__ import annotations
 
-from snapd.estimator.batch import Problem
+from snapd.estimator.batch.solver import Problem
 
 
 def identifiable(problem: Problem) -> int:

@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from snapd.estimator import batch
-from snapd.estimator.batch import Problem, levenberg_marquardt
+from snapd.estimator.batch import solver
+from snapd.estimator.batch.normal_equations import LinearSolver, NormalAssembler, upper_of
+from snapd.estimator.batch.solver import Problem, levenberg_marquardt
 from snapd.estimator.bidirectional import links_for
 from snapd.estimator.calibration import Calibration
 from snapd.estimator.model import link_channel
-from snapd.estimator.normal_equations import LinearSolver, NormalAssembler, upper_of
 from snapd.estimator.robust import huber_weights
 from snapd.estimator.synthetic import random_layout, simulate
 
@@ -27,7 +27,7 @@ def _problem(
     meas = simulate(truth, a=CAL.a, c=CAL.c, sigma_db=CAL.sigma_db, rng=rng, max_range_m=14.0)
     links = links_for(meas, mode)  # type: ignore[arg-type]
     channel = link_channel(links, CAL, meas.node_ids)
-    sigma = batch.rss_sigma(links, CAL.sigma_db)
+    sigma = solver.rss_sigma(links, CAL.sigma_db)
     return Problem(links, channel, sigma, offsets=offsets), truth
 
 
@@ -39,18 +39,18 @@ def _full(upper: sp.spmatrix) -> np.ndarray:
 @pytest.mark.parametrize(("offsets", "mode"), [(False, "average"), (True, "separate"), (True, "average")])
 def test_assembled_normal_equations_equal_scipy_products(offsets: bool, mode: str) -> None:
     p, truth = _problem(120, seed=2, offsets=offsets, mode=mode)
-    v = batch.initial_state(p, truth + np.random.default_rng(0).normal(0.0, 1.0, truth.shape))
-    A, _, e, _ = batch._normal(p, v)
-    e, J = batch.link_residuals(p, v)
-    pe, PJ, _ = batch.prior_rows(p, v)
+    v = solver.initial_state(p, truth + np.random.default_rng(0).normal(0.0, 1.0, truth.shape))
+    A, _, e, _ = solver._normal(p, v)
+    e, J = solver.link_residuals(p, v)
+    pe, PJ, _ = solver.prior_rows(p, v)
     asm = NormalAssembler(p.n_state, J, PJ, p.links.tx, p.links.rx)
     w = huber_weights(e, p.huber_k)
-    pw = np.where(batch.prior_rows(p, v)[2] > 0, huber_weights(pe, p.offset_huber_k), 1.0)
+    pw = np.where(solver.prior_rows(p, v)[2] > 0, huber_weights(pe, p.offset_huber_k), 1.0)
     got = _full(asm.pattern.csc(asm.gauss_newton(J, w, PJ, pw)))
     want = A.toarray()
     assert np.abs(got - want).max() <= 1e-12 * np.abs(want).max()
-    curv = _full(asm.pattern.csc(asm.curvature(*batch._curvature_blocks(p, v, w * e))))
-    want_c = batch._curvature(p, v, w * e).toarray()
+    curv = _full(asm.pattern.csc(asm.curvature(*solver._curvature_blocks(p, v, w * e))))
+    want_c = solver._curvature(p, v, w * e).toarray()
     assert np.abs(curv - want_c).max() <= 1e-12 * np.abs(want_c).max()
     x = np.random.default_rng(1).normal(size=p.n_state)
     data = asm.gauss_newton(J, w, PJ, pw)
@@ -58,23 +58,23 @@ def test_assembled_normal_equations_equal_scipy_products(offsets: bool, mode: st
 
 
 def _damped(p: Problem, v: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
-    A, g, _, _ = batch._normal(p, v)
+    A, g, _, _ = solver._normal(p, v)
     d = A.diagonal()
     return sp.csr_matrix(A + sp.diags(1e-3 * (d + 1e-9 * d.mean()))), g
 
 
 def test_ldl_solves_equal_dense_solves_across_refactorizations() -> None:
     p, truth = _problem(400, seed=3)
-    solver = LinearSolver()
+    ldl = LinearSolver()
     rng = np.random.default_rng(0)
     pattern = None
     for _ in range(3):  # the first analyses the pattern, the later ones only refactorize
-        M, g = _damped(p, batch.initial_state(p, truth + rng.normal(0.0, 1.0, truth.shape)))
+        M, g = _damped(p, solver.initial_state(p, truth + rng.normal(0.0, 1.0, truth.shape)))
         upper, data = upper_of(M)
         if pattern is not None and np.array_equal(upper.keys, pattern.keys):
             upper = pattern  # the same pattern object: numeric refactorization only
         pattern = upper
-        got = solver.solve(upper, data, g)
+        got = ldl.solve(upper, data, g)
         dense = np.linalg.solve(M.toarray(), g)
         assert np.abs(got - dense).max() <= 1e-9 * np.abs(dense).max()
 
@@ -89,10 +89,10 @@ def test_a_zero_pivot_is_a_linalg_error() -> None:
 
 def test_sparse_and_dense_solves_reach_the_same_optimum(monkeypatch: pytest.MonkeyPatch) -> None:
     p, truth = _problem(350, seed=5)
-    assert p.n_state > batch.DENSE_LIMIT
+    assert p.n_state > solver.DENSE_LIMIT
     start = truth + np.random.default_rng(1).normal(0.0, 0.5, truth.shape)
     sparse = levenberg_marquardt(p, start, max_iterations=200)
-    monkeypatch.setattr(batch, "DENSE_LIMIT", 10**6)
+    monkeypatch.setattr(solver, "DENSE_LIMIT", 10**6)
     dense = levenberg_marquardt(p, start, max_iterations=200)
     assert sparse.iterations == dense.iterations
     assert abs(sparse.cost - dense.cost) <= 1e-9 * dense.cost
@@ -101,10 +101,10 @@ def test_sparse_and_dense_solves_reach_the_same_optimum(monkeypatch: pytest.Monk
 
 def _max_relative_gap(asm: NormalAssembler, p: Problem, v: np.ndarray, PJ: sp.csr_matrix) -> float:
     """How far the assembled Gauss-Newton matrix at ``v`` is from scipy's products, relative."""
-    e, J = batch.link_residuals(p, v)
+    e, J = solver.link_residuals(p, v)
     w = huber_weights(e, p.huber_k)
     got = _full(asm.pattern.csc(asm.gauss_newton(J, w, PJ, np.ones(PJ.shape[0]))))
-    want = batch._normal(p, v)[0].toarray()
+    want = solver._normal(p, v)[0].toarray()
     return float(np.abs(got - want).max() / np.abs(want).max())
 
 
@@ -112,14 +112,14 @@ def _vanishing_link() -> tuple[Problem, NormalAssembler, sp.csr_matrix, np.ndarr
     """An assembler located at the truth, the state there, and one where a link's two sensors
     sit on top of each other (its derivatives clipped to exactly zero)."""
     p, truth = _problem(350, seed=7)
-    v = batch.initial_state(p, truth)
-    _, J = batch.link_residuals(p, v)
-    _, PJ, _ = batch.prior_rows(p, v)
+    v = solver.initial_state(p, truth)
+    _, J = solver.link_residuals(p, v)
+    _, PJ, _ = solver.prior_rows(p, v)
     asm = NormalAssembler(p.n_state, J, PJ, p.links.tx, p.links.rx)
     moved = truth.copy()
     moved[p.links.tx[0]] = moved[p.links.rx[0]]
-    v2 = batch.initial_state(p, moved)
-    assert batch.link_residuals(p, v2)[1].count_nonzero() < J.count_nonzero()
+    v2 = solver.initial_state(p, moved)
+    assert solver.link_residuals(p, v2)[1].count_nonzero() < J.count_nonzero()
     return p, asm, PJ, v, v2
 
 

@@ -9,12 +9,13 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 
-from snapd.estimator import resampling, trust, uncertainty
+from snapd.estimator import trust, uncertainty
+from snapd.estimator.batch import resampling
+from snapd.estimator.batch.pipeline import Fit
 from snapd.estimator.coordinates import RigidMap, frame_nodes, relative_frame
 from snapd.estimator.model import FloatArray, IntArray, Measurements, predict_rssi
 from snapd.estimator.options import LocateOptions
 from snapd.estimator.results import Ellipse, NodePosition, Positions
-from snapd.estimator.solve import Fit
 
 # The per-node bound needs a dense pseudo-inverse: up to this many nodes (measured: about 40 s at
 # 2000 nodes on this machine); above, crb_m is left out.

@@ -20,6 +20,7 @@ import numpy as np
 import numpy.typing as npt
 import scipy.sparse as sp
 
+from snapd.estimator.batch.normal_equations import LinearSolver, NormalAssembler, PatternGrew, UpperMatrix
 from snapd.estimator.model import (
     HUBER_K,
     LN10,
@@ -32,7 +33,6 @@ from snapd.estimator.model import (
     predict_rssi,
     rssi_jacobian,
 )
-from snapd.estimator.normal_equations import LinearSolver, NormalAssembler, PatternGrew, UpperMatrix
 from snapd.estimator.robust import huber_cost, huber_weights
 
 Domain = Literal["rss", "range"]

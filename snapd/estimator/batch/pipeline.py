@@ -13,7 +13,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.special import chdtri
 
-from snapd.estimator import batch, offsets, shadowing, starts
+from snapd.estimator import offsets, shadowing, starts
+from snapd.estimator.batch import solver
 from snapd.estimator.bidirectional import links_for
 from snapd.estimator.calibration import Calibration
 from snapd.estimator.coordinates import procrustes
@@ -55,8 +56,8 @@ MULTI_START_LIMIT = 1000
 class Fit:
     """A solved problem and how it was solved."""
 
-    problem: batch.Problem
-    result: batch.BatchResult
+    problem: solver.Problem
+    result: solver.BatchResult
     start: str
     tried: tuple[tuple[str, float], ...]  # (start, final cost) of every start tried
     active: IntArray  # node indices with at least one link
@@ -126,15 +127,15 @@ def make_problem(
     anchor_idx: IntArray,
     anchor_xy: FloatArray,
     offsets: bool,
-) -> batch.Problem:
-    sigma = batch.rss_sigma(links, calibration.sigma_db, separate_pairs=opts.bidirectional == "separate")
+) -> solver.Problem:
+    sigma = solver.rss_sigma(links, calibration.sigma_db, separate_pairs=opts.bidirectional == "separate")
     common = {
         "anchor_idx": anchor_idx,
         "anchor_xy": anchor_xy,
         "anchor_sigma_m": opts.anchor_sigma_m,
     }
     if opts.solver == "ml":
-        return batch.Problem(
+        return solver.Problem(
             links,
             channel,
             sigma,
@@ -144,8 +145,8 @@ def make_problem(
             **common,  # type: ignore[arg-type]
         )
     proportional = opts.solver == "ranges"
-    rs = batch.range_sigma(links, channel, sigma, proportional=proportional)
-    return batch.Problem(
+    rs = solver.range_sigma(links, channel, sigma, proportional=proportional)
+    return solver.Problem(
         links,
         channel,
         sigma,
@@ -209,7 +210,7 @@ def fit(
     if opts.first_readings is not None:
         early = links_for(meas, opts.bidirectional, first=opts.first_readings)
         start_ranges = starts.pair_ranges(early, link_channel(early, calibration, meas.node_ids))
-    best: tuple[str, batch.BatchResult] | None = None
+    best: tuple[str, solver.BatchResult] | None = None
     tried: list[tuple[str, float]] = []
     bases: dict[str, FloatArray] = {}
     for name in start_names(opts.start, active.shape[0]):
@@ -218,9 +219,9 @@ def fit(
             m = procrustes(x0[anchor_idx], anchor_xy)
             x0 = m.apply(x0)
         if opts.solver == "gauss-newton":
-            res = batch.gauss_newton(problem, x0, iterations=opts.max_iterations)
+            res = solver.gauss_newton(problem, x0, iterations=opts.max_iterations)
         else:
-            res = batch.levenberg_marquardt(problem, x0, max_iterations=opts.max_iterations)
+            res = solver.levenberg_marquardt(problem, x0, max_iterations=opts.max_iterations)
         tried.append((name, res.cost))
         if best is None or (math.isfinite(res.cost) and res.cost < best[1].cost):
             best = (name, res)
@@ -235,14 +236,14 @@ def fit(
     return Fit(problem, result, best[0], tuple(tried), active, anchor_idx, absolute, slope)
 
 
-def _state(problem: batch.Problem, result: batch.BatchResult) -> FloatArray:
+def _state(problem: solver.Problem, result: solver.BatchResult) -> FloatArray:
     parts = [result.positions.reshape(-1)]
     if problem.offsets:
         parts += [result.tx_offset, result.rx_offset]
     return np.concatenate(parts)
 
 
-def _slope_at(problem: batch.Problem, result: batch.BatchResult, z: FloatArray) -> shadowing.SlopeFit:
+def _slope_at(problem: solver.Problem, result: solver.BatchResult, z: FloatArray) -> shadowing.SlopeFit:
     """The slope's estimate from the residuals of a solve, with the solve's absorption undone.
 
     Without offsets in the model the per-node means are cleared first (``without_node_means``)
@@ -256,8 +257,8 @@ def _slope_at(problem: batch.Problem, result: batch.BatchResult, z: FloatArray) 
     if problem.n_state + extra > LEVERAGE_LIMIT:
         return shadowing.estimate_slope(e, z)
     v = _state(problem, result)
-    _, J = batch.link_residuals(problem, v)
-    _, PJ, _ = batch.prior_rows(problem, v)
+    _, J = solver.link_residuals(problem, v)
+    _, PJ, _ = solver.prior_rows(problem, v)
     w = np.sqrt(huber_weights(result.residuals, problem.huber_k))
     rows_links = J.toarray() * w[:, None]
     rows_prior = PJ.toarray()
@@ -269,17 +270,17 @@ def _slope_at(problem: batch.Problem, result: batch.BatchResult, z: FloatArray) 
     return shadowing.estimate_slope(e, z, h)
 
 
-def _log_ranges(problem: batch.Problem, result: batch.BatchResult, covariate: str) -> FloatArray:
+def _log_ranges(problem: solver.Problem, result: solver.BatchResult, covariate: str) -> FloatArray:
     """``log10`` of the slope's covariate per link: the fitted distance, or the measured range."""
     if covariate == "power":
-        return shadowing.log_range(batch.range_measurements(problem.links, problem.channel))
+        return shadowing.log_range(solver.range_measurements(problem.links, problem.channel))
     d = distances(result.positions, problem.links.tx, problem.links.rx)
     return shadowing.log_range(np.maximum(d, MIN_DISTANCE_M))
 
 
 def _fit_shadowing_slope(
-    problem: batch.Problem, result: batch.BatchResult, calibration: Calibration, opts: LocateOptions
-) -> tuple[batch.Problem, batch.BatchResult, float]:
+    problem: solver.Problem, result: solver.BatchResult, calibration: Calibration, opts: LocateOptions
+) -> tuple[solver.Problem, solver.BatchResult, float]:
     """Alternate the shadowing slope's estimate (residuals at the fit) and the solve.
 
     Each round estimates the slope from the residuals of the last solve (``_slope_at``), sets
@@ -303,17 +304,17 @@ def _fit_shadowing_slope(
             break
         beta = est.beta
         scale = shadowing.static_scale(z, beta)
-        sigma = batch.rss_sigma(links, calibration.sigma_db, separate_pairs=separate, static_scale=scale)
+        sigma = solver.rss_sigma(links, calibration.sigma_db, separate_pairs=separate, static_scale=scale)
         p = replace(p, sigma=sigma)
-        r = batch.levenberg_marquardt(p, r.positions, max_iterations=opts.max_iterations, state=_state(p, r))
+        r = solver.levenberg_marquardt(p, r.positions, max_iterations=opts.max_iterations, state=_state(p, r))
     if beta == 0.0:
         return problem, result, 0.0
     return p, r, beta
 
 
 def _keep_significant_offsets(
-    problem: batch.Problem, result: batch.BatchResult, opts: LocateOptions
-) -> tuple[batch.Problem, batch.BatchResult]:
+    problem: solver.Problem, result: solver.BatchResult, opts: LocateOptions
+) -> tuple[solver.Problem, solver.BatchResult]:
     """Keep the offsets only when they explain the data significantly better (likelihood ratio).
 
     Without offsets the model has k fewer unknowns (n where only t_i + r_i is visible, else 2n);
@@ -322,7 +323,7 @@ def _keep_significant_offsets(
     office (Patwari's 44 devices: 2 x 74.6 against 68.7) keeps its offsets.
     """
     plain = replace(problem, offsets=False)
-    without = batch.levenberg_marquardt(plain, result.positions, max_iterations=opts.max_iterations)
+    without = solver.levenberg_marquardt(plain, result.positions, max_iterations=opts.max_iterations)
     k = offsets.identifiable(problem)
     # chdtri(k, 0.01) is the 99 % chi-square quantile (scipy.stats costs 0.4 s to import).
     if 2.0 * (without.cost - result.cost) > float(chdtri(k, 0.01)):

@@ -21,7 +21,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from snapd.estimator import batch
+from snapd.estimator.batch import solver
 from snapd.estimator.coordinates import RigidMap
 from snapd.estimator.model import FloatArray, IntArray
 
@@ -47,8 +47,8 @@ def _frame_like(positions: FloatArray, first: int, second: int, reflect: bool) -
 
 
 def inflation(
-    problem: batch.Problem,
-    result: batch.BatchResult,
+    problem: solver.Problem,
+    result: solver.BatchResult,
     covs: FloatArray,
     frame: RigidMap,
     trio: tuple[int, int, int | None] | None,
@@ -81,7 +81,7 @@ def inflation(
     for _ in range(REPLICATES if replicates is None else replicates):
         draw = rng.choice(e, size=m, replace=True) * rng.choice((-1.0, 1.0), size=m)
         links = replace(problem.links, mean=predicted + draw * problem.sigma)
-        rep = batch.levenberg_marquardt(
+        rep = solver.levenberg_marquardt(
             replace(problem, links=links),
             result.positions,
             max_iterations=REPLICATE_ITERATIONS,

@@ -10,30 +10,31 @@ import numpy as np
 import pytest
 
 from benchmarks.synthetic import make_network
-from snapd.estimator import batch, solve, starts
+from snapd.estimator import starts
 from snapd.estimator.api import LocateOptions, locate
+from snapd.estimator.batch import pipeline, solver
 from snapd.estimator.bidirectional import links_for
 from snapd.estimator.coordinates import aligned_rmse
 from snapd.estimator.model import Measurements, link_channel
 
 
 def test_large_sparse_network_is_not_left_folded(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(solve, "MULTI_START_LIMIT", 100)
+    monkeypatch.setattr(pipeline, "MULTI_START_LIMIT", 100)
     monkeypatch.setattr(starts, "LANDMARK_THRESHOLD", 100)
     # Seed 0 at degree ~13: landmark MDS-MAP then the solve ends at 63 m aligned RMSE (measured).
     net = make_network(800, degree=12.0, seed=0)
     meas = Measurements.from_samples(net.samples, net.calibration)
     truth = np.array([net.positions[int(i)] for i in meas.node_ids])
     opts = LocateOptions(covariance=False, offsets="off")
-    assert solve.start_names("auto", 800) == ("smacof",)
+    assert pipeline.start_names("auto", 800) == ("smacof",)
     got = locate(meas, net.calibration, options=opts).by_id()
     est = np.array([(got[int(i)].x, got[int(i)].y) for i in meas.node_ids])
     # The oracle: the same likelihood solved from the true layout.
     links = links_for(meas, "average")
     channel = link_channel(links, net.calibration, meas.node_ids)
     none = np.zeros(0, dtype=np.intp)
-    problem = solve.make_problem(links, channel, net.calibration, opts, none, np.zeros((0, 2)), False)
-    oracle = batch.levenberg_marquardt(problem, truth.copy(), max_iterations=opts.max_iterations)
+    problem = pipeline.make_problem(links, channel, net.calibration, opts, none, np.zeros((0, 2)), False)
+    oracle = solver.levenberg_marquardt(problem, truth.copy(), max_iterations=opts.max_iterations)
     oracle_rmse = aligned_rmse(oracle.positions, truth)
     assert aligned_rmse(est, truth) < 2.0 * oracle_rmse
 
