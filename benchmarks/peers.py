@@ -30,8 +30,8 @@ from snapd.estimator.api import LocateOptions, locate
 from snapd.estimator.calibration import Calibration
 from snapd.estimator.calibration_fit import fit_calibration
 from snapd.estimator.coordinates import aligned_rmse
+from snapd.estimator.recursive.estimator import RecursiveEstimator, RecursiveOptions
 from snapd.estimator.starts import classical_mds
-from snapd.estimator.streaming import RecursiveEstimator, RecursiveOptions
 from snapd.estimator.uncertainty import fisher_information, node_covariances, relative_bound
 from snapd.formats import read_measurements_csv, read_positions_csv
 

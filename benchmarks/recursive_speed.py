@@ -27,7 +27,7 @@ import numpy as np
 
 from benchmarks.synthetic import Network, make_network, reports
 from snapd.estimator.coordinates import aligned_rmse
-from snapd.estimator.streaming import RecursiveEstimator, RecursiveOptions
+from snapd.estimator.recursive.estimator import RecursiveEstimator, RecursiveOptions
 
 # RSSI_REPORT with 3 exchanges on the wire (PROTOCOL.md): 0x7E, protocol + dispatch bytes, the
 # 7-byte AM header, 4 + 3 x 8 payload bytes, CRC, 0x7E = 41 bytes, 10 bits each at 57600 baud.

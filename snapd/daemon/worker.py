@@ -31,7 +31,7 @@ from snapd.domain import NodePosition, Positions, Sample
 from snapd.errors import SnapdError
 from snapd.estimator import api as est
 from snapd.estimator.calibration import Calibration
-from snapd.estimator.streaming import RecursiveEstimator, RecursiveOptions
+from snapd.estimator.recursive.estimator import RecursiveEstimator, RecursiveOptions
 
 log = logging.getLogger(__name__)
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from snapd.estimator.recursive import (
+from snapd.estimator.recursive.update import (
     SMALL_FOLD,
     LowRankCovariance,
     iterated_update,

@@ -14,8 +14,8 @@ from typing import Any
 import numpy as np
 
 from snapd.estimator.model import FloatArray
+from snapd.estimator.recursive.links import LinkBook
 from snapd.estimator.results import Ellipse, NodePosition, Positions
-from snapd.estimator.streaming_links import LinkBook
 from snapd.estimator.uncertainty import REFLECTION_P, cover_mirror, ellipse, reflection_probability
 
 

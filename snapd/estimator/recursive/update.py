@@ -11,7 +11,7 @@ the matrix, so the O(n^2) part of every update runs at matrix-multiply speed ins
 speed.
 
 The stateful ``RecursiveEstimator`` (the daemon's, fed after every RSSI_REPORT) is in
-``snapd.estimator.streaming``; it calls these functions.
+``recursive.estimator``; it calls these functions.
 """
 
 from __future__ import annotations

@@ -15,9 +15,9 @@ from snapd.estimator.api import Positions, locate
 from snapd.estimator.calibration import Calibration
 from snapd.estimator.coordinates import aligned_rmse, relative_frame
 from snapd.estimator.model import Links, MeasurementError, link_channel, predict_rssi, rssi_jacobian
-from snapd.estimator.recursive import update
-from snapd.estimator.streaming import RecursiveEstimator, RecursiveOptions, region_factor
-from snapd.estimator.streaming_links import LinkBook, report_values
+from snapd.estimator.recursive.estimator import RecursiveEstimator, RecursiveOptions, region_factor
+from snapd.estimator.recursive.links import LinkBook, report_values
+from snapd.estimator.recursive.update import update
 
 FIXED = ((1, 0), (1, 1), (2, 1))  # the relative frame: sensor 1 at the origin, sensor 2 on +x
 

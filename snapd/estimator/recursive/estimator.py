@@ -19,7 +19,7 @@ measurement at the full variance) and their positions get process noise.
 
 **Relinearization.** Each update is an iterated EKF step (``relinearize="iterated"``); every
 ``max(relinearize_every, 2n)`` reports, or once the state has grown by a quarter, the whole state
-is re-solved (``streaming_solve``) from the link means (the sufficient statistics, not the raw
+is re-solved (``relinearize``) from the link means (the sufficient statistics, not the raw
 samples): Gauss-Newton with Huber's loss (IRLS weights per link, kept for the updates that
 follow) and per-node offsets when the likelihood-ratio test keeps them (held between
 relinearizations). The covariance is rebuilt there, as the inverse information at the new point,
@@ -55,10 +55,7 @@ from snapd.estimator.model import (
     MeasurementError,
     SampleLike,
 )
-from snapd.estimator.recursive import LowRankCovariance, update_columns
-from snapd.estimator.results import Positions
-from snapd.estimator.starts import PairRanges, mds_map, smacof
-from snapd.estimator.streaming_links import (
+from snapd.estimator.recursive.links import (
     LinkBook,
     LinkKey,
     core_group,
@@ -66,8 +63,11 @@ from snapd.estimator.streaming_links import (
     multilaterate,
     report_values,
 )
-from snapd.estimator.streaming_report import streaming_positions
-from snapd.estimator.streaming_solve import FilterState, Relinearized, solve
+from snapd.estimator.recursive.relinearize import FilterState, Relinearized, solve
+from snapd.estimator.recursive.report import streaming_positions
+from snapd.estimator.recursive.update import LowRankCovariance, update_columns
+from snapd.estimator.results import Positions
+from snapd.estimator.starts import PairRanges, mds_map, smacof
 from snapd.estimator.uncertainty import covariance_scale
 
 LinkMode = Literal["merge", "separate"]
@@ -525,7 +525,7 @@ class RecursiveEstimator:
         return len(rows)
 
     def relinearize(self, *, restart: bool = True, covariance: bool | None = None) -> None:
-        """Robust Gauss-Newton from the link means and the priors (``streaming_solve``); the
+        """Robust Gauss-Newton from the link means and the priors (``relinearize.solve``); the
         covariance rebuilt from the new information when due (``covariance``: force or skip).
 
         With ``restart`` also from a fresh MDS-MAP + SMACOF layout of all link means, keeping the

@@ -31,8 +31,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from snapd.estimator.model import LN10, MIN_DISTANCE_M, FloatArray, IntArray
+from snapd.estimator.recursive.links import LinkBook, LinkKey
 from snapd.estimator.robust import huber_cost, huber_weights
-from snapd.estimator.streaming_links import LinkBook, LinkKey
 
 BoolArray: TypeAlias = npt.NDArray[np.bool_]
 

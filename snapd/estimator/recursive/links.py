@@ -3,7 +3,7 @@
 A ``LinkBook`` keeps, for every link, the running mean of its samples (in dB), their count, and
 what the filter has already been told about it (``used_count``, ``used_mean``). ``increment``
 turns the difference into one pseudo-measurement so that the filter, summed over increments,
-holds each link at ``var_k = static_var + fast_var / k`` (see ``snapd.estimator.streaming``).
+holds each link at ``var_k = static_var + fast_var / k`` (see ``recursive.estimator``).
 """
 
 from __future__ import annotations
