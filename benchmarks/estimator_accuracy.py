@@ -29,12 +29,11 @@ from collections.abc import Callable
 import numpy as np
 
 from benchmarks.shared_data import PATWARI44
-from snapd.estimator.api import LocateOptions, Positions, locate
+from snapd.estimator import Calibration, LocateOptions, Measurements, Positions, locate
 from snapd.estimator.batch import solver
 from snapd.estimator.bidirectional import links_for
-from snapd.estimator.calibration import Calibration
 from snapd.estimator.coordinates import aligned_rmse, relative_frame
-from snapd.estimator.model import Measurements, link_channel
+from snapd.estimator.model import link_channel
 from snapd.estimator.synthetic import random_layout, simulate
 from snapd.estimator.uncertainty import (
     REFLECTION_P,

@@ -22,7 +22,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np
 
-from snapd.estimator.model import Measurements
+from snapd.estimator import Measurements
 from snapd.estimator.starts import PairRanges, mds_map
 from snapd.formats import read_calibration_toml, read_measurements_csv
 

@@ -26,11 +26,15 @@ import numpy as np
 
 from benchmarks.shared_data import PATWARI44
 from snapd.domain import Sample
-from snapd.estimator.api import LocateOptions, locate
-from snapd.estimator.calibration import Calibration
-from snapd.estimator.calibration_fit import fit_calibration
+from snapd.estimator import (
+    Calibration,
+    LocateOptions,
+    RecursiveEstimator,
+    RecursiveOptions,
+    fit_calibration,
+    locate,
+)
 from snapd.estimator.coordinates import aligned_rmse
-from snapd.estimator.recursive.estimator import RecursiveEstimator, RecursiveOptions
 from snapd.estimator.starts import classical_mds
 from snapd.estimator.uncertainty import fisher_information, node_covariances, relative_bound
 from snapd.formats import read_measurements_csv, read_positions_csv

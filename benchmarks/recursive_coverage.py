@@ -18,9 +18,8 @@ import sys
 import numpy as np
 
 from benchmarks.synthetic import make_network, reports
-from snapd.estimator.api import Positions, locate
+from snapd.estimator import Positions, RecursiveEstimator, RecursiveOptions, locate
 from snapd.estimator.coordinates import relative_frame
-from snapd.estimator.recursive.estimator import RecursiveEstimator, RecursiveOptions
 from snapd.estimator.uncertainty import inside_ellipse
 
 

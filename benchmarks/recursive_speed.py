@@ -26,8 +26,8 @@ from collections.abc import Iterator
 import numpy as np
 
 from benchmarks.synthetic import Network, make_network, reports
+from snapd.estimator import RecursiveEstimator, RecursiveOptions
 from snapd.estimator.coordinates import aligned_rmse
-from snapd.estimator.recursive.estimator import RecursiveEstimator, RecursiveOptions
 
 # RSSI_REPORT with 3 exchanges on the wire (PROTOCOL.md): 0x7E, protocol + dispatch bytes, the
 # 7-byte AM header, 4 + 3 x 8 payload bytes, CRC, 0x7E = 41 bytes, 10 bits each at 57600 baud.
@@ -136,7 +136,7 @@ def large(n: int) -> None:
 
 def full_round(n: int) -> None:
     """A whole round streamed from nothing (bootstrap, admissions, relinearizations), beside the batch."""
-    from snapd.estimator.api import locate
+    from snapd.estimator import locate
 
     net = make_network(n, degree=12.0, seed=n, sigma_db=2.3)
     stream = list(reports(net))

@@ -23,7 +23,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from snapd.domain import Sample
-from snapd.estimator.calibration import Calibration
+from snapd.estimator import Calibration
 from snapd.formats import positions_rows, write_calibration_toml, write_measurements_csv, write_positions_csv
 
 

@@ -34,7 +34,7 @@ from pydantic import (
 )
 
 from snapd.errors import ConfigError
-from snapd.estimator.api import Bidirectional, Frame, LocateOptions, Offsets, Shadowing, Solver, Start
+from snapd.estimator import Bidirectional, Frame, LocateOptions, Offsets, Shadowing, Solver, Start
 
 ENV_PREFIX = "SNAPD_"
 ENV_SEPARATOR = "__"

@@ -23,8 +23,7 @@ from snapd.config import (
 )
 from snapd.daemon.worker import recursive_options
 from snapd.errors import ConfigError
-from snapd.estimator.api import LocateOptions
-from snapd.estimator.model import HUBER_K
+from snapd.estimator import HUBER_K, LocateOptions
 
 NOT_EXPOSED = {"covariance", "max_iterations", "seed"}
 """LocateOptions fields that are not settings: computing costs and reproducibility, not choices.

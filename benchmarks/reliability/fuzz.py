@@ -30,7 +30,7 @@ from types import FrameType
 
 from snapd.config import load_settings
 from snapd.errors import ConfigError, InputFileError
-from snapd.estimator.calibration import Calibration, NodeCalibration
+from snapd.estimator import Calibration, NodeCalibration
 from snapd.formats import calibration_to_toml, parse_calibration_toml, read_measurements_csv
 from snapd.wire import frames, messages
 

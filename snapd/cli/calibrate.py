@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from snapd.errors import UsageError
-from snapd.estimator.calibration_fit import CalibrationError, CalibrationFit, fit_calibration
+from snapd.estimator import CalibrationError, CalibrationFit, fit_calibration
 from snapd.formats import (
     calibration_to_toml,
     list_profiles,

@@ -10,9 +10,7 @@ from typing import Any
 from snapd.cli import solver_flags
 from snapd.config import EstimatorSettings, load_settings
 from snapd.errors import InputFileError, UsageError
-from snapd.estimator.api import LocateOptions, locate
-from snapd.estimator.calibration import Calibration
-from snapd.estimator.model import MeasurementError
+from snapd.estimator import Calibration, LocateOptions, MeasurementError, locate
 from snapd.formats import read_calibration_toml, read_measurements_csv, read_positions_csv
 
 

@@ -53,7 +53,7 @@ from snapd.domain import (
     RoundsPage,
 )
 from snapd.errors import ConfigError, SnapdError, UsageError
-from snapd.estimator.calibration import Calibration
+from snapd.estimator import Calibration
 from snapd.formats import read_calibration_toml, read_positions_csv
 from snapd.rounds import DiscoveryTask, Rotation, node_info
 from snapd.sim import EmbeddedSimulator, Scenario, resolve_scenario

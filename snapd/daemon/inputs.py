@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 from snapd.config import EstimatorSettings, Settings
 from snapd.domain import Anchor, CalibrationOrigin, CalibrationSource
-from snapd.estimator.calibration import Calibration
+from snapd.estimator import Calibration
 from snapd.formats import read_calibration_toml, read_positions_csv
 from snapd.rounds import RotationSettings
 from snapd.sim import Scenario

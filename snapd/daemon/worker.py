@@ -26,12 +26,11 @@ from datetime import UTC, datetime
 from functools import partial
 from typing import Literal
 
+from snapd import estimator as est
 from snapd.config import EstimatorSettings
 from snapd.domain import NodePosition, Positions, Sample
 from snapd.errors import SnapdError
-from snapd.estimator import api as est
-from snapd.estimator.calibration import Calibration
-from snapd.estimator.recursive.estimator import RecursiveEstimator, RecursiveOptions
+from snapd.estimator import Calibration, RecursiveEstimator, RecursiveOptions
 
 log = logging.getLogger(__name__)
 

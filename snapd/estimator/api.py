@@ -1,8 +1,4 @@
-"""``locate()``: the batch solve as one call (links, starts, the solve, then the report).
-
-The option and result types are ``options.LocateOptions`` and ``results.Positions``; callers import
-all three from ``snapd.estimator``.
-"""
+"""``locate()``: the batch solve as one call (links, starts, the solve, then the report)."""
 
 from __future__ import annotations
 
@@ -12,42 +8,8 @@ from snapd.estimator.batch.pipeline import fit
 from snapd.estimator.batch.report import build
 from snapd.estimator.calibration import Calibration
 from snapd.estimator.model import Measurements, SampleLike
-from snapd.estimator.options import (
-    BIDIRECTIONAL_CHOICES,
-    FRAME_CHOICES,
-    OFFSET_CHOICES,
-    SHADOWING_CHOICES,
-    SOLVER_CHOICES,
-    START_CHOICES,
-    Bidirectional,
-    Frame,
-    LocateOptions,
-    Offsets,
-    Shadowing,
-    Solver,
-    Start,
-)
-from snapd.estimator.results import Ellipse, NodePosition, Positions
-
-__all__ = [
-    "BIDIRECTIONAL_CHOICES",
-    "FRAME_CHOICES",
-    "OFFSET_CHOICES",
-    "SHADOWING_CHOICES",
-    "SOLVER_CHOICES",
-    "START_CHOICES",
-    "Bidirectional",
-    "Ellipse",
-    "Frame",
-    "LocateOptions",
-    "NodePosition",
-    "Offsets",
-    "Positions",
-    "Shadowing",
-    "Solver",
-    "Start",
-    "locate",
-]
+from snapd.estimator.options import LocateOptions
+from snapd.estimator.results import Positions
 
 
 def locate(

@@ -24,8 +24,8 @@ import numpy.typing as npt
 
 from snapd.errors import UsageError
 from snapd.estimator.calibration import Calibration, NodeCalibration, Unit
-from snapd.estimator.model import HUBER_K, FloatArray, Links, Measurements, SampleLike, distances, group_links
-from snapd.estimator.robust import huber_weights
+from snapd.estimator.model import FloatArray, Links, Measurements, SampleLike, distances, group_links
+from snapd.estimator.robust import HUBER_K, huber_weights
 
 # A fitted sigma below this is a noise-free (simulated or quantized) data set; the estimator
 # weighs links by 1/sigma^2, so a zero would make every link infinitely certain.

@@ -37,9 +37,6 @@ LN10 = math.log(10.0)
 # Distances below this are clipped in log10(d): two sensors are never closer than their antennas,
 # and the clip keeps the model finite when an iterate puts two nodes on top of each other.
 MIN_DISTANCE_M = 0.05
-# Huber's threshold on whitened residuals (95 % efficiency at the normal distribution): the batch
-# solve's, the recursive estimator's and the calibration fit's default.
-HUBER_K = 1.345
 
 
 class MeasurementError(UsageError):

@@ -5,7 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-from snapd.estimator.model import HUBER_K, MeasurementError
+from snapd.estimator.model import MeasurementError
+from snapd.estimator.robust import HUBER_K
 
 Start = Literal["auto", "trilateration", "mds", "mds-map", "smacof", "multi"]
 Solver = Literal["ml", "ranges", "gauss-newton"]

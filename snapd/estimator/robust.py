@@ -10,6 +10,10 @@ import numpy as np
 
 from snapd.estimator.model import FloatArray
 
+# Huber's threshold on whitened residuals (95 % efficiency at the normal distribution): the batch
+# solve's, the recursive estimator's and the calibration fit's default.
+HUBER_K = 1.345
+
 
 def huber_cost(e: FloatArray, k: float | None) -> float:
     """``sum rho(e)``: e²/2 inside ±k, k|e| - k²/2 outside (plain least squares with k None)."""

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from snapd.errors import InputFileError
-from snapd.estimator.calibration import Calibration, NodeCalibration, Unit
+from snapd.estimator import Calibration, NodeCalibration, Unit
 from snapd.formats.cells import read_text
 from snapd.formats.measurements import RSSI_KINDS
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from importlib import resources
 
 from snapd.errors import UsageError
-from snapd.estimator.calibration import Calibration
+from snapd.estimator import Calibration
 from snapd.formats.calibration import parse_calibration_toml
 
 _PACKAGE_DIR = "data/environments"

@@ -7,7 +7,7 @@ from typing import Annotated
 
 from pydantic import AfterValidator, Field, RootModel, field_validator
 
-from snapd.estimator.calibration import Calibration
+from snapd.estimator import Calibration
 from snapd.formats import calibration_to_dict
 from snapd.http.schema_base import BodyModel, Coordinate, OutModel, RssiUnit, SensorId
 

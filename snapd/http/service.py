@@ -24,7 +24,7 @@ from snapd.domain import (
     RoundRequest,
     RoundsPage,
 )
-from snapd.estimator.calibration import Calibration
+from snapd.estimator import Calibration
 
 
 class Service(Protocol):

@@ -24,7 +24,7 @@ from typing import Any, Self
 from urllib.parse import parse_qsl, urlsplit
 
 from snapd.errors import ConfigError, SnapdError, UsageError
-from snapd.estimator.calibration import Calibration
+from snapd.estimator import Calibration
 from snapd.sim.faults import Unplug
 from snapd.sim.network import SimNetwork
 from snapd.sim.scenario import Scenario, load_scenario

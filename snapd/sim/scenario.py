@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from snapd.errors import InputFileError
-from snapd.estimator.calibration import Calibration
+from snapd.estimator import Calibration
 from snapd.formats import PositionRow, calibration_from_dict
 from snapd.sim.faults import Fault, parse_faults
 from snapd.sim.radio import RadioParams, Wall

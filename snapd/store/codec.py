@@ -10,7 +10,7 @@ from datetime import UTC, datetime
 from typing import Any, Literal, cast, get_args
 
 from snapd.domain import Anchor, Cov2, NodePosition, NodeState, Positions, RoundProgress
-from snapd.estimator.calibration import Calibration
+from snapd.estimator import Calibration
 from snapd.formats import calibration_from_dict, calibration_to_dict
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import IO, Any, TypeVar
 
 from snapd.domain import Anchor, NodeInfo, Positions, Round, RoundProgress, RoundState, Sample
-from snapd.estimator.calibration import Calibration
+from snapd.estimator import Calibration
 from snapd.formats import write_measurements_csv
 from snapd.store import codec
 from snapd.store.connection import DB_NAME, Database, StoreError

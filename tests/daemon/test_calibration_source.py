@@ -15,7 +15,7 @@ from snapd.daemon.core import Daemon
 from snapd.daemon.inputs import estimator_inputs
 from snapd.daemon.runner import first_line
 from snapd.domain import CalibrationOrigin, CalibrationSource
-from snapd.estimator.calibration import Calibration
+from snapd.estimator import Calibration
 from snapd.formats import write_calibration_toml
 from snapd.sim import load_scenario
 from snapd.sim.scenario import Scenario

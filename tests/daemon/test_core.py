@@ -12,7 +12,7 @@ import pytest
 from snapd.config import Settings, load_settings
 from snapd.daemon.core import Daemon
 from snapd.errors import InputFileError
-from snapd.estimator.api import LocateOptions
+from snapd.estimator import LocateOptions
 from snapd.formats import write_calibration_toml
 from snapd.sim import load_scenario
 from snapd.store.database import Store

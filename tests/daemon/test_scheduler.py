@@ -15,7 +15,7 @@ from snapd.daemon.events import EventHub
 from snapd.daemon.scheduler import RoundScheduler
 from snapd.daemon.worker import Tracker
 from snapd.domain import Conflict, InvalidRequest, RoundRequest, RoundState
-from snapd.estimator.calibration import Calibration
+from snapd.estimator import Calibration
 from snapd.rounds.engine import Rotation, RotationSettings
 from snapd.store.aio import AsyncStore
 from snapd.store.database import Store

@@ -8,10 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from snapd.estimator.api import LocateOptions, Positions, locate
-from snapd.estimator.calibration import Calibration
+from snapd.estimator import Calibration, LocateOptions, MeasurementError, Measurements, Positions, locate
 from snapd.estimator.coordinates import aligned_rmse, relative_frame
-from snapd.estimator.model import MeasurementError, Measurements
 from snapd.estimator.synthetic import random_layout, simulate
 
 CAL = Calibration(a=-23.0, c=-37.7, sigma_db=3.9)

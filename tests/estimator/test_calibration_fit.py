@@ -10,9 +10,14 @@ import numpy as np
 import pytest
 
 from snapd.domain import Sample
-from snapd.estimator.calibration import adc_to_dbm, dbm_to_adc
-from snapd.estimator.calibration_fit import CalibrationError, fit_calibration, fit_path_loss
-from snapd.estimator.model import MeasurementError
+from snapd.estimator import (
+    CalibrationError,
+    MeasurementError,
+    adc_to_dbm,
+    dbm_to_adc,
+    fit_calibration,
+    fit_path_loss,
+)
 from snapd.formats import read_measurements_csv, read_positions_csv
 
 # ../shared/data beside the checkout (SNAPD_SHARED_DATA overrides), as benchmarks/shared_data.py.

@@ -9,15 +9,8 @@ import numpy as np
 import pytest
 
 from snapd.domain import Sample
-from snapd.estimator.calibration import Calibration, NodeCalibration, dbm_to_adc
-from snapd.estimator.model import (
-    MeasurementError,
-    Measurements,
-    group_links,
-    link_channel,
-    predict_rssi,
-    rssi_jacobian,
-)
+from snapd.estimator import Calibration, MeasurementError, Measurements, NodeCalibration, dbm_to_adc
+from snapd.estimator.model import group_links, link_channel, predict_rssi, rssi_jacobian
 
 
 @dataclass

@@ -7,11 +7,17 @@ import math
 import numpy as np
 import pytest
 
-from snapd.estimator import shadowing
-from snapd.estimator.api import LocateOptions, Positions, locate
-from snapd.estimator.calibration import Calibration
+from snapd.estimator import (
+    Calibration,
+    LocateOptions,
+    MeasurementError,
+    Measurements,
+    Positions,
+    locate,
+    shadowing,
+)
 from snapd.estimator.coordinates import aligned_rmse
-from snapd.estimator.model import MeasurementError, Measurements, group_links
+from snapd.estimator.model import group_links
 from snapd.estimator.synthetic import random_layout, simulate
 
 CAL = Calibration(a=-23.0, c=-37.7, sigma_db=3.9)

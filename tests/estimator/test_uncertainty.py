@@ -7,11 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from snapd.estimator.api import LocateOptions, locate
+from snapd.estimator import Calibration, LocateOptions, Measurements, locate
 from snapd.estimator.bidirectional import links_for
-from snapd.estimator.calibration import Calibration
 from snapd.estimator.coordinates import relative_frame
-from snapd.estimator.model import Measurements
 from snapd.estimator.synthetic import random_layout, simulate
 from snapd.estimator.trust import non_rigid_nodes
 from snapd.estimator.uncertainty import (

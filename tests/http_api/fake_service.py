@@ -27,7 +27,7 @@ from snapd.domain import (
     Sample,
     UnknownRound,
 )
-from snapd.estimator.calibration import Calibration
+from snapd.estimator import Calibration
 from snapd.store import StoreError
 
 T0 = datetime(2026, 12, 12, 8, 0, tzinfo=UTC)

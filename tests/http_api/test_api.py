@@ -8,7 +8,7 @@ from dataclasses import replace
 import pytest
 
 from snapd.domain import Anchor, Sample
-from snapd.estimator.calibration import Calibration
+from snapd.estimator import Calibration
 from tests.http_api.conftest import Client
 from tests.http_api.fake_service import FakeService
 

@@ -8,8 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from snapd.estimator.calibration import adc_to_dbm
-from snapd.estimator.calibration_fit import fit_path_loss
+from snapd.estimator import adc_to_dbm, fit_path_loss
 from snapd.sim import load_scenario
 from snapd.sim.offline import calibration_layout, calibration_session, round_samples
 from snapd.sim.radio import (

@@ -12,7 +12,7 @@ import pytest
 
 from snapd.domain import Anchor, NodeInfo, NodePosition, Positions, RoundProgress, RoundState, Sample, dedupe
 from snapd.errors import ConfigError
-from snapd.estimator.calibration import Calibration, NodeCalibration
+from snapd.estimator import Calibration, NodeCalibration
 from snapd.formats import read_measurements_csv
 from snapd.store import DB_NAME, Store, StoreError, wire_id
 from snapd.store.schema import SCHEMA_VERSION

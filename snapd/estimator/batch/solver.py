@@ -22,7 +22,6 @@ import scipy.sparse as sp
 
 from snapd.estimator.batch.normal_equations import LinearSolver, NormalAssembler, PatternGrew, UpperMatrix
 from snapd.estimator.model import (
-    HUBER_K,
     LN10,
     MIN_DISTANCE_M,
     Channel,
@@ -33,7 +32,7 @@ from snapd.estimator.model import (
     predict_rssi,
     rssi_jacobian,
 )
-from snapd.estimator.robust import huber_cost, huber_weights
+from snapd.estimator.robust import HUBER_K, huber_cost, huber_weights
 
 Domain = Literal["rss", "range"]
 FIXED_OFFSET_SIGMA_DB = 1e-6

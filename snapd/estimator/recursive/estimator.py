@@ -48,7 +48,6 @@ from scipy import special
 from snapd.estimator.calibration import Calibration
 from snapd.estimator.coordinates import procrustes, relative_frame
 from snapd.estimator.model import (
-    HUBER_K,
     LN10,
     MIN_DISTANCE_M,
     FloatArray,
@@ -67,6 +66,7 @@ from snapd.estimator.recursive.relinearize import FilterState, Relinearized, sol
 from snapd.estimator.recursive.report import streaming_positions
 from snapd.estimator.recursive.update import LowRankCovariance, update_columns
 from snapd.estimator.results import Positions
+from snapd.estimator.robust import HUBER_K
 from snapd.estimator.starts import PairRanges, mds_map, smacof
 from snapd.estimator.uncertainty import covariance_scale
 

@@ -10,12 +10,11 @@ import numpy as np
 import pytest
 
 from benchmarks.synthetic import make_network
-from snapd.estimator import starts
-from snapd.estimator.api import LocateOptions, locate
+from snapd.estimator import LocateOptions, Measurements, locate, starts
 from snapd.estimator.batch import pipeline, solver
 from snapd.estimator.bidirectional import links_for
 from snapd.estimator.coordinates import aligned_rmse
-from snapd.estimator.model import Measurements, link_channel
+from snapd.estimator.model import link_channel
 
 
 def test_large_sparse_network_is_not_left_folded(monkeypatch: pytest.MonkeyPatch) -> None:

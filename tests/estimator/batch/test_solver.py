@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
+from snapd.estimator import Calibration
 from snapd.estimator.batch import solver
 from snapd.estimator.batch.normal_equations import LinearSolver, NormalAssembler, upper_of
 from snapd.estimator.batch.solver import Problem, levenberg_marquardt
 from snapd.estimator.bidirectional import links_for
-from snapd.estimator.calibration import Calibration
 from snapd.estimator.model import link_channel
 from snapd.estimator.robust import huber_weights
 from snapd.estimator.synthetic import random_layout, simulate

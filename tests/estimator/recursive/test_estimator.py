@@ -11,11 +11,17 @@ import pytest
 
 from benchmarks.synthetic import Network, make_network, reports
 from snapd.domain import Sample
-from snapd.estimator.api import Positions, locate
-from snapd.estimator.calibration import Calibration
+from snapd.estimator import (
+    Calibration,
+    MeasurementError,
+    Positions,
+    RecursiveEstimator,
+    RecursiveOptions,
+    locate,
+)
 from snapd.estimator.coordinates import aligned_rmse, relative_frame
-from snapd.estimator.model import Links, MeasurementError, link_channel, predict_rssi, rssi_jacobian
-from snapd.estimator.recursive.estimator import RecursiveEstimator, RecursiveOptions, region_factor
+from snapd.estimator.model import Links, link_channel, predict_rssi, rssi_jacobian
+from snapd.estimator.recursive.estimator import region_factor
 from snapd.estimator.recursive.links import LinkBook, report_values
 from snapd.estimator.recursive.update import update
 
