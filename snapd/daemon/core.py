@@ -193,7 +193,7 @@ class Daemon:
             self.sim = await EmbeddedSimulator.start(sc, seed=seed, time_scale=scale, baudrate=baud)
             device = self.sim.device_path
             time_scale = self.sim.core.clock.time_scale
-        self._tracker = Tracker(calibration, anchors, s.estimator, on_positions=self._on_positions)
+        self._tracker = Tracker(calibration, anchors, s.estimator)
         self._link = SerialLink(
             device,
             ack_timeout_s=s.serial.ack_timeout_s,
@@ -348,11 +348,6 @@ class Daemon:
         up = event.state is LinkState.UP
         log.log(logging.INFO if up else logging.WARNING, "link %s (%s)", "up" if up else "down", event.reason)
         self.hub.publish(Event("link", LinkStatus(state="up" if up else "down", reason=event.reason)))
-
-    def _on_positions(self, positions: Positions) -> None:
-        """The tracker's streaming positions (called on the loop)."""
-        if self._scheduler is not None:
-            self._scheduler.publish_positions(positions)
 
     def _on_nodes(self, nodes: Sequence[NodeInfo]) -> None:
         for node in nodes:

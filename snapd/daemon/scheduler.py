@@ -344,7 +344,7 @@ class RoundScheduler:
                 self._rotation.request_stop()
             return
         if fresh:
-            self._tracker.feed(run.round.id, fresh)
+            self._tracker.feed(run.round.id, fresh, self.publish_positions)
 
     def progressed(self, run: _Run, phase: Phase, progress: RoundProgress) -> None:
         state, started = run.round.state, run.round.started_at

@@ -171,13 +171,10 @@ class Tracker:
         calibration: Calibration,
         anchors: Mapping[int, tuple[float, float]],
         settings: EstimatorSettings,
-        *,
-        on_positions: Callable[[Positions], None],
     ) -> None:
         self.calibration = calibration
         self.anchors = dict(anchors)
         self.settings = settings
-        self._on_positions = on_positions
         self._executor = self._new_executor()
         self.solve_timing = Timing()
         self.update_timing = Timing()
@@ -215,10 +212,12 @@ class Tracker:
         if anchors is not None:
             self.anchors = dict(anchors)
 
-    def feed(self, round_id: int, samples: Sequence[Sample]) -> None:
+    def feed(
+        self, round_id: int, samples: Sequence[Sample], on_positions: Callable[[Positions], None]
+    ) -> None:
         """Queue one report's stored samples for the recursive estimator (never blocks).
 
-        Its positions (stage ``streaming``) come back through ``on_positions`` on the event loop
+        Its positions (stage ``streaming``) go to ``on_positions`` (the caller's) on the event loop
         once at least ``MIN_PLACED`` sensors are localizable; until then the previous positions
         (the last round's final ones) stay on the API.
         """
@@ -234,9 +233,11 @@ class Tracker:
         )
         future = self._submit(job)
         self._pending.add(future)
-        future.add_done_callback(partial(self._updated, round_id))
+        future.add_done_callback(partial(self._updated, round_id, on_positions))
 
-    def _updated(self, round_id: int, future: asyncio.Future[_Result]) -> None:
+    def _updated(
+        self, round_id: int, on_positions: Callable[[Positions], None], future: asyncio.Future[_Result]
+    ) -> None:
         self._pending.discard(future)
         if future.cancelled():
             return
@@ -251,7 +252,7 @@ class Tracker:
             self.failures += 1
             log.warning("round %d: streaming update failed: %s", round_id, result.error)
         elif result.positions is not None:
-            self._on_positions(to_service(result.positions, stage="streaming", round_id=round_id))
+            on_positions(to_service(result.positions, stage="streaming", round_id=round_id))
 
     async def solve(self, round_id: int, samples: Sequence[Sample]) -> Positions:
         """The round's batch solve (stage ``final``), after every update queued before it.

@@ -56,7 +56,7 @@ async def rig(tmp_path: Path) -> AsyncIterator[Rig]:
         )
         relay = RelayClient(link, answer_timeout_s=0.2, broadcast_window_s=0.1, rng=random.Random(2))
         store = await AsyncStore.open(tmp_path)
-        tracker = Tracker(Calibration(), {}, EstimatorSettings(streaming=False), on_positions=lambda p: None)
+        tracker = Tracker(Calibration(), {}, EstimatorSettings(streaming=False))
         hub = EventHub()
         lock = asyncio.Lock()
         rotation = Rotation(relay, link, FAST)
