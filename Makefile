@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: run test lint bench browser systemd-tools reliability deb check-deb
+.PHONY: run test lint bench browser promtool systemd-tools reliability deb check-deb
 
 # Two venv stamps: `make run` installs what running needs (the runtime dependencies only), and
 # the test targets add the test and browser extras to the same venv without rebuilding it.
@@ -25,6 +25,10 @@ run: $(RUN_STAMP)
 browser:
 	@bash scripts/install-browser
 
+# promtool checks a live scrape of /metrics and the sample alerting rules (tests/e2e/test_prometheus.py).
+promtool:
+	@bash scripts/install-promtool
+
 lint: $(TEST_STAMP)
 	$(BIN)/ruff check snapd tests benchmarks
 	$(BIN)/ruff format --check snapd tests benchmarks
@@ -36,7 +40,7 @@ systemd-tools:
 		&& apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq systemd >/dev/null; } \
 		|| echo "systemd-analyze missing and not root: the unit file test is skipped"
 
-test: $(TEST_STAMP) browser systemd-tools lint
+test: $(TEST_STAMP) browser promtool systemd-tools lint
 	$(BIN)/python -m pytest
 	bash scripts/check-deb
 

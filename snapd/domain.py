@@ -1,4 +1,4 @@
-"""snapd's domain types: samples, rounds, nodes, positions, anchors, events and metrics.
+"""snapd's domain types: samples, rounds, nodes, positions, anchors and events.
 
 Every layer speaks these (the round engine, the store, the daemon, the HTTP layer); they are plain
 data: no pydantic, no aiohttp, no SQLite. The HTTP layer's view of the daemon is the ``Service``
@@ -12,7 +12,7 @@ the daemon's own trouble (-> 503 with its message); anything else is a bug (-> a
 from __future__ import annotations
 
 import enum
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Literal, Protocol
@@ -306,18 +306,3 @@ class EventStream(Protocol):
     def __aiter__(self) -> EventStream: ...
 
     async def __anext__(self) -> Event: ...
-
-
-@dataclass(frozen=True, slots=True)
-class Metric:
-    """One sample of a Prometheus metric; /metrics prefixes ``snapd_`` and groups samples by name.
-
-    Counters are named ``..._total`` (Prometheus convention); timings are a ``..._seconds_sum``
-    and a ``..._seconds_count`` counter pair (a summary without quantiles).
-    """
-
-    name: str  # [a-z_][a-z0-9_]*, without the snapd_ prefix
-    value: float
-    kind: Literal["counter", "gauge"] = "gauge"
-    help: str = ""
-    labels: Mapping[str, str] = field(default_factory=dict)

@@ -30,7 +30,7 @@ from snapd.daemon.inputs import (
     rotation_settings,
     serial_url,
 )
-from snapd.daemon.metrics import collect_metrics
+from snapd.daemon.metrics import DaemonCollector, DaemonParts
 from snapd.daemon.scheduler import RoundScheduler
 from snapd.daemon.worker import Tracker
 from snapd.domain import (
@@ -45,7 +45,6 @@ from snapd.domain import (
     InvalidRequest,
     LinkStatus,
     MeasurementsPage,
-    Metric,
     NodeInfo,
     Positions,
     Round,
@@ -481,13 +480,14 @@ class Daemon:
     ) -> contextlib.AbstractAsyncContextManager[EventStream]:
         return self.hub.subscribe(last_event_id)
 
-    async def metrics(self) -> Sequence[Metric]:
-        return collect_metrics(
-            hub=self.hub,
-            uptime_s=time.monotonic() - self._started,
-            link=self._link,
-            relay=self._relay,
-            rotation=self._rotation,
-            scheduler=self._scheduler,
-            tracker=self._tracker,
+    def collector(self) -> DaemonCollector:
+        return DaemonCollector(
+            lambda: DaemonParts(
+                hub=self.hub,
+                link=self._link,
+                relay=self._relay,
+                rotation=self._rotation,
+                scheduler=self._scheduler,
+                tracker=self._tracker,
+            )
         )

@@ -10,9 +10,11 @@ dies is replaced at the next call; the stream then restarts from that call's sam
 from __future__ import annotations
 
 import asyncio
+import bisect
 import contextlib
 import ctypes
 import ctypes.util
+import itertools
 import logging
 import multiprocessing
 import os
@@ -21,7 +23,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from functools import partial
 from typing import Literal
@@ -151,16 +153,39 @@ WORKER_BLAS_THREADS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL
 # -- in the daemon --------------------------------------------------------------------------------
 
 
+SOLVE_BUCKETS_S = (0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 120.0)
+"""Upper bounds of the batch solve's histogram: 5 sensors take tens of ms, 3000 tens of seconds."""
+UPDATE_BUCKETS_S = (0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0)
+"""Upper bounds of the streaming update's histogram."""
+
+
 @dataclass(slots=True)
 class Timing:
-    """A summary without quantiles, for /metrics: seconds spent and how many calls."""
+    """A histogram of durations, for /metrics: how many took at most each bound, and the total."""
 
+    bounds: tuple[float, ...]
+    """Upper bounds in seconds, increasing; a duration above the last counts only in the total."""
+    counts: list[int] = field(default_factory=list)
+    """Durations in each bucket (not cumulative): ``counts[i]`` took more than ``bounds[i - 1]``
+    and at most ``bounds[i]``."""
     seconds: float = 0.0
     count: int = 0
+
+    def __post_init__(self) -> None:
+        if list(self.bounds) != sorted(set(self.bounds)):
+            raise ValueError(f"histogram bounds must increase: {self.bounds}")
+        self.counts = [0] * len(self.bounds)
 
     def add(self, seconds: float) -> None:
         self.seconds += seconds
         self.count += 1
+        index = bisect.bisect_left(self.bounds, seconds)
+        if index < len(self.bounds):
+            self.counts[index] += 1
+
+    def cumulative(self) -> list[tuple[float, int]]:
+        """(bound, durations at most that bound) for each bound, as Prometheus' buckets are."""
+        return list(zip(self.bounds, itertools.accumulate(self.counts), strict=True))
 
 
 class Tracker:
@@ -176,8 +201,8 @@ class Tracker:
         self.anchors = dict(anchors)
         self.settings = settings
         self._executor = self._new_executor()
-        self.solve_timing = Timing()
-        self.update_timing = Timing()
+        self.solve_timing = Timing(SOLVE_BUCKETS_S)
+        self.update_timing = Timing(UPDATE_BUCKETS_S)
         self.failures = 0
         self.worker_restarts = 0
         self._pending: set[asyncio.Future[_Result]] = set()

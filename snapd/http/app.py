@@ -10,7 +10,6 @@ from pathlib import Path
 from aiohttp import web
 
 from snapd.config import Settings, is_loopback
-from snapd.domain import Metric
 from snapd.errors import ConfigError
 from snapd.http import metrics, openapi
 from snapd.http.events import ENCODED_KEY, EncodedEvents, events
@@ -57,24 +56,6 @@ async def openapi_json(request: web.Request) -> web.Response:
     return web.Response(body=request.app[OPENAPI_KEY], content_type="application/json")
 
 
-def _http_metrics(stats: HttpStats) -> list[Metric]:
-    out = [
-        Metric("http_responses_total", n, "counter", "HTTP answers by status code", {"code": str(code)})
-        for code, n in sorted(stats.responses.items())
-    ]
-    out.append(
-        Metric("http_internal_errors_total", stats.internal_errors, "counter", "bugs caught by the catch-all")
-    )
-    out.append(Metric("http_event_streams", stats.event_streams, "gauge", "open server-sent event streams"))
-    return out
-
-
-async def metrics_text(request: web.Request) -> web.Response:
-    found = list(await request.app[SERVICE_KEY].metrics())
-    text = metrics.render([*found, *_http_metrics(request.app[STATS_KEY])])
-    return web.Response(text=text, headers={"Content-Type": metrics.CONTENT_TYPE})
-
-
 async def _end_streams(app: web.Application) -> None:
     app[CLOSING_KEY].set()
 
@@ -102,7 +83,11 @@ def make_app(service: Service, settings: Settings) -> web.Application:
     for endpoint in ENDPOINTS:
         app.router.add_route(endpoint.method, endpoint.path, endpoint.handler, name=endpoint.handler.__name__)
     app.router.add_get("/api/v1/events", events, name="events")
-    app.router.add_get("/metrics", metrics_text, name="metrics")
+    app.router.add_get(
+        "/metrics",
+        metrics.handler(metrics.make_registry(service.collector(), app[STATS_KEY])),
+        name="metrics",
+    )
     app.router.add_get("/openapi.json", openapi_json, name="openapi")
     app.router.add_get("/", page, name="page")
     if STATIC_DIR.is_dir():

@@ -29,7 +29,7 @@ from pydantic import BaseModel
 
 from snapd.domain import Event, EventStream, LinkStatus, NodeInfo, Positions, Round, StreamReset
 from snapd.http import schemas as s
-from snapd.http.keys import CLOSING_KEY, SERVICE_KEY, SETTINGS_KEY, STATS_KEY
+from snapd.http.keys import CLOSING_KEY, SERVICE_KEY, SETTINGS_KEY
 
 RETRY_MS = 2000  # how long a browser's EventSource waits before it reconnects
 LAST_EVENT_ID_MAX = 100  # characters of a Last-Event-ID read (ours are 36 at most)
@@ -102,14 +102,12 @@ async def events(request: web.Request) -> web.StreamResponse:
     service = request.app[SERVICE_KEY]
     heartbeat_s = request.app[SETTINGS_KEY].http.sse_heartbeat_s
     closing = request.app[CLOSING_KEY]
-    stats = request.app[STATS_KEY]
     response = web.StreamResponse(
         headers={"Content-Type": "text/event-stream", "Cache-Control": "no-cache", "X-Accel-Buffering": "no"}
     )
     await response.prepare(request)
     if request.method == "HEAD":
         return response  # the headers say what the stream is; there is no body to wait for
-    stats.event_streams += 1
     closed: asyncio.Future[Any] = asyncio.ensure_future(closing.wait())
     pending: asyncio.Future[Any] | None = None
     try:
@@ -132,7 +130,6 @@ async def events(request: web.Request) -> web.StreamResponse:
     except (ConnectionResetError, StopAsyncIteration):
         pass  # the client left, or the service ended the stream
     finally:
-        stats.event_streams -= 1
         for task in (pending, closed):
             if task is not None and not task.done():
                 task.cancel()

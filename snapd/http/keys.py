@@ -16,11 +16,11 @@ from snapd.http.service import Service
 
 @dataclass
 class HttpStats:
-    """Counters for /metrics: answers by status, bugs caught by the catch-all, open streams."""
+    """Counters for /metrics: answers by status, bugs caught by the catch-all (open event
+    streams are the event hub's subscribers, counted there)."""
 
     responses: Counter[int] = field(default_factory=Counter)
     internal_errors: int = 0
-    event_streams: int = 0
 
 
 class PositionsCache:

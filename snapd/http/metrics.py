@@ -1,79 +1,58 @@
-"""Prometheus text exposition format 0.0.4, written out directly: it is a few lines, and the
-daemon's counters already live in its parts (link, relay, rounds, estimator), so a client
-library's registry would only duplicate them."""
+"""``GET /metrics`` through the official prometheus_client: its registry, collectors and exposition.
+
+The application's registry holds the service's collector (the daemon's counters,
+``snapd.daemon.metrics``), the HTTP layer's own (answers by status, bugs caught) and the
+library's process, platform and garbage-collector collectors. The library's aiohttp handler
+serves it in the format the scraper asks for (``Accept``): the text format 0.0.4 by default,
+OpenMetrics for a Prometheus that prefers it.
+"""
 
 from __future__ import annotations
 
-import math
-import re
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterator
 
-from snapd.domain import Metric
+from aiohttp.typedefs import Handler
+from prometheus_client import GCCollector, PlatformCollector, ProcessCollector
+from prometheus_client.aiohttp import make_aiohttp_handler
+from prometheus_client.core import CounterMetricFamily, Metric
+from prometheus_client.registry import Collector, CollectorRegistry
 
-CONTENT_TYPE = "text/plain; version=0.0.4; charset=utf-8"
+from snapd.http.keys import HttpStats
+
 PREFIX = "snapd_"
 
-_INVALID = re.compile(r"[^a-zA-Z0-9_]")
 
+class HttpCollector:
+    """The HTTP layer's counters: answers by status code, and bugs the catch-all turned into 500s."""
 
-def metric_name(name: str) -> str:
-    """``snapd_`` + the name with every character Prometheus does not allow turned into ``_``."""
-    clean = _INVALID.sub("_", name)
-    return PREFIX + clean
+    def __init__(self, stats: HttpStats) -> None:
+        self._stats = stats
 
-
-def _label_value(value: str) -> str:
-    return value.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
-
-
-def _number(value: float) -> str:
-    if math.isnan(value):
-        return "NaN"
-    if math.isinf(value):
-        return "+Inf" if value > 0 else "-Inf"
-    if float(value).is_integer() and abs(value) < 1e15:
-        return str(int(value))
-    return repr(float(value))
-
-
-def render(metrics: Iterable[Metric]) -> str:
-    """The exposition text: samples grouped by name, one HELP and TYPE line per name."""
-    groups: dict[str, list[Metric]] = {}
-    for metric in metrics:
-        groups.setdefault(metric_name(metric.name), []).append(metric)
-    lines: list[str] = []
-    for name, samples in groups.items():
-        first = samples[0]
-        if first.help:
-            help_text = first.help.replace("\\", "\\\\").replace("\n", "\\n")
-            lines.append(f"# HELP {name} {help_text}")
-        lines.append(f"# TYPE {name} {first.kind}")
-        for sample in samples:
-            labels = ",".join(
-                f'{_INVALID.sub("_", key)}="{_label_value(str(val))}"'
-                for key, val in sorted(sample.labels.items())
-            )
-            lines.append(
-                f"{name}{{{labels}}} {_number(sample.value)}" if labels else f"{name} {_number(sample.value)}"
-            )
-    return "\n".join(lines) + "\n"
-
-
-def parse(text: str) -> dict[tuple[str, tuple[tuple[str, str], ...]], float]:
-    """The samples of an exposition (for tests and the benchmark): {(name, labels): value}.
-
-    Only what ``render`` writes is understood: no timestamps, no escaped quotes in labels.
-    """
-    out: dict[tuple[str, tuple[tuple[str, str], ...]], float] = {}
-    sample = re.compile(r"^([a-zA-Z_:][a-zA-Z0-9_:]*)(?:\{(.*)\})? (\S+)$")
-    for line in text.splitlines():
-        if not line or line.startswith("#"):
-            continue
-        found = sample.match(line)
-        if found is None:
-            raise ValueError(f"not an exposition line: {line!r}")
-        labels: Sequence[tuple[str, str]] = re.findall(
-            r'([a-zA-Z_][a-zA-Z0-9_]*)="([^"]*)"', found.group(2) or ""
+    def collect(self) -> Iterator[Metric]:
+        responses = CounterMetricFamily(
+            PREFIX + "http_responses", "HTTP answers sent, by status code.", labels=["code"]
         )
-        out[(found.group(1), tuple(labels))] = float(found.group(3))
-    return out
+        for code, count in sorted(self._stats.responses.items()):
+            responses.add_metric([str(code)], count)
+        yield responses
+        yield CounterMetricFamily(
+            PREFIX + "http_internal_errors",
+            "Requests that met a bug in snapd (answered 500 by the catch-all; the log has the traceback).",
+            value=self._stats.internal_errors,
+        )
+
+
+def make_registry(service: Collector, stats: HttpStats) -> CollectorRegistry:
+    """The registry that /metrics serves (one per application, so tests do not share one)."""
+    registry = CollectorRegistry(auto_describe=False)
+    registry.register(service)
+    registry.register(HttpCollector(stats))
+    ProcessCollector(registry=registry)
+    PlatformCollector(registry=registry)
+    GCCollector(registry=registry)
+    return registry
+
+
+def handler(registry: CollectorRegistry) -> Handler:
+    """The library's aiohttp handler (content negotiation, gzip when the client asks)."""
+    return make_aiohttp_handler(registry)

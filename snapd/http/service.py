@@ -12,12 +12,13 @@ import contextlib
 from collections.abc import Sequence
 from typing import Protocol
 
+from prometheus_client.registry import Collector
+
 from snapd.domain import (
     Anchor,
     EventStream,
     Health,
     MeasurementsPage,
-    Metric,
     NodeInfo,
     Positions,
     Round,
@@ -85,6 +86,7 @@ class Service(Protocol):
         """The simulated network's true positions (for the map page); None on a real network."""
         ...
 
-    async def metrics(self) -> Sequence[Metric]:
-        """The daemon's counters and gauges (link, frames, rounds, estimator timings)."""
+    def collector(self) -> Collector:
+        """The daemon's metrics as a prometheus_client collector (link, frames, rounds, estimator
+        timings); read at every scrape, on the event loop (it must not block)."""
         ...

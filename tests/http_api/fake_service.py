@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import replace
 from datetime import UTC, datetime
+
+from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, HistogramMetricFamily, Metric
 
 from snapd.daemon.events import EventHub
 from snapd.domain import (
@@ -16,7 +18,6 @@ from snapd.domain import (
     Health,
     InvalidRequest,
     MeasurementsPage,
-    Metric,
     NodeInfo,
     NodePosition,
     Positions,
@@ -177,10 +178,31 @@ class FakeService:
     async def truth(self) -> Sequence[Anchor] | None:
         return [Anchor(1, 0.0, 0.0), Anchor(2, 4.1, 0.0), Anchor(3, 1.1, 2.9)] if self.simulated else None
 
-    async def metrics(self) -> Sequence[Metric]:
-        return [
-            Metric("link_frames_in_total", 42, "counter", "frames from the relay"),
-            Metric("rounds_total", len(self.rounds), "counter", "rounds by state", {"state": "all"}),
-            Metric("estimator_update_seconds_sum", 0.25, "counter", "time in recursive updates"),
-            Metric("link_up", 1.0 if self.link_up else 0.0, "gauge", "1 while the serial link is up"),
-        ]
+    def collector(self) -> FakeCollector:
+        return FakeCollector(self)
+
+
+class FakeCollector:
+    """A few families of the kinds the daemon exposes, with values the tests can predict."""
+
+    def __init__(self, service: FakeService) -> None:
+        self.service = service
+
+    def collect(self) -> Iterator[Metric]:
+        yield CounterMetricFamily("snapd_link_frames_received", "Frames decoded from the relay.", value=42)
+        rounds = CounterMetricFamily("snapd_rounds_ended", "Rounds ended, by final state.", labels=["state"])
+        rounds.add_metric(
+            ["complete"], sum(1 for r in self.service.rounds.values() if r.state.value == "complete")
+        )
+        yield rounds
+        timing = HistogramMetricFamily(
+            "snapd_estimator_update_duration_seconds", "Update times.", unit="seconds"
+        )
+        timing.add_metric([], [("0.1", 1.0), ("+Inf", 2.0)], sum_value=0.25)
+        yield timing
+        yield GaugeMetricFamily(
+            "snapd_link_up", "1 while the link is up.", value=1.0 if self.service.link_up else 0.0
+        )
+        yield GaugeMetricFamily(
+            "snapd_event_streams", "Open event streams.", value=self.service.hub.subscribers
+        )

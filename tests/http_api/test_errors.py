@@ -146,7 +146,7 @@ async def test_a_bug_is_a_logged_json_500(
     assert body["error"] == "internal_error"
     assert "estimator exploded" in caplog.text
     metrics = await (await client.get("/metrics")).text()
-    assert "snapd_http_internal_errors_total 1" in metrics
+    assert "snapd_http_internal_errors_total 1.0" in metrics.splitlines()
 
 
 async def test_the_token_guards_every_state_change(token_client: Client) -> None:
@@ -170,7 +170,9 @@ async def test_a_daemon_error_is_a_503_with_its_message(client: Client, service:
     service.store_full = True
     body = await _error(client, "POST", "/api/v1/rounds", 503, json={})
     assert body == {"error": "unavailable", "detail": "/state/snapd.sqlite3: no space left"}
-    assert "snapd_http_internal_errors_total 0" in await (await client.get("/metrics")).text()
+    assert (
+        "snapd_http_internal_errors_total 0.0" in (await (await client.get("/metrics")).text()).splitlines()
+    )
 
 
 def test_no_app_off_loopback_without_a_token(service: FakeService) -> None:
