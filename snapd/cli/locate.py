@@ -11,7 +11,7 @@ from snapd.cli import solver_flags
 from snapd.config import EstimatorSettings, load_settings
 from snapd.errors import InputFileError, UsageError
 from snapd.estimator import Calibration, LocateOptions, MeasurementError, locate
-from snapd.formats import read_calibration_toml, read_measurements_csv, read_positions_csv
+from snapd.formats import default_model_note, read_calibration_toml, read_measurements_csv, read_positions_csv
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -89,6 +89,9 @@ def execute(args: argparse.Namespace) -> int:
         for node_id in anchors:
             if node_id not in measured:
                 raise InputFileError(settings.anchors, f"sensor {node_id} has no measurements", field="id")
+    if not settings.calibration:
+        hint = "pass --calibration FILE (snapd calibrate fits one; snapd sim SCENARIO --calibration-out FILE writes a scenario's)"
+        sys.stderr.write(f"snapd locate: {default_model_note(hint)}\n")
     try:
         # Exactly the daemon's call (snapd.daemon.worker): the samples as read, in their order.
         positions = locate(samples, calibration, anchors=anchors, options=options)

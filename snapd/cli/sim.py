@@ -1,6 +1,6 @@
 """`snapd sim`: only the simulated sensor network, behind a pty or a TCP port, or as files.
 
-snapd sim [SCENARIO] (--pty | --tcp HOST:PORT) [--truth FILE] [--seed N] [--time-scale X]
+snapd sim [SCENARIO] (--pty | --tcp HOST:PORT) [--truth FILE] [--calibration-out FILE] [--seed N]
 snapd sim SCENARIO --measurements OUT.csv [--truth FILE]      # offline (e.g. the large field)
 snapd sim SCENARIO --calibration-session DIR                   # the paper's calibration phase
 snapd sim --list
@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from snapd.errors import UsageError
-from snapd.formats import write_measurements_csv, write_positions_csv
+from snapd.formats import write_calibration_toml, write_measurements_csv, write_positions_csv
 from snapd.sim import (
     EmbeddedSimulator,
     Scenario,
@@ -28,6 +28,11 @@ from snapd.sim import (
     serve_tcp,
 )
 
+POLLS = 20  # per link and direction, as a round of the daemon's defaults
+# An offline field (3000 sensors) has some 132,000 links: one poll each way is 264,627 rows
+# (7.5 MB, 13 s under load 20); twenty polls, the default before, wrote 5.3 million rows.
+FIELD_POLLS = 1
+
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", nargs="?", default="paper-exp1", help="a built-in name or a TOML file")
@@ -38,13 +43,21 @@ def configure(parser: argparse.ArgumentParser) -> None:
     mode.add_argument("--calibration-session", metavar="DIR", help="write measurements.csv and positions.csv")
     mode.add_argument("--list", action="store_true", help="list the built-in scenarios")
     parser.add_argument("--truth", metavar="FILE", help="write the true positions as positions CSV")
+    parser.add_argument(
+        "--calibration-out",
+        metavar="FILE",
+        help="write the scenario's calibration TOML here (for snapd run or locate --calibration)",
+    )
     parser.add_argument("--seed", type=int, help="random seed (default: the scenario's)")
     parser.add_argument(
         "--time-scale", type=float, help="simulated seconds per wall second (default: the scenario's)"
     )
     parser.add_argument("--baud", type=int, help="serial baud rate (default: the scenario's, 57600)")
     parser.add_argument(
-        "--polls", type=int, default=20, help="polls per link for --measurements (default 20)"
+        "--polls",
+        type=int,
+        help="polls per link for --measurements (default 20; 1 for an offline field, whose"
+        " 132,000 links give 264,627 rows at one poll)",
     )
     parser.add_argument("--link-dir", metavar="DIR", help="where the stable symlink to the pty goes")
     parser.add_argument("--run-for", type=float, metavar="SECONDS", help="stop after this many wall seconds")
@@ -58,11 +71,15 @@ def execute(args: argparse.Namespace) -> int:
         return 0
     if args.time_scale is not None and not 0.0 < args.time_scale <= 1e6:
         raise UsageError(f"--time-scale must be in (0, 1e6], not {args.time_scale}")
-    if args.polls < 1:
+    if args.polls is not None and args.polls < 1:
         raise UsageError(f"--polls must be at least 1, not {args.polls}")
     scenario = load_scenario(args.scenario)
+    if args.polls is None:
+        args.polls = FIELD_POLLS if scenario.offline else POLLS
     if args.truth:
         write_positions_csv(args.truth, scenario.truth_rows())
+    if args.calibration_out:
+        _write_calibration(args.calibration_out, scenario)
     if args.measurements:
         samples = (
             field_samples(scenario, polls=args.polls, seed=args.seed)
@@ -85,6 +102,14 @@ def execute(args: argparse.Namespace) -> int:
     return asyncio.run(_serve(args, scenario))
 
 
+def _write_calibration(path: str, scenario: Scenario) -> None:
+    comment = f"the calibration of the simulated scenario {scenario.name} (from {scenario.source})"
+    try:
+        write_calibration_toml(path, scenario.calibration, comment)
+    except OSError as err:
+        raise UsageError(f"--calibration-out {path}: cannot write: {err.strerror or err}") from None
+
+
 def _host_port(text: str) -> tuple[str, int]:
     host, sep, port = text.rpartition(":")
     if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
@@ -101,13 +126,20 @@ async def _serve(args: argparse.Namespace, scenario: Scenario) -> int:
     if args.tcp:
         host, port = _host_port(args.tcp)
         tcp = await serve_tcp(scenario, host, port, **options)
-        print(f"socket://{host}:{tcp.port}", flush=True)
+        serial = f"socket://{host}:{tcp.port}"
         closer = tcp.close
     else:
         sim = await EmbeddedSimulator.start(scenario, link_dir=args.link_dir, **options)
-        print(sim.device_path, flush=True)
+        serial = sim.device_path
         closer = sim.close
-    sys.stderr.write(f"snapd sim: {scenario.name} ({len(scenario.nodes)} sensors); Ctrl-C stops\n")
+    print(serial, flush=True)  # stdout's first line: where snapd run connects
+    # Without the scenario's calibration snapd run uses its default model, and the distances
+    # (the map's scale) come out wrong: say which file holds it, and how to pass it.
+    calibration = args.calibration_out or scenario.source
+    sys.stderr.write(
+        f"snapd sim: {scenario.name} ({len(scenario.nodes)} sensors); its calibration: {calibration}\n"
+        f"snapd sim: run snapd run --serial {serial} --calibration {calibration}; Ctrl-C stops\n"
+    )
     try:
         with contextlib.suppress(TimeoutError):
             async with asyncio.timeout(args.run_for):

@@ -53,7 +53,7 @@ from snapd.domain import (
 )
 from snapd.errors import ConfigError, SnapdError, UsageError
 from snapd.estimator import Calibration
-from snapd.formats import read_calibration_toml, read_positions_csv
+from snapd.formats import default_model_note, read_calibration_toml, read_positions_csv
 from snapd.rounds import DiscoveryTask, Rotation, node_info
 from snapd.sim import EmbeddedSimulator, Scenario, resolve_scenario
 from snapd.store import AsyncStore, Store
@@ -165,6 +165,14 @@ class Daemon:
             self.sources.anchors,
         )
 
+    def _calibration_note(self) -> str | None:
+        """The warning each round logs while the default model is in use (its scale is a guess)."""
+        if self.sources.calibration.source is not CalibrationSource.DEFAULT:
+            return None
+        return default_model_note(
+            "give one with --calibration FILE, [estimator] calibration, or snapd calibration set FILE"
+        )
+
     def _announce(self, calibration: CalibrationOrigin | None = None) -> None:
         if self._announce_once is not None:
             announce, self._announce_once = self._announce_once, None
@@ -214,6 +222,7 @@ class Daemon:
             self.store, self._rotation, self._tracker, self._link, self.hub, s.round, discovery_lock=lock
         )
         self._scheduler.on_nodes_changed = self._nodes_changed
+        self._scheduler.calibration_note = self._calibration_note
         latest = await self.store.call(Store.latest_positions)
         if latest is not None:
             self._scheduler.positions = latest

@@ -92,6 +92,8 @@ class RoundScheduler:
         self._last_failed: set[int] = set()
         self.on_nodes_changed: Callable[[Sequence[int]], None] = lambda ids: None
         """Called with the sensors whose state in the round changed (active, passive, failed)."""
+        self.calibration_note: Callable[[], str | None] = lambda: None
+        """A warning logged as each round starts (the default model in use), or None."""
         self.rounds_by_outcome: dict[str, int] = {s.value: 0 for s in RoundState if s.final}
 
     # -- what the API sees ---------------------------------------------------------------------
@@ -254,6 +256,9 @@ class RoundScheduler:
                 if run.stop_requested:  # stopped while pending: it never ran
                     state, reason = RoundState.STOPPED, SHUTDOWN if self._closing else "stopped"
                 else:
+                    note = self.calibration_note()
+                    if note is not None:
+                        log.warning("round %d: %s", run.round.id, note)
                     outcome = await self._rotation.run_round(run.round.id, run.plan, _Observer(self, run))
                     state, reason = outcome.state, outcome.reason
                     if run.store_error is not None:

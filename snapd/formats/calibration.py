@@ -123,3 +123,14 @@ def calibration_to_toml(cal: Calibration, comment: str | None = None) -> str:
 
 def write_calibration_toml(path: str | Path, cal: Calibration, comment: str | None = None) -> None:
     Path(path).write_text(calibration_to_toml(cal, comment), encoding="utf-8")
+
+
+def default_model_note(hint: str) -> str:
+    """What falling back to the default model means, in one line for a person (``snapd locate``
+    on stderr, ``snapd run`` in its log at every round); ``hint`` says how to give a calibration."""
+    d = Calibration()
+    return (
+        f"no calibration given: the default model is used (dBm, a = {d.a:g}, c = {d.c:g} at 1 m,"
+        f" sigma {d.sigma_db:g} dB), not one measured where these sensors are; distances, and so"
+        f" the positions' scale, can be wrong by a factor of several: {hint}"
+    )

@@ -129,3 +129,52 @@ async def test_tcp_serves_like_ser2net_and_prints_its_url() -> None:
         proc.terminate()
         await proc.wait()
     assert proc.returncode == 0
+
+
+def _serve_once(args: list[str]) -> tuple[str, str]:
+    """`snapd sim ARGS --pty`: stdout's first line and stderr's first two, then stopped."""
+    cmd = [sys.executable, "-m", "snapd.cli", "sim", *args, "--pty", "--time-scale", "20", "--run-for", "30"]
+    with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as proc:
+        try:
+            assert proc.stdout is not None
+            assert proc.stderr is not None
+            device = proc.stdout.readline().strip()
+            said = proc.stderr.readline() + proc.stderr.readline()
+        finally:
+            proc.terminate()
+            proc.wait(timeout=10)
+    return device, said
+
+
+def test_the_pty_says_which_calibration_is_the_scenarios(tmp_path: Path) -> None:
+    from snapd.formats import read_calibration_toml
+    from snapd.sim import load_scenario
+
+    office = load_scenario("office")
+    device, said = _serve_once(["office", "--link-dir", str(tmp_path)])
+    assert device == str(tmp_path / "snapd-sim-relay")
+    assert f"its calibration: {office.source}\n" in said
+    assert f"snapd run --serial {device} --calibration {office.source}" in said
+    assert read_calibration_toml(office.source) == office.calibration  # the file is usable as it is
+    # --calibration-out writes the calibration alone, and the hint names that file.
+    out = tmp_path / "office-cal.toml"
+    device, said = _serve_once(["office", "--calibration-out", str(out)])
+    assert f"--calibration {out}" in said
+    assert read_calibration_toml(out) == office.calibration
+    assert "[radio]" not in out.read_text(encoding="utf-8")
+
+
+def test_calibration_out_with_measurements_and_a_bad_path(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from snapd.formats import read_calibration_toml
+    from snapd.sim import load_scenario
+
+    out = tmp_path / "cal.toml"
+    assert (
+        main(["sim", "paper-exp1", "--measurements", str(tmp_path / "m.csv"), "--calibration-out", str(out)])
+        == 0
+    )
+    assert read_calibration_toml(out) == load_scenario("paper-exp1").calibration
+    assert main(["sim", "paper-exp1", "--pty", "--calibration-out", str(tmp_path / "no" / "cal.toml")]) == 2
+    assert "--calibration-out" in capsys.readouterr().err
