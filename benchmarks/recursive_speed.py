@@ -29,7 +29,7 @@ from benchmarks.synthetic import Network, make_network, reports
 from snapd.estimator import RecursiveEstimator, RecursiveOptions
 from snapd.estimator.coordinates import aligned_rmse
 
-# RSSI_REPORT with 3 exchanges on the wire (PROTOCOL.md): 0x7E, protocol + dispatch bytes, the
+# RSSI_REPORT with 3 exchanges on the wire (docs/protocol.md): 0x7E, protocol + dispatch bytes, the
 # 7-byte AM header, 4 + 3 x 8 payload bytes, CRC, 0x7E = 41 bytes, 10 bits each at 57600 baud.
 REPORT_BYTES = 1 + 2 + 7 + 28 + 2 + 1
 LINE_REPORTS_PER_S = 57600 / 10 / REPORT_BYTES

@@ -2,7 +2,7 @@
 
 The bound is what the sensors themselves must spend on the air: for every active sensor, each
 of its peers gets ``polls`` POLLs spaced ``max(poll_interval, POLL airtime + POLL_REPLY
-airtime)`` apart (PROTOCOL.md 3.4; CC1000 at 19.2 kbit/s with its preamble, from
+airtime)`` apart (docs/protocol.md 5, SET_ACTIVE; CC1000 at 19.2 kbit/s with its preamble, from
 ``snapd.sim.timing``). Everything else the round costs (SET_ACTIVE and its ACK over serial and
 radio, the last reports and ACTIVE_DONE, the host's processing) is overhead. The round runs the
 real rotation over the real link and relay client against the simulator behind a real pty; the

@@ -59,7 +59,7 @@ def make_network(
 ) -> Network:
     """A network of ``n`` sensors (ids 1..n) about ``spacing_m`` apart; see the module docstring.
 
-    ``sigma_over_np`` (the channel's difficulty, ESTIMATION.md 3) overrides ``sigma_db`` with
+    ``sigma_over_np`` (the channel's difficulty, docs/estimation.md) overrides ``sigma_db`` with
     ``sigma_over_np * n_p``.
     """
     rng = np.random.default_rng(seed)

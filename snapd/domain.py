@@ -108,7 +108,7 @@ class InvalidRequest(ServiceError):
 
 
 class RoundState(enum.StrEnum):
-    """A round's lifecycle (INTERFACE.md); the last three are final."""
+    """A round's lifecycle (README, Running); the last three are final."""
 
     PENDING = "pending"  # accepted, waiting for discovery or for the link
     RUNNING = "running"  # sensors are being made active in turn
@@ -188,7 +188,7 @@ class NodePosition:
 
 @dataclass(frozen=True, slots=True)
 class Positions:
-    """The positions JSON of INTERFACE.md plus the round it belongs to."""
+    """The positions JSON (docs/formats.md) plus the round it belongs to."""
 
     nodes: tuple[NodePosition, ...] = ()
     frame: Literal["relative", "absolute"] = "relative"

@@ -1,4 +1,4 @@
-"""Errors that reach the user as one clear line and an exit code (INTERFACE.md), never a traceback."""
+"""Errors that reach the user as one clear line and an exit code (README: 0, 1, 2, 78), never a traceback."""
 
 from __future__ import annotations
 

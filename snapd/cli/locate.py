@@ -1,4 +1,4 @@
-"""`snapd locate`: offline localization of recorded measurements -> positions JSON (INTERFACE.md)."""
+"""`snapd locate`: offline localization of recorded measurements -> positions JSON (docs/formats.md)."""
 
 from __future__ import annotations
 

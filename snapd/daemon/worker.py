@@ -59,7 +59,7 @@ def recursive_options(settings: EstimatorSettings) -> RecursiveOptions:
 
 
 def to_service(result: est.Positions, *, stage: Stage, round_id: int | None) -> Positions:
-    """The estimator's result as the daemon's ``Positions`` (INTERFACE.md's positions JSON)."""
+    """The estimator's result as the daemon's ``Positions`` (the positions JSON of docs/formats.md)."""
     nodes = tuple(
         NodePosition(
             id=n.id,

@@ -25,7 +25,7 @@ class NodeCalibration:
 
 @dataclass(frozen=True, slots=True)
 class Calibration:
-    """The calibration TOML's content (INTERFACE.md). With log10 and b = 1: a = -10 n_p, c = RSSI at 1 m."""
+    """The calibration TOML's content (docs/formats.md). With log10 and b = 1: a = -10 n_p, c = RSSI at 1 m."""
 
     unit: Unit = "dbm"
     a: float = -23.0
@@ -44,7 +44,7 @@ class Calibration:
 
 
 def adc_to_dbm(adc: float, battery_mv: float, *, band_mhz: int = 433) -> float:
-    """CC1000 ADC reading to dBm (PROTOCOL.md section 3): V = Vbatt * ADC / 1024; dBm = k * V + m."""
+    """CC1000 ADC reading to dBm (docs/protocol.md section 5): V = Vbatt * ADC / 1024; dBm = k * V + m."""
     volts = battery_mv / 1000.0 * adc / 1024.0
     if band_mhz == 433:
         return -51.3 * volts - 49.2

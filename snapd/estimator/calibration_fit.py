@@ -4,7 +4,7 @@ Eq. 1, ``s = a log10(b d) + c``, has two identifiable parameters, not three: ``a
 a log10 d + (a log10 b + c)``. So ``b = 1`` and ``a`` (= -10 n_p in dBm) and ``c`` (the RSSI at
 1 m) are fitted; the result is reported in the paper's form with ``b = 1``.
 
-The fit works on per-link means in dB (ESTIMATION.md section 2: shadowing is static per link, so
+The fit works on per-link means in dB (docs/estimation.md: shadowing is static per link, so
 fifty samples of one link are one observation of its shadowing, not fifty), with a Huber loss so
 that a few reflected or blocked links do not tilt the line. ``sigma_db`` is the spread of the link
 means around the fitted line: the static shadowing the estimator must weigh links by.

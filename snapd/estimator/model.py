@@ -2,7 +2,7 @@
 
 ``Measurements`` holds raw RSSI samples as numpy arrays (one entry per sample); ``Links`` holds
 them aggregated per link (mean in dB, count, spread within the link). The measurement model is the
-paper's eq. 1 generalized with per-node offsets (ESTIMATION.md section 2)::
+paper's eq. 1 generalized with per-node offsets (docs/estimation.md)::
 
     s_l = c_l + t_i + r_j + a_l * log10(d_ij)        l = (i -> j): i transmitted, j measured
 
@@ -277,7 +277,7 @@ class Channel:
 def link_channel(links: Links, calibration: Calibration, node_ids: npt.NDArray[np.int64]) -> Channel:
     """``a`` and ``c`` for every link from the calibration (per-sensor entries for the receiver).
 
-    Per INTERFACE.md a sensor's ``a, b, c`` describe readings measured BY it and its
+    Per the calibration TOML (docs/formats.md) a sensor's ``a, b, c`` describe readings measured BY it and its
     ``tx_offset_db`` its transmitter. For a symmetric link both ends' values are averaged.
     """
     if calibration.a == 0.0:

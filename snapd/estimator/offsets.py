@@ -1,4 +1,4 @@
-"""Which per-node offsets the data support (ESTIMATION.md: the paper's biased sensor 5).
+"""Which per-node offsets the data support (docs/estimation.md: the paper's biased sensor 5).
 
 Estimating an offset for every node costs efficiency when the sensors are not biased: each offset
 trades against the node's distances. ``solve`` keeps the offsets only when a likelihood-ratio

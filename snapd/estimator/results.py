@@ -1,4 +1,4 @@
-"""What a solve returns: ``Positions`` (INTERFACE.md's positions JSON as a value) and its parts."""
+"""What a solve returns: ``Positions`` (the positions JSON of docs/formats.md as a value) and its parts."""
 
 from __future__ import annotations
 
@@ -75,7 +75,7 @@ class NodePosition:
 
 @dataclass(frozen=True, slots=True)
 class Positions:
-    """The result of a solve: INTERFACE.md's positions JSON as a value.
+    """The result of a solve: the positions JSON of docs/formats.md as a value.
 
     ``frame`` is "relative" (the paper's: the lowest id at the origin, the second lowest on +x,
     the third at y > 0) or "absolute" (the anchors' coordinates). ``info`` holds solve details
@@ -94,7 +94,7 @@ class Positions:
         return {n.id: (n.x, n.y) for n in self.nodes}
 
     def to_json(self) -> dict[str, Any]:
-        """INTERFACE.md's positions JSON; a non-finite number in ``info`` becomes null."""
+        """The positions JSON (docs/formats.md); a non-finite number in ``info`` becomes null."""
         return {
             "frame": self.frame,
             "stage": self.stage,

@@ -1,7 +1,7 @@
 """Initial layouts for the batch solve: the paper's trilateration, classical MDS, MDS-MAP, SMACOF.
 
 Every start works on *pair ranges*: one distance per unordered pair of sensors, from the RSSI
-averaged in dB (ESTIMATION.md: average in dB, not in metres) and eq. 1 inverted. Positions come
+averaged in dB (docs/estimation.md: average in dB, not in metres) and eq. 1 inverted. Positions come
 back as an (n, 2) array in node index order, in an arbitrary rigid frame.
 """
 

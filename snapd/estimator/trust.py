@@ -1,7 +1,7 @@
 """How far to trust each position: rigidity, flip ambiguity, outlier links and nodes, biased sensors.
 
 A 2-D node with fewer than three distinct neighbours, or a part of the graph that can move
-without changing any measured distance, has no unique position (ESTIMATION.md section 2). Such
+without changing any measured distance, has no unique position (docs/estimation.md). Such
 nodes keep their best estimate but are reported as not localizable, with the reason as a flag.
 """
 

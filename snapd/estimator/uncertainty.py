@@ -1,4 +1,4 @@
-"""Covariances, 95 % ellipses and the Cramér-Rao bound (ESTIMATION.md section 3).
+"""Covariances, 95 % ellipses and the Cramér-Rao bound (docs/estimation.md).
 
 Information matrices are over node-interleaved positions ``[x_1, y_1, x_2, ...]`` (offsets, when
 estimated, are eliminated by the Schur complement first). A covariance is only meaningful in a

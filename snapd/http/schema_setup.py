@@ -63,7 +63,7 @@ class NodeCalibrationOut(OutModel):
 
 
 class CalibrationOut(OutModel):
-    """The calibration in use (INTERFACE.md: the TOML's content as JSON)."""
+    """The calibration in use (the calibration TOML's content as JSON: docs/formats.md)."""
 
     unit: RssiUnit
     a: float

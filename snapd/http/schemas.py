@@ -180,7 +180,7 @@ class NodePositionOut(OutModel):
 
 
 class PositionsOut(OutModel):
-    """The positions JSON of INTERFACE.md."""
+    """The positions JSON (docs/formats.md)."""
 
     frame: Frame
     stage: Stage

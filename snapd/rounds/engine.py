@@ -1,4 +1,4 @@
-"""One round (PROTOCOL.md section 4): discovery, configuration, each sensor active in turn.
+"""One round (docs/protocol.md section 7): discovery, configuration, each sensor active in turn.
 
 The engine talks to the network only through ``RelayOps`` (``snapd.wire.relay.RelayClient`` implements
 it) and watches the link through ``LinkWatch`` (``snapd.wire.link.SerialLink``), so that its tests run
@@ -293,7 +293,7 @@ class Rotation:
                     return True
             except LinkDown:
                 await self._wait_link()
-                # Whatever ran on the air while the relay was away is ended first (PROTOCOL.md
+                # Whatever ran on the air while the relay was away is ended first (docs/protocol.md
                 # 4.0); the relay client does the same on link-up, and both precede the resend.
                 await self._guarded(self._abort_all)
                 sweep.forget_link_loss()

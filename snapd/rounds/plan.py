@@ -44,7 +44,7 @@ class FailReason(StrEnum):
 
 
 def wire_round_id(number: int) -> int:
-    """The wire id of the n-th round (n >= 1): ((n - 1) mod 65535) + 1, never 0 (PROTOCOL.md 4)."""
+    """The wire id of the n-th round (n >= 1): ((n - 1) mod 65535) + 1, never 0 (docs/protocol.md 7)."""
     if number < 1:
         raise ValueError(f"round numbers start at 1, not {number}")
     return (number - 1) % MAX_WIRE_ROUND + 1
@@ -135,7 +135,7 @@ class RoundObserver(Protocol):
 
 @dataclass(frozen=True, slots=True)
 class RotationSettings:
-    """The knobs of a round: wire values in ms (as PROTOCOL.md has them), deadlines in seconds."""
+    """The knobs of a round: wire values in ms (as docs/protocol.md has them), deadlines in seconds."""
 
     tx_power: int = 0
     """CONFIGURE's tx_power; 0 keeps the power each sensor announced."""

@@ -1,6 +1,6 @@
 """The simulated sensor network: snapd's embedded default and its test bed (docs/simulator.md).
 
-The mote side of PROTOCOL.md (a relay and N sensors) behind a real pseudo-terminal or a TCP
+The mote side of docs/protocol.md (a relay and N sensors) behind a real pseudo-terminal or a TCP
 port, over a physically modelled radio; scenarios are TOML files in ``snapd/data/scenarios``."""
 
 from snapd.sim.embedded import (

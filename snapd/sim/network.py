@@ -1,6 +1,6 @@
 """The emulated motes: the relay's forwarding and every sensor's handling of the ten commands.
 
-PROTOCOL.md sections 2-4 and the edge cases of 3a. Frames between motes go over the ``Air``
+docs/protocol.md sections 3 to 7. Frames between motes go over the ``Air``
 (``air.py``); the relay hands frames for the SNAP to ``uplink`` (the serial side) and gets the
 SNAP's packets from ``from_host``. All delays are simulated seconds on the ``Timeline``.
 """
@@ -119,7 +119,7 @@ class SimNetwork:
                 self._send_on(packet)
 
     def _send_on(self, packet: AmPacket) -> None:
-        """PROTOCOL.md 2: every host frame not for the relay goes on the air, broadcast included."""
+        """docs/protocol.md 3: every host frame not for the relay goes on the air, broadcast included."""
         relay = self.relay
         if packet.dest == BROADCAST:
             targets = [mo for mo in self.motes if mo is not relay]
@@ -166,7 +166,7 @@ class SimNetwork:
         self.counts[f"ack_{status.name.lower()}"] += 1
         delay = self.scenario.timing.processing_ms / 1000.0
         if packet.dest == BROADCAST:
-            # PROTOCOL.md 3a: ACKs to a broadcast wait a random 0..20 ms so they rarely collide.
+            # docs/protocol.md 6: ACKs to a broadcast wait a random 0..20 ms so they rarely collide.
             delay = self.prng.uniform(0.0, self.scenario.timing.ack_delay_max_ms / 1000.0)
         ack = m.Ack(acked_type=int(acked), round=round_id, status=int(status))
         self.timeline.later(delay, self._to_host, mote, ack)

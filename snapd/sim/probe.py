@@ -1,6 +1,6 @@
 """A bare host-side driver for exercising the simulator: the project's codec over a tty, no snapd.wire.link.
 
-It speaks PROTOCOL.md's host side at its simplest: stop-and-wait host frames (resent until
+It speaks docs/protocol.md's host side at its simplest: stop-and-wait host frames (resent until
 ACKed) and a log of every message from the motes. Tests and benchmarks use it to look at the
 simulator from outside without depending on the daemon's own link layer. Every wait is bounded.
 """

@@ -2,7 +2,7 @@
 
 A scenario is a TOML document with the tables ``[scenario]``, ``[radio]`` (and
 ``[[radio.walls]]``), ``[timing]``, ``[[nodes]]`` or ``[generate]``, ``[[faults]]`` and
-``[calibration]`` (INTERFACE.md's calibration format). ``docs/simulator.md`` lists every key.
+``[calibration]`` (the calibration TOML of docs/formats.md). ``docs/simulator.md`` lists every key.
 Every problem raises ``InputFileError`` naming the file, the key and what is wrong.
 """
 
@@ -82,7 +82,7 @@ class Timing:
     mac_backoff_ms: float = 5.0
     """CSMA: a random wait of 0..this before a transmission starts."""
     ack_delay_max_ms: float = 20.0
-    """ACKs to a broadcast wait a random 0..this (PROTOCOL.md 3a)."""
+    """ACKs to a broadcast wait a random 0..this (docs/protocol.md 6)."""
     mac_retries: int = 3
     """Link-layer resends of a unicast radio frame that was not acknowledged."""
     uplink_queue: int = 64

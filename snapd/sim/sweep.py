@@ -1,6 +1,6 @@
 """One active sensor's sweep, planned at once with numpy: every poll, reply and reading.
 
-PROTOCOL.md section 3.4: for each id in ``first..last`` other than its own, the active sensor
+docs/protocol.md section 5 (SET_ACTIVE): for each id in ``first..last`` other than its own, the active sensor
 sends ``polls`` POLLs, each waiting up to ``reply_timeout_ms`` for the POLL_REPLY; consecutive
 POLLs start ``max(poll_interval_ms, time until the reply or the timeout)`` apart; with
 ``give_up`` > 0 a peer that missed ``give_up`` POLLs in a row is skipped.

@@ -1,6 +1,6 @@
 """Fit the simulator's temporal statistics to real Mica2 (CC1000) RSSI traces.
 
-The traces are CRAWDAD umich/rss (``../shared/data/umich-mica2-rss/dataLinear.mat``): 182
+The traces are CRAWDAD umich/rss (``dataLinear.mat``, not in the repository: see ``TRACES``): 182
 directed links, one raw reading per link every 0.5 s for about 30 minutes, 0 where nothing was
 received. Their row-to-link mapping is unknown, so only per-link temporal statistics are fitted:
 

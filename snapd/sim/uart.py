@@ -1,6 +1,6 @@
 """The relay's serial side: TinyOS 2.x framing toward the SNAP, paced at the line's baud rate.
 
-PROTOCOL.md section 1, mote side: every host frame with a good CRC is ACKed; a repeat (the same
+docs/protocol.md sections 1 and 2, mote side: every host frame with a good CRC is ACKed; a repeat (the same
 seq and identical bytes as the last frame ACKed) is ACKed again and not acted on; any other
 frame is new, whatever its seq. Frames toward the host go out one at a time at the baud rate,
 ACKs first. Line faults (garbage, corrupted bytes, duplicates) are injected here.

@@ -23,7 +23,7 @@ def from_epoch(seconds: float | None) -> datetime | None:
 
 
 def iso(when: datetime | None) -> str | None:
-    """ISO 8601 in UTC with a ``Z`` (INTERFACE.md: timestamps in JSON)."""
+    """ISO 8601 in UTC with a ``Z`` (as every time in JSON: docs/formats.md)."""
     return None if when is None else when.astimezone(UTC).isoformat().replace("+00:00", "Z")
 
 
@@ -65,7 +65,7 @@ def anchors_from_json(text: str) -> list[Anchor]:
 
 
 def positions_to_dict(positions: Positions) -> dict[str, Any]:
-    """The positions JSON of INTERFACE.md, plus ``round`` and ``updated_at``."""
+    """The positions JSON (docs/formats.md), plus ``round`` and ``updated_at``."""
     return {
         "frame": positions.frame,
         "stage": positions.stage,
@@ -116,7 +116,7 @@ def positions_to_json(positions: Positions) -> str:
     data = positions_to_dict(positions)
     for node in data["nodes"]:
         if not (math.isfinite(node["x"]) and math.isfinite(node["y"])):
-            raise ValueError(f"sensor {node['id']}: positions must be finite (INTERFACE.md)")
+            raise ValueError(f"sensor {node['id']}: positions must be finite (docs/formats.md)")
     return json.dumps(data, separators=(",", ":"), allow_nan=False)
 
 

@@ -40,7 +40,7 @@ _NO_ROUND_ABOVE = 2**63 - 1  # SQLite's largest integer: "below it" is every rou
 
 
 def wire_id(round_id: int) -> int:
-    """PROTOCOL.md section 4: the n-th round goes on the wire as ((n - 1) mod 65535) + 1."""
+    """docs/protocol.md section 7: the n-th round goes on the wire as ((n - 1) mod 65535) + 1."""
     return (round_id - 1) % WIRE_ID_MAX + 1
 
 

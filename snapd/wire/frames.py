@@ -1,6 +1,6 @@
 """TinyOS 2.x serial framing: bytes <-> typed frames, with no I/O.
 
-The wire format is ``../shared/PROTOCOL.md`` section 1, byte-compatible with TinyOS 2.x
+The wire format is ``docs/protocol.md`` sections 1 and 2, byte-compatible with TinyOS 2.x
 ``SerialP`` / ``Packetizer.java``::
 
     frame = 0x7E escaped(body || crc_lo || crc_hi) 0x7E

@@ -4,7 +4,7 @@
 mote packet to its subscribers, and completes the pending send when the relay's ACK arrives. When
 the port fails (a read error, end of stream, a write error) it fails the pending send with
 ``LinkDown``, announces link-down, and reopens the port with capped exponential backoff until it
-is back, then announces link-up. The wire rules are ``../shared/PROTOCOL.md`` section 1.
+is back, then announces link-up. The wire rules are ``docs/protocol.md`` sections 1 and 2.
 """
 
 from __future__ import annotations

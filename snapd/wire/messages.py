@@ -1,4 +1,4 @@
-"""The ten SNAP protocol messages (``../shared/PROTOCOL.md`` section 3) as typed values.
+"""The ten SNAP protocol messages (``docs/protocol.md`` section 5) as typed values.
 
 Each message is a frozen dataclass that encodes its own payload (``to_payload``) and decodes it
 (``from_payload``); ``decode_message`` dispatches on the AM type. No I/O here.
@@ -14,7 +14,7 @@ from typing import ClassVar, Self
 from snapd.wire.frames import DEFAULT_GROUP, AmPacket
 
 FW_VERSION = 1
-"""The protocol version of ``../shared/PROTOCOL.md``; sensors of this version are measured on
+"""The protocol version of ``docs/protocol.md``; sensors of this version are measured on
 their home channel only."""
 FW_VERSION_CHANNELS = 2
 """Version 2 (docs/protocol.md section 7): a node that can be sent to another channel and comes

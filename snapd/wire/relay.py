@@ -367,7 +367,7 @@ class RelayClient:
         task.add_done_callback(lambda _: self._opened.set())  # however it ends, even cancelled unstarted
 
     async def _passive_all(self) -> None:
-        """PROTOCOL.md section 4 step 0: no sweep left over from before this open keeps running."""
+        """docs/protocol.md section 7, step 0: no sweep left over from before this open keeps running."""
 
         def match(src: int, msg: m.Message) -> bool:
             return isinstance(msg, m.Ack) and msg.acked_type == m.AmType.SET_PASSIVE and msg.round == 0

@@ -3,7 +3,7 @@
 Everything above this module sees only ``Connection`` (read, write, close), so the backend can be
 swapped (pyserial-asyncio has had no release since 2021) and tests can plug in fakes.
 
-Accepted URLs (INTERFACE.md): a device path (``/dev/ttyUSB0``); ``socket://HOST:PORT`` (serial
+Accepted URLs (README, The serial link): a device path (``/dev/ttyUSB0``); ``socket://HOST:PORT`` (serial
 over TCP, as ser2net serves it); the TinyOS MOTECOM forms ``serial@PORT:BAUD`` and
 ``serial@PORT:PLATFORM``. ``sim://`` URLs are resolved by the daemon through ``snapd.sim`` into a
 device path before they get here.

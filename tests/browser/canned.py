@@ -1,4 +1,4 @@
-"""A canned daemon for the page tests: the page's own static files plus INTERFACE.md's HTTP API
+"""A canned daemon for the page tests: the page's own static files plus the daemon's HTTP API
 answered from a small in-memory state that each test drives (positions, link state, events).
 
 It lets the page be checked in every state (401, link down, outliers, silent sensors) without

@@ -1,4 +1,4 @@
-"""Accuracy after the best rigid alignment (rotation, translation, reflection), as ESTIMATION.md scores it."""
+"""Accuracy after the best rigid alignment (rotation, translation, reflection), as docs/estimation.md scores it."""
 
 from __future__ import annotations
 

@@ -150,7 +150,7 @@ def test_adc_conversion_round_trip_and_slope_sign() -> None:
     for dbm in (-95.0, -60.0, -20.0):
         for battery in (2600, 3000, 3300):
             assert adc_to_dbm(dbm_to_adc(dbm, battery), battery) == pytest.approx(dbm, abs=1e-9)
-    # PROTOCOL.md section 3 by hand: 3000 mV, ADC 512 -> 1.5 V -> -51.3 * 1.5 - 49.2 dBm
+    # docs/protocol.md section 5 by hand: 3000 mV, ADC 512 -> 1.5 V -> -51.3 * 1.5 - 49.2 dBm
     assert adc_to_dbm(512, 3000) == pytest.approx(-126.15)
     assert adc_to_dbm(512, 3000, band_mhz=916) == pytest.approx(-120.5)
 
@@ -241,7 +241,7 @@ def test_patwari_free_fit_matches_the_published_figures() -> None:
     samples = read_measurements_csv(PATWARI / "measurements.csv")
     positions = read_positions_csv(PATWARI / "positions.csv")
     fit = fit_calibration(samples, positions, robust=False)
-    # ESTIMATION.md section 4: free fit n_p 2.01, P0 -40.11 dBm, sigma 3.86 dB
+    # docs/estimation.md: free fit n_p 2.01, P0 -40.11 dBm, sigma 3.86 dB
     assert fit.network.path_loss_exponent == pytest.approx(2.01, abs=0.005)
     assert fit.network.c == pytest.approx(-40.11, abs=0.005)
     assert fit.calibration.sigma_db == pytest.approx(3.86, abs=0.005)

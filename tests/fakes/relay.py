@@ -1,6 +1,6 @@
 """A fake relay mote and the sensors behind it, speaking snapd's real frames and messages.
 
-``FakeRelay`` is the mote side of the serial link as PROTOCOL.md describes it: it ACKs every host
+``FakeRelay`` is the mote side of the serial link as docs/protocol.md describes it: it ACKs every host
 frame (a repeat, same seq and same bytes as the last frame ACKed, is ACKed again and not acted
 on), and its sensors answer at once: DISCOVER with ANNOUNCE; CONFIGURE, SET_ACTIVE and SET_PASSIVE
 with ACK; SET_ACTIVE also with a whole sweep (RSSI_REPORTs, then ACTIVE_DONE). It is synchronous:

@@ -20,7 +20,7 @@ async def test_the_api_against_hostile_clients(tmp_path: Path) -> None:
     assert report.problems() == []
     assert report.schemathesis is not None
     assert report.schemathesis.cases > 50
-    # Every state-changing route of INTERFACE.md is in the spec, so none escapes the check.
+    # Every state-changing route of the API is in the spec, so none escapes the check.
     assert {"POST /api/v1/rounds", "POST /api/v1/rounds/1/stop", "PUT /api/v1/calibration"} <= set(
         report.unauthorized
     )

@@ -185,7 +185,7 @@ async def test_line_noise_garbage_and_corrupted_frames_reach_the_host(start: Rig
     cmd = m.SetActive(round=6, polls=40, first=1, last=4, give_up=0)
     await host.send(2, cmd)
     for _ in range(10):
-        # A corrupted ACTIVE_DONE is lost: the identical SET_ACTIVE gets it again (PROTOCOL.md 3a).
+        # A corrupted ACTIVE_DONE is lost: the identical SET_ACTIVE gets it again (docs/protocol.md 6).
         try:
             await host.wait_for(done_of(2, 6), timeout_s=20 / SCALE * 3)
             break

@@ -1,4 +1,4 @@
-"""PROTOCOL.md conformance of the simulated motes, through a real pty with the project's codec."""
+"""docs/protocol.md conformance of the simulated motes, through a real pty with the project's codec."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The ten messages: round trips for every one, sizes and bytes per PROTOCOL.md, errors that name them."""
+"""The ten messages: round trips for every one, sizes and bytes per docs/protocol.md, errors that name them."""
 
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ MESSAGES: dict[type[m.Message], st.SearchStrategy[m.Message]] = {
     m.Ack: st.builds(m.Ack, u8, u16, u8),
 }
 
-# PROTOCOL.md section 3: (AM type, payload bytes) of each message.
+# docs/protocol.md section 5: (AM type, payload bytes) of each message.
 TABLE: dict[type[m.Message], tuple[int, int]] = {
     m.Discover: (0x60, 4),
     m.Announce: (0x61, 8),

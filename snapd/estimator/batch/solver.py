@@ -1,4 +1,4 @@
-"""Batch maximum likelihood: the paper's eq. 4-10, generalized (ESTIMATION.md section 2).
+"""Batch maximum likelihood: the paper's eq. 4-10, generalized (docs/estimation.md).
 
 Default ("ml"): positions (and per-node transmit / receive offsets) fitted to the RSSI itself,
 residual ``s_l - (c_l + t_i + r_j + a_l log10 d_ij)`` whitened by each link's standard deviation,

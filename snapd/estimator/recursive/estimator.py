@@ -5,7 +5,7 @@ and their joint covariance. The frame is the paper's (the three lowest ids of th
 group: the first at the origin, the second on +x, the third at y > 0; their fixed coordinates have
 zero variance) or, with three or more anchors, absolute (anchors as priors).
 
-**No false confidence from repeated samples.** Shadowing is static per link (ESTIMATION.md 2):
+**No false confidence from repeated samples.** Shadowing is static per link (docs/estimation.md):
 after k samples a link's mean has variance ``sigma_static^2 + sigma_fast^2 / k``, never less than
 ``sigma_static^2``. Each link keeps its running mean and count; a new sample is applied as the
 *increment* from (k-1 samples, old mean) to (k samples, new mean): a pseudo-measurement with
@@ -86,7 +86,7 @@ FLAT_LIMIT = 0.05
 Relinearize = Literal["never", "ekf", "iterated"]
 OffsetsPolicy = Literal["auto", "on", "off"]
 # Up to this many sensors a restart tries the batch solve's three layouts (small networks are the
-# multimodal ones, ESTIMATION.md 2); beyond, MDS-MAP refined by weighted SMACOF only.
+# multimodal ones, docs/estimation.md); beyond, MDS-MAP refined by weighted SMACOF only.
 MULTI_START_LIMIT = 30
 # "auto" offsets are tried (likelihood-ratio test) up to this many sensors; beyond, ask with "on".
 OFFSETS_AUTO_LIMIT = 300
@@ -425,7 +425,7 @@ class RecursiveEstimator:
 
     def _mds_starts(self, nodes: list[int], *, every: bool) -> list[FloatArray]:
         """Layouts of these sensors' ranges in the estimator's frame, flat ones left out: MDS-MAP
-        refined by weighted SMACOF (ESTIMATION.md 2: one MDS start can mislead), and with ``every``
+        refined by weighted SMACOF (docs/estimation.md: one MDS start can mislead), and with ``every``
         also MDS-MAP itself and unweighted SMACOF (the batch solve's three starts)."""
         local = {node_id: k for k, node_id in enumerate(nodes)}
         pairs = [
@@ -547,7 +547,7 @@ class RecursiveEstimator:
         moved = False
         if restart and not moving_idx and len(self.ids) > 4:
             # A second start from MDS-MAP of all link means: the sequence of admissions is the
-            # paper's trilateration, the weakest start (ESTIMATION.md 2); keep the better likelihood.
+            # paper's trilateration, the weakest start (docs/estimation.md); keep the better likelihood.
             # Repeated only once the links have grown by a quarter: it costs far more than a step.
             self._mds_size = self.book.size
             for start in self._mds_starts(self.ids, every=len(self.ids) <= MULTI_START_LIMIT):

@@ -1,4 +1,4 @@
-// The daemon's HTTP API (INTERFACE.md) as small async functions. Paths are relative to the page,
+// The daemon's HTTP API (the README's examples, /openapi.json) as small async functions. Paths are relative to the page,
 // so the page also works behind a reverse proxy that mounts snapd under a prefix.
 
 const TOKEN_KEY = "snapd.apiToken";
