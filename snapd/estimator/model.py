@@ -324,6 +324,55 @@ def offset_term(links: Links, tx_offset: FloatArray | None, rx_offset: FloatArra
     return np.asarray(np.where(links.symmetric, both, direct), dtype=np.float64)
 
 
+@dataclass(frozen=True, slots=True)
+class RssLinks:
+    """Eq. 1 evaluated for m links at one state, with its Jacobian (GTSAM's ``evaluateError``).
+
+    ``predicted`` is ``h_l = c_l + o_l + a_l log10 max(d_l, MIN_DISTANCE_M)``; ``d_tx`` (m, 2) is
+    ``dh_l / dp_tx``, so ``dh_l / dp_rx = -d_tx`` and ``dh_l / do_l = 1``: ``a_l / ln10 * (p_tx - p_rx)
+    / d_l**2``, zero where ``d`` is clipped. ``residual(z)`` is ``z - h``.
+    """
+
+    predicted: FloatArray
+    d_tx: FloatArray
+
+    def residual(self, z: FloatArray) -> FloatArray:
+        return np.asarray(z - self.predicted, dtype=np.float64)
+
+
+def rss_links(
+    p_tx: FloatArray, p_rx: FloatArray, a: FloatArray, c: FloatArray, offset: FloatArray | None = None
+) -> RssLinks:
+    """Eq. 1 and its gradient for links from ``p_tx`` (m, 2) to ``p_rx`` (m, 2) with channel
+    ``a``, ``c`` (m,) and, when given, the offsets' sum ``o`` (m,) on each link.
+
+    The one RSS model: the batch solve, the paper's Gauss-Newton, the recursive update and its
+    relinearization all evaluate their residuals and Jacobians here.
+    """
+    diff = p_tx - p_rx
+    d2 = np.einsum("ij,ij->i", diff, diff)
+    clipped = d2 < MIN_DISTANCE_M**2
+    d2c = np.where(clipped, MIN_DISTANCE_M**2, d2)
+    # log10 d = log10(d²) / 2: no square root per link.
+    h = c + 0.5 * a * np.log10(d2c)
+    if offset is not None:
+        h = h + offset
+    d_tx = diff * np.where(clipped, 0.0, a / LN10 / d2c)[:, None]
+    return RssLinks(np.asarray(h, dtype=np.float64), np.asarray(d_tx, dtype=np.float64))
+
+
+def link_model(
+    positions: FloatArray,
+    links: Links,
+    channel: Channel,
+    tx_offset: FloatArray | None = None,
+    rx_offset: FloatArray | None = None,
+) -> RssLinks:
+    """``rss_links`` for every link of ``links`` at ``positions`` (n, 2) and per-node offsets."""
+    offset = None if tx_offset is None or rx_offset is None else offset_term(links, tx_offset, rx_offset)
+    return rss_links(positions[links.tx], positions[links.rx], channel.a, channel.c, offset)
+
+
 def predict_rssi(
     positions: FloatArray,
     links: Links,
@@ -332,26 +381,25 @@ def predict_rssi(
     rx_offset: FloatArray | None = None,
 ) -> FloatArray:
     """Predicted RSSI of every link, (m,): ``c_l + t_i + r_j + a_l log10 max(d_ij, MIN_DISTANCE_M)``."""
-    d = np.maximum(distances(positions, links.tx, links.rx), MIN_DISTANCE_M)
-    return channel.c + offset_term(links, tx_offset, rx_offset) + channel.a * np.log10(d)
+    return link_model(positions, links, channel, tx_offset, rx_offset).predicted
 
 
 def rssi_jacobian(
     positions: FloatArray, links: Links, channel: Channel, *, with_offsets: bool = False
 ) -> sp.csr_matrix:
-    """Jacobian of ``predict_rssi`` w.r.t. the state, sparse (m, 2n) or (m, 4n) with offsets.
+    """Jacobian of ``predict_rssi`` w.r.t. the state, sparse (m, 2n) or (m, 4n) with offsets."""
+    return state_jacobian(link_model(positions, links, channel).d_tx, links, with_offsets=with_offsets)
 
-    Position part: ``d s_l / d p_i = a_l / ln10 * (p_i - p_j) / d_ij**2`` and the negative for
-    ``p_j``, four non-zeros per row. Offset part: 1 on ``t_i`` and ``r_j`` (0.5 on each of the
-    four offsets of a symmetric link). Where ``d`` is clipped the position derivative is zero.
+
+def state_jacobian(d_tx: FloatArray, links: Links, *, with_offsets: bool = False) -> sp.csr_matrix:
+    """``RssLinks.d_tx`` laid out over the state, sparse (m, 2n) or (m, 4n) with offsets.
+
+    Position part: ``d_tx`` on ``p_i`` and its negative on ``p_j``, four non-zeros per row. Offset
+    part: 1 on ``t_i`` and ``r_j`` (0.5 on each of the four offsets of a symmetric link).
     """
     n = links.n_nodes
     m = links.size
-    diff = positions[links.tx] - positions[links.rx]
-    d2 = np.einsum("ij,ij->i", diff, diff)
-    clipped = d2 < MIN_DISTANCE_M**2
-    scale = np.where(clipped, 0.0, channel.a / LN10 / np.where(clipped, 1.0, d2))
-    g = diff * scale[:, None]
+    g = d_tx
     rows = np.repeat(np.arange(m), 4)
     ti, rj = links.tx, links.rx
     cols = np.stack([2 * ti, 2 * ti + 1, 2 * rj, 2 * rj + 1], axis=1).reshape(-1)

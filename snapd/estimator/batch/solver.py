@@ -29,8 +29,8 @@ from snapd.estimator.model import (
     IntArray,
     Links,
     distances,
-    predict_rssi,
-    rssi_jacobian,
+    link_model,
+    state_jacobian,
 )
 from snapd.estimator.robust import HUBER_K, huber_cost, huber_weights
 
@@ -132,9 +132,9 @@ def link_residuals(p: Problem, v: FloatArray) -> tuple[FloatArray, sp.csr_matrix
     """Whitened residuals ``e = (z - h(v)) / sigma`` and the whitened Jacobian of ``h``, (m, n_state)."""
     pos, t, r = _split(p, v)
     if p.domain == "rss":
-        e = (p.links.mean - predict_rssi(pos, p.links, p.channel, t, r)) / p.sigma
-        H = rssi_jacobian(pos, p.links, p.channel, with_offsets=p.offsets)
-        return e, sp.csr_matrix(sp.diags(1.0 / p.sigma) @ H)
+        ev = link_model(pos, p.links, p.channel, t, r)
+        H = state_jacobian(ev.d_tx, p.links, with_offsets=p.offsets)
+        return ev.residual(p.links.mean) / p.sigma, sp.csr_matrix(sp.diags(1.0 / p.sigma) @ H)
     assert p.range_sigma is not None
     z = range_measurements(p.links, p.channel)
     e = (z - np.maximum(distances(pos, p.links.tx, p.links.rx), MIN_DISTANCE_M)) / p.range_sigma

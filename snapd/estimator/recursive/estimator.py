@@ -47,13 +47,7 @@ from scipy import special
 
 from snapd.estimator.calibration import Calibration
 from snapd.estimator.coordinates import procrustes, relative_frame
-from snapd.estimator.model import (
-    LN10,
-    MIN_DISTANCE_M,
-    FloatArray,
-    MeasurementError,
-    SampleLike,
-)
+from snapd.estimator.model import FloatArray, MeasurementError, SampleLike, rss_links
 from snapd.estimator.recursive.links import (
     LinkBook,
     LinkKey,
@@ -322,9 +316,8 @@ class RecursiveEstimator:
     def _link_model(
         self, keys: list[LinkKey], nodes: list[int]
     ) -> Callable[[FloatArray], tuple[FloatArray, FloatArray]]:
-        """Eq. 1 and its Jacobian for these links, as a function of the state restricted to the
-        columns of ``nodes`` (state indices, two columns each): the same model as
-        ``model.predict_rssi`` / ``model.rssi_jacobian``, without building sparse matrices."""
+        """Eq. 1 and its Jacobian for these links (``model.rss_links``), as a function of the state
+        restricted to the columns of ``nodes`` (state indices, two columns each), dense."""
         local = {k: i for i, k in enumerate(nodes)}
         lu = np.array([local[self.index[key[0]]] for key in keys], dtype=np.intp)
         lv = np.array([local[self.index[key[1]]] for key in keys], dtype=np.intp)
@@ -335,18 +328,14 @@ class RecursiveEstimator:
 
         def model(xc: FloatArray) -> tuple[FloatArray, FloatArray]:
             pos = xc.reshape(-1, 2)
-            diff = pos[lu] - pos[lv]
-            d2 = np.einsum("ij,ij->i", diff, diff)
-            near = d2 < MIN_DISTANCE_M**2
-            d2c = np.where(near, MIN_DISTANCE_M**2, d2)
-            h = c + a * 0.5 * np.log10(d2c)
-            g = diff * np.where(near, 0.0, a / LN10 / d2c)[:, None]
+            ev = rss_links(pos[lu], pos[lv], a, c)
+            g = ev.d_tx
             H = np.zeros((len(keys), width))
             H[rows, 2 * lu] = g[:, 0]
             H[rows, 2 * lu + 1] = g[:, 1]
             H[rows, 2 * lv] = -g[:, 0]
             H[rows, 2 * lv + 1] = -g[:, 1]
-            return h, H
+            return ev.predicted, H
 
         return model
 

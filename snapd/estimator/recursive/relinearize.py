@@ -30,7 +30,7 @@ import numpy.typing as npt
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from snapd.estimator.model import LN10, MIN_DISTANCE_M, FloatArray, IntArray
+from snapd.estimator.model import FloatArray, IntArray, RssLinks, rss_links
 from snapd.estimator.recursive.links import LinkBook, LinkKey
 from snapd.estimator.robust import huber_cost, huber_weights
 
@@ -159,16 +159,9 @@ def solve(
     width = cols.shape[1]
     dense = size <= DENSE_LIMIT
 
-    def predict(s: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    def predict(s: FloatArray) -> RssLinks:
         pos = s[:n2].reshape(-1, 2)
-        diff = pos[u] - pos[v]
-        d2 = np.einsum("ij,ij->i", diff, diff)
-        clipped = d2 < MIN_DISTANCE_M**2
-        d2c = np.where(clipped, MIN_DISTANCE_M**2, d2)
-        h = c + a * 0.5 * np.log10(d2c)
-        if n_off:
-            h = h + s[off_u] + s[off_v]
-        return h, diff, np.where(clipped, 0.0, a / LN10 / d2c)
+        return rss_links(pos[u], pos[v], a, c, s[off_u] + s[off_v] if n_off else None)
 
     def prior_cost(s: FloatArray) -> float:
         dp = s - prior_mean
@@ -180,18 +173,17 @@ def solve(
         return value
 
     def cost(s: FloatArray) -> float:
-        h, _diff, _scale = predict(s)
-        return 2.0 * huber_cost((zbar - h) / sd, huber_k) + prior_cost(s)
+        return 2.0 * huber_cost(predict(s).residual(zbar) / sd, huber_k) + prior_cost(s)
 
     def normal(
         s: FloatArray, index: IntArray, n_out: int
     ) -> tuple[Matrix, FloatArray, FloatArray, FloatArray]:
         """Information and gradient (``J' W e`` minus the priors') over the coordinates ``index``
         maps to (-1: left out), with the residuals and IRLS weights."""
-        h, diff, scale = predict(s)
-        e = (zbar - h) / sd
+        ev = predict(s)
+        e = ev.residual(zbar) / sd
         w = huber_weights(e, huber_k)
-        g2 = diff * scale[:, None]
+        g2 = ev.d_tx
         vals = np.stack([g2[:, 0], g2[:, 1], -g2[:, 0], -g2[:, 1]], axis=1)
         if n_off:
             vals = np.concatenate([vals, np.ones((m, 2))], axis=1)
