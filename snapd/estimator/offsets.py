@@ -1,16 +1,49 @@
-"""Which per-node offsets the data support (docs/estimation.md: the paper's biased sensor 5).
+"""Per-node transmit / receive offsets (the paper's biased sensor 5): one policy for the batch solve
+and the recursive estimator.
 
-Estimating an offset for every node costs efficiency when the sensors are not biased: each offset
-trades against the node's distances. ``solve`` keeps the offsets only when a likelihood-ratio
-test says they explain the data; ``identifiable`` counts the offsets the test is over.
+Eq. 1 with offsets reads ``s = c + t_i + r_j + a log10 d`` (``model``). Estimating an offset for
+every node costs efficiency when the sensors are not biased: each offset trades against the node's
+distances. So, in both estimators:
+
+- the prior on each offset is zero-mean, Huber beyond ``OFFSET_HUBER_K`` of its std (a few sensors
+  strongly biased, most not);
+- "auto" tries offsets only where they can be told from geometry (``testable``);
+- they are kept when a likelihood-ratio test says they explain the data (``significant``), over
+  the offsets the data can see (``identifiable``).
+
+Costs are in one convention everywhere: ``sum rho(e)`` over whitened residuals plus the priors'
+``rho`` (half the chi-square for least squares), so twice a cost difference is the test statistic.
 """
 
 from __future__ import annotations
 
-from snapd.estimator.batch.solver import Problem
+from collections.abc import Sequence
+
+from scipy.special import chdtri
+
+# Huber's threshold of the offsets' prior, in units of its std.
+OFFSET_HUBER_K = 0.5
+# The likelihood-ratio test's level: offsets stay when the 99 % quantile is exceeded.
+TEST_LEVEL = 0.01
 
 
-def identifiable(problem: Problem) -> int:
-    """Number of offset unknowns the data can see: n if only ``t_i + r_i`` is visible, else 2n - 1."""
-    n = problem.n_nodes
-    return n if bool(problem.links.symmetric.all()) else max(2 * n - 1, 1)
+def identifiable(n_nodes: int, symmetric: bool) -> int:
+    """Number of offset unknowns the data can see: n if only ``t_i + r_i`` is visible (every link
+    symmetric, both directions combined), else 2n - 1 (a common offset is the calibration's c)."""
+    return n_nodes if symmetric else max(2 * n_nodes - 1, 1)
+
+
+def testable(degrees: Sequence[int], pairs: int, *, limit: int) -> bool:
+    """Offsets can be told from geometry: every node has at least three neighbours and there are
+    more linked pairs than position and offset unknowns together (about 3n), so offsets cannot absorb
+    the geometry; and at most ``limit`` nodes (beyond, the test's two more solves cost too much: ask
+    for offsets explicitly)."""
+    n = len(degrees)
+    return 0 < n <= limit and min(degrees) >= 3 and pairs >= 3 * n
+
+
+def significant(cost_with: float, cost_without: float, k: int) -> bool:
+    """The likelihood-ratio test: twice the cost the offsets save exceeds the chi-square quantile
+    with ``k`` degrees of freedom at ``TEST_LEVEL`` (costs in this module's convention)."""
+    # chdtri(k, p) is the (1 - p) chi-square quantile (scipy.stats costs 0.4 s to import).
+    return 2.0 * (cost_without - cost_with) > float(chdtri(k, TEST_LEVEL))

@@ -11,7 +11,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.special import chdtri
 
 from snapd.estimator import offsets, shadowing, starts
 from snapd.estimator.batch import solver
@@ -158,24 +157,16 @@ def make_problem(
 
 
 def use_offsets(opts: LocateOptions, links: Links, active: IntArray) -> bool:
-    """Offsets are estimated when asked, or ("auto") when the network is redundant enough.
-
-    Enough: every active node has at least three neighbours and there are more pairs than
-    position and offset unknowns together (about 3n), so offsets cannot absorb the geometry; and
-    at most MULTI_START_LIMIT nodes (beyond, offsets cost two more solves of twice the size).
-    """
+    """Offsets are estimated when asked, or ("auto") when ``offsets.testable`` says the network
+    can tell them from geometry."""
     if opts.solver != "ml" or opts.offsets == "off":
         return False
     if opts.offsets == "on":
         return True
-    if active.shape[0] > MULTI_START_LIMIT:
-        return False  # two more solves with 2n more unknowns: ask for them with "on"
-    deg = links.degree()[active]
     pairs = int(
         np.unique(np.minimum(links.tx, links.rx) * links.n_nodes + np.maximum(links.tx, links.rx)).size
     )
-    n = active.shape[0]
-    return bool(n > 0 and deg.min() >= 3 and pairs >= 3 * n)
+    return offsets.testable(links.degree()[active].tolist(), pairs, limit=MULTI_START_LIMIT)
 
 
 def fit(
@@ -317,16 +308,14 @@ def _keep_significant_offsets(
 ) -> tuple[solver.Problem, solver.BatchResult]:
     """Keep the offsets only when they explain the data significantly better (likelihood ratio).
 
-    Without offsets the model has k fewer unknowns (n where only t_i + r_i is visible, else 2n);
-    the offsets stay when twice the cost difference exceeds the 99 % chi-square quantile with k
-    degrees of freedom. Unbiased networks then keep the efficiency of the smaller model; a real
+    Without offsets the model has k fewer unknowns (``offsets.identifiable``); the test is
+    ``offsets.significant``. Unbiased networks then keep the efficiency of the smaller model; a real
     office (Patwari's 44 devices: 2 x 74.6 against 68.7) keeps its offsets.
     """
     plain = replace(problem, offsets=False)
     without = solver.levenberg_marquardt(plain, result.positions, max_iterations=opts.max_iterations)
-    k = offsets.identifiable(problem)
-    # chdtri(k, 0.01) is the 99 % chi-square quantile (scipy.stats costs 0.4 s to import).
-    if 2.0 * (without.cost - result.cost) > float(chdtri(k, 0.01)):
+    k = offsets.identifiable(problem.n_nodes, bool(problem.links.symmetric.all()))
+    if offsets.significant(result.cost, without.cost, k):
         return problem, result
     return plain, without
 

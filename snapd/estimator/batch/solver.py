@@ -32,6 +32,7 @@ from snapd.estimator.model import (
     link_model,
     state_jacobian,
 )
+from snapd.estimator.offsets import OFFSET_HUBER_K
 from snapd.estimator.robust import HUBER_K, huber_cost, huber_weights
 
 Domain = Literal["rss", "range"]
@@ -73,7 +74,7 @@ class Problem:
     offsets: bool = False
     offset_sigma_db: float = 2.0
     offset_huber: bool = True
-    offset_huber_k: float = 0.5
+    offset_huber_k: float = OFFSET_HUBER_K
     offset_gauge: bool = False
     offset_free: npt.NDArray[np.bool_] | None = None
     anchor_idx: IntArray | None = None

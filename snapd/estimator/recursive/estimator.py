@@ -45,6 +45,7 @@ from typing import Literal
 import numpy as np
 from scipy import special
 
+from snapd.estimator import offsets
 from snapd.estimator.calibration import Calibration
 from snapd.estimator.coordinates import procrustes, relative_frame
 from snapd.estimator.model import FloatArray, MeasurementError, SampleLike, rss_links
@@ -565,8 +566,8 @@ class RecursiveEstimator:
                     covariance=False,
                 )
                 with_off, without = (best, flipped) if self.use_offsets else (flipped, best)
-                k = len(self.ids) if self.book.symmetric else max(2 * len(self.ids) - 1, 1)
-                keep = without.cost - with_off.cost > float(special.chdtri(k, 0.01))
+                k = offsets.identifiable(len(self.ids), self.book.symmetric)
+                keep = offsets.significant(with_off.cost, without.cost, k)
                 if keep != self.use_offsets:
                     self.use_offsets, best, moved = keep, (with_off if keep else without), True
         self._take(best)
@@ -619,16 +620,10 @@ class RecursiveEstimator:
         return max(self.options.relinearize_every, 2 * n, n * n // COVARIANCE_REBUILD_DIVISOR)
 
     def _offsets_testable(self) -> bool:
-        """Offsets can be told from geometry: every sensor has three neighbours in the state and
-        there are more links than position and offset unknowns together (the batch solve's rule)."""
-        n = len(self.ids)
-        if n > OFFSETS_AUTO_LIMIT or n < 4:
-            return False
+        """``offsets.testable`` on the links between sensors in the state."""
         inside = set(self.index)
-        if any(len(self.book.neighbours(i) & inside) < 3 for i in self.ids):
-            return False
-        pairs = sum(len(self.book.neighbours(i) & inside) for i in self.ids) // 2
-        return pairs >= 3 * n
+        degrees = [len(self.book.neighbours(i) & inside) for i in self.ids]
+        return offsets.testable(degrees, sum(degrees) // 2, limit=OFFSETS_AUTO_LIMIT)
 
     # -- results -----------------------------------------------------------------------------------
 

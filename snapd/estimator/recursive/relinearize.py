@@ -1,11 +1,11 @@
 """Relinearization of the recursive estimator: robust Gauss-Newton on its link means and priors.
 
-Minimizes ``sum_l 2 rho(e_l) + sum_i 2 rho_o(o_i / sigma_o) + (x - prior)' Lp (x - prior)`` over the
+Minimizes ``sum_l rho(e_l) + sum_i rho_o(o_i / sigma_o) + (x - prior)' Lp (x - prior) / 2`` over the
 free coordinates (the relative frame's fixed ones stay put) and, when asked, per-node offsets, where
 ``e_l = (zbar_l - h_l) / sqrt(var_l)`` is link l's whitened residual (``var_l`` the honest variance
 of its mean: static floor + fast / k), ``rho`` Huber's loss (k 1.345, the batch solve's default;
-plain least squares without it) and ``rho_o`` the robust prior on offsets (Huber, k 0.5 in units of
-``OFFSET_SIGMA_DB``, as in the batch solve: a few strongly biased sensors, most unbiased). Sensors
+plain least squares without it) and ``rho_o`` the robust prior on offsets (``offsets``: Huber, k 0.5
+in units of ``OFFSET_SIGMA_DB``). The cost is in the batch solve's convention (``offsets``). Sensors
 declared moving carry their current estimate and marginal covariance as their prior (their links are
 not pooled, so nothing else remembers them). IRLS weights are re-evaluated at every iteration.
 
@@ -31,6 +31,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from snapd.estimator.model import FloatArray, IntArray, RssLinks, rss_links
+from snapd.estimator.offsets import OFFSET_HUBER_K
 from snapd.estimator.recursive.links import LinkBook, LinkKey
 from snapd.estimator.robust import huber_cost, huber_weights
 
@@ -47,7 +48,6 @@ GN_RELATIVE_TOL = 1e-8
 DENSE_LIMIT = 400
 # The prior on each of t_i and r_i (the batch solve's): std 2 dB, Huber beyond half of it.
 OFFSET_SIGMA_DB = 2.0
-OFFSET_HUBER_K = 0.5
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,8 +83,8 @@ class Relinearized:
     x : (2n,) positions in state order
     P : (2n, 2n) their covariance (offsets integrated out; zero rows for fixed coordinates), or
         None when not asked for
-    cost : the robust objective at ``x`` (twice the batch solve's convention: ``sum e^2`` for least
-        squares), for comparing starts and the likelihood-ratio test on offsets
+    cost : the robust objective at ``x`` (the batch solve's convention, ``offsets``: ``sum e^2 / 2``
+        for least squares), for comparing starts and the likelihood-ratio test on offsets
     tx_offset, rx_offset : (n,) offsets in state order (zero without offsets; equal to each other,
         ``o_i``, where the directions are merged)
     keys : the links solved, with ``weights`` (their IRLS weights) and ``residuals`` (whitened)
@@ -165,15 +165,15 @@ def solve(
 
     def prior_cost(s: FloatArray) -> float:
         dp = s - prior_mean
-        value = float(prior_diag[:n2] @ (dp[:n2] * dp[:n2]))
+        value = 0.5 * float(prior_diag[:n2] @ (dp[:n2] * dp[:n2]))
         for k, B in blocks:
-            value += float(dp[k : k + 2] @ B @ dp[k : k + 2])
+            value += 0.5 * float(dp[k : k + 2] @ B @ dp[k : k + 2])
         if n_off:
-            value += 2.0 * huber_cost(s[n2:] / off_sigma, OFFSET_HUBER_K)
+            value += huber_cost(s[n2:] / off_sigma, OFFSET_HUBER_K)
         return value
 
     def cost(s: FloatArray) -> float:
-        return 2.0 * huber_cost(predict(s).residual(zbar) / sd, huber_k) + prior_cost(s)
+        return huber_cost(predict(s).residual(zbar) / sd, huber_k) + prior_cost(s)
 
     def normal(
         s: FloatArray, index: IntArray, n_out: int
