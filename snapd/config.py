@@ -96,6 +96,7 @@ class RoundSettings(_Section):
     give_up: U8 = 5
     tx_power: U8 = 0  # 0 = keep the power each sensor announces (the one its calibration was fit at)
     channel: U8 = 0
+    channels: list[Annotated[int, Field(ge=1, le=255)]] = Field(default_factory=list, max_length=64)
     poll_interval_ms: U16Ms = 100
     reply_timeout_ms: U16Ms = 50
     active_done_margin_s: NonNegSeconds = 2.0

@@ -204,6 +204,8 @@ class RoundRequest:
     polls: int | None = None
     continuous: bool = False
     give_up: int | None = None
+    channels: tuple[int, ...] | None = None
+    """The radio channels to measure on, in order (docs/protocol.md section 10.2)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -213,14 +215,16 @@ class RoundProgress:
     active: int | None = None  # the sensor active now
     samples: int = 0  # samples stored for this round (duplicates not counted)
     reports_lost: int = 0  # RSSI_REPORTs known lost (report_seq gaps and ACTIVE_DONE totals)
-    failed_nodes: tuple[int, ...] = ()  # sensors that never completed their turn
+    failed_nodes: tuple[int, ...] = ()  # sensors that never completed their turn (on any channel)
+    channel: int | None = None  # the channel of the pass under way (None: not known)
+    silent: tuple[tuple[int, tuple[int, ...]], ...] = ()  # (channel, sensors silent on it)
 
 
 @dataclass(frozen=True, slots=True)
 class Round:
     id: int  # the daemon's round number (1, 2, ...; never reused)
     state: RoundState
-    wire_id: int = 0  # the 16-bit id on the wire: ((id - 1) mod 65535) + 1
+    wire_id: int = 0  # the 16-bit id of its first pass on the wire (docs/protocol.md sections 7 and 10.3)
     reason: str | None = None  # why it failed or stopped
     progress: RoundProgress = field(default_factory=RoundProgress)
     polls: int = 0
@@ -229,6 +233,7 @@ class Round:
     continuous: bool = False
     started_at: datetime | None = None
     ended_at: datetime | None = None
+    channels: tuple[int, ...] = ()  # the channels of its passes, in order (empty: one, where it was)
 
 
 @dataclass(frozen=True, slots=True)

@@ -163,7 +163,13 @@ class RoundScheduler:
             raise InvalidRequest(f"polls must be in 1..65535, not {polls}")
         if not 0 <= give_up <= 255:
             raise InvalidRequest(f"give_up must be in 0..255, not {give_up}")
-        plan = RoundPlan(polls=polls, give_up=give_up)
+        channels = tuple(request.channels if request.channels is not None else self.settings.channels)
+        bad = [c for c in channels if not 1 <= c <= 255]
+        if bad:
+            raise InvalidRequest(f"channels are labels 1..255, not {bad[0]}")
+        if len(set(channels)) != len(channels):
+            raise InvalidRequest(f"a channel appears twice in {list(channels)}")
+        plan = RoundPlan(polls=polls, give_up=give_up, channels=channels)
         try:
             for unrecorded in list(self._unrecorded.values()):
                 await self._persist(_Run(round=unrecorded, plan=plan))
@@ -223,8 +229,9 @@ class RoundScheduler:
             tx_power=self._rotation.settings.tx_power or None,
             continuous=continuous,
             calibration=self._tracker.calibration,
+            channels=plan.channels,
         )
-        run = _Run(round=created, plan=plan)
+        run = _Run(round=created, plan=replace(plan, wire_id=created.wire_id))
         self._run = run
         self._publish(run)
         return run

@@ -93,7 +93,12 @@ async def get_positions(request: web.Request) -> web.Response:
 async def start_round(request: web.Request) -> web.Response:
     body = await read_body(request, s.RoundIn, empty_is="{}")
     started = await request.app[SERVICE_KEY].start_round(
-        RoundRequest(polls=body.polls, continuous=body.continuous, give_up=body.give_up)
+        RoundRequest(
+            polls=body.polls,
+            continuous=body.continuous,
+            give_up=body.give_up,
+            channels=None if body.channels is None else tuple(body.channels),
+        )
     )
     return json_ok(s.RoundOut.from_domain(started), status=202)
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BeforeValidator, Field
+from pydantic import BeforeValidator, Field, field_validator
 
 from snapd.domain import (
     ROUNDS_PAGE_DEFAULT,
@@ -22,6 +22,7 @@ from snapd.domain import (
     NodePosition,
     Positions,
     Round,
+    RoundProgress,
     RoundsPage,
 )
 from snapd.http.schema_base import (
@@ -209,15 +210,54 @@ class RoundIn(BodyModel):
     give_up: Annotated[int, Field(ge=0, le=255), BeforeValidator(whole_number)] | None = Field(
         default=None, description="skip a peer after this many misses"
     )
+    channels: (
+        Annotated[
+            list[Annotated[int, Field(ge=1, le=255), BeforeValidator(whole_number)]],
+            Field(min_length=1, max_length=64),
+        ]
+        | None
+    ) = Field(
+        default=None,
+        description="radio channels to measure on, in turn (labels 1..255; docs/protocol.md section 10)",
+    )
+
+    @field_validator("channels")
+    @classmethod
+    def _distinct(cls, value: list[int] | None) -> list[int] | None:
+        if value is not None and len(set(value)) != len(value):
+            raise ValueError("a channel appears twice")
+        return value
+
+
+class SilentOut(OutModel):
+    channel: int
+    nodes: list[int] = Field(description="sensors that did not answer on this channel")
 
 
 class ProgressOut(OutModel):
-    nodes_total: int
+    nodes_total: int = Field(description="sensor turns in this round (one per sensor and channel)")
     nodes_done: int
     active: int | None
     samples: int
     reports_lost: int
-    failed_nodes: list[int]
+    failed_nodes: list[int] = Field(description="sensors that answered on no channel")
+    channel: int | None = Field(
+        default=None, description="the channel of the pass under way (null: not known)"
+    )
+    silent: list[SilentOut] = Field(default_factory=list, description="per channel, the sensors silent on it")
+
+    @classmethod
+    def from_domain(cls, p: RoundProgress) -> ProgressOut:
+        return cls(
+            nodes_total=p.nodes_total,
+            nodes_done=p.nodes_done,
+            active=p.active,
+            samples=p.samples,
+            reports_lost=p.reports_lost,
+            failed_nodes=list(p.failed_nodes),
+            channel=p.channel,
+            silent=[SilentOut(channel=c, nodes=list(nodes)) for c, nodes in p.silent],
+        )
 
 
 class RoundOut(OutModel):
@@ -232,6 +272,7 @@ class RoundOut(OutModel):
     continuous: bool
     started_at: datetime | None
     ended_at: datetime | None
+    channels: list[int] = Field(default_factory=list, description="its channels, in order (empty: one)")
 
     @classmethod
     def from_domain(cls, r: Round) -> RoundOut:
@@ -247,6 +288,7 @@ class RoundOut(OutModel):
             continuous=r.continuous,
             started_at=r.started_at,
             ended_at=r.ended_at,
+            channels=list(r.channels),
         )
 
 

@@ -29,12 +29,14 @@ from snapd.rounds.plan import (
     RoundObserver,
     RoundOutcome,
     RoundPlan,
+    pass_wire_id,
     sweep_deadline_s,
     unwrap_seq,
     wire_round_id,
 )
 from snapd.rounds.tally import LINK_LOST, STOP, Mark, Sweep, Tally
 from snapd.wire import (
+    CHANNEL_LEASE_S,
     FW_VERSION,
     FW_VERSION_CHANNELS,
     AckStatus,
@@ -128,6 +130,12 @@ class Rotation:
         self._round_id = 0
         self._sweep: Sweep | None = None
         self._seen: set[SampleKey | None] = set()
+        self._channel: int | None = None
+        """The channel of the pass under way (its samples' label; None: not known)."""
+        self._away: int | None = None
+        """The channel the network was sent to, away from home (None: at home)."""
+        self._away_order: list[int] = []
+        self._tuned_at = 0.0
         self.counters: dict[str, int] = dict.fromkeys(_COUNTERS, 0)
         """Totals since start, for /metrics."""
 
@@ -172,6 +180,7 @@ class Rotation:
         self._stop.clear()  # a stop asked while no round ran is not for this one
         self._number = number
         self._round_id = wire_round_id(number)
+        self._channel = None
         self._seen = set()
         tally = Tally(number, observer, self.counters)
         self.counters["rounds_started"] += 1
@@ -183,17 +192,23 @@ class Rotation:
         except _Stopped:
             state, reason, detail = RoundState.STOPPED, "stopped", "stopped on request"
             await self._abort()
+            await self._return_home()
         except _RoundFailed as err:
             state, reason, detail = RoundState.FAILED, str(err.reason), err.detail
             log.warning("round %d failed: %s", number, err.detail)
             await self._abort()
+            await self._return_home()
         except LinkError as err:  # a path that does not expect link trouble: still not a crash
             state, reason, detail = RoundState.FAILED, str(FailReason.LINK_LOST), str(err)
             log.warning("round %d failed: %s", number, err)
             await self._abort()
+            await self._return_home()
         except asyncio.CancelledError:
             await asyncio.shield(self._abort())
+            await asyncio.shield(self._return_home())
             raise
+        else:
+            await self._return_home()
         finally:
             unsubscribe()
             unwatch()
@@ -213,32 +228,191 @@ class Rotation:
             raise _RoundFailed(
                 FailReason.TOO_FEW_SENSORS, f"fewer than three sensors answered discovery ({len(order)})"
             )
-        tally.phase, tally.total_nodes = Phase.CONFIGURING, len(order)
+        home = self.home_channel
+        if plan.channels and home is None:
+            raise _RoundFailed(
+                FailReason.TOO_FEW_SENSORS,
+                f"channels {list(plan.channels)} need sensors of protocol version 2:"
+                f" none of the {len(order)} announced a home channel",
+            )
+        passes: list[int | None] = list(plan.channels) if plan.channels else [home]
+        first_wire = plan.wire_id if plan.wire_id is not None else wire_round_id(self._number)
+        orders = [order if channel == home else self._movable(order) for channel in passes]
+        tally.phase, tally.total_nodes = Phase.CONFIGURING, sum(len(o) for o in orders)
         tally.publish()
-        await self._guarded(lambda: self._configure(order))
-        first, last = order[0], order[-1]
-        command = SetActive(
-            round=self._round_id, polls=plan.polls, first=first, last=last, give_up=plan.give_up
-        )
-        deadline_s = sweep_deadline_s(plan.polls, last - first, self.settings)
-        answered = 0
-        tally.phase = Phase.ROTATING
-        for node in order:
-            sweep = Sweep(node)
-            self._sweep = sweep
-            tally.active, tally.sweep = node, sweep
+        asked: set[int] = set()
+        answered: set[int] = set()
+        for k, (channel, pass_order) in enumerate(zip(passes, orders, strict=True)):
+            self._round_id = pass_wire_id(first_wire, k)
+            self._channel = channel
+            tally.channel = channel
+            if k > 0:
+                tally.phase = Phase.ROTATING  # a round under way stays running between passes
             tally.publish()
-            if await self._turn(command, deadline_s, sweep, tally):
-                answered += 1
+            away = channel is not None and channel != home
+            if away and not self._relay_moves():
+                log.warning("channel %d skipped: the relay does not speak protocol version 2", channel)
+                ready: set[int] = set()
+            elif away:
+                assert channel is not None
+                ready = await self._guarded(lambda c=channel, o=pass_order: self._tune(c, o))  # type: ignore[misc]
             else:
-                tally.failed_nodes.append(node)
+                await self._guarded(self._go_home)
+                await self._guarded(lambda: self._configure(order))
+                ready = set(pass_order)
+            await self._pass(plan, pass_order, ready, tally, asked, answered)
+        self._sweep = None
+        if len(answered) < 3:
+            raise _RoundFailed(
+                FailReason.TOO_FEW_SENSORS,
+                f"fewer than three sensors answered ({len(answered)} of {len(order)})",
+            )
+
+    async def _pass(
+        self,
+        plan: RoundPlan,
+        pass_order: Sequence[int],
+        ready: set[int],
+        tally: Tally,
+        asked: set[int],
+        answered: set[int],
+    ) -> None:
+        """Every sensor of one channel's pass active once; a sensor that did not take the
+        channel (``ready``) or does not answer is noted silent on it."""
+        tally.phase = Phase.ROTATING
+        channel = self._channel
+        active = [n for n in pass_order if n in ready]
+        if active:
+            first, last = active[0], active[-1]
+            command = SetActive(
+                round=self._round_id, polls=plan.polls, first=first, last=last, give_up=plan.give_up
+            )
+            deadline_s = sweep_deadline_s(plan.polls, last - first, self.settings)
+        for node in pass_order:
+            asked.add(node)
+            ok = False
+            if node in ready:
+                if self._away is not None and self._lease_due(deadline_s):
+                    await self._guarded(lambda: self._tune(self._away or 0, pass_order))
+                sweep = Sweep(node)
+                self._sweep = sweep
+                tally.active, tally.sweep = node, sweep
+                tally.publish()
+                ok = await self._turn(command, deadline_s, sweep, tally)
+            if ok:
+                answered.add(node)
+            elif channel is not None:
+                tally.silent.setdefault(channel, []).append(node)
+            tally.failed_nodes[:] = sorted(asked - answered)
             tally.end_sweep()
             tally.publish()
-        self._sweep = None
-        if answered < 3:
-            raise _RoundFailed(
-                FailReason.TOO_FEW_SENSORS, f"fewer than three sensors answered ({answered} of {len(order)})"
+
+    # -- channels (docs/protocol.md section 10) --------------------------------------------------
+
+    @property
+    def home_channel(self) -> int | None:
+        """The home channel the version 2 sensors announce (the relay's first), if any."""
+        homes = [n.home_channel for n in sorted(self.nodes.values(), key=lambda n: not n.announce.is_relay)]
+        known = [h for h in homes if h is not None]
+        return known[0] if known else None
+
+    def _movable(self, order: Sequence[int]) -> list[int]:
+        """The sensors that may be sent another channel: version 2 only."""
+        return [n for n in order if self.nodes[n].channels]
+
+    def _relay_node(self) -> int | None:
+        return next((n.id for n in self.nodes.values() if n.eligible and n.announce.is_relay), None)
+
+    def _relay_moves(self) -> bool:
+        relay = self._relay_node()
+        return relay is not None and self.nodes[relay].channels
+
+    def _lease_due(self, deadline_s: float) -> bool:
+        """Half a lease gone (in the sensors' time) by the end of the next sweep: renew it."""
+        loop = asyncio.get_running_loop()
+        lease_s = CHANNEL_LEASE_S * self.settings.sweep_time_scale
+        return loop.time() + deadline_s - self._tuned_at > lease_s / 2
+
+    def _channel_command(self, power: int, channel: int) -> Configure:
+        s = self.settings
+        return Configure(
+            tx_power=power,
+            channel=channel,
+            poll_interval_ms=s.poll_interval_ms,
+            reply_timeout_ms=s.reply_timeout_ms,
+        )
+
+    async def _tune(self, channel: int, pass_order: Sequence[int]) -> set[int]:
+        """CONFIGURE(channel) to the version 2 sensors (10.2): one broadcast when every known
+        sensor speaks version 2 and they share a power, else one per sensor, the relay's last.
+        Those whose ACK is missing are asked again once the relay has moved. The sensors that
+        acknowledged."""
+        s = self.settings
+        nodes = list(pass_order)
+        powers = {n: s.tx_power or self.nodes[n].announce.tx_power for n in nodes}
+        every_v2 = all(n.channels for n in self.nodes.values() if n.eligible)
+        relay = self._relay_node()
+        acks: dict[int, AckStatus] = {}
+        if every_v2 and len(set(powers.values())) == 1:
+            acks = await self._relay.configure(
+                self._channel_command(powers[nodes[0]], channel),
+                window_s=s.configure_window_s,
+                expected=nodes,
             )
+        else:
+            for node in [n for n in nodes if n != relay] + [n for n in nodes if n == relay]:
+                with contextlib.suppress(AnswerTimeout, NotAcknowledged):
+                    acks.update(
+                        await self._relay.configure(
+                            self._channel_command(powers[node], channel), dest=node, window_s=s.ack_timeout_s
+                        )
+                    )
+        self._away, self._away_order = channel, nodes
+        self._tuned_at = asyncio.get_running_loop().time()
+        for node in [n for n in nodes if acks.get(n) != AckStatus.OK]:  # on the new channel now
+            with contextlib.suppress(AnswerTimeout, NotAcknowledged):
+                acks.update(
+                    await self._relay.configure(
+                        self._channel_command(powers[node], channel), dest=node, window_s=s.ack_timeout_s
+                    )
+                )
+        ready = {n for n in nodes if acks.get(n) == AckStatus.OK}
+        if nodes and relay in nodes and relay not in ready:
+            log.warning("the relay did not take channel %d: no sensor is measured on it", channel)
+            ready = set()
+        missing = sorted(set(nodes) - ready)
+        if missing:
+            log.info("channel %d: sensors %s did not acknowledge it", channel, missing)
+        self.tx_powers.update(powers)
+        return ready
+
+    async def _go_home(self) -> None:
+        """Back to the home channel (10.2 step 4), if a pass took the network away."""
+        home, away = self.home_channel, self._away
+        if away is None or home is None:
+            return
+        s = self.settings
+        nodes = self._movable(self._eligible())
+        powers = {n: s.tx_power or self.nodes[n].announce.tx_power for n in nodes}
+        relay = self._relay_node()
+        self._away = None
+        if len(set(powers.values())) == 1:
+            await self._relay.configure(
+                self._channel_command(powers[nodes[0]], home), window_s=s.configure_window_s, expected=nodes
+            )
+            return
+        for node in [n for n in nodes if n != relay] + [n for n in nodes if n == relay]:
+            with contextlib.suppress(AnswerTimeout, NotAcknowledged):
+                await self._relay.configure(
+                    self._channel_command(powers[node], home), dest=node, window_s=s.ack_timeout_s
+                )
+
+    async def _return_home(self) -> None:
+        """Best effort at the end of any round: a sensor that misses it comes home by itself."""
+        try:
+            await self._go_home()
+        except (AnswerTimeout, LinkError) as err:
+            log.info("CONFIGURE(home) after the round: %s", err)
 
     async def _configure(self, order: Sequence[int]) -> None:
         """CONFIGURE every sensor: one broadcast when they share a power, else one per sensor."""
@@ -296,6 +470,9 @@ class Rotation:
                 # Whatever ran on the air while the relay was away is ended first (docs/protocol.md
                 # 4.0); the relay client does the same on link-up, and both precede the resend.
                 await self._guarded(self._abort_all)
+                away = self._away
+                if away is not None:  # SET_PASSIVE(0) sent the version 2 sensors home (10.1)
+                    await self._guarded(lambda c=away: self._tune(c, self._away_order))  # type: ignore[misc]
                 sweep.forget_link_loss()
                 self.counters["set_active_resends"] += 1
                 continue
@@ -397,6 +574,7 @@ class Rotation:
                     battery_mv=known.announce.battery_mv if known else None,
                     tx_power=self.tx_powers.get(tx),
                     active=active,
+                    channel=self._channel,
                 )
             )
         return out

@@ -43,6 +43,12 @@ class FailReason(StrEnum):
     RESTARTED = "restarted"
 
 
+def pass_wire_id(first: int, k: int) -> int:
+    """The wire id of a round's pass ``k`` (0-based) when its first pass has ``first``: the next
+    ids of the same counter, wrapping 65535 -> 1."""
+    return (first - 1 + k) % MAX_WIRE_ROUND + 1
+
+
 def wire_round_id(number: int) -> int:
     """The wire id of the n-th round (n >= 1): ((n - 1) mod 65535) + 1, never 0 (docs/protocol.md 7)."""
     if number < 1:
@@ -171,11 +177,15 @@ class RoundOutcome:
 
 @dataclass(frozen=True, slots=True)
 class RoundPlan:
-    """What one round does: SET_ACTIVE's polls and give_up; ``rediscover`` first, or not."""
+    """What one round does: SET_ACTIVE's polls and give_up; ``rediscover`` first, or not; the
+    channels of its passes (docs/protocol.md section 10.2; empty: one pass where the network is)
+    and its first pass's wire round id (None: the one the round number gives)."""
 
     polls: int = 20
     give_up: int = 5
     rediscover: bool = False
+    channels: tuple[int, ...] = ()
+    wire_id: int | None = None
 
 
 def sweep_deadline_s(polls: int, peers: int, settings: RotationSettings) -> float:

@@ -63,6 +63,8 @@ class Tally:
         self.lost_before = 0
         self.failed_nodes: list[int] = []
         self.sweep: Sweep | None = None
+        self.channel: int | None = None
+        self.silent: dict[int, list[int]] = {}
 
     def end_sweep(self) -> None:
         if self.sweep is not None:
@@ -81,6 +83,8 @@ class Tally:
             samples=self.samples,
             reports_lost=lost,
             failed_nodes=tuple(self.failed_nodes),
+            channel=self.channel,
+            silent=tuple((c, tuple(nodes)) for c, nodes in self.silent.items()),
         )
         self.observer.progress(self.number, self.phase, progress)
         return progress

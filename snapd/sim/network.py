@@ -76,6 +76,8 @@ class SimNetwork:
             for k, s in enumerate(scenario.nodes)
         ]
         self.relay = self.motes[self.index[scenario.relay]]
+        self._swept_at: dict[int, float] = {}
+        """The last simulated time a sweep polled on each channel (what the quiet rule hears)."""
         self.sweep_time_s = 0.0
         """Simulated seconds of every sweep planned so far (what the sweeps take on real motes)."""
 
@@ -105,18 +107,21 @@ class SimNetwork:
             return
         relay = self.relay
         relay.heard_at = self.timeline.now()
-        switching = relay.retune_at > self.timeline.now()
+        if relay.retune_at > self.timeline.now():
+            # docs/protocol.md 10.1: what the relay takes while it retunes, it acts on after it.
+            self.timeline.at(relay.retune_at + 1e-4, self._from_host, packet)
+            return
+        self._from_host(packet)
+
+    def _from_host(self, packet: AmPacket) -> None:
+        relay = self.relay
         if packet.dest in (relay.spec.id, BROADCAST) and self._retunes(relay, packet):
             # the relay's switch starts from the moment it took the order from its serial port
             relay.retune_at = self.timeline.now() + m.RELAY_SWITCH_MS / 1000.0
         if packet.dest in (relay.spec.id, BROADCAST):
             self.timeline.later(self.scenario.timing.processing_ms / 1000.0, self._handle, relay, packet)
         if packet.dest != relay.spec.id:
-            if switching:
-                # docs/protocol.md 7.1: frames taken while the relay retunes go on the air after it.
-                self.timeline.at(relay.retune_at + 1e-4, self._send_on, packet)
-            else:
-                self._send_on(packet)
+            self._send_on(packet)
 
     def _send_on(self, packet: AmPacket) -> None:
         """docs/protocol.md 3: every host frame not for the relay goes on the air, broadcast included."""
@@ -297,6 +302,7 @@ class SimNetwork:
         now = self.timeline.now()
         if any(mo.sweep is not None and mo.channel == mote.channel for mo in self.motes):
             mote.heard_at = now  # a sweep on this channel: POLLs every poll interval
+        mote.heard_at = max(mote.heard_at, min(now, self._swept_at.get(mote.channel, -math.inf)))
         if now >= mote.lease_at + m.CHANNEL_LEASE_S - 1e-9:
             self.counts["home_by_lease"] += 1
             self._retune(mote, mote.home)
@@ -403,6 +409,7 @@ class SimNetwork:
         try:
             await self.clock.sleep_until(t0)
             plan = self.plan(mote, c, t0)
+            self._swept_at[mote.channel] = plan.t_end
             self.sweep_time_s += plan.t_end - t0
             self.counts["sweeps"] += 1
             self.counts["exchanges"] += plan.peer.size

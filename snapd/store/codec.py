@@ -45,6 +45,8 @@ def progress_from_json(text: str) -> RoundProgress:
     known = {k: v for k, v in data.items() if k in RoundProgress.__dataclass_fields__}
     if "failed_nodes" in known:
         known["failed_nodes"] = tuple(known["failed_nodes"])
+    if "silent" in known:
+        known["silent"] = tuple((int(channel), tuple(nodes)) for channel, nodes in known["silent"])
     return RoundProgress(**known)
 
 

@@ -9,6 +9,7 @@ opened or created is a ``ConfigError`` naming ``store.state_dir``.
 
 from __future__ import annotations
 
+import json
 import sqlite3
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -29,10 +30,11 @@ RESTARTED = "restarted"
 
 T = TypeVar("T")
 
-_ROUND_COLUMNS = (
+_ROUND_COLUMNS_1 = (
     "id, wire_id, state, reason, created_at, started_at, ended_at, polls, give_up, tx_power,"
     " continuous, progress"
 )
+_ROUND_COLUMNS = _ROUND_COLUMNS_1 + ", channels"
 _SAMPLE_COLUMNS = "id, round, active, tx, rx, rssi, kind, seq, t, battery_mv, tx_power, channel"
 _SAMPLE_COLUMNS_1 = "id, round, active, tx, rx, rssi, kind, seq, t, battery_mv, tx_power, 0 AS channel"
 """A version 1 database opened read-only (not migrated): it recorded no channel."""
@@ -52,6 +54,7 @@ class Store:
         self.path = db.path
         self.readonly = db.readonly
         self._sample_columns = _SAMPLE_COLUMNS if db.version >= 2 else _SAMPLE_COLUMNS_1
+        self._round_columns = _ROUND_COLUMNS if db.version >= 2 else _ROUND_COLUMNS_1 + ", NULL AS channels"
         self.interrupted: list[int] = []  # rounds marked failed ("restarted") at this open
 
     @classmethod
@@ -136,31 +139,41 @@ class Store:
         tx_power: int | None = None,
         continuous: bool = False,
         calibration: Calibration | None = None,
+        channels: Sequence[int] = (),
     ) -> Round:
-        """A new pending round numbered from the persistent counter (never reused)."""
+        """A new pending round numbered from the persistent counter (never reused).
+
+        Its passes take one wire id each from a second persistent counter (docs/protocol.md
+        section 10.3): a round of K channels takes K consecutive ids, its ``wire_id`` the first.
+        While every round has one pass the two counters go together, so the wire id is
+        ``wire_id(number)`` as it always was."""
 
         def work(conn: sqlite3.Connection) -> int:
             row = conn.execute("SELECT value FROM meta WHERE key = 'round_counter'").fetchone()
             last_in_rounds = conn.execute("SELECT coalesce(max(id), 0) FROM rounds").fetchone()[0]
             # max() guards against a counter older than the rounds (a restored meta table).
             number = max(int(row[0]) if row else 0, int(last_in_rounds)) + 1
-            conn.execute(
-                "INSERT INTO meta (key, value) VALUES ('round_counter', ?)"
-                " ON CONFLICT (key) DO UPDATE SET value = excluded.value",
-                (str(number),),
-            )
+            wire_row = conn.execute("SELECT value FROM meta WHERE key = 'wire_counter'").fetchone()
+            used = max(int(wire_row[0]) if wire_row else 0, number - 1)
+            for key, value in (("round_counter", number), ("wire_counter", used + max(1, len(channels)))):
+                conn.execute(
+                    "INSERT INTO meta (key, value) VALUES (?, ?)"
+                    " ON CONFLICT (key) DO UPDATE SET value = excluded.value",
+                    (key, str(value)),
+                )
             conn.execute(
                 "INSERT INTO rounds (id, wire_id, state, created_at, polls, give_up, tx_power,"
-                " continuous, calibration) VALUES (?, ?, 'pending', ?, ?, ?, ?, ?, ?)",
+                " continuous, calibration, channels) VALUES (?, ?, 'pending', ?, ?, ?, ?, ?, ?, ?)",
                 (
                     number,
-                    wire_id(number),
+                    wire_id(used + 1),
                     time.time(),
                     polls,
                     give_up,
                     tx_power,
                     int(continuous),
                     None if calibration is None else codec.calibration_to_json(calibration),
+                    json.dumps(list(channels)) if channels else None,
                 ),
             )
             return number
@@ -224,10 +237,11 @@ class Store:
             continuous=bool(row["continuous"]),
             started_at=codec.from_epoch(row["started_at"]),
             ended_at=codec.from_epoch(row["ended_at"]),
+            channels=tuple(json.loads(row["channels"])) if row["channels"] else (),
         )
 
     def get_round(self, round_id: int) -> Round | None:
-        rows = self._read(f"SELECT {_ROUND_COLUMNS} FROM rounds WHERE id = ?", (round_id,))
+        rows = self._read(f"SELECT {self._round_columns} FROM rounds WHERE id = ?", (round_id,))
         return self._round(rows[0]) if rows else None
 
     def list_rounds(self, limit: int = 1000) -> list[Round]:
@@ -238,7 +252,7 @@ class Store:
         """Up to ``limit`` rounds numbered below ``before`` (None: from the newest), newest first,
         and the next cursor: the last round's id when older rounds remain, else None."""
         rows = self._read(
-            f"SELECT {_ROUND_COLUMNS} FROM rounds WHERE id < ? ORDER BY id DESC LIMIT ?",
+            f"SELECT {self._round_columns} FROM rounds WHERE id < ? ORDER BY id DESC LIMIT ?",
             (_NO_ROUND_ABOVE if before is None else before, limit + 1),
         )
         page = rows[:limit]

@@ -17,6 +17,7 @@ from snapd.wire.frames import (
 )
 from snapd.wire.link import LinkDown, LinkError, LinkEvent, LinkState, NotAcknowledged, SerialLink
 from snapd.wire.messages import (
+    CHANNEL_LEASE_S,
     FW_VERSION,
     FW_VERSION_CHANNELS,
     AckStatus,
@@ -32,6 +33,7 @@ from snapd.wire.relay import AnswerTimeout, RelayClient
 
 __all__ = [
     "BROADCAST",
+    "CHANNEL_LEASE_S",
     "FW_VERSION",
     "FW_VERSION_CHANNELS",
     "SNAP_ADDRESS",

@@ -124,3 +124,57 @@ async def test_rounds_and_samples_page_over_http_and_bad_cursors_are_422(daemon:
         for path in ("measurements?round=1&after=9999999999999999999", "rounds?limit=100000"):
             async with session.get(f"{base}/{path}") as answer:
                 assert answer.status == 422, path
+
+
+async def test_a_round_over_channels_through_the_api(tmp_path: Path) -> None:
+    """POST /api/v1/rounds with channels: each pass on its channel, the channel in progress, in
+    the events and in the measurements, the round's wire ids one per pass, home at the end."""
+    d = Daemon(_settings(tmp_path, **{"serial.url": "sim://lab-2g4?time_scale=20&seed=2"}))
+    await d.start()
+    try:
+        await _known(d, 10)
+        assert d.bound is not None
+        base = f"http://127.0.0.1:{d.bound[1]}/api/v1"
+        channels_seen: set[int] = set()
+        async with aiohttp.ClientSession() as session:
+            async with session.post(f"{base}/rounds", json={"polls": 2, "channels": [26, 11, 11]}) as answer:
+                assert answer.status == 422  # a channel twice
+            async with session.post(f"{base}/rounds", json={"polls": 2, "channels": [0]}) as answer:
+                assert answer.status == 422
+            async with session.post(f"{base}/rounds", json={"polls": 2, "channels": [26, 20]}) as answer:
+                assert answer.status == 202, await answer.text()
+                started = await answer.json()
+            assert started["channels"] == [26, 20]
+
+            async def done() -> dict[str, object]:
+                async with session.get(f"{base}/rounds/{started['id']}") as answer:
+                    body: dict[str, object] = await answer.json()
+                    progress = body["progress"]
+                    assert isinstance(progress, dict)
+                    if progress["channel"] is not None:
+                        channels_seen.add(int(progress["channel"]))
+                    return body
+
+            body: dict[str, object] = {}
+
+            async def finished() -> bool:
+                nonlocal body
+                body = await done()
+                return body["state"] not in ("pending", "running")
+
+            async with asyncio.timeout(90):
+                for _ in iter(int, 1):  # polling the API as a client does, until the round ends
+                    if await finished():
+                        break
+                    await asyncio.sleep(0.05)
+            assert body["state"] == "complete", body
+            assert channels_seen == {26, 20}
+            async with session.get(f"{base}/measurements?round={started['id']}&limit=10000") as answer:
+                samples = (await answer.json())["samples"]
+            assert {s["channel"] for s in samples} == {26, 20}
+        assert d.sim is not None
+        await wait_until(lambda: {mo.channel for mo in d.sim.network.motes} == {26}, 20.0)  # type: ignore[union-attr]
+        with Store.open(tmp_path / "state", readonly=True) as store:
+            assert store.get_round(started["id"]).wire_id == started["wire_id"]  # type: ignore[union-attr]
+    finally:
+        await d.stop()

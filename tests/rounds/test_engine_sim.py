@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import random
 from collections.abc import AsyncIterator, Sequence
 from dataclasses import dataclass
@@ -10,9 +11,10 @@ import pytest
 
 from snapd.domain import RoundProgress, RoundState, Sample
 from snapd.rounds.engine import Phase, Rotation, RotationSettings, RoundPlan
-from snapd.sim import EmbeddedSimulator
+from snapd.sim import EmbeddedSimulator, Scenario, load_scenario
 from snapd.wire.link import SerialLink
 from snapd.wire.relay import RelayClient
+from tests.fakes.harness import wait_until
 
 TIME_SCALE = 20.0
 
@@ -106,3 +108,56 @@ async def test_the_relay_unplugged_mid_round_and_back(sim_rig: SimRig) -> None:
     assert outcome.progress.failed_nodes == ()
     exchanges = [(active, s.tx, s.rx, s.seq) for active, s in obs.samples_seen]
     assert len(exchanges) == len(set(exchanges))
+
+
+def _mixed_lab() -> Scenario:
+    """lab-2g4 with sensor 4 left at protocol version 1."""
+    sc = load_scenario("lab-2g4")
+    return dataclasses.replace(
+        sc, nodes=tuple(dataclasses.replace(n, protocol=1) if n.id == 4 else n for n in sc.nodes)
+    )
+
+
+def _tuned(sim_rig: SimRig) -> dict[int, int]:
+    return {mo.spec.id: mo.channel for mo in sim_rig.sim.network.motes}
+
+
+@pytest.mark.parametrize("sim_rig", [_mixed_lab()], indirect=True)
+async def test_a_round_over_three_channels_measures_each_and_ends_at_home(sim_rig: SimRig) -> None:
+    obs = Observer()
+    plan = RoundPlan(polls=2, give_up=2, channels=(26, 11, 15), wire_id=40)
+    outcome = await sim_rig.rotation.run_round(3, plan, obs)
+    assert outcome.state is RoundState.COMPLETE, outcome.detail
+    by_channel: dict[int | None, set[tuple[int, int]]] = {}
+    for _, s in obs.samples_seen:
+        by_channel.setdefault(s.channel, set()).add((s.tx, s.rx))
+    assert set(by_channel) == {26, 11, 15}
+    # the version 1 sensor is measured on its home channel only
+    assert any(4 in link for link in by_channel[26])
+    assert not any(4 in link for c in (11, 15) for link in by_channel[c])
+    assert len(by_channel[11]) >= 40
+    # 10 turns at home, 9 on each other channel; nobody failed or was silent
+    assert (outcome.progress.nodes_total, outcome.progress.nodes_done) == (28, 28)
+    assert outcome.progress.failed_nodes == ()
+    assert outcome.progress.silent == ()
+    # each pass had its own wire round id: 40, 41, 42 (sensor 2's last sweep was the third)
+    last = sim_rig.sim.network.motes[1].last_command
+    assert last is not None
+    assert last.round == 42
+    await wait_until(lambda: set(_tuned(sim_rig).values()) == {26}, timeout_s=10)
+    assert sim_rig.sim.network.counts["home_by_quiet"] == 0  # told, not by silence
+
+
+@pytest.mark.parametrize("sim_rig", ["lab-2g4"], indirect=True)
+async def test_a_round_stopped_on_another_channel_still_ends_at_home(sim_rig: SimRig) -> None:
+    class Stopper(Observer):
+        async def samples(self, number: int, active: int, samples: Sequence[Sample]) -> None:
+            await super().samples(number, active, samples)
+            if samples[0].channel == 11:
+                sim_rig.rotation.request_stop()
+
+    outcome = await sim_rig.rotation.run_round(1, RoundPlan(polls=2, give_up=2, channels=(26, 11)), Stopper())
+    assert outcome.state is RoundState.STOPPED
+    assert outcome.progress.channel == 11
+    await wait_until(lambda: set(_tuned(sim_rig).values()) == {26}, timeout_s=10)
+    assert sim_rig.sim.network.counts["home_by_quiet"] == 0
