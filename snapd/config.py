@@ -58,6 +58,20 @@ class SerialSettings(_Section):
     max_retries: int = Field(default=3, ge=0, le=100)
     reconnect_min_s: Seconds = 0.1
     reconnect_max_s: Seconds = 10.0
+    sf_listen: str = ""  # HOST:PORT: serve the relay's packets to TinyOS SerialForwarder clients
+
+    @field_validator("sf_listen")
+    @classmethod
+    def _sf_listen_form(cls, value: str) -> str:
+        if value:
+            host, _ = split_listen(value)
+            if not is_loopback(host):
+                raise ValueError(
+                    f"{host} is not a loopback address: the SerialForwarder protocol has no"
+                    " authentication and its clients can send to the sensors (forward the port"
+                    " over SSH to reach it from elsewhere)"
+                )
+        return value
 
     @model_validator(mode="after")
     def _backoff_order(self) -> Self:

@@ -41,6 +41,11 @@ def execute(args: argparse.Namespace) -> int:
         raise UsageError("recording needs a serial URL and --output FILE (or use --replay FILE)")
     if args.duration is not None and args.duration <= 0:
         raise UsageError(f"--duration must be positive, not {args.duration}")
+    if args.url.startswith("sf@"):
+        raise UsageError(
+            f"{args.url}: a SerialForwarder carries packets, not the serial line's frames:"
+            " capture the port the forwarder owns instead"
+        )
     asyncio.run(record(args.url, args.output, args.duration, args.mtu))
     return 0
 

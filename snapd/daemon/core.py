@@ -20,7 +20,7 @@ from dataclasses import replace
 from aiohttp import web
 
 from snapd import __version__
-from snapd.config import LOCATE_SETTINGS, Settings, resolve_state_dir
+from snapd.config import LOCATE_SETTINGS, Settings, resolve_state_dir, split_listen
 from snapd.daemon.events import EventHub
 from snapd.daemon.inputs import (
     Sources,
@@ -57,7 +57,7 @@ from snapd.formats import default_model_note, read_calibration_toml, read_positi
 from snapd.rounds import DiscoveryTask, Rotation, node_info
 from snapd.sim import EmbeddedSimulator, Scenario, resolve_scenario
 from snapd.store import AsyncStore, Store
-from snapd.wire import LinkEvent, LinkState, RelayClient, SerialLink
+from snapd.wire import LinkEvent, LinkState, RelayClient, SerialForwarder, SerialLink
 
 log = logging.getLogger(__name__)
 
@@ -105,6 +105,7 @@ class Daemon:
         self._tracker: Tracker | None = None
         self._scheduler: RoundScheduler | None = None
         self._discovery: DiscoveryTask | None = None
+        self._forwarder: SerialForwarder | None = None
         self._http: web.AppRunner | None = None
         self._unhook_link: list[Callable[[], None]] = []
         self._started = time.monotonic()
@@ -229,6 +230,8 @@ class Daemon:
         self._unhook_link = [self._link.on_state(self._on_link)]
         await self._relay.start()
         await self._link.start()
+        if s.serial.sf_listen:
+            await self._start_forwarder(s.serial.sf_listen)
         self._discovery = DiscoveryTask(
             self._rotation, self._link, s.discovery, lock=lock, on_nodes=self._persist_nodes
         )
@@ -252,6 +255,19 @@ class Daemon:
             started.id,
             started.id,
         )
+
+    async def _start_forwarder(self, listen: str) -> None:
+        host, port = split_listen(listen)
+        self._forwarder = SerialForwarder(self.link, host, port, mtu=self.link.mtu)
+        try:
+            await self._forwarder.start()
+        except OSError as err:
+            raise ConfigError(f"serial.sf_listen: cannot listen on {listen}: {err.strerror or err}") from None
+
+    @property
+    def forwarder(self) -> SerialForwarder | None:
+        """The SerialForwarder server (``serial.sf_listen``), if one runs."""
+        return self._forwarder
 
     async def _start_http(self) -> None:
         from snapd.http import make_app  # the edge: imported only where the server starts
@@ -283,6 +299,9 @@ class Daemon:
             await self._scheduler.close()
         if self._discovery is not None:
             await self._discovery.stop()
+        if self._forwarder is not None:
+            await self._forwarder.stop()
+            self._forwarder = None
         for unhook in self._unhook_link:
             unhook()
         self._unhook_link = []
@@ -498,5 +517,6 @@ class Daemon:
                 rotation=self._rotation,
                 scheduler=self._scheduler,
                 tracker=self._tracker,
+                forwarder=self._forwarder,
             )
         )

@@ -26,7 +26,7 @@ from snapd.daemon.events import EventHub
 from snapd.daemon.scheduler import RoundScheduler
 from snapd.daemon.worker import Timing, Tracker
 from snapd.rounds import Rotation
-from snapd.wire import LinkState, RelayClient, SerialLink
+from snapd.wire import LinkState, RelayClient, SerialForwarder, SerialLink
 
 PREFIX = "snapd_"
 
@@ -129,6 +129,35 @@ ROUND_COUNTERS: Mapping[str, CounterSpec | None] = {
 }
 
 
+FORWARDER_COUNTERS: Mapping[str, CounterSpec | None] = {
+    "clients_accepted": CounterSpec(
+        "forwarder_clients_accepted", "SerialForwarder clients that connected (serial.sf_listen)."
+    ),
+    "handshake_failures": CounterSpec(
+        "forwarder_handshake_failures",
+        "Connections to the SerialForwarder that did not open with its version bytes.",
+    ),
+    "packets_to_clients": CounterSpec(
+        "forwarder_packets_sent",
+        "Packets from the relay passed to SerialForwarder clients (one per client).",
+    ),
+    "packets_dropped": CounterSpec(
+        "forwarder_packets_dropped",
+        "Packets a SerialForwarder client did not get because it read too slowly.",
+    ),
+    "packets_from_clients": CounterSpec(
+        "forwarder_packets_received", "Packets SerialForwarder clients sent towards the relay."
+    ),
+    "bad_packets_from_clients": CounterSpec(
+        "forwarder_bad_packets",
+        "Packets from SerialForwarder clients that were not active messages (dropped).",
+    ),
+    "send_failures": CounterSpec(
+        "forwarder_send_failures", "Packets from SerialForwarder clients the relay did not acknowledge."
+    ),
+}
+
+
 def counter_families(counts: Mapping[str, int], specs: Mapping[str, CounterSpec | None]) -> list[Metric]:
     """One family per metric name in ``specs`` with the values of ``counts`` (keys it lacks: skipped)."""
     families: dict[str, CounterMetricFamily] = {}
@@ -171,6 +200,7 @@ class DaemonParts:
     rotation: Rotation | None
     scheduler: RoundScheduler | None
     tracker: Tracker | None
+    forwarder: SerialForwarder | None = None
 
 
 class DaemonCollector:
@@ -212,6 +242,9 @@ class DaemonCollector:
                 "1 while a round runs, else 0.",
                 1.0 if p.scheduler.current is not None else 0.0,
             )
+        if p.forwarder is not None:
+            yield _gauge("forwarder_clients", "SerialForwarder clients connected now.", p.forwarder.clients)
+            yield from counter_families(p.forwarder.counters(), FORWARDER_COUNTERS)
         if p.tracker is not None:
             yield histogram(
                 "estimator_solve_duration",

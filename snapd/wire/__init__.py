@@ -1,9 +1,11 @@
 """The wire: TinyOS 2.x serial frames (``frames``), the ten SNAP messages (``messages``), the
-serial transport (``transport``), the stop-and-wait link (``link``), the relay client (``relay``)
+serial transport (``transport``), the stop-and-wait link (``link``), the relay client (``relay``),
+the TinyOS SerialForwarder protocol (``sf``) and its server (``forwarder``)
 and raw captures (``capture``)."""
 
 from snapd.wire import frames, messages
 from snapd.wire.capture import CaptureWriter, Replay, replay
+from snapd.wire.forwarder import SerialForwarder
 from snapd.wire.frames import (
     BROADCAST,
     SNAP_ADDRESS,
@@ -30,6 +32,7 @@ from snapd.wire.messages import (
     SetActive,
 )
 from snapd.wire.relay import AnswerTimeout, RelayClient
+from snapd.wire.transport import parse_serial_url
 
 __all__ = [
     "BROADCAST",
@@ -59,10 +62,12 @@ __all__ = [
     "Replay",
     "RssiKind",
     "RssiReport",
+    "SerialForwarder",
     "SerialLink",
     "SetActive",
     "encode_frame",
     "frames",
     "messages",
+    "parse_serial_url",
     "replay",
 ]

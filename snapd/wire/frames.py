@@ -183,7 +183,8 @@ def encode_frame(frame: Frame) -> bytes:
     return bytes((SYNC,)) + escape(body + bytes((crc & 0xFF, crc >> 8))) + bytes((SYNC,))
 
 
-def _parse_am(data: bytes, mtu: int) -> AmPacket:
+def parse_am(data: bytes, mtu: int = DEFAULT_MTU) -> AmPacket:
+    """An AM header and its payload (``dest src length group type payload``); FrameError if not."""
     if len(data) < _AM_HEADER.size:
         raise TooShort(len(data), _AM_HEADER.size)
     dest, src, length, group, am_type = _AM_HEADER.unpack_from(data)
@@ -217,11 +218,11 @@ def parse_frame(raw: bytes, mtu: int = DEFAULT_MTU) -> Frame:
             raise TooShort(len(raw), 3 + _CRC_LEN)
         if body[2] != DISPATCH_AM:
             raise UnknownDispatch(body[2])
-        return HostFrame(seq=body[1], packet=_parse_am(body[3:], mtu))
+        return HostFrame(seq=body[1], packet=parse_am(body[3:], mtu))
     if protocol == P_PACKET_NO_ACK:
         if body[1] != DISPATCH_AM:
             raise UnknownDispatch(body[1])
-        return MoteFrame(packet=_parse_am(body[2:], mtu))
+        return MoteFrame(packet=parse_am(body[2:], mtu))
     raise UnknownProtocol(protocol)
 
 

@@ -4,7 +4,10 @@
 mote packet to its subscribers, and completes the pending send when the relay's ACK arrives. When
 the port fails (a read error, end of stream, a write error) it fails the pending send with
 ``LinkDown``, announces link-down, and reopens the port with capped exponential backoff until it
-is back, then announces link-up. The wire rules are ``docs/protocol.md`` sections 1 and 2.
+is back, then announces link-up. The wire rules are docs/protocol.md sections 1 and 2. Over a
+TinyOS SerialForwarder (``sf@HOST:PORT``) the same link reads and writes the forwarder's packets
+(``snapd.wire.sf``) instead of frames, and a send is not acknowledged: the forwarder does the
+serial line's stop-and-wait.
 """
 
 from __future__ import annotations
@@ -16,11 +19,11 @@ import logging
 import random
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import Literal, TypeVar
 
 from snapd.errors import SnapdError
 from snapd.logs import TRACE
-from snapd.wire import frames
+from snapd.wire import frames, sf
 from snapd.wire.transport import DEFAULT_BAUD, Connection, Opener, PortBusy, open_serial, parse_serial_url
 
 log = logging.getLogger(__name__)
@@ -103,13 +106,14 @@ class SerialLink:
         rng: random.Random | None = None,
         tap: Callable[[str, bytes], None] | None = None,
         baudrate: int = DEFAULT_BAUD,
+        framing: Literal["hdlc", "sf"] = "hdlc",
     ) -> None:
-        """``baudrate`` applies to a URL that names none (a plain device path)."""
+        """``baudrate`` applies to a URL that names none (a plain device path). ``framing`` is
+        the URL's (``sf@`` is SerialForwarder packets); for an opener function, it is given."""
         if isinstance(opener, str):
             url = opener
-            parse_serial_url(
-                url, baudrate=baudrate
-            )  # a bad URL is a ConfigError now, not a reconnect loop later
+            # A bad URL is a ConfigError now, not a reconnect loop later.
+            framing = parse_serial_url(url, baudrate=baudrate).framing
             self.name = url
 
             async def open_url() -> Connection:
@@ -131,7 +135,14 @@ class SerialLink:
         self.write_timeout_s = write_timeout_s
         self._rng = rng if rng is not None else random.Random()
         self._tap = tap
-        self._decoder = frames.FrameDecoder(mtu, on_error=self._on_frame_error)
+        self.framing = framing
+        """hdlc: stop-and-wait frames, each host frame acknowledged by the relay; sf: a TinyOS
+        SerialForwarder's packets, which the forwarder acknowledges on the serial line itself."""
+        self._decoder: frames.FrameDecoder | sf.PacketDecoder = (
+            sf.PacketDecoder(mtu, on_error=self._on_frame_error)
+            if framing == "sf"
+            else frames.FrameDecoder(mtu, on_error=self._on_frame_error)
+        )
         self._counts: dict[str, int] = dict.fromkeys(_COUNTERS, 0)
         self._state = LinkState.DOWN
         self._up = asyncio.Event()
@@ -217,7 +228,9 @@ class SerialLink:
 
         One host frame is outstanding at a time (concurrent sends queue). An unacknowledged frame
         is resent unchanged every ``ack_timeout_s``, up to ``max_retries`` times. Raises LinkDown
-        (the link is or went down) or NotAcknowledged (no ACK after the last resend).
+        (the link is or went down) or NotAcknowledged (no ACK after the last resend). Over a
+        SerialForwarder (``sf@``) the packet is written and that is all: the forwarder does the
+        serial line's ACKs and resends, and tells its clients nothing about them.
         """
         if len(packet.payload) > self.mtu:
             raise LinkError(
@@ -228,6 +241,9 @@ class SerialLink:
             conn = self._conn
             if self._state is not LinkState.UP or conn is None:
                 raise LinkDown(f"{self.name}: link is down")
+            if self.framing == "sf":
+                await self._write(conn, sf.encode_packet(packet))
+                return
             seq = self._seq
             self._seq = (seq + 1) % 256
             data = frames.encode_frame(frames.HostFrame(seq=seq, packet=packet))

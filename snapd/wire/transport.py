@@ -1,12 +1,15 @@
-"""Serial URLs -> an open byte stream, through pyserial-asyncio behind one opener.
+"""Serial URLs -> an open byte stream, through pyserial-asyncio (or asyncio's TCP) behind one opener.
 
 Everything above this module sees only ``Connection`` (read, write, close), so the backend can be
 swapped (pyserial-asyncio has had no release since 2021) and tests can plug in fakes.
 
-Accepted URLs (README, The serial link): a device path (``/dev/ttyUSB0``); ``socket://HOST:PORT`` (serial
-over TCP, as ser2net serves it); the TinyOS MOTECOM forms ``serial@PORT:BAUD`` and
-``serial@PORT:PLATFORM``. ``sim://`` URLs are resolved by the daemon through ``snapd.sim`` into a
-device path before they get here.
+Accepted addresses (docs/protocol.md, "Where the relay is"): a device path (``/dev/ttyUSB0``);
+``socket://HOST:PORT`` (serial over TCP, as ser2net serves it); the TinyOS MOTECOM forms
+``serial@PORT:BAUD`` and ``serial@PORT:PLATFORM``, ``network@HOST:PORT`` (raw TCP, the same as
+``socket://``) and ``sf@HOST:PORT`` (a TinyOS 2.x SerialForwarder: packets, not frames, see
+``snapd.wire.sf``). ``sim://`` URLs are resolved by the daemon through ``snapd.sim`` into a
+device path before they get here. Anything else is a ConfigError naming the address, never a
+port retried for ever.
 """
 
 from __future__ import annotations
@@ -15,12 +18,13 @@ import asyncio
 import contextlib
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Literal, Protocol
 
 import serial
 import serial_asyncio
 
 from snapd.errors import ConfigError, SnapdError
+from snapd.wire import sf
 
 DEFAULT_BAUD = 57600
 PLATFORM_BAUD: dict[str, int] = {"mica2": 57600, "micaz": 57600, "iris": 57600, "telosb": 115200}
@@ -58,18 +62,35 @@ class SerialUrl:
 
     url: str
     port: str
-    """A device path, or ``socket://HOST:PORT``."""
+    """A device path, ``socket://HOST:PORT``, or ``sf@HOST:PORT``."""
     baudrate: int
+    framing: Literal["hdlc", "sf"] = "hdlc"
+    """hdlc: TinyOS serial frames with ACKs (``frames``); sf: SerialForwarder packets (``sf``)."""
 
 
 def _bad_url(url: str, problem: str) -> ConfigError:
     return ConfigError(f"serial URL {url!r}: {problem}")
 
 
-def _parse_socket(url: str, rest: str) -> None:
+FORMS = (
+    "a device path (/dev/ttyUSB0), socket://HOST:PORT, serial@PORT:BAUD, network@HOST:PORT or sf@HOST:PORT"
+)
+
+
+def _host_port(url: str, rest: str, form: str) -> tuple[str, int]:
     host, sep, port = rest.rpartition(":")
+    host = host.removeprefix("[").removesuffix("]")
     if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise _bad_url(url, "expected socket://HOST:PORT with a port in 1..65535")
+        raise _bad_url(url, f"expected {form} with a port in 1..65535")
+    return host, int(port)
+
+
+def split_host_port(url: str) -> tuple[str, int]:
+    """The host and port of ``socket://``, ``network@`` or ``sf@`` (parsed already)."""
+    for prefix in ("socket://", "network@", "sf@"):
+        if url.startswith(prefix):
+            return _host_port(url, url[len(prefix) :], f"{prefix}HOST:PORT")
+    raise _bad_url(url, "not a TCP address")
 
 
 def _parse_motecom(url: str, rest: str) -> tuple[str, int]:
@@ -99,14 +120,26 @@ def parse_serial_url(url: str, *, baudrate: int = DEFAULT_BAUD) -> SerialUrl:
     scheme, sep, rest = text.partition("://")
     if sep:
         if scheme == "socket":
-            _parse_socket(url, rest)
+            _host_port(url, rest, "socket://HOST:PORT")
             return SerialUrl(url=url, port=text, baudrate=baudrate)
         if scheme == "sim":
             raise _bad_url(url, "sim:// URLs are served by the simulator; resolve them to a device first")
-        raise _bad_url(url, f"unknown scheme {scheme!r} (use a device path, socket://, or serial@)")
-    if text.startswith("serial@"):
-        port, baud = _parse_motecom(url, text[len("serial@") :])
-        return SerialUrl(url=url, port=port, baudrate=baud)
+        raise _bad_url(url, f"unknown scheme {scheme!r}: use {FORMS}")
+    source, at, rest = text.partition("@")
+    if at and "/" not in source:
+        # A TinyOS packet source (MOTECOM): serial@, network@ or sf@.
+        if source == "serial":
+            port, baud = _parse_motecom(url, rest)
+            return SerialUrl(url=url, port=port, baudrate=baud)
+        if source == "network":
+            _host_port(url, rest, "network@HOST:PORT")
+            return SerialUrl(url=url, port=f"socket://{rest}", baudrate=baudrate)
+        if source == "sf":
+            _host_port(url, rest, "sf@HOST:PORT")
+            return SerialUrl(url=url, port=text, baudrate=baudrate, framing="sf")
+        raise _bad_url(url, f"unknown TinyOS packet source {source + '@'!r}: use {FORMS}")
+    if "/" not in text:
+        raise _bad_url(url, f"not a device path (no /) nor an address: use {FORMS}")
     return SerialUrl(url=url, port=text, baudrate=baudrate)
 
 
@@ -177,6 +210,8 @@ async def open_serial(url: str, *, baudrate: int = DEFAULT_BAUD) -> Connection:
     (naming the port) otherwise.
     """
     target = parse_serial_url(url, baudrate=baudrate)
+    if target.framing == "sf":
+        return await open_forwarder(target.port)
     kwargs: dict[str, object] = {"baudrate": target.baudrate}
     if not target.port.startswith("socket://"):
         kwargs["exclusive"] = True
@@ -194,6 +229,29 @@ async def open_serial(url: str, *, baudrate: int = DEFAULT_BAUD) -> Connection:
     transport, _ = await serial_asyncio.connection_for_serial(loop, lambda: protocol, port)
     writer = asyncio.StreamWriter(transport, protocol, reader, loop)
     return StreamConnection(reader, writer, target.port)
+
+
+CONNECT_TIMEOUT_S = 10.0
+
+
+async def open_forwarder(address: str, *, timeout_s: float = CONNECT_TIMEOUT_S) -> Connection:
+    """Connect to a TinyOS SerialForwarder (``sf@HOST:PORT``) and exchange the version bytes.
+
+    Raises PortUnavailable naming the address when it cannot connect or the peer is not a
+    SerialForwarder (the link retries it with backoff, as a port that is not plugged in)."""
+    host, port = split_host_port(address)
+    try:
+        reader, writer = await asyncio.wait_for(asyncio.open_connection(host, port), timeout_s)
+    except TimeoutError:
+        raise PortUnavailable(address, f"no connection within {timeout_s} s") from None
+    except OSError as err:
+        raise PortUnavailable(address, err.strerror or str(err)) from None
+    try:
+        await sf.exchange_versions(reader, writer)
+    except OSError as err:
+        writer.close()
+        raise PortUnavailable(address, str(err)) from None
+    return StreamConnection(reader, writer, address)
 
 
 def _close_opened(opening: asyncio.Future[serial.Serial]) -> None:

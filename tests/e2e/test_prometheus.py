@@ -75,7 +75,13 @@ async def test_a_scrape_during_a_round_passes_promtool(tmp_path: Path) -> None:
         if f.name.startswith("snapd_")
     }
     documented = set(re.findall(r"^\| `(snapd_\w+)`", TABLE.read_text(), re.MULTILINE))
-    assert documented == families, (sorted(documented - families), sorted(families - documented))
+    # (The SerialForwarder's appear only with serial.sf_listen: tests/e2e/test_serialforwarder.py.)
+    only_with_forwarder = {name for name in documented if name.startswith("snapd_forwarder_")}
+    assert documented - only_with_forwarder == families, (
+        sorted(documented - families),
+        sorted(families - documented),
+    )
+    assert only_with_forwarder
 
 
 async def test_the_sample_alerting_rules_pass_promtool_and_name_real_metrics(tmp_path: Path) -> None:

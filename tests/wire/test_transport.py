@@ -40,6 +40,17 @@ def test_urls_parse(url: str, port: str, baud: int) -> None:
     assert parse_serial_url(url) == SerialUrl(url=url, port=port, baudrate=baud)
 
 
+def test_tinyos_network_and_serialforwarder_sources_parse() -> None:
+    # network@ is raw TCP (what socket:// is); sf@ is a SerialForwarder: packets, no frames.
+    assert parse_serial_url("network@127.0.0.1:10002") == SerialUrl(
+        url="network@127.0.0.1:10002", port="socket://127.0.0.1:10002", baudrate=57600
+    )
+    assert parse_serial_url("sf@localhost:9002") == SerialUrl(
+        url="sf@localhost:9002", port="sf@localhost:9002", baudrate=57600, framing="sf"
+    )
+    assert parse_serial_url("sf@[::1]:9002").framing == "sf"
+
+
 def test_default_baud_applies_only_where_none_is_named() -> None:
     assert parse_serial_url("/dev/ttyS0", baudrate=9600).baudrate == 9600
     assert parse_serial_url("serial@/dev/ttyS0:telosb", baudrate=9600).baudrate == 115200
@@ -57,6 +68,15 @@ def test_default_baud_applies_only_where_none_is_named() -> None:
         ("serial@/dev/ttyUSB0:mica3", "unknown platform 'mica3' (known: iris, mica2, micaz, telosb"),
         ("serial@/dev/ttyUSB0:0", "not positive"),
         ("rfc2217://host:1", "unknown scheme 'rfc2217'"),
+        # TinyOS packet sources that are not well formed are refused, not opened as file paths
+        # (and retried for ever).
+        ("network@127.0.0.1", "expected network@HOST:PORT"),
+        ("network@127.0.0.1:0", "1..65535"),
+        ("sf@localhost", "expected sf@HOST:PORT"),
+        ("sf@:9002", "expected sf@HOST:PORT"),
+        ("tossim-serial@localhost:9002", "unknown TinyOS packet source 'tossim-serial@'"),
+        ("ttyUSB0", "not a device path (no /)"),
+        ("localhost:9002", "not a device path (no /)"),
     ],
 )
 def test_bad_urls_are_config_errors_naming_the_url(url: str, problem: str) -> None:
