@@ -8,6 +8,7 @@ import sys
 from typing import Any
 
 from snapd.cli import solver_flags
+from snapd.cli.progress import Progress
 from snapd.config import EstimatorSettings, load_settings
 from snapd.errors import InputFileError, UsageError
 from snapd.estimator import Calibration, LocateOptions, MeasurementError, locate
@@ -75,6 +76,9 @@ def positions_text(doc: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+PROGRESS_ABOVE = 1000  # sensors: a smaller network is located in about a second
+
+
 def execute(args: argparse.Namespace) -> int:
     settings = _settings(args)
     options = _options(settings, args)
@@ -92,9 +96,13 @@ def execute(args: argparse.Namespace) -> int:
     if not settings.calibration:
         hint = "pass --calibration FILE (snapd calibrate fits one; snapd sim SCENARIO --calibration-out FILE writes a scenario's)"
         sys.stderr.write(f"snapd locate: {default_model_note(hint)}\n")
+    sensors = len({s.tx for s in samples} | {s.rx for s in samples})
+    # A large network takes seconds to minutes: say what runs, on a terminal only.
+    progress = Progress("snapd locate", enabled=None if sensors > PROGRESS_ABOVE else False)
     try:
-        # Exactly the daemon's call (snapd.daemon.worker): the samples as read, in their order.
-        positions = locate(samples, calibration, anchors=anchors, options=options)
+        with progress.timed(f"solving {sensors:,} sensors from {len(samples):,} samples"):
+            # Exactly the daemon's call (snapd.daemon.worker): the samples as read, in their order.
+            positions = locate(samples, calibration, anchors=anchors, options=options)
     except MeasurementError as err:
         raise InputFileError(args.measurements, str(err)) from None
     text = positions_text(positions.to_json())

@@ -15,6 +15,7 @@ import signal
 import sys
 from pathlib import Path
 
+from snapd.cli.progress import Progress
 from snapd.errors import UsageError
 from snapd.formats import write_calibration_toml, write_measurements_csv, write_positions_csv
 from snapd.sim import (
@@ -81,12 +82,18 @@ def execute(args: argparse.Namespace) -> int:
     if args.calibration_out:
         _write_calibration(args.calibration_out, scenario)
     if args.measurements:
-        samples = (
-            field_samples(scenario, polls=args.polls, seed=args.seed)
-            if scenario.offline
-            else round_samples(scenario, polls=args.polls, seed=args.seed)
-        )
-        write_measurements_csv(args.measurements, samples)
+        progress = Progress("snapd sim")  # drawn on a terminal only
+        if scenario.offline:
+            advance = progress.count(f"{scenario.name}: the links' samples, pass", 2 * args.polls)
+            samples = field_samples(
+                scenario, polls=args.polls, seed=args.seed, progress=lambda done, _total: advance(done)
+            )
+            progress.end()
+            write_measurements_csv(args.measurements, progress.track(samples, "writing rows", len(samples)))
+        else:
+            write_measurements_csv(
+                args.measurements, round_samples(scenario, polls=args.polls, seed=args.seed)
+            )
         return 0
     if args.calibration_session:
         out = Path(args.calibration_session)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -121,12 +122,20 @@ def calibration_session(
     return samples, rows
 
 
-def field_samples(scenario: Scenario, *, polls: int = 1, seed: int | None = None) -> list[Sample]:
+def field_samples(
+    scenario: Scenario,
+    *,
+    polls: int = 1,
+    seed: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[Sample]:
     """Measurements of a large field: every directed link whose mean power is within reach.
 
     Uses the same model as the protocol path (path loss, symmetric + asymmetric shadowing,
     per-node offsets, fading, noise, the loss curve), but per link rather than as N x N
     matrices, so that thousands of sensors fit in memory. Walls are ignored here.
+    ``progress(done, total)`` is told after each of the ``2 * polls`` passes (one direction, one
+    poll, every link).
     """
     from scipy.spatial import cKDTree
 
@@ -155,6 +164,7 @@ def field_samples(scenario: Scenario, *, polls: int = 1, seed: int | None = None
     samples: list[Sample] = []
     ids = np.array([s.id for s in scenario.nodes])
     battery = np.array([s.battery_mv for s in scenario.nodes])
+    passes = 0
     for tx, rx in ((i, j), (j, i)):
         mean = base + tx_off[tx] + rx_off[rx] + rng.normal(0.0, prm.asymmetry_db, i.size)
         for seq in range(polls):
@@ -173,4 +183,7 @@ def field_samples(scenario: Scenario, *, polls: int = 1, seed: int | None = None
                     ids[tx[heard]], ids[rx[heard]], reading[heard], battery[rx[heard]], strict=True
                 )
             ]
+            passes += 1
+            if progress is not None:
+                progress(passes, 2 * polls)
     return samples

@@ -42,13 +42,15 @@ def test_the_truth_of_moving_sensors_has_times(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_the_large_field_as_measurements(tmp_path: Path) -> None:
+def test_the_large_field_as_measurements(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "field.csv"
-    assert main(["sim", "field", "--measurements", str(out), "--polls", "1"]) == 0
+    assert main(["sim", "field", "--measurements", str(out)]) == 0  # one poll per link by default
+    assert capsys.readouterr().err == ""  # no progress drawn: stderr is not a terminal
     samples = read_measurements_csv(out)
     ids = {s.tx for s in samples} | {s.rx for s in samples}
     assert len(ids) > 2500
     # Sparse: each sensor hears only its neighbourhood.
+    assert len(samples) == 264_627  # the figure README and docs/simulator.md give
     per_rx = len(samples) / len(ids)
     assert 5 < per_rx < 300
 
