@@ -7,11 +7,13 @@ and the level. The ``trace`` level (``TRACE``, below DEBUG) shows every raw byte
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import sys
 import time
-from collections.abc import Mapping
+import warnings
+from collections.abc import Iterator, Mapping
 from typing import IO, Literal
 
 TRACE = 5
@@ -94,3 +96,19 @@ def setup_logging(
     logging.getLogger("aiohttp").setLevel(logging.WARNING)
     logging.getLogger("aiohttp").addHandler(handler)
     return handler
+
+
+@contextlib.contextmanager
+def numeric_warnings_logged(logger: logging.Logger) -> Iterator[None]:
+    """numpy's RuntimeWarnings (an invalid value, an overflow) raised inside go to ``logger`` at
+    debug level, never to the user's terminal: a result they spoil is flagged by the estimator
+    (not localizable, not converged), and that is what the user is told. Other warnings pass on.
+    Not thread-safe (``warnings`` state is global): for a command's or a worker process's own call."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RuntimeWarning)
+        yield
+    for w in caught:
+        if issubclass(w.category, RuntimeWarning):
+            logger.debug("numeric warning: %s (%s:%d)", w.message, w.filename, w.lineno)
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)

@@ -8,6 +8,7 @@ import sys
 from snapd.errors import UsageError
 from snapd.estimator import CalibrationError, CalibrationFit, fit_calibration
 from snapd.formats import (
+    calibration_problems,
     calibration_to_toml,
     list_profiles,
     load_profile,
@@ -105,6 +106,11 @@ def execute(args: argparse.Namespace) -> int:
         )
     except CalibrationError as err:
         raise UsageError(f"{args.measurements}: cannot calibrate: {err}") from None
+    # The one check every calibration passes (the daemon's --calibration and API included).
+    problems = calibration_problems(fit.calibration)
+    if problems:
+        field, problem = problems[0]
+        raise UsageError(f"{args.measurements}: cannot calibrate: the fitted {field} {problem}")
     text = calibration_to_toml(fit.calibration, comment=_comment(fit, args))
     _emit(text, args.output)
     if args.output is not None:

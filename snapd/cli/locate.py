@@ -4,15 +4,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 from typing import Any
 
 from snapd.cli import solver_flags
 from snapd.cli.progress import Progress
 from snapd.config import EstimatorSettings, load_settings
-from snapd.errors import InputFileError, UsageError
+from snapd.errors import InputFileError, SnapdError, UsageError
 from snapd.estimator import Calibration, LocateOptions, MeasurementError, locate
-from snapd.formats import default_model_note, read_calibration_toml, read_measurements_csv, read_positions_csv
+from snapd.formats import default_model_note, read_anchors_csv, read_calibration_toml, read_measurements_csv
+from snapd.logs import numeric_warnings_logged
+
+log = logging.getLogger(__name__)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -84,10 +88,9 @@ def execute(args: argparse.Namespace) -> int:
     options = _options(settings, args)
     calibration = read_calibration_toml(settings.calibration) if settings.calibration else Calibration()
     samples = read_measurements_csv(args.measurements)
-    anchors = read_positions_csv(settings.anchors) if settings.anchors else None
-    if options.frame == "absolute" and len(anchors or {}) < 3:
-        where = settings.anchors or "--anchors"
-        raise InputFileError(where, f"the absolute frame needs at least 3 anchors, got {len(anchors or {})}")
+    anchors = read_anchors_csv(settings.anchors) if settings.anchors else None
+    if options.frame == "absolute" and not anchors:
+        raise UsageError("--frame absolute needs --anchors (3 or more sensors at known positions)")
     if anchors:
         measured = {s.tx for s in samples} | {s.rx for s in samples}
         for node_id in anchors:
@@ -100,11 +103,22 @@ def execute(args: argparse.Namespace) -> int:
     # A large network takes seconds to minutes: say what runs, on a terminal only.
     progress = Progress("snapd locate", enabled=None if sensors > PROGRESS_ABOVE else False)
     try:
-        with progress.timed(f"solving {sensors:,} sensors from {len(samples):,} samples"):
+        with (
+            progress.timed(f"solving {sensors:,} sensors from {len(samples):,} samples"),
+            numeric_warnings_logged(log),
+        ):
             # Exactly the daemon's call (snapd.daemon.worker): the samples as read, in their order.
             positions = locate(samples, calibration, anchors=anchors, options=options)
     except MeasurementError as err:
         raise InputFileError(args.measurements, str(err)) from None
+    if not any(n.localizable for n in positions.nodes):
+        flags = sorted({f for n in positions.nodes for f in n.flags})
+        placed_none = len(positions.nodes)
+        links = positions.info.get("links", "?")
+        raise SnapdError(
+            f"{args.measurements}: no sensor could be placed ({placed_none} sensors, links: {links};"
+            f" flagged {', '.join(flags) or 'not localizable'}): more sensors or links are needed"
+        )
     text = positions_text(positions.to_json())
     if args.output is None:
         sys.stdout.write(text)

@@ -24,9 +24,9 @@ from snapd.config import LOCATE_SETTINGS, Settings, resolve_state_dir, split_lis
 from snapd.daemon.events import EventHub
 from snapd.daemon.inputs import (
     Sources,
-    anchor_problems,
-    calibration_problems,
+    anchors_problem,
     estimator_inputs,
+    fallback_calibration,
     rotation_settings,
     serial_url,
 )
@@ -51,9 +51,9 @@ from snapd.domain import (
     RoundRequest,
     RoundsPage,
 )
-from snapd.errors import ConfigError, SnapdError, UsageError
+from snapd.errors import ConfigError, InputFileError, SnapdError, UsageError
 from snapd.estimator import Calibration
-from snapd.formats import default_model_note, read_calibration_toml, read_positions_csv
+from snapd.formats import calibration_problems, default_model_note, read_anchors_csv, read_calibration_toml
 from snapd.rounds import DiscoveryTask, Rotation, node_info
 from snapd.sim import EmbeddedSimulator, Scenario, resolve_scenario
 from snapd.store import AsyncStore, Store
@@ -113,6 +113,8 @@ class Daemon:
         self._time_scale = 1.0
         """The simulator's time scale (simulated seconds per wall second); 1 on a real network."""
         self.sources = Sources(CalibrationOrigin(), "none")
+        self._scenario: Scenario | None = None
+        """The simulated scenario (its calibration is the fallback), None on a real network."""
 
     # -- the parts (present between start and stop) ---------------------------------------------
 
@@ -189,8 +191,9 @@ class Daemon:
                 scenario = resolve_scenario(self.url, seed=None, time_scale=None, baudrate=None)
             except UsageError as err:  # an unknown scenario or a bad scenario file
                 raise ConfigError(f"serial.url: {err}") from None
+        self._scenario = scenario[0] if scenario else None
         calibration, anchors, self.sources = await estimator_inputs(
-            self.settings.estimator, self.store, scenario[0] if scenario else None
+            self.settings.estimator, self.store, self._scenario
         )
         self._announce(self.sources.calibration)
         interrupted = self.store.store.interrupted
@@ -341,7 +344,7 @@ class Daemon:
         before anything changes."""
         est = settings.estimator
         calibration = read_calibration_toml(est.calibration) if est.calibration else None
-        anchors = read_positions_csv(est.anchors) if est.anchors else None
+        anchors = read_anchors_csv(est.anchors) if est.anchors else None
         old, self.settings = self.settings, settings
         if self._rotation is not None:
             self._rotation.settings = rotation_settings(settings, self._time_scale)
@@ -475,7 +478,7 @@ class Daemon:
     async def put_calibration(self, calibration: Calibration) -> Calibration:
         problems = calibration_problems(calibration)
         if problems:
-            raise InvalidRequest("; ".join(problems))
+            raise InvalidRequest("; ".join(f"{field}: {problem}" for field, problem in problems))
         await self.store.call(Store.set_calibration, calibration)
         self.tracker.use(calibration=calibration)
         self.sources = replace(self.sources, calibration=CalibrationOrigin(CalibrationSource.STORED))
@@ -487,15 +490,33 @@ class Daemon:
         )
         return calibration
 
+    async def reset_calibration(self) -> Calibration:
+        try:
+            calibration, origin = fallback_calibration(self.settings.estimator, self._scenario)
+        except InputFileError as err:  # the file handed over was edited into something unusable
+            raise Conflict(f"cannot go back to the calibration handed over: {err}") from None
+        await self.store.call(Store.clear_calibration)
+        self.tracker.use(calibration=calibration)
+        self.sources = replace(self.sources, calibration=origin)
+        log.info("calibration reset over the API: back to %s", origin)
+        return calibration
+
     async def get_anchors(self) -> Sequence[Anchor]:
         return [Anchor(i, x, y) for i, (x, y) in sorted(self.tracker.anchors.items())]
 
+    async def reset_anchors(self) -> Sequence[Anchor]:
+        await self.store.call(Store.set_anchors, [])
+        self.tracker.use(anchors={})
+        log.info("anchors reset over the API: none (relative frame)")
+        return []
+
     async def put_anchors(self, anchors: Sequence[Anchor]) -> Sequence[Anchor]:
-        problems = anchor_problems(anchors)
-        if problems:
-            raise InvalidRequest("; ".join(problems))
+        problem = anchors_problem(anchors)
+        if problem is not None:
+            raise InvalidRequest(f"anchors: {problem}")
         await self.store.call(Store.set_anchors, list(anchors))
         self.tracker.use(anchors={a.id: (a.x, a.y) for a in anchors})
+        log.info("anchors replaced over the API: %d", len(anchors))
         return await self.get_anchors()
 
     async def truth(self) -> Sequence[Anchor] | None:

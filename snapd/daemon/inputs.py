@@ -3,19 +3,22 @@ anchors in use (and where they came from), and the checks on those that the API 
 
 from __future__ import annotations
 
-import math
+import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 from snapd.config import EstimatorSettings, Settings
 from snapd.domain import Anchor, CalibrationOrigin, CalibrationSource
+from snapd.errors import InputFileError
 from snapd.estimator import Calibration
-from snapd.formats import read_calibration_toml, read_positions_csv
+from snapd.formats import NODE_ID_MAX, anchor_problem, read_anchors_csv, read_calibration_toml
 from snapd.rounds import RotationSettings
 from snapd.sim import Scenario
 from snapd.store import AsyncStore, Store
 
 DEFAULT_SIM_URL = "sim://paper-exp1"
+
+log = logging.getLogger(__name__)
 
 
 def rotation_settings(s: Settings, time_scale: float = 1.0) -> RotationSettings:
@@ -70,45 +73,38 @@ async def estimator_inputs(
 ) -> tuple[Calibration, dict[int, tuple[float, float]], Sources]:
     """Calibration: the file handed over, else the stored one, else the simulated scenario's,
     else the default model. Anchors: the file, else the stored ones, else none (relative frame).
-    Raises InputFileError for a bad file."""
-    stored = None if s.calibration else await store.call(Store.get_calibration)
+    Raises InputFileError for a bad file; a stored calibration or anchors that no longer pass the
+    checks (stored by an older snapd) are left unused, with a warning."""
+    stored: Calibration | None = None
+    if not s.calibration:
+        try:
+            stored = await store.call(Store.get_calibration)
+        except InputFileError as err:
+            log.warning("the stored calibration is not used: %s (PUT or DELETE /api/v1/calibration)", err)
     if stored is not None:
         calibration, origin = stored, CalibrationOrigin(CalibrationSource.STORED)
     else:
         calibration, origin = fallback_calibration(s, scenario)
     if s.anchors:
-        anchors = read_positions_csv(s.anchors)
+        anchors = read_anchors_csv(s.anchors)
         anchor_source = s.anchors
     else:
         stored_anchors = await store.call(Store.get_anchors)
         anchors = {a.id: (a.x, a.y) for a in stored_anchors or []}
+        problem = anchors_problem(stored_anchors or [])
+        if problem is not None:
+            log.warning("the stored anchors are not used: %s (PUT or DELETE /api/v1/anchors)", problem)
+            anchors = {}
         anchor_source = "stored" if anchors else "none (relative frame)"
     return calibration, anchors, Sources(origin, anchor_source)
 
 
-def calibration_problems(cal: Calibration) -> list[str]:
-    """What makes a calibration unusable (empty if none): names the field."""
-    problems = []
-    for name in ("a", "b", "c", "sigma_db"):
-        if not math.isfinite(getattr(cal, name)):
-            problems.append(f"{name} must be finite")
-    if cal.a == 0:
-        problems.append("a must not be 0 (RSSI would not depend on distance)")
-    if cal.b <= 0:
-        problems.append("b must be positive")
-    if cal.sigma_db <= 0:
-        problems.append("sigma_db must be positive")
-    return problems
-
-
-def anchor_problems(anchors: Sequence[Anchor]) -> list[str]:
-    """What makes a set of anchors unusable (empty if none)."""
-    problems = []
+def anchors_problem(anchors: Sequence[Anchor]) -> str | None:
+    """What makes a set of anchors unusable (None if nothing): ids once each and in range, then
+    ``formats.anchor_problem`` (distinct positions; none, or 3 or more not on one line)."""
     ids = [a.id for a in anchors]
     if len(set(ids)) != len(ids):
-        problems.append("anchors: a sensor id appears twice")
-    if any(a.id < 1 for a in anchors):
-        problems.append("anchors: sensor ids start at 1")
-    if any(not (math.isfinite(a.x) and math.isfinite(a.y)) for a in anchors):
-        problems.append("anchors: coordinates must be finite")
-    return problems
+        return "a sensor id appears twice"
+    if any(not 1 <= a.id <= NODE_ID_MAX for a in anchors):
+        return f"sensor ids are in 1..{NODE_ID_MAX}"
+    return anchor_problem({a.id: (a.x, a.y) for a in anchors})

@@ -33,6 +33,7 @@ from snapd.config import EstimatorSettings
 from snapd.domain import NodePosition, Positions, Sample
 from snapd.errors import SnapdError
 from snapd.estimator import Calibration, RecursiveEstimator, RecursiveOptions
+from snapd.logs import numeric_warnings_logged
 
 log = logging.getLogger(__name__)
 
@@ -103,8 +104,9 @@ def _update_in_worker(
         if _stream is None or _stream[0] != round_id:
             _stream = (round_id, RecursiveEstimator(calibration, anchors=anchors, options=options))
         estimator = _stream[1]
-        estimator.update(samples, t=samples[-1].t)
-        result = estimator.positions()
+        with numeric_warnings_logged(log):
+            estimator.update(samples, t=samples[-1].t)
+            result = estimator.positions()
     except SnapdError as err:
         return _Result(None, time.perf_counter() - started, str(err))
     # Until the stream has laid out a triangle, its positions say nothing: the last ones stand.
@@ -120,7 +122,8 @@ def _solve_in_worker(
 ) -> _Result:
     started = time.perf_counter()
     try:
-        result = est.locate(samples, calibration, anchors=anchors, options=options)
+        with numeric_warnings_logged(log):
+            result = est.locate(samples, calibration, anchors=anchors, options=options)
     except SnapdError as err:
         return _Result(None, time.perf_counter() - started, str(err))
     return _Result(result, time.perf_counter() - started)

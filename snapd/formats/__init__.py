@@ -4,9 +4,17 @@ the field; writers take plain domain values. No numpy here: this is the edge whe
 typed values."""
 
 from snapd.formats.calibration import (
+    LEVEL_MAX,
+    NODE_ID_MAX,
+    OFFSET_MAX,
+    SCALE_MAX,
+    SLOPE_MAX,
+    SPREAD_MAX,
     calibration_from_dict,
+    calibration_problems,
     calibration_to_dict,
     calibration_to_toml,
+    check_calibration,
     default_model_note,
     parse_calibration_toml,
     read_calibration_toml,
@@ -20,7 +28,9 @@ from snapd.formats.measurements import (
 )
 from snapd.formats.positions import (
     PositionRow,
+    anchor_problem,
     positions_rows,
+    read_anchors_csv,
     read_positions_csv,
     read_positions_rows,
     write_positions_csv,
@@ -28,18 +38,28 @@ from snapd.formats.positions import (
 from snapd.formats.profiles import Profile, list_profiles, load_profile
 
 __all__ = [
+    "LEVEL_MAX",
     "MEASUREMENT_COLUMNS",
+    "NODE_ID_MAX",
+    "OFFSET_MAX",
     "RSSI_KINDS",
+    "SCALE_MAX",
+    "SLOPE_MAX",
+    "SPREAD_MAX",
     "PositionRow",
     "Profile",
+    "anchor_problem",
     "calibration_from_dict",
+    "calibration_problems",
     "calibration_to_dict",
     "calibration_to_toml",
+    "check_calibration",
     "default_model_note",
     "list_profiles",
     "load_profile",
     "parse_calibration_toml",
     "positions_rows",
+    "read_anchors_csv",
     "read_calibration_toml",
     "read_measurements_csv",
     "read_positions_csv",

@@ -34,15 +34,9 @@ def calibration_from_dict(data: Mapping[str, Any], source: str = "calibration") 
     if unit not in RSSI_KINDS:
         raise InputFileError(source, f"{unit!r} is not one of dbm, adc", field="calibration.unit")
     a = _number(source, "calibration.a", data.get("a", -23.0))
-    if a == 0.0:
-        raise InputFileError(source, "a = 0 means RSSI does not depend on distance", field="calibration.a")
     b = _number(source, "calibration.b", data.get("b", 1.0))
-    if b <= 0.0:
-        raise InputFileError(source, f"b must be positive, not {b}", field="calibration.b")
     c = _number(source, "calibration.c", data.get("c", -37.7))
     sigma = _number(source, "calibration.sigma_db", data.get("sigma_db", 3.9))
-    if sigma <= 0.0:
-        raise InputFileError(source, f"sigma_db must be positive, not {sigma}", field="calibration.sigma_db")
     nodes: dict[int, NodeCalibration] = {}
     raw_nodes = data.get("nodes", {})
     if not isinstance(raw_nodes, Mapping):
@@ -52,8 +46,6 @@ def calibration_from_dict(data: Mapping[str, Any], source: str = "calibration") 
             node_id = int(key)
         except (TypeError, ValueError):
             raise InputFileError(source, f"{key!r} is not a sensor id", field="calibration.nodes") from None
-        if node_id < 1:
-            raise InputFileError(source, f"sensor id {node_id} is below 1", field="calibration.nodes")
         prefix = f"calibration.nodes.{node_id}"
         if not isinstance(entry, Mapping):
             raise InputFileError(source, "must be a table", field=prefix)
@@ -61,15 +53,93 @@ def calibration_from_dict(data: Mapping[str, Any], source: str = "calibration") 
         if bad:
             raise InputFileError(source, f"unknown key(s) {', '.join(sorted(bad))}", field=prefix)
         vals = {k: _number(source, f"{prefix}.{k}", v) for k, v in entry.items()}
-        if vals.get("a") == 0.0:
-            raise InputFileError(source, "a = 0 means RSSI does not depend on distance", field=f"{prefix}.a")
-        if "b" in vals and vals["b"] <= 0.0:
-            raise InputFileError(source, "b must be positive", field=f"{prefix}.b")
         nodes[node_id] = NodeCalibration(
             a=vals.get("a"), b=vals.get("b"), c=vals.get("c"), tx_offset_db=vals.get("tx_offset_db", 0.0)
         )
     unit_value: Unit = "adc" if unit == "adc" else "dbm"
-    return Calibration(unit=unit_value, a=a, b=b, c=c, sigma_db=sigma, nodes=nodes)
+    return check_calibration(Calibration(unit=unit_value, a=a, b=b, c=c, sigma_db=sigma, nodes=nodes), source)
+
+
+# What a usable calibration is, the same whatever it came from (a file, the API, a fit, the
+# store): beyond these bounds a number is a typo or a unit mix-up, and the distances it gives
+# overflow or vanish. The API's schema states the same bounds (snapd/http/schema_setup.py).
+SLOPE_MAX = 1000.0
+"""|a|, in the unit per decade of distance."""
+LEVEL_MAX = 1e5
+"""|c|, the reading at 1/b metres."""
+SCALE_MAX = 1e6
+"""b, 1/m."""
+SPREAD_MAX = 1000.0
+"""sigma_db."""
+OFFSET_MAX = 1000.0
+"""|tx_offset_db|."""
+NODE_ID_MAX = 65534
+"""The largest sensor id (0 and 0xFFFF are the protocol's relay and broadcast addresses)."""
+
+_UNITS = ("dbm", "adc")
+
+
+def _slope_problem(a: float, unit: Unit) -> str | None:
+    if a == 0.0:
+        return "a = 0 means RSSI does not depend on distance"
+    # In dBm the reading falls as the signal weakens with distance; the CC1000's ADC reading rises.
+    falls = unit == "dbm"
+    if (a > 0.0) if falls else (a < 0.0):
+        return (
+            f"must be {'negative' if falls else 'positive'} in {unit}: the reading "
+            f"{'falls' if falls else 'rises'} as the signal weakens with distance (a = {a:g} says the opposite)"
+        )
+    if abs(a) > SLOPE_MAX:
+        return f"must be within +-{SLOPE_MAX:g}, not {a:g}"
+    return None
+
+
+def calibration_problems(cal: Calibration) -> list[tuple[str, str]]:
+    """Why ``cal`` cannot be used, as (field, problem) pairs; empty when it can. The one check of
+    a calibration: ``snapd calibrate``'s fit, ``--calibration``, ``[estimator] calibration``, a
+    scenario's, the stored one and ``PUT /api/v1/calibration`` all pass through it."""
+    out: list[tuple[str, str]] = []
+
+    def check(field: str, value: float, problem: str | None) -> None:
+        if not math.isfinite(value):
+            out.append((field, f"must be a finite number, not {value!r}"))
+        elif problem is not None:
+            out.append((field, problem))
+
+    def positive(value: float, most: float) -> str | None:
+        return None if 0.0 < value <= most else f"must be positive and at most {most:g}, not {value:g}"
+
+    def within(value: float, most: float) -> str | None:
+        return None if abs(value) <= most else f"must be within +-{most:g}, not {value:g}"
+
+    if cal.unit not in _UNITS:
+        return [("calibration.unit", f"{cal.unit!r} is not one of dbm, adc")]
+    check("calibration.a", cal.a, _slope_problem(cal.a, cal.unit) if math.isfinite(cal.a) else None)
+    check("calibration.b", cal.b, positive(cal.b, SCALE_MAX))
+    check("calibration.c", cal.c, within(cal.c, LEVEL_MAX))
+    check("calibration.sigma_db", cal.sigma_db, positive(cal.sigma_db, SPREAD_MAX))
+    for node_id, n in sorted(cal.nodes.items()):
+        prefix = f"calibration.nodes.{node_id}"
+        if not 1 <= node_id <= NODE_ID_MAX:
+            out.append(("calibration.nodes", f"sensor id {node_id} is outside 1..{NODE_ID_MAX}"))
+            continue
+        if n.a is not None:
+            check(f"{prefix}.a", n.a, _slope_problem(n.a, cal.unit) if math.isfinite(n.a) else None)
+        if n.b is not None:
+            check(f"{prefix}.b", n.b, positive(n.b, SCALE_MAX))
+        if n.c is not None:
+            check(f"{prefix}.c", n.c, within(n.c, LEVEL_MAX))
+        check(f"{prefix}.tx_offset_db", n.tx_offset_db, within(n.tx_offset_db, OFFSET_MAX))
+    return out
+
+
+def check_calibration(cal: Calibration, source: str = "calibration") -> Calibration:
+    """``cal`` if usable, else InputFileError naming ``source``, the first bad field and why."""
+    problems = calibration_problems(cal)
+    if problems:
+        field, problem = problems[0]
+        raise InputFileError(source, problem, field=field)
+    return cal
 
 
 def calibration_to_dict(cal: Calibration) -> dict[str, Any]:

@@ -18,7 +18,7 @@ from pydantic import BaseModel, ValidationError
 
 from snapd.domain import Anchor, Positions, RoundRequest
 from snapd.errors import InputFileError
-from snapd.formats import calibration_from_dict
+from snapd.formats import anchor_problem, calibration_from_dict
 from snapd.http import bodies, query
 from snapd.http import schemas as s
 from snapd.http.keys import POSITIONS_CACHE_KEY, SERVICE_KEY
@@ -162,8 +162,7 @@ async def query_within(request: web.Request) -> web.Response:
 
 async def query_region(request: web.Request) -> web.Response:
     q = read_query(request, s.RegionQuery)
-    (xmin, xmax), (ymin, ymax) = sorted((q.xmin, q.xmax)), sorted((q.ymin, q.ymax))
-    return json_ok(await _answer(request, q.round, query.region, xmin, ymin, xmax, ymax))
+    return json_ok(await _answer(request, q.round, query.region, q.xmin, q.ymin, q.xmax, q.ymax))
 
 
 async def query_distance(request: web.Request) -> web.Response:
@@ -195,8 +194,15 @@ async def put_calibration(request: web.Request) -> web.Response:
     try:
         calibration = calibration_from_dict(body.model_dump(exclude_none=True), "body")
     except InputFileError as err:
-        raise ApiError(422, [{"field": err.field or "(body)", "problem": err.problem}]) from None
+        # The body is the [calibration] table itself: its fields without the table's name.
+        field = (err.field or "").removeprefix("calibration").removeprefix(".") or "(body)"
+        raise ApiError(422, [{"field": field, "problem": err.problem}]) from None
     used = await request.app[SERVICE_KEY].put_calibration(calibration)
+    return json_ok(s.CalibrationOut.from_domain(used))
+
+
+async def delete_calibration(request: web.Request) -> web.Response:
+    used = await request.app[SERVICE_KEY].reset_calibration()
     return json_ok(s.CalibrationOut.from_domain(used))
 
 
@@ -210,8 +216,15 @@ async def get_anchors(request: web.Request) -> web.Response:
 
 async def put_anchors(request: web.Request) -> web.Response:
     body = await read_body(request, s.AnchorsIn)
+    problem = anchor_problem({a.id: (a.x, a.y) for a in body.root})
+    if problem is not None:
+        raise ApiError(422, [{"field": "(body)", "problem": problem}])
     used = await request.app[SERVICE_KEY].put_anchors([Anchor(a.id, a.x, a.y) for a in body.root])
     return json_ok(_anchors_out(used))
+
+
+async def delete_anchors(request: web.Request) -> web.Response:
+    return json_ok(_anchors_out(await request.app[SERVICE_KEY].reset_anchors()))
 
 
 async def get_sim_truth(request: web.Request) -> web.Response:
@@ -326,8 +339,19 @@ ENDPOINTS: tuple[Endpoint, ...] = (
         s.CalibrationOut,
         body=s.CalibrationIn,
     ),
+    Endpoint(
+        "DELETE",
+        f"{API}/calibration",
+        delete_calibration,
+        "Forget the calibration kept: back to the one handed over, the scenario's or the default",
+        s.CalibrationOut,
+        errors=(409,),
+    ),
     Endpoint("GET", f"{API}/anchors", get_anchors, "The anchors in use", s.AnchorsOut),
     Endpoint("PUT", f"{API}/anchors", put_anchors, "Replace the anchors", s.AnchorsOut, body=s.AnchorsIn),
+    Endpoint(
+        "DELETE", f"{API}/anchors", delete_anchors, "No anchors (the relative frame), kept so", s.AnchorsOut
+    ),
     Endpoint(
         "GET",
         f"{API}/sim/truth",

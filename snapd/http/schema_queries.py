@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from pydantic import Field
+from pydantic import Field, ValidationInfo, field_validator
 
 from snapd.http.schema_base import Coordinate, Frame, OutModel, QueryModel, SensorId, Stage
 
@@ -34,12 +34,22 @@ class WithinQuery(_OnPositions):
 
 
 class RegionQuery(_OnPositions):
-    """Any two opposite corners: the bounds are sorted, so xmax below xmin is the same box."""
+    """The rectangle xmin <= x <= xmax, ymin <= y <= ymax; a maximum below its minimum is a 422
+    (a swapped pair is more likely a mistake than a box meant)."""
 
     xmin: Coordinate
     ymin: Coordinate
     xmax: Coordinate
     ymax: Coordinate
+
+    @field_validator("xmax", "ymax")
+    @classmethod
+    def _not_below_the_minimum(cls, value: float, info: ValidationInfo) -> float:
+        axis = info.field_name[0] if info.field_name else "x"
+        low = info.data.get(f"{axis}min")
+        if low is not None and value < low:
+            raise ValueError(f"{axis}max ({value:g}) is below {axis}min ({low:g})")
+        return value
 
 
 class DistanceQuery(_OnPositions):

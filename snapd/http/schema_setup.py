@@ -8,7 +8,7 @@ from typing import Annotated
 from pydantic import AfterValidator, Field, RootModel, field_validator
 
 from snapd.estimator import Calibration
-from snapd.formats import calibration_to_dict
+from snapd.formats import LEVEL_MAX, OFFSET_MAX, SCALE_MAX, SLOPE_MAX, SPREAD_MAX, calibration_to_dict
 from snapd.http.schema_base import BodyModel, Coordinate, OutModel, RssiUnit, SensorId
 
 
@@ -19,15 +19,17 @@ def _nonzero(value: float) -> float:
 
 
 # a = 0 is no model at all; the schema says so too ("not": {"const": 0}).
+# The bounds of formats.calibration_problems (the one check, which also wants a's sign to match
+# the unit: that needs the unit, so it is not in the schema).
 Slope = Annotated[
     float,
-    Field(ge=-1000, le=1000, allow_inf_nan=False, json_schema_extra={"not": {"const": 0}}),
+    Field(ge=-SLOPE_MAX, le=SLOPE_MAX, allow_inf_nan=False, json_schema_extra={"not": {"const": 0}}),
     AfterValidator(_nonzero),
 ]
-Level = Annotated[float, Field(ge=-1e5, le=1e5, allow_inf_nan=False)]
-Scale = Annotated[float, Field(gt=0, le=1e6, allow_inf_nan=False)]
-Spread = Annotated[float, Field(gt=0, le=1000, allow_inf_nan=False)]
-Offset = Annotated[float, Field(ge=-1000, le=1000, allow_inf_nan=False)]
+Level = Annotated[float, Field(ge=-LEVEL_MAX, le=LEVEL_MAX, allow_inf_nan=False)]
+Scale = Annotated[float, Field(gt=0, le=SCALE_MAX, allow_inf_nan=False)]
+Spread = Annotated[float, Field(gt=0, le=SPREAD_MAX, allow_inf_nan=False)]
+Offset = Annotated[float, Field(ge=-OFFSET_MAX, le=OFFSET_MAX, allow_inf_nan=False)]
 
 
 NodeKey = Annotated[str, Field(pattern=r"^[1-9][0-9]{0,4}$")]

@@ -68,10 +68,19 @@ class Service(Protocol):
         """Use and persist it; returns what is now in use."""
         ...
 
+    async def reset_calibration(self) -> Calibration:
+        """Forget the stored one: back to the one a start would use without it (the file handed
+        over, else the scenario's, else the default); returns it."""
+        ...
+
     async def get_anchors(self) -> Sequence[Anchor]: ...
 
     async def put_anchors(self, anchors: Sequence[Anchor]) -> Sequence[Anchor]:
         """Replace the anchors (an empty list means none: relative frame)."""
+        ...
+
+    async def reset_anchors(self) -> Sequence[Anchor]:
+        """No anchors (the relative frame), kept so; returns them (none)."""
         ...
 
     def subscribe_events(

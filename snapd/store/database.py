@@ -121,6 +121,10 @@ class Store:
     def set_calibration(self, calibration: Calibration) -> None:
         self._set_meta("calibration", codec.calibration_to_json(calibration))
 
+    def clear_calibration(self) -> None:
+        """Forget the stored calibration (the next start uses the file, scenario or default)."""
+        self._write(lambda conn: conn.execute("DELETE FROM meta WHERE key = 'calibration'"))
+
     def get_anchors(self) -> list[Anchor] | None:
         """The anchors in use; None if never set (an empty list means: set to none)."""
         text = self._get_meta("anchors")

@@ -14,7 +14,7 @@ from snapd.config import EstimatorSettings, Settings, load_settings
 from snapd.daemon.core import Daemon
 from snapd.daemon.inputs import estimator_inputs
 from snapd.daemon.runner import first_line
-from snapd.domain import CalibrationOrigin, CalibrationSource
+from snapd.domain import Anchor, CalibrationOrigin, CalibrationSource, InvalidRequest
 from snapd.estimator import Calibration
 from snapd.formats import write_calibration_toml
 from snapd.sim import load_scenario
@@ -120,3 +120,53 @@ async def test_the_first_log_line_is_the_first_and_names_the_calibration(
         .getMessage()
         .endswith("relay on sim://paper-exp1?time_scale=20&seed=5, calibration: scenario (paper-exp1)")
     )
+
+
+async def test_reset_goes_back_to_the_scenarios_and_no_anchors_and_sticks(tmp_path: Path) -> None:
+    settings = _settings(tmp_path)
+    d = Daemon(settings)
+    await d.start()
+    try:
+        scenario = load_scenario("paper-exp1").calibration
+        await d.put_calibration(Calibration(a=-25.0, c=-40.0))
+        await d.put_anchors([Anchor(1, 0.0, 0.0), Anchor(2, 6.0, 0.0), Anchor(3, 0.0, 7.0)])
+        assert await d.reset_calibration() == scenario
+        assert d.tracker.calibration == scenario
+        assert (await d.health()).calibration == CalibrationOrigin(CalibrationSource.SCENARIO, "paper-exp1")
+        assert await d.reset_anchors() == []
+        assert d.tracker.anchors == {}
+        # nonsense is refused before anything changes
+        with pytest.raises(InvalidRequest, match=r"calibration\.a: must be negative in dbm"):
+            await d.put_calibration(Calibration(unit="dbm", a=5.0))
+        with pytest.raises(InvalidRequest, match="sensors 1 and 2 are both at"):
+            await d.put_anchors([Anchor(1, 0.0, 0.0), Anchor(2, 0.0, 0.0), Anchor(3, 0.0, 0.0)])
+        assert d.tracker.calibration == scenario
+    finally:
+        await d.stop()
+    # and the next start finds nothing stored
+    store = await AsyncStore.open(tmp_path / "state")
+    try:
+        assert await store.call(Store.get_calibration) is None
+        assert await store.call(Store.get_anchors) == []
+    finally:
+        await store.close()
+
+
+async def test_nonsense_stored_by_an_older_snapd_is_left_unused(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    store = await AsyncStore.open(tmp_path / "state")
+    try:
+        # What PUT accepted before: RSSI rising with distance in dBm, three anchors at one point.
+        await store.call(
+            Store._set_meta, "calibration", '{"unit":"dbm","a":5.0,"b":1.0,"c":-37.7,"sigma_db":3.9}'
+        )
+        await store.call(Store.set_anchors, [Anchor(k, 0.0, 0.0) for k in (1, 2, 3)])
+        with caplog.at_level(logging.WARNING, logger="snapd.daemon.inputs"):
+            calibration, anchors, sources = await estimator_inputs(EstimatorSettings(), store, None)
+    finally:
+        await store.close()
+    assert (calibration, anchors, sources.calibration) == (Calibration(), {}, CalibrationOrigin())
+    assert "the stored calibration is not used" in caplog.text
+    assert "must be negative in dbm" in caplog.text
+    assert "the stored anchors are not used: sensors 1 and 2 are both at (0, 0)" in caplog.text

@@ -65,6 +65,17 @@ BAD: list[tuple[str, str, dict[str, str], bytes | None, str]] = [
     ("POST", "/api/v1/rounds", {}, b'{"polls": ' + b"[" * 100_000 + b"]" * 100_000 + b"}", JSON),
     ("PUT", "/api/v1/calibration", {}, b'{"nodes": ' + b'{"1": ' * 50_000 + b"0" + b"}" * 50_001, JSON),
     ("PUT", "/api/v1/anchors", {}, b"[" + b"0," * 450_000 + b"0]", JSON),  # 900 kB of values
+    # nonsense that used to be stored: RSSI rising with distance in dBm, three anchors at one spot
+    ("PUT", "/api/v1/calibration", {}, b'{"unit": "dbm", "a": 5}', JSON),
+    (
+        "PUT",
+        "/api/v1/anchors",
+        {},
+        b'[{"id": 1, "x": 0, "y": 0}, {"id": 2, "x": 0, "y": 0}, {"id": 3, "x": 0, "y": 0}]',
+        JSON,
+    ),
+    ("PUT", "/api/v1/anchors", {}, b'[{"id": 1, "x": 0, "y": 0}, {"id": 2, "x": 5, "y": 0}]', JSON),
+    ("GET", "/api/v1/query/region", {"xmin": "5", "ymin": "0", "xmax": "0", "ymax": "1"}, None, JSON),
 ]
 
 
@@ -90,6 +101,9 @@ async def test_every_endpoint_answers_a_bad_request_with_a_json_4xx(tmp_path: Pa
         status, health = await daemon.get("/api/v1/health")
         assert status == 200
         assert health["status"] == "ok"
-        # none of it started a round, and nothing reached the log as a bug
+        # none of it started a round or changed the calibration or anchors, and nothing reached
+        # the log as a bug
         assert (await daemon.get("/api/v1/rounds"))[1]["total"] == 0
+        assert (await daemon.get("/api/v1/anchors"))[1] == []
+        assert (await daemon.get("/api/v1/calibration"))[1]["unit"] == "adc"  # the scenario's
         assert "Traceback" not in daemon.log()

@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +16,7 @@ import pytest
 from snapd.cli import locate as command
 from snapd.errors import EXIT_USAGE, SnapdError
 from snapd.estimator.synthetic import random_layout, simulate
+from tests.timeouts import TIMEOUT_SCALE
 
 
 def _run(argv: list[str]) -> int:
@@ -111,13 +115,50 @@ def test_bad_calibration_and_anchors_are_clear_errors(tmp_path: Path) -> None:
     anchors.write_text("id,x,y\n1,0,0\n2,1,0\n77,0,1\n", encoding="utf-8")
     with pytest.raises(SnapdError, match="sensor 77 has no measurements"):
         _run([str(meas), "--anchors", str(anchors)])
-    anchors.write_text("id,x,y\n1,0,0\n", encoding="utf-8")
-    with pytest.raises(SnapdError, match=r"a\.csv: the absolute frame needs at least 3 anchors"):
-        _run([str(meas), "--anchors", str(anchors), "--frame", "absolute"])
+    # Too few, on one line, or at one spot: refused whatever the frame asked for (two anchors
+    # used to fall back to the relative frame silently).
+    for rows, says in [
+        ("1,0,0\n", r"a\.csv: too few anchors: 1 given"),
+        ("1,0,0\n2,1,0\n", r"a\.csv: too few anchors: 2 given"),
+        ("1,0,0\n2,1,1\n3,2,2\n", "the 3 anchors lie on one line"),
+        ("1,0,0\n2,0,0\n3,2,2\n", r"sensors 1 and 2 are both at \(0, 0\)"),
+    ]:
+        anchors.write_text("id,x,y\n" + rows, encoding="utf-8")
+        for frame in (["--frame", "absolute"], []):
+            with pytest.raises(SnapdError, match=says) as info:
+                _run([str(meas), "--anchors", str(anchors), *frame])
+            assert info.value.exit_code == EXIT_USAGE
+    cal.write_text('[calibration]\nunit = "dbm"\na = 5\n', encoding="utf-8")
+    with pytest.raises(SnapdError, match=r"field 'calibration\.a': must be negative in dbm") as info:
+        _run([str(meas), "--calibration", str(cal)])
+    assert info.value.exit_code == EXIT_USAGE
     with pytest.raises(SnapdError, match="--anchors"):
         _run([str(meas), "--frame", "absolute"])
     with pytest.raises(SystemExit):  # argparse: "argument --first-readings: must be a whole number ..."
         _run([str(meas), "--first-readings", "0"])
+
+
+def test_input_that_places_nothing_is_one_clear_line_and_exit_1(tmp_path: Path) -> None:
+    # One link between two sensors: nothing can be placed. It used to print numpy's
+    # "RuntimeWarning: invalid value encountered in subtract" and exit 0 with converged false.
+    meas = tmp_path / "one.csv"
+    meas.write_text("round,t,tx,rx,seq,rssi\n1,0,1,2,0,-50\n", encoding="utf-8")
+    cal = tmp_path / "cal.toml"
+    cal.write_text(CAL_TOML, encoding="utf-8")
+    proc = subprocess.run(
+        [sys.executable, "-m", "snapd.cli", "locate", str(meas), "--calibration", str(cal)],
+        capture_output=True,
+        text=True,
+        timeout=120 * TIMEOUT_SCALE,
+        check=False,
+        env={**os.environ, "PYTHONWARNINGS": "default"},
+    )
+    assert proc.returncode == 1, proc.stderr
+    assert proc.stdout == ""
+    assert proc.stderr.splitlines() == [
+        f"snapd locate: {meas}: no sensor could be placed (2 sensors, links: 1; flagged too_few_links):"
+        " more sensors or links are needed"
+    ]
 
 
 def test_duplicate_rows_are_counted_not_double_weighted(

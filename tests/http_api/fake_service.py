@@ -163,11 +163,19 @@ class FakeService:
         self.calibration = calibration
         return calibration
 
+    async def reset_calibration(self) -> Calibration:
+        self.calibration = Calibration()
+        return self.calibration
+
     async def get_anchors(self) -> Sequence[Anchor]:
         return self.anchors
 
     async def put_anchors(self, anchors: Sequence[Anchor]) -> Sequence[Anchor]:
         self.anchors = list(anchors)
+        return self.anchors
+
+    async def reset_anchors(self) -> Sequence[Anchor]:
+        self.anchors = []
         return self.anchors
 
     def subscribe_events(

@@ -145,9 +145,43 @@ async def test_query_within_and_region(client: Client) -> None:
     assert 0.5 < within["nodes"][1]["p_inside"] < 1.0
     region = await (await client.get("/api/v1/query/region?xmin=-1&ymin=-1&xmax=5&ymax=1")).json()
     assert [n["id"] for n in region["nodes"]] == [1, 2]
-    # Any two opposite corners make the same box.
-    flipped = await (await client.get("/api/v1/query/region?xmin=5&ymin=1&xmax=-1&ymax=-1")).json()
-    assert flipped == region
+    # A maximum below its minimum is refused, naming it (it used to be swapped silently).
+    flipped = await client.get("/api/v1/query/region?xmin=5&ymin=-1&xmax=-1&ymax=1")
+    assert flipped.status == 422
+    assert (await flipped.json())["detail"] == [{"field": "xmax", "problem": "xmax (-1) is below xmin (5)"}]
+    upside = await client.get("/api/v1/query/region?xmin=-1&ymin=1&xmax=5&ymax=-1")
+    assert (await upside.json())["detail"] == [{"field": "ymax", "problem": "ymax (-1) is below ymin (1)"}]
+    # an empty box of zero width is a box
+    assert (await client.get("/api/v1/query/region?xmin=0&ymin=-1&xmax=0&ymax=1")).status == 200
+
+
+@pytest.mark.parametrize(
+    ("body", "field", "says"),
+    [
+        ({"unit": "dbm", "a": 5.0}, "a", "must be negative in dbm"),
+        ({"unit": "adc", "a": -30.0, "c": 300.0}, "a", "must be positive in adc"),
+        ({"unit": "adc", "c": 300.0}, "a", "must be positive in adc"),  # the dbm default a is no adc slope
+        ({"unit": "dbm", "nodes": {"4": {"a": 12.0}}}, "nodes.4.a", "must be negative in dbm"),
+        ({"nodes": {"70000": {"c": -40.0}}}, "nodes", "sensor id 70000 is outside 1..65534"),
+    ],
+)
+async def test_a_calibration_against_physics_is_422_naming_the_field(
+    client: Client, service: FakeService, body: dict[str, object], field: str, says: str
+) -> None:
+    answer = await client.put("/api/v1/calibration", json=body)
+    assert answer.status == 422, await answer.text()
+    [problem] = (await answer.json())["detail"]
+    assert problem["field"] == field
+    assert says in problem["problem"]
+    assert service.calibration == Calibration()  # unchanged
+
+
+async def test_delete_calibration_goes_back(client: Client, service: FakeService) -> None:
+    assert (await client.put("/api/v1/calibration", json={"a": -30.0, "c": -45.0})).status == 200
+    answer = await client.delete("/api/v1/calibration")
+    assert answer.status == 200
+    assert (await answer.json())["a"] == -23.0
+    assert service.calibration == Calibration()
 
 
 async def test_calibration_round_trip(client: Client, service: FakeService) -> None:
@@ -166,14 +200,42 @@ async def test_calibration_round_trip(client: Client, service: FakeService) -> N
 
 
 async def test_anchors_round_trip(client: Client, service: FakeService) -> None:
-    anchors = [{"id": 1, "x": 0.0, "y": 0.0}, {"id": 7, "x": 10.0, "y": -3.5}]
+    anchors = [{"id": 1, "x": 0.0, "y": 0.0}, {"id": 7, "x": 10.0, "y": -3.5}, {"id": 8, "x": 0.0, "y": 6.0}]
     assert (await client.put("/api/v1/anchors", json=anchors)).status == 200
-    assert service.anchors == [Anchor(1, 0.0, 0.0), Anchor(7, 10.0, -3.5)]
+    assert service.anchors == [Anchor(1, 0.0, 0.0), Anchor(7, 10.0, -3.5), Anchor(8, 0.0, 6.0)]
     assert await (await client.get("/api/v1/anchors")).json() == anchors
     twice = await client.put("/api/v1/anchors", json=[anchors[0], anchors[0]])
     assert (twice.status, (await twice.json())["detail"][0]["problem"]) == (422, "sensor 1 is listed twice")
-    assert (await client.put("/api/v1/anchors", json=[])).status == 200
+    # DELETE: back to none (the relative frame)
+    gone = await client.delete("/api/v1/anchors")
+    assert (gone.status, await gone.json()) == (200, [])
     assert service.anchors == []
+    assert (await client.put("/api/v1/anchors", json=[])).status == 200
+
+
+async def _anchor_problem(client: Client, anchors: list[dict[str, float]]) -> str:
+    answer = await client.put("/api/v1/anchors", json=anchors)
+    assert answer.status == 422, await answer.text()
+    detail = (await answer.json())["detail"]
+    assert detail[0]["field"] == "(body)"
+    problem: str = detail[0]["problem"]
+    return problem
+
+
+async def test_anchors_that_cannot_fix_a_frame_are_422_saying_why(
+    client: Client, service: FakeService
+) -> None:
+    same = [{"id": k, "x": 0.0, "y": 0.0} for k in (1, 2, 3)]
+    assert "sensors 1 and 2 are both at (0, 0)" in await _anchor_problem(client, same)
+    two = [{"id": 1, "x": 0.0, "y": 0.0}, {"id": 2, "x": 5.0, "y": 0.0}]
+    assert (await _anchor_problem(client, two)).startswith("too few anchors: 2 given")
+    assert (await _anchor_problem(client, two[:1])).startswith("too few anchors: 1 given")
+    line = [{"id": k, "x": 1.0 * k, "y": 2.0 * k + 1.0} for k in (1, 2, 3, 4)]
+    assert "the 4 anchors lie on one line" in await _anchor_problem(client, line)
+    assert service.anchors == []  # nothing was stored
+    # off the line by a centimetre over 8 m: a frame, if a weak one
+    near = [*line[:3], {"id": 4, "x": 4.0, "y": 9.01}]
+    assert (await client.put("/api/v1/anchors", json=near)).status == 200
 
 
 async def test_truth_only_in_simulation(client: Client, service: FakeService) -> None:

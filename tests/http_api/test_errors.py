@@ -114,9 +114,9 @@ def test_every_endpoint_has_a_bad_request_above() -> None:
 
 
 async def test_405_says_what_is_allowed(client: Client) -> None:
-    answer = await client.delete("/api/v1/anchors")
+    answer = await client.patch("/api/v1/anchors", json=[])
     assert answer.status == 405
-    assert set(answer.headers["Allow"].split(",")) >= {"GET", "PUT"}
+    assert set(answer.headers["Allow"].split(",")) >= {"GET", "PUT", "DELETE"}
 
 
 async def test_a_body_over_the_limit_is_413(client: Client) -> None:
@@ -155,6 +155,8 @@ async def test_the_token_guards_every_state_change(token_client: Client) -> None
         ("POST", "/api/v1/rounds/1/stop"),
         ("PUT", "/api/v1/calibration"),
         ("PUT", "/api/v1/anchors"),
+        ("DELETE", "/api/v1/calibration"),
+        ("DELETE", "/api/v1/anchors"),
     ]:
         body = await _error(token_client, method, path, 401, json={})
         assert body["error"] == "unauthorized"

@@ -14,7 +14,8 @@ from benchmarks.reliability.daemon import DaemonProcess
 pytestmark = pytest.mark.slow
 
 SIM_URL = "sim://paper-exp1?time_scale=20&seed=3"
-HOSTILE = {"unit": "adc", "a": -23.0, "b": 1.0, "c": 100000.0, "sigma_db": 3.9}
+# Still accepted (within every bound, a's sign right for dBm), still absurd: 100,000 dBm at 1 m.
+HOSTILE = {"unit": "dbm", "a": -23.0, "b": 1.0, "c": 100000.0, "sigma_db": 3.9, "nodes": {}}
 
 
 async def test_a_solve_that_crashes_fails_the_round_and_the_next_one_runs(tmp_path: Path) -> None:
