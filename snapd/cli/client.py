@@ -20,6 +20,7 @@ import argparse
 import http.client
 import json
 import os
+import re
 import socket
 import urllib.parse
 from collections.abc import Iterator, Mapping
@@ -34,6 +35,7 @@ TIMEOUT_S = 10.0  # one answer; the event stream waits longer (see STREAM_TIMEOU
 # The stream gets a comment line every http.sse_heartbeat_s (15 s by default): silence for this
 # long means the connection is dead, and the stream is reopened.
 STREAM_TIMEOUT_S = 60.0
+OPENING = re.compile(r": boot (?P<boot>\S+?)(?:, after (?P<after>\S+))?")
 
 
 class DaemonUnreachable(SnapdError):
@@ -215,8 +217,10 @@ class Client:
     def events(self, last_event_id: str | None = None) -> Iterator[Event]:
         """The event stream from ``last_event_id`` (or from now), until the daemon ends it.
 
-        Comment lines (the heartbeat) and a block with no data (the opening ``retry:``) are not
-        events. Raises DaemonUnreachable when the connection cannot be made or dies silently."""
+        First an ``open`` pseudo-event from the stream's opening comment (its id: the last event
+        before the stream, when it replays nothing; else None). Other comment lines (the
+        heartbeat) and blocks with no data are not events. Raises DaemonUnreachable when the
+        connection cannot be made or dies silently."""
         path = f"{API}/events"
         headers = self._headers(None)
         headers["Accept"] = "text/event-stream"
@@ -250,6 +254,11 @@ class Client:
                     kind, event_id, data = "message", None, list[str]()
                     continue
                 if text.startswith(":"):
+                    # The opening comment, ": boot B[, after ID]": an "open" pseudo-event whose id
+                    # is where a stream that replays nothing starts (heartbeats are skipped).
+                    opening = OPENING.fullmatch(text)
+                    if opening is not None:
+                        yield Event("open", opening.group("after"), None)
                     continue
                 field, _, value = text.partition(":")
                 value = value.removeprefix(" ")

@@ -110,13 +110,17 @@ def watch(client: Client, args: argparse.Namespace) -> int:
     down_since: float | None = None
     while True:
         try:
-            if fetch:
-                # The state first, then only changes: a new stream (or a reset) may have missed some.
-                if show(client.get("/positions")):
-                    return 0
-                fetch = False
             for event in client.events(last_id):
                 down_since = None
+                if event.kind == "open":
+                    # The stream is open: read the state now (what changes after it comes on the
+                    # stream), unless the stream resumes from an event already shown.
+                    last_id = event.id or last_id
+                    if fetch:
+                        fetch = False
+                        if show(client.get("/positions")):
+                            return 0
+                    continue
                 if event.id:
                     last_id = event.id
                 if event.kind == "reset":
@@ -125,7 +129,10 @@ def watch(client: Client, args: argparse.Namespace) -> int:
                 if event.kind == "positions" and isinstance(event.data, dict) and show(event.data):
                     return 0
             else:
-                time.sleep(0.5)  # the daemon ended the stream: reopen it from the last id
+                # The daemon ended the stream: reopen it from the last id (with none yet, read
+                # the state again, since what passed meanwhile cannot be replayed).
+                fetch = fetch or last_id is None
+                time.sleep(0.5)
         except DaemonUnreachable:
             if shown == 0:
                 raise  # no daemon to begin with: say so at once

@@ -39,6 +39,12 @@ def status_rows(
         ("link", f"{health.get('link')}  {health.get('serial')}"),
         ("sensors", health.get("nodes")),
     ]
+    origin = health.get("calibration")
+    if isinstance(origin, dict) and origin.get("source"):
+        text = str(origin["source"]) + (f" ({origin['name']})" if origin.get("name") else "")
+        if origin["source"] == "default":
+            text += ": the built-in model, so the positions' scale is a guess (snapd calibration set FILE)"
+        rows.append(("calibration", text))
     if running is None:
         rows.append(("round", "none running"))
     else:

@@ -36,8 +36,8 @@ COMMANDS = (
 
 
 class Daemon:
-    def __init__(self, tmp: Path, env: dict[str, str] | None = None) -> None:
-        self.port = free_port()
+    def __init__(self, tmp: Path, env: dict[str, str] | None = None, port: int | None = None) -> None:
+        self.port = port or free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.log_path = tmp / "snapd.log"
         self.proc = spawn(
@@ -151,8 +151,9 @@ def test_bad_usage_is_exit_2_naming_it(
 def test_status_and_nodes(daemon: Daemon, capsys: pytest.CaptureFixture[str]) -> None:
     code, out, _ = run(capsys, "status", "--url", daemon.url)
     assert code == 0
-    assert "link       up  sim://paper-exp1" in out
-    assert "sensors    5" in out
+    assert "link         up  sim://paper-exp1" in out
+    assert "sensors      5" in out
+    assert "calibration  scenario (paper-exp1)" in out  # the embedded network's own
     code, out, _ = run(capsys, "nodes", "--url", daemon.url)
     assert code == 0
     lines = out.splitlines()
@@ -345,3 +346,52 @@ async def test_reset_on_a_daemon_without_delete_says_so(
         f"snapd calibration: the daemon at {url} cannot reset its calibration (DELETE /api/v1/calibration:"
         " 405, an older snapd): set one with snapd calibration set FILE\n"
     )
+
+
+@pytest.mark.timeout(240)
+def test_a_watch_outlives_a_restart_of_the_daemon(tmp_path: Path) -> None:
+    """`snapd positions --watch --json`: the daemon restarts under it (its events cannot be
+    replayed: a reset), and the watch goes on with the new process's positions."""
+    first = Daemon(tmp_path)
+    watch: subprocess.Popen[str] | None = None
+    try:
+        first.wait_for("/health", lambda h: h["nodes"] >= 5)
+        watch = subprocess.Popen(
+            [sys.executable, "-m", "snapd.cli", "positions", "--watch", "--json", "--url", first.url],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        assert watch.stdout is not None
+        assert json.loads(watch.stdout.readline())["stage"] == "none"  # the state at the start
+        kill(first.proc, signal.SIGTERM)
+        second = Daemon(tmp_path, port=first.port)
+        try:
+            second.wait_for("/health", lambda h: h["nodes"] >= 5)
+            request = urllib.request.Request(
+                second.url + "/api/v1/rounds",
+                data=b'{"polls": 2}',
+                headers={"Content-Type": "application/json"},
+                method="POST",
+            )
+            with urllib.request.urlopen(request, timeout=10) as resp:
+                assert resp.status == 202
+            # The watch reads the new state (after the reset) and then the round's positions.
+            deadline = time.monotonic() + 120
+            stages: list[str] = []
+            while "streaming" not in stages and "final" not in stages and time.monotonic() < deadline:
+                line = watch.stdout.readline()
+                if not line:
+                    break
+                stages.append(json.loads(line)["stage"])
+            assert "streaming" in stages or "final" in stages, stages
+        finally:
+            kill(second.proc, signal.SIGTERM)
+    finally:
+        kill(first.proc, signal.SIGTERM)
+        if watch is not None:
+            kill(watch, signal.SIGTERM)
+            for stream in (watch.stdout, watch.stderr):
+                if stream is not None:
+                    stream.close()
