@@ -18,7 +18,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     show = sub.add_parser("show", help="the calibration in use")
     put = sub.add_parser("set", help="use this calibration TOML (checked here first); the daemon keeps it")
     put.add_argument("file", metavar="FILE", help="a calibration TOML (snapd calibrate writes one)")
-    reset = sub.add_parser("reset", help="forget the one set: back to the scenario's or the default model")
+    reset = sub.add_parser(
+        "reset",
+        help="forget the one set: back to the one handed over (--calibration), the scenario's or the default",
+    )
     for each in (show, put, reset):
         add_connection_options(each)
 
@@ -44,8 +47,13 @@ def execute(args: argparse.Namespace) -> int:
         used = client.get("/calibration")
     if args.json:
         print_json(used)
-    else:
-        sys.stdout.write(render(used))
+        return 0
+    # Where it came from: the daemon's health says (a daemon before that field: not shown).
+    origin = client.get("/health").get("calibration")
+    if isinstance(origin, dict) and origin.get("source"):
+        name = f" ({origin['name']})" if origin.get("name") else ""
+        used = {**used, "source": f"{origin['source']}{name}"}
+    sys.stdout.write(render(used))
     return 0
 
 

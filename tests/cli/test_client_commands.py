@@ -230,8 +230,8 @@ def test_calibration_set_show_and_a_bad_file(
     )
     code, out, _ = run(capsys, "calibration", "set", str(good), "--url", daemon.url)
     assert code == 0
-    assert "unit   dbm (dBm)" in out
-    assert "sigma  4.25 dB" in out
+    assert "unit    dbm (dBm)" in out
+    assert "sigma   4.25 dB" in out
     assert daemon.get("/calibration")["a"] == -27.5
     code, out, _ = run(capsys, "calibration", "show", "--json", "--url", daemon.url)
     assert json.loads(out)["c"] == -41.0
@@ -242,6 +242,15 @@ def test_calibration_set_show_and_a_bad_file(
     assert str(bad) in err
     assert "a" in err
     assert daemon.get("/calibration")["a"] == -27.5  # nothing was sent
+    code, out, _ = run(capsys, "calibration", "show", "--url", daemon.url)
+    assert "source  stored" in out
+    # Reset: back to the scenario's own (paper-exp1 reads raw ADC values).
+    code, out, _ = run(capsys, "calibration", "reset", "--url", daemon.url)
+    assert code == 0
+    assert "unit    adc (ADC counts)" in out
+    assert "sigma   20.92 ADC counts" in out
+    assert "source  scenario (paper-exp1)" in out
+    assert daemon.get("/calibration")["unit"] == "adc"
 
 
 def test_positions_watch_on_a_terminal_redraws_a_table(daemon: Daemon) -> None:
