@@ -53,7 +53,15 @@ _OTHER: tuple[tuple[str, str, str, str, str, str], ...] = (
         " starts with a `retry:` hint and a comment line naming the id it starts after; idle streams"
         " get a comment line as a heartbeat. Neither is an event: every event has data.",
     ),
-    ("GET", "/metrics", "get_metrics", "Prometheus metrics", "text/plain", "Text exposition format 0.0.4."),
+    (
+        "GET",
+        "/metrics",
+        "get_metrics",
+        "Prometheus metrics",
+        "text/plain",
+        "Prometheus' text format 0.0.4, or OpenMetrics 1.0.0 when the Accept header prefers"
+        " application/openmetrics-text (docs/metrics.md lists every metric).",
+    ),
     ("GET", "/openapi.json", "get_openapi", "This document", "application/json", "OpenAPI 3.1."),
     ("GET", "/", "get_page", "The live map page", "text/html", "The map of the sensors' positions."),
 )
