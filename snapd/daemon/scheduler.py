@@ -324,7 +324,13 @@ class RoundScheduler:
     async def _persist(self, run: _Run) -> None:
         r = run.round
         run.round = await self._store.call(
-            Store.update_round, r.id, state=r.state, reason=r.reason, progress=r.progress, tx_power=r.tx_power
+            Store.update_round,
+            r.id,
+            state=r.state,
+            reason=r.reason,
+            progress=r.progress,
+            tx_power=r.tx_power,
+            started_at=r.started_at,
         )
 
     async def _flush(self, run: _Run) -> None:
@@ -334,7 +340,9 @@ class RoundScheduler:
             run.dirty.clear()
             r = run.round
             try:
-                await self._store.call(Store.update_round, r.id, state=r.state, progress=r.progress)
+                await self._store.call(
+                    Store.update_round, r.id, state=r.state, progress=r.progress, started_at=r.started_at
+                )
             except StoreError as err:  # the round's own store failure ends it; progress waits
                 log.warning("round %d: progress not recorded: %s", r.id, err)
             await asyncio.sleep(self._flush_interval_s)

@@ -383,16 +383,19 @@ def builtin_scenarios() -> list[str]:
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
-    """A built-in scenario by name, or a scenario TOML file by path."""
+    """A built-in scenario by name, or a scenario TOML file by path. A built-in name wins over a
+    file or folder of that name in the working directory unless the argument is a path: it has a
+    ``/`` or ends in ``.toml`` (``./hall`` is the file, ``hall`` the built-in scenario)."""
     text_name = str(name_or_path)
     path = Path(text_name)
-    if not (text_name.endswith(".toml") or path.exists() or "/" in text_name):
-        if text_name not in builtin_scenarios():
-            raise InputFileError(
-                text_name,
-                f"no such scenario (built in: {', '.join(builtin_scenarios())}; or give a .toml path)",
-            )
+    is_path = isinstance(name_or_path, Path) or "/" in text_name or text_name.endswith(".toml")
+    if not is_path and text_name in builtin_scenarios():
         path = _builtin_dir() / f"{text_name}.toml"
+    elif not (is_path or path.exists()):
+        raise InputFileError(
+            text_name,
+            f"no such scenario (built in: {', '.join(builtin_scenarios())}; or give a .toml path)",
+        )
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:

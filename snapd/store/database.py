@@ -14,6 +14,7 @@ import sqlite3
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import replace
+from datetime import datetime
 from pathlib import Path
 from typing import IO, Any, TypeVar
 
@@ -194,17 +195,19 @@ class Store:
         reason: str | None = None,
         progress: RoundProgress | None = None,
         tx_power: int | None = None,
+        started_at: datetime | None = None,
     ) -> Round:
-        """Change what is given; entering RUNNING stamps ``started_at``, a final state ``ended_at``."""
+        """Change what is given; entering RUNNING stamps ``started_at`` once (``started_at`` if
+        given: the time the caller already showed), a final state ``ended_at``."""
         sets: list[str] = []
         params: list[Any] = []
         now = time.time()
         if state is not None:
             sets.append("state = ?")
             params.append(state.value)
-            if state is RoundState.RUNNING:
+            if state is RoundState.RUNNING or started_at is not None:
                 sets.append("started_at = coalesce(started_at, ?)")
-                params.append(now)
+                params.append(now if started_at is None else codec.to_epoch(started_at))
             if state.final:
                 sets.append("ended_at = coalesce(ended_at, ?)")
                 params.append(now)

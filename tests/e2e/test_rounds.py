@@ -73,6 +73,10 @@ async def test_discover_then_a_round_locates_the_sensors(tmp_path: Path) -> None
         actives = [data["id"] for kind, data in events if kind == "node" and data["state"] == "active"]
         assert actives == [1, 2, 3, 4, 5]  # each sensor active once, in turn
         assert any(kind == "round" and data["state"] == "running" for kind, data in events)
+        # started_at is set once: what the running round showed is what the finished one keeps
+        # (the store used to stamp its own, later time when the round completed).
+        shown = {data["started_at"] for kind, data in events if kind == "round" and data["started_at"]}
+        assert shown == {ended["started_at"]}, shown
         estimate = {n["id"]: (n["x"], n["y"]) for n in positions["nodes"]}
         errors = aligned_errors(estimate, load_scenario("paper-exp1").truth())
         # 5 sensors in 6 x 7 m, sensor 5 biased, shadowing 2.5 dB: this channel realization (seed

@@ -184,3 +184,23 @@ def test_the_hall_relay_hears_everyone_but_not_every_pair_hears_each_other() -> 
     i, j = np.triu_indices(len(pos), 1)
     pairs = margin(pos[i], pos[j])
     assert 0.05 < (pairs < 0).mean() < 0.5
+
+
+def test_a_built_in_name_wins_over_a_folder_of_that_name(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # `snapd run --serial sim://hall` from a folder holding anything named "hall" used to fail
+    # with "hall: cannot read it: [Errno 21] Is a directory".
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "hall").mkdir()
+    (tmp_path / "office").write_text("not a scenario", encoding="utf-8")
+    assert load_scenario("hall").name == "hall"
+    assert load_scenario("office").name == "office"
+    assert parse_sim_url("sim://hall").scenario == "hall"
+    # A path is a path: a "/" or a .toml ending.
+    with pytest.raises(InputFileError, match="hall"):
+        load_scenario("./hall")
+    builtin = Path(load_scenario("paper-exp1").source).read_text(encoding="utf-8")
+    (tmp_path / "mine.toml").write_text(builtin, encoding="utf-8")
+    (tmp_path / "mine").write_text(builtin, encoding="utf-8")
+    assert load_scenario("mine.toml").name == load_scenario("mine").name == "paper-exp1"
