@@ -153,6 +153,7 @@ class Health:
     uptime_s: float = 0.0
     version: str = ""
     calibration: CalibrationOrigin = field(default_factory=CalibrationOrigin)
+    link_reason: str | None = None  # why the link is down (None while up), e.g. "cannot open: ..."
 
 
 NodeState = Literal["idle", "active", "passive", "failed", "unsupported"]

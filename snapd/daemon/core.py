@@ -402,6 +402,7 @@ class Daemon:
             uptime_s=time.monotonic() - self._started,
             version=__version__,
             calibration=self.sources.calibration,
+            link_reason=None if up else (self._link.reason if self._link is not None else "starting"),
         )
 
     async def nodes(self) -> Sequence[NodeInfo]:

@@ -142,6 +142,7 @@ class HealthOut(OutModel):
     uptime_s: float
     version: str
     calibration: CalibrationOriginOut
+    link_reason: str | None = Field(description="why the link is down (null while it is up)")
 
 
 class NodeOut(OutModel):

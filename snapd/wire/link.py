@@ -17,6 +17,7 @@ import contextlib
 import enum
 import logging
 import random
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Literal, TypeVar
@@ -85,6 +86,10 @@ class NotAcknowledged(LinkError):
     """The relay did not acknowledge a frame, however often it was resent."""
 
 
+RETRY_LOG_EVERY_S = 60.0
+"""While the port cannot be opened, at most one log line this often (the first at once)."""
+
+
 class SerialLink:
     """Stop-and-wait link to the relay over one serial port, reconnecting by itself.
 
@@ -107,9 +112,13 @@ class SerialLink:
         tap: Callable[[str, bytes], None] | None = None,
         baudrate: int = DEFAULT_BAUD,
         framing: Literal["hdlc", "sf"] = "hdlc",
+        retry_log_every_s: float = RETRY_LOG_EVERY_S,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         """``baudrate`` applies to a URL that names none (a plain device path). ``framing`` is
-        the URL's (``sf@`` is SerialForwarder packets); for an opener function, it is given."""
+        the URL's (``sf@`` is SerialForwarder packets); for an opener function, it is given.
+        While the port cannot be opened, the reason is logged at once, then at most once every
+        ``retry_log_every_s`` (by ``clock``), and once more when it opens."""
         if isinstance(opener, str):
             url = opener
             # A bad URL is a ConfigError now, not a reconnect loop later.
@@ -155,6 +164,10 @@ class SerialLink:
         self._state_listeners: list[Callable[[LinkEvent], None]] = []
         self._supervisor: asyncio.Task[None] | None = None
         self._first_open: asyncio.Future[Exception | None] | None = None
+        self.retry_log_every_s = retry_log_every_s
+        self._clock = clock
+        self.reason: str | None = "not started"
+        """Why the link is down (None while it is up): the last open failure or what took it down."""
 
     # -- public surface -------------------------------------------------------------------------
 
@@ -298,6 +311,7 @@ class SerialLink:
         """Open, read until the port fails, go down, back off, reopen: forever, until cancelled."""
         delays = backoff_delays(self.reconnect_min_s, self.reconnect_max_s)
         failures = 0
+        first_failed = last_logged = 0.0
         while True:
             try:
                 conn = await self._opener()
@@ -308,11 +322,34 @@ class SerialLink:
                 self._counts["open_failures"] += 1
                 failures += 1
                 delay = next(delays)
-                level = logging.WARNING if failures == 1 else logging.DEBUG
-                log.log(level, "%s: cannot open (%s); retrying in %.2f s", self.name, err, delay)
+                self.reason = f"cannot open: {err}"
+                now = self._clock()
+                if failures == 1:
+                    first_failed = last_logged = now
+                    log.warning("%s: cannot open (%s); retrying in %.2f s", self.name, err, delay)
+                elif now - last_logged >= self.retry_log_every_s:
+                    # A bounded rate, whatever the backoff: one line a minute while it fails.
+                    last_logged = now
+                    log.warning(
+                        "%s: still cannot open after %d attempts in %.0f s (%s); retrying every %.2f s",
+                        self.name,
+                        failures,
+                        now - first_failed,
+                        err,
+                        delay,
+                    )
+                else:
+                    log.debug("%s: cannot open (%s); retrying in %.2f s", self.name, err, delay)
                 await asyncio.sleep(delay)
                 continue
             self._first_opened(None)
+            if failures:
+                log.info(
+                    "%s: opened after %d failed attempts in %.0f s",
+                    self.name,
+                    failures,
+                    self._clock() - first_failed,
+                )
             failures = 0
             delays = backoff_delays(self.reconnect_min_s, self.reconnect_max_s)
             try:
@@ -397,6 +434,7 @@ class SerialLink:
 
     def _set_state(self, state: LinkState, reason: str) -> None:
         self._state = state
+        self.reason = None if state is LinkState.UP else reason
         if state is LinkState.UP:
             self._up.set()
             log.info("%s: link up", self.name)

@@ -73,8 +73,26 @@ async def test_alive_with_the_cable_pulled(daemon: Daemon) -> None:
     assert daemon.sim is not None
     daemon.sim.unplug()
     await wait_until(lambda: daemon.link.state is LinkState.DOWN, 10.0)
-    assert (await daemon.health()).link == "down"
+    health = await daemon.health()
+    assert health.link == "down"
+    assert health.link_reason is not None  # why: the simulator's unplug, as the link saw it
     assert daemon.alive()  # a link down is not a reason to be restarted
+    await daemon.sim.plug()
+    await wait_until(lambda: daemon.link.state is LinkState.UP, 20.0)
+    assert (await daemon.health()).link_reason is None
+
+
+async def test_health_says_why_a_port_that_cannot_be_opened_is_down(tmp_path: Path) -> None:
+    d = Daemon(_settings(tmp_path, **{"serial.url": str(tmp_path / "ttyNOPE")}))
+    await d.start()
+    try:
+        health = await d.health()
+        assert health.link == "down"
+        assert health.link_reason is not None
+        assert health.link_reason.startswith("cannot open: ")
+        assert "ttyNOPE" in health.link_reason
+    finally:
+        await d.stop()
 
 
 async def test_reload_applies_settings_and_a_bad_file_changes_nothing(daemon: Daemon, tmp_path: Path) -> None:

@@ -443,3 +443,37 @@ async def test_a_cancelled_send_leaves_the_link_ready_for_the_next() -> None:
         assert link.counters()["acks"] == 1
     finally:
         await link.stop()
+
+
+async def test_open_failures_are_logged_with_their_reason_at_a_bounded_rate(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    # `snapd run --serial /dev/ttyNOPE` logged one warning and then nothing. Now: the first
+    # failure at once, then at most one line a minute (the link's clock, 5 s per attempt here),
+    # and one line when the port opens; link.reason says why meanwhile.
+    opener = FakeOpener()
+    opener.failures = [OSError("[Errno 2] No such file or directory: '/dev/ttyNOPE'")] * 100
+    now = [0.0]
+
+    def clock() -> float:
+        now[0] += 5.0
+        return now[0]
+
+    link = SerialLink(opener, reconnect_min_s=0.001, reconnect_max_s=0.001, clock=clock)
+    with caplog.at_level(logging.INFO, logger="snapd.wire.link"):
+        await link.start()
+        assert link.reason is not None
+        assert "No such file or directory" in link.reason
+        await link.wait_up(30)
+        assert link.reason is None  # up
+        await link.stop()
+    lines = [r.getMessage() for r in caplog.records if r.name == "snapd.wire.link"]
+    failing = [line for line in lines if "cannot open" in line]
+    # 100 failures over 500 s of the clock: the first, then one each 60 s (8 more), never more.
+    assert len(failing) == 9, failing
+    assert all("No such file or directory" in line for line in failing)
+    assert "still cannot open after 13 attempts in 60 s" in failing[1]
+    assert [line for line in lines if "opened after" in line] == [
+        "serial link: opened after 100 failed attempts in 500 s"
+    ]
+    assert link.reason == "stopped"
