@@ -19,18 +19,19 @@ def links_for(measurements: Measurements, mode: str, *, first: int | None = None
     the average of the first five readings).
     """
     m = measurements
-    tx, rx, rssi = m.tx, m.rx, m.rssi
+    tx, rx, rssi, channel = m.tx, m.rx, m.rssi, m.channel
     if first is not None:
         keep = _first_per_link(m, first)
         tx, rx, rssi = tx[keep], rx[keep], rssi[keep]
+        channel = None if channel is None else channel[keep]
     n = m.n_nodes
     if mode == "separate":
-        return group_links(n, tx, rx, rssi)
+        return group_links(n, tx, rx, rssi, channel=channel)
     if mode == "merge":
-        return group_links(n, tx, rx, rssi, symmetric=True)
+        return group_links(n, tx, rx, rssi, symmetric=True, channel=channel)
     if mode != "average":
         raise ValueError(f"unknown bidirectional mode {mode!r}")
-    directed = group_links(n, tx, rx, rssi)
+    directed = group_links(n, tx, rx, rssi, channel=channel)
     pair = np.minimum(directed.tx, directed.rx).astype(np.int64) * n + np.maximum(directed.tx, directed.rx)
     uniq, inv, dirs = np.unique(pair, return_inverse=True, return_counts=True)
     mean = np.bincount(inv, weights=directed.mean) / dirs
@@ -48,7 +49,19 @@ def links_for(measurements: Measurements, mode: str, *, first: int | None = None
         count=count,
         spread=spread.astype(np.float64),
         symmetric=np.ones(uniq.shape[0], dtype=np.bool_),
+        channels=None
+        if directed.channels is None
+        else np.maximum.reduceat(directed.channels[np.argsort(inv, kind="stable")], _starts(inv)).astype(
+            np.int64
+        ),
     )
+
+
+def _starts(inv: np.ndarray) -> np.ndarray:
+    """Where each group begins among the sorted group indices (every group has a member)."""
+    counts = np.bincount(inv)
+    starts: np.ndarray = np.r_[0, np.cumsum(counts)[:-1]]
+    return starts
 
 
 def _first_per_link(m: Measurements, first: int) -> np.ndarray:

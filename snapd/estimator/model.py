@@ -37,6 +37,11 @@ LN10 = math.log(10.0)
 # Distances below this are clipped in log10(d): two sensors are never closer than their antennas,
 # and the clip keeps the model finite when an iterate puts two nodes on top of each other.
 MIN_DISTANCE_M = 0.05
+# Share of a link's static shadowing variance common to every radio channel; the rest changes
+# from channel to channel (frequency-selective multipath). Measured on an all-pairs recording on
+# 8 channels at 2.4 GHz: 6.1 dB shared, 4.7 dB per (link, channel). A calibration's sigma_db is
+# the single-channel spread; a link measured on K channels keeps shared + (1 - shared) / K of it.
+CHANNEL_SHARED = 6.1**2 / (6.1**2 + 4.7**2)
 
 
 class MeasurementError(UsageError):
@@ -94,6 +99,7 @@ class Measurements:
     rssi : (k,) float64, in ``unit``
     unit : "dbm" or "adc", the unit of ``rssi`` (the calibration's unit)
     duplicates : number of samples dropped as exact repeats (same tx, rx, round, seq and t)
+    channel : (k,) int64 radio channel label of each sample (0: not recorded), or None
     """
 
     node_ids: npt.NDArray[np.int64]
@@ -102,6 +108,7 @@ class Measurements:
     rssi: FloatArray
     unit: str = "dbm"
     duplicates: int = 0
+    channel: npt.NDArray[np.int64] | None = None
 
     def __post_init__(self) -> None:
         k = self.rssi.shape[0]
@@ -120,6 +127,8 @@ class Measurements:
             )
         if np.unique(self.node_ids).shape[0] != n:
             raise MeasurementError("node_ids must be unique")
+        if self.channel is not None and self.channel.shape != (k,):
+            raise MeasurementError("channel must be a 1-D array as long as rssi")
 
     @property
     def n_nodes(self) -> int:
@@ -176,6 +185,7 @@ class Measurements:
         tx: list[int] = []
         rx: list[int] = []
         values: list[float] = []
+        channels: list[int] = []
         seen: set[RepeatKey] = set()
         duplicates = 0
         for k, sample in enumerate(samples):
@@ -191,8 +201,12 @@ class Measurements:
             values.append(_to_unit(sample, unit, where))
             tx.append(int(sample.tx))
             rx.append(int(sample.rx))
+            channels.append(int(getattr(sample, "channel", None) or 0))
         m = cls.from_arrays(tx, rx, values, unit=unit, nodes=nodes)
-        return cls(m.node_ids, m.tx, m.rx, m.rssi, unit, duplicates)
+        labels = np.asarray(channels, dtype=np.int64)
+        # One channel (or none recorded) is the single-channel case: no channel array at all.
+        several = np.unique(labels[labels > 0]).shape[0] > 1
+        return cls(m.node_ids, m.tx, m.rx, m.rssi, unit, duplicates, labels if several else None)
 
 
 @dataclass(frozen=True, slots=True)
@@ -205,8 +219,10 @@ class Links:
     tx, rx : (m,) intp, node indices (for a symmetric link, tx < rx and the order carries no meaning)
     mean : (m,) float64, mean RSSI of the link's samples (in dB: averaging in dB, not in metres)
     count : (m,) int64, number of samples behind ``mean``
-    spread : (m,) float64, sample variance within the link (0 when count == 1)
+    spread : (m,) float64, sample variance within the link (0 when count == 1); with channels,
+        within each (link, channel), pooled
     symmetric : (m,) bool, True when both directions were combined into this link
+    channels : (m,) int64, on how many radio channels the link was measured (all 1 without them)
     """
 
     n_nodes: int
@@ -216,6 +232,13 @@ class Links:
     count: npt.NDArray[np.int64]
     spread: FloatArray
     symmetric: npt.NDArray[np.bool_]
+    channels: npt.NDArray[np.int64] | None = None
+
+    def channel_count(self) -> npt.NDArray[np.int64]:
+        """On how many channels each link was measured (1 without channel data)."""
+        if self.channels is None:
+            return np.ones(self.size, dtype=np.int64)
+        return self.channels
 
     @property
     def size(self) -> int:
@@ -241,14 +264,31 @@ class Links:
 
 
 def group_links(
-    n_nodes: int, tx: IntArray, rx: IntArray, rssi: FloatArray, *, symmetric: bool = False
+    n_nodes: int,
+    tx: IntArray,
+    rx: IntArray,
+    rssi: FloatArray,
+    *,
+    symmetric: bool = False,
+    channel: npt.NDArray[np.int64] | None = None,
 ) -> Links:
-    """Aggregate samples per link; with ``symmetric`` the two directions of a pair form one link."""
+    """Aggregate samples per link; with ``symmetric`` the two directions of a pair form one link.
+
+    With ``channel`` (each sample's channel label), a link's samples are first reduced per
+    channel (their mean in dB) and the link's mean is the power (mW) average of its channels'
+    means, in dB: each channel weighs the same however many of its polls came back. The power
+    average, not the dB one: a calibration without per-channel entries describes each link's
+    power-averaged mean over its channels, and measured on lab-2g4's radio (8 channels, one poll
+    each, 40 networks) it locates slightly better: 2.08 m against 2.17 m for the dB mean (paired
+    difference 0.09 +- 0.07 m; one channel: 2.79 m). docs/estimation.md, "Channels".
+    """
     if symmetric:
         a, b = np.minimum(tx, rx), np.maximum(tx, rx)
     else:
         a, b = tx, rx
     key = a.astype(np.int64) * n_nodes + b
+    if channel is not None:
+        return _group_channels(n_nodes, key, rssi, channel, symmetric)
     uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     sums = np.bincount(inverse, weights=rssi, minlength=uniq.shape[0])
     mean = sums / counts
@@ -263,6 +303,40 @@ def group_links(
         count=counts.astype(np.int64),
         spread=spread.astype(np.float64),
         symmetric=np.full(uniq.shape[0], symmetric, dtype=np.bool_),
+    )
+
+
+def _group_channels(
+    n_nodes: int,
+    key: npt.NDArray[np.int64],
+    rssi: FloatArray,
+    channel: npt.NDArray[np.int64],
+    symmetric: bool,
+) -> Links:
+    sub = np.unique(np.stack([key, channel.astype(np.int64)], axis=1), axis=0, return_inverse=True)
+    pairs, inv = sub[0], np.asarray(sub[1]).reshape(-1)
+    counts_c = np.bincount(inv, minlength=pairs.shape[0])
+    mean_c = np.bincount(inv, weights=rssi, minlength=pairs.shape[0]) / counts_c
+    dev = rssi - mean_c[inv]
+    ss_c = np.bincount(inv, weights=dev * dev, minlength=pairs.shape[0])
+    uniq, link_of, k = np.unique(pairs[:, 0], return_inverse=True, return_counts=True)
+    # The power (mW) mean of the channels' means, in dB, each channel weighing the same.
+    top = np.maximum.reduceat(mean_c, np.r_[0, np.cumsum(k)[:-1]])  # pairs are sorted by link
+    power = np.bincount(link_of, weights=10.0 ** ((mean_c - top[link_of]) / 10.0)) / k
+    mean = top + 10.0 * np.log10(power)
+    count = np.bincount(link_of, weights=counts_c).astype(np.int64)
+    ss = np.bincount(link_of, weights=ss_c)
+    dof = np.bincount(link_of, weights=counts_c - 1)
+    spread = np.where(dof > 0, ss / np.maximum(dof, 1), 0.0)
+    return Links(
+        n_nodes=n_nodes,
+        tx=(uniq // n_nodes).astype(np.intp),
+        rx=(uniq % n_nodes).astype(np.intp),
+        mean=mean.astype(np.float64),
+        count=count,
+        spread=spread.astype(np.float64),
+        symmetric=np.full(uniq.shape[0], symmetric, dtype=np.bool_),
+        channels=k.astype(np.int64),
     )
 
 

@@ -22,6 +22,7 @@ import scipy.sparse as sp
 
 from snapd.estimator.batch.normal_equations import LinearSolver, NormalAssembler, PatternGrew, UpperMatrix
 from snapd.estimator.model import (
+    CHANNEL_SHARED,
     LN10,
     MIN_DISTANCE_M,
     Channel,
@@ -466,9 +467,15 @@ def rss_sigma(
     measured in both directions shares its static shadowing, so each direction carries it twice
     (the two together then inform like one link, not two independent ones). ``static_scale``
     (m,) multiplies each link's static std (heteroscedastic shadowing, ``shadowing.static_scale``).
+
+    A link measured on K radio channels averages the frequency-selective part of its shadowing
+    over them: its static variance is sigma² (shared + (1 - shared) / K), ``shared`` the part
+    common to all channels (``model.CHANNEL_SHARED``, measured at 2.4 GHz). So the weights, the
+    covariances and the Cramér-Rao bound follow the number of channels of each link.
     """
     fast = links.pooled_fast_variance()
-    static = np.full(links.size, sigma_static_db**2)
+    k = links.channel_count().astype(np.float64)
+    static = sigma_static_db**2 * np.where(k > 1, CHANNEL_SHARED + (1.0 - CHANNEL_SHARED) / k, 1.0)
     if static_scale is not None:
         static = static * static_scale**2
     if separate_pairs:
