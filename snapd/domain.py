@@ -12,10 +12,10 @@ the daemon's own trouble (-> 503 with its message); anything else is a bug (-> a
 from __future__ import annotations
 
 import enum
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
-from typing import Literal, Protocol
+from typing import Any, Literal, Protocol
 
 from snapd.errors import SnapdError
 
@@ -178,24 +178,75 @@ class NodeInfo:
 
 
 @dataclass(frozen=True, slots=True)
+class Ellipse:
+    """A 95 % confidence ellipse: semi-axes in metres, the major axis's angle from +x in degrees."""
+
+    major_m: float
+    minor_m: float
+    angle_deg: float
+
+
+@dataclass(frozen=True, slots=True)
+class NodeOffsets:
+    """A sensor's estimated radio offsets in dB, each with its std (None: not computed).
+
+    ``total_db`` is transmit + receive: how much hotter than the calibration a link through this
+    sensor reads. ``tx_db`` (its frames read hotter by others) and ``rx_db`` (it reads others
+    hotter) apart only when the solve kept the two directions of each link separate; pooled
+    directions determine only their sum.
+    """
+
+    total_db: float
+    total_std_db: float | None = None
+    tx_db: float | None = None
+    rx_db: float | None = None
+    tx_std_db: float | None = None
+    rx_std_db: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
 class NodePosition:
+    """One sensor's estimate; what the estimator computed beyond x, y, cov is None when it did not.
+
+    ``reasons`` pairs each of ``flags`` with why it was raised, in words for people (the page's
+    tooltips): ``(("biased", "transmits and receives 6.1 dB hot (std 1.2 dB)"),)``.
+    """
+
     id: int
     x: float
     y: float
     cov: Cov2 = ZERO_COV
     localizable: bool = True
     flags: tuple[str, ...] = ()
+    reasons: tuple[tuple[str, str], ...] = ()
+    links: int | None = None  # distinct neighbours measured
+    ellipse: Ellipse | None = None
+    crb_m: float | None = None  # the Cramer-Rao bound on its position error (m)
+    offsets: NodeOffsets | None = None
+    residual_rms: float | None = None  # RMS of its links' whitened residuals
 
 
 @dataclass(frozen=True, slots=True)
 class Positions:
-    """The positions JSON (docs/formats.md) plus the round it belongs to."""
+    """The positions JSON (docs/formats.md) plus the round it belongs to.
+
+    ``reflection_p``: the probability that the whole relative layout is the mirror image of the
+    truth. ``scale_known`` is False when nothing fixed the scale (the default calibration and no
+    anchors): the layout's shape holds, its size in metres does not. ``calibration`` and
+    ``calibration_origin``: the calibration the solve used and where it came from. ``info``: the
+    solve's details (method, cost, iterations, ...). The mappings are never mutated.
+    """
 
     nodes: tuple[NodePosition, ...] = ()
     frame: Literal["relative", "absolute"] = "relative"
     stage: Literal["none", "streaming", "final"] = "none"  # "none": nothing estimated yet
     round: int | None = None
     updated_at: datetime | None = None
+    reflection_p: float | None = None
+    scale_known: bool = True
+    calibration: Mapping[str, Any] | None = None  # its values, as GET /api/v1/calibration gives them
+    calibration_origin: CalibrationOrigin | None = None  # where that calibration came from
+    info: Mapping[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, slots=True)

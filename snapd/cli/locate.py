@@ -11,9 +11,17 @@ from typing import Any
 from snapd.cli import solver_flags
 from snapd.cli.progress import Progress
 from snapd.config import EstimatorSettings, load_settings
+from snapd.domain import CalibrationOrigin, CalibrationSource
 from snapd.errors import InputFileError, SnapdError, UsageError
 from snapd.estimator import Calibration, LocateOptions, MeasurementError, locate
-from snapd.formats import default_model_note, read_anchors_csv, read_calibration_toml, read_measurements_csv
+from snapd.formats import (
+    default_model_note,
+    from_estimate,
+    positions_to_dict,
+    read_anchors_csv,
+    read_calibration_toml,
+    read_measurements_csv,
+)
 from snapd.logs import numeric_warnings_logged
 
 log = logging.getLogger(__name__)
@@ -119,7 +127,14 @@ def execute(args: argparse.Namespace) -> int:
             f"{args.measurements}: no sensor could be placed ({placed_none} sensors, links: {links};"
             f" flagged {', '.join(flags) or 'not localizable'}): more sensors or links are needed"
         )
-    text = positions_text(positions.to_json())
+    origin = (
+        CalibrationOrigin(CalibrationSource.HANDED, settings.calibration)
+        if settings.calibration
+        else CalibrationOrigin(CalibrationSource.DEFAULT)
+    )
+    # The default model's note above says why the scale may be wrong; the JSON says so too.
+    served = from_estimate(positions, stage="final", calibration=calibration, origin=origin)
+    text = positions_text(positions_to_dict(served))
     if args.output is None:
         sys.stdout.write(text)
         return 0

@@ -204,7 +204,7 @@ class Daemon:
             self.sim = await EmbeddedSimulator.start(sc, seed=seed, time_scale=scale, baudrate=baud)
             device = self.sim.device_path
             time_scale = self.sim.core.clock.time_scale
-        self._tracker = Tracker(calibration, anchors, s.estimator)
+        self._tracker = Tracker(calibration, anchors, s.estimator, origin=lambda: self.sources.calibration)
         self._link = SerialLink(
             device,
             ack_timeout_s=s.serial.ack_timeout_s,

@@ -24,20 +24,17 @@ from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
 from functools import partial
-from typing import Literal
 
 from snapd import estimator as est
 from snapd.config import EstimatorSettings
-from snapd.domain import NodePosition, Positions, Sample
+from snapd.domain import CalibrationOrigin, Positions, Sample
 from snapd.errors import SnapdError
 from snapd.estimator import Calibration, RecursiveEstimator, RecursiveOptions
+from snapd.formats import Stage, from_estimate
 from snapd.logs import numeric_warnings_logged
 
 log = logging.getLogger(__name__)
-
-Stage = Literal["streaming", "final"]
 
 MIN_PLACED = 3
 """Streaming positions are published once this many sensors are localizable (a triangle)."""
@@ -56,24 +53,6 @@ def recursive_options(settings: EstimatorSettings) -> RecursiveOptions:
         huber_k=None if settings.huber_k == "none" else settings.huber_k,
         offsets=settings.offsets,
         anchor_sigma_m=settings.anchor_sigma_m,
-    )
-
-
-def to_service(result: est.Positions, *, stage: Stage, round_id: int | None) -> Positions:
-    """The estimator's result as the daemon's ``Positions`` (the positions JSON of docs/formats.md)."""
-    nodes = tuple(
-        NodePosition(
-            id=n.id,
-            x=float(n.x),
-            y=float(n.y),
-            cov=((float(n.cov[0][0]), float(n.cov[0][1])), (float(n.cov[1][0]), float(n.cov[1][1]))),
-            localizable=n.localizable,
-            flags=tuple(n.flags),
-        )
-        for n in sorted(result.nodes, key=lambda n: n.id)
-    )
-    return Positions(
-        nodes=nodes, frame=result.frame, stage=stage, round=round_id, updated_at=datetime.now(UTC)
     )
 
 
@@ -199,8 +178,11 @@ class Tracker:
         calibration: Calibration,
         anchors: Mapping[int, tuple[float, float]],
         settings: EstimatorSettings,
+        *,
+        origin: Callable[[], CalibrationOrigin] = CalibrationOrigin,
     ) -> None:
         self.calibration = calibration
+        self._origin = origin  # where the calibration in use came from (the daemon keeps it)
         self.anchors = dict(anchors)
         self.settings = settings
         self._executor = self._new_executor()
@@ -261,10 +243,18 @@ class Tracker:
         )
         future = self._submit(job)
         self._pending.add(future)
-        future.add_done_callback(partial(self._updated, round_id, on_positions))
+        future.add_done_callback(partial(self._updated, round_id, on_positions, self._used()))
+
+    def _used(self) -> tuple[Calibration, CalibrationOrigin]:
+        """The calibration a job is sent with, and its origin: what its positions say they used."""
+        return self.calibration, self._origin()
 
     def _updated(
-        self, round_id: int, on_positions: Callable[[Positions], None], future: asyncio.Future[_Result]
+        self,
+        round_id: int,
+        on_positions: Callable[[Positions], None],
+        used: tuple[Calibration, CalibrationOrigin],
+        future: asyncio.Future[_Result],
     ) -> None:
         self._pending.discard(future)
         if future.cancelled():
@@ -280,17 +270,18 @@ class Tracker:
             self.failures += 1
             log.warning("round %d: streaming update failed: %s", round_id, result.error)
         elif result.positions is not None:
-            on_positions(to_service(result.positions, stage="streaming", round_id=round_id))
+            on_positions(self._served(result.positions, "streaming", round_id, used))
 
     async def solve(self, round_id: int, samples: Sequence[Sample]) -> Positions:
         """The round's batch solve (stage ``final``), after every update queued before it.
 
         Raises SolveFailed with the estimator's reason.
         """
+        used = self._used()
         job = partial(
             _solve_in_worker,
             list(samples),
-            self.calibration,
+            used[0],
             dict(self.anchors),
             self.settings.locate_options(),
         )
@@ -303,7 +294,16 @@ class Tracker:
         if result.error is not None or result.positions is None:
             self.failures += 1
             raise SolveFailed(result.error or "no positions")
-        return to_service(result.positions, stage="final", round_id=round_id)
+        # Its scale_known says whether the scale is a guess; the daemon's per-round note on the
+        # default model logs it (Daemon._calibration_note).
+        return self._served(result.positions, "final", round_id, used)
+
+    @staticmethod
+    def _served(
+        result: est.Positions, stage: Stage, round_id: int, used: tuple[Calibration, CalibrationOrigin]
+    ) -> Positions:
+        """The estimator's result as served: what ``snapd locate`` writes for the same solve."""
+        return from_estimate(result, stage=stage, calibration=used[0], origin=used[1], round_id=round_id)
 
     def _submit(self, job: Callable[[], _Result]) -> asyncio.Future[_Result]:
         loop = asyncio.get_running_loop()

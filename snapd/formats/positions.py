@@ -1,14 +1,18 @@
-"""The positions CSV: a sensor's id, x and y in metres, and optionally the time."""
+"""The positions CSV (a sensor's id, x and y in metres, and optionally the time) and the positions
+JSON (one writer for ``snapd locate``, the API and the store)."""
 
 from __future__ import annotations
 
 import csv
+import json
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import IO
+from typing import IO, Any, Literal
 
+from snapd.domain import CalibrationOrigin, CalibrationSource, Ellipse, NodeOffsets, NodePosition, Positions
 from snapd.errors import InputFileError
 from snapd.formats.cells import dict_rows, float_cell, format_cell, int_cell
 
@@ -130,3 +134,172 @@ def read_anchors_csv(path: str | Path) -> dict[int, tuple[float, float]]:
     if problem is not None:
         raise InputFileError(str(path), problem)
     return anchors
+
+
+# -- the positions JSON -----------------------------------------------------------------------
+# One writer for every positions JSON snapd produces: `snapd locate`'s file, the API's answers and
+# events, and the store's copy. Optional keys appear only when their value is known.
+
+
+def positions_to_dict(positions: Positions) -> dict[str, Any]:
+    """The positions JSON (docs/formats.md) as a dict ready for ``json.dumps``.
+
+    Raises ValueError for a sensor without finite coordinates (every sensor listed has them)."""
+    out: dict[str, Any] = {
+        "frame": positions.frame,
+        "stage": positions.stage,
+        "round": positions.round,
+        "updated_at": _iso(positions.updated_at),
+        "scale_known": positions.scale_known,
+    }
+    if positions.reflection_p is not None:
+        out["reflection_p"] = positions.reflection_p
+    if positions.calibration is not None:
+        origin = positions.calibration_origin or CalibrationOrigin()
+        out["calibration"] = {**positions.calibration, "source": origin.source.value, "name": origin.name}
+    out["nodes"] = [_node_to_dict(n) for n in positions.nodes]
+    out["info"] = _finite(dict(positions.info))
+    return out
+
+
+def positions_to_json(positions: Positions) -> str:
+    """The positions JSON as compact text (no NaN or infinity: those are null or refused)."""
+    return json.dumps(positions_to_dict(positions), separators=(",", ":"), allow_nan=False)
+
+
+def _node_to_dict(n: NodePosition) -> dict[str, Any]:
+    if not (math.isfinite(n.x) and math.isfinite(n.y)):
+        raise ValueError(f"sensor {n.id}: positions must be finite")
+    out: dict[str, Any] = {
+        "id": n.id,
+        "x": n.x,
+        "y": n.y,
+        "cov": [list(n.cov[0]), list(n.cov[1])],
+        "localizable": n.localizable,
+        "flags": list(n.flags),
+        "flag_reasons": dict(n.reasons),
+    }
+    if n.links is not None:
+        out["links"] = n.links
+    if n.ellipse is not None:
+        out["ellipse"] = {
+            "major_m": n.ellipse.major_m,
+            "minor_m": n.ellipse.minor_m,
+            "angle_deg": n.ellipse.angle_deg,
+        }
+    if n.crb_m is not None:
+        out["crb_m"] = n.crb_m
+    if n.offsets is not None:
+        o = n.offsets
+        out["offset_db"] = o.total_db
+        if o.tx_db is not None and o.rx_db is not None:
+            out["tx_offset_db"] = o.tx_db
+            out["rx_offset_db"] = o.rx_db
+        out["offsets"] = {
+            "total_db": o.total_db,
+            "total_std_db": o.total_std_db,
+            "tx_db": o.tx_db,
+            "rx_db": o.rx_db,
+            "tx_std_db": o.tx_std_db,
+            "rx_std_db": o.rx_std_db,
+        }
+    if n.residual_rms is not None:
+        out["residual_rms"] = n.residual_rms
+    return out
+
+
+def positions_from_dict(data: Mapping[str, Any]) -> Positions:
+    """A positions JSON read back (the store's copy; keys it lacks take their defaults)."""
+    updated = data.get("updated_at")
+    reflection = data.get("reflection_p")
+    calibration = data.get("calibration")
+    return Positions(
+        nodes=tuple(_node_from_dict(n) for n in data.get("nodes", ())),
+        frame="absolute" if data.get("frame") == "absolute" else "relative",
+        stage=_stage(data.get("stage", "final")),
+        round=None if data.get("round") is None else int(data["round"]),
+        updated_at=None if updated is None else datetime.fromisoformat(str(updated)).astimezone(UTC),
+        reflection_p=None if reflection is None else float(reflection),
+        scale_known=bool(data.get("scale_known", True)),
+        calibration=None
+        if calibration is None
+        else {k: v for k, v in calibration.items() if k not in ("source", "name")},
+        calibration_origin=None if calibration is None else _origin(calibration),
+        info=dict(data.get("info") or {}),
+    )
+
+
+def _origin(calibration: Mapping[str, Any]) -> CalibrationOrigin:
+    try:
+        source = CalibrationSource(calibration.get("source", "default"))
+    except ValueError:
+        source = CalibrationSource.DEFAULT
+    name = calibration.get("name")
+    return CalibrationOrigin(source, None if name is None else str(name))
+
+
+def positions_from_json(text: str) -> Positions:
+    return positions_from_dict(json.loads(text))
+
+
+def _stage(value: object) -> Literal["none", "streaming", "final"]:
+    if value == "none":
+        return "none"
+    return "streaming" if value == "streaming" else "final"
+
+
+def _node_from_dict(n: Mapping[str, Any]) -> NodePosition:
+    (xx, xy), (yx, yy) = n.get("cov", ((0.0, 0.0), (0.0, 0.0)))
+    ellipse = n.get("ellipse")
+    offsets = n.get("offsets")
+    if offsets is None and n.get("offset_db") is not None:  # written before "offsets" existed
+        offsets = {"total_db": n["offset_db"], "tx_db": n.get("tx_offset_db"), "rx_db": n.get("rx_offset_db")}
+    return NodePosition(
+        id=int(n["id"]),
+        x=float(n["x"]),
+        y=float(n["y"]),
+        cov=((float(xx), float(xy)), (float(yx), float(yy))),
+        localizable=bool(n.get("localizable", True)),
+        flags=tuple(str(f) for f in n.get("flags", ())),
+        reasons=tuple((str(k), str(v)) for k, v in (n.get("flag_reasons") or {}).items()),
+        links=None if n.get("links") is None else int(n["links"]),
+        ellipse=None
+        if ellipse is None
+        else Ellipse(float(ellipse["major_m"]), float(ellipse["minor_m"]), float(ellipse["angle_deg"])),
+        crb_m=_opt_float(n.get("crb_m")),
+        offsets=None
+        if offsets is None
+        else NodeOffsets(
+            total_db=float(offsets["total_db"]),
+            total_std_db=_opt_float(offsets.get("total_std_db")),
+            tx_db=_opt_float(offsets.get("tx_db")),
+            rx_db=_opt_float(offsets.get("rx_db")),
+            tx_std_db=_opt_float(offsets.get("tx_std_db")),
+            rx_std_db=_opt_float(offsets.get("rx_std_db")),
+        ),
+        residual_rms=_opt_float(n.get("residual_rms")),
+    )
+
+
+def _opt_float(value: object) -> float | None:
+    return None if value is None else float(value)  # type: ignore[arg-type]
+
+
+def _iso(when: datetime | None) -> str | None:
+    """ISO 8601 in UTC with a ``Z`` (timestamps in JSON)."""
+    return None if when is None else when.astimezone(UTC).isoformat().replace("+00:00", "Z")
+
+
+def _finite(value: Any) -> Any:
+    """``value`` with every non-finite float made None (JSON has no NaN)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
+
+
+def finite_or_none(value: float | None) -> float | None:
+    return value if value is not None and math.isfinite(value) else None

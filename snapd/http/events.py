@@ -28,6 +28,7 @@ from aiohttp import web
 from pydantic import BaseModel
 
 from snapd.domain import Event, EventStream, LinkStatus, NodeInfo, Positions, Round, StreamReset
+from snapd.formats import positions_to_json
 from snapd.http import schemas as s
 from snapd.http.keys import CLOSING_KEY, SERVICE_KEY, SETTINGS_KEY
 
@@ -53,7 +54,13 @@ def event_model(event: Event) -> BaseModel:
 def encode(event: Event) -> bytes:
     """One SSE message (the JSON has no newlines: one ``data:`` line; ids have none either)."""
     id_line = f"id: {event.id}\n" if event.id else ""
-    return f"event: {event.kind}\n{id_line}data: {event_model(event).model_dump_json()}\n\n".encode()
+    # Positions come from their one writer (the model only describes them), the rest from models.
+    data = (
+        positions_to_json(event.data)
+        if isinstance(event.data, Positions)
+        else event_model(event).model_dump_json()
+    )
+    return f"event: {event.kind}\n{id_line}data: {data}\n\n".encode()
 
 
 class EncodedEvents:

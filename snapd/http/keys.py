@@ -10,7 +10,7 @@ from aiohttp import web
 
 from snapd.config import Settings
 from snapd.domain import Positions
-from snapd.http.schemas import PositionsOut
+from snapd.formats import positions_to_json
 from snapd.http.service import Service
 
 
@@ -34,7 +34,7 @@ class PositionsCache:
 
     def json(self, value: Positions) -> bytes:
         if value is not self._value:
-            self._json = PositionsOut.from_domain(value).model_dump_json().encode()
+            self._json = positions_to_json(value).encode()
             self._value = value
         return self._json
 

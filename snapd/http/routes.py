@@ -18,7 +18,7 @@ from pydantic import BaseModel, ValidationError
 
 from snapd.domain import Anchor, Positions, RoundRequest
 from snapd.errors import InputFileError
-from snapd.formats import anchor_problem, calibration_from_dict
+from snapd.formats import anchor_problem, calibration_from_dict, positions_to_json
 from snapd.http import bodies, query
 from snapd.http import schemas as s
 from snapd.http.keys import POSITIONS_CACHE_KEY, SERVICE_KEY
@@ -121,7 +121,7 @@ async def stop_round(request: web.Request) -> web.Response:
 
 async def get_round_positions(request: web.Request) -> web.Response:
     found = await request.app[SERVICE_KEY].round_positions(round_id(request))
-    return json_ok(s.PositionsOut.from_domain(found))
+    return json_bytes(positions_to_json(found).encode())
 
 
 async def list_measurements(request: web.Request) -> web.Response:

@@ -19,12 +19,12 @@ from snapd.domain import (
     ROUNDS_PAGE_MAX,
     CalibrationSource,
     MeasurementsPage,
-    NodePosition,
     Positions,
     Round,
     RoundProgress,
     RoundsPage,
 )
+from snapd.formats import positions_to_dict
 from snapd.http.schema_base import (
     BodyModel,
     Flag,
@@ -72,6 +72,7 @@ __all__ = [
     "CalibrationOut",
     "DistanceOut",
     "DistanceQuery",
+    "EllipseOut",
     "EmptyIn",
     "ErrorOut",
     "HealthOut",
@@ -86,6 +87,7 @@ __all__ = [
     "NodeOut",
     "NodePositionOut",
     "NodesOut",
+    "OffsetsOut",
     "PositionsOut",
     "ProgressOut",
     "QueryOut",
@@ -96,6 +98,7 @@ __all__ = [
     "RoundsOut",
     "RoundsQuery",
     "SampleOut",
+    "UsedCalibrationOut",
     "WithinQuery",
 ]
 
@@ -161,44 +164,85 @@ class NodesOut(OutModel):
     nodes: list[NodeOut]
 
 
+class EllipseOut(OutModel):
+    """The 95 % confidence ellipse."""
+
+    major_m: float = Field(description="semi-major axis, m")
+    minor_m: float = Field(description="semi-minor axis, m")
+    angle_deg: float = Field(description="the major axis's angle from +x, degrees counter-clockwise")
+
+
+class OffsetsOut(OutModel):
+    """A sensor's estimated radio offsets (dB), each with its std (null: not computed)."""
+
+    total_db: float = Field(
+        description="transmit + receive: how much hotter than the calibration its links read"
+    )
+    total_std_db: float | None
+    tx_db: float | None = Field(
+        description="its frames read this much hotter (null when directions were pooled)"
+    )
+    rx_db: float | None = Field(
+        description="it reads others this much hotter (null when directions were pooled)"
+    )
+    tx_std_db: float | None
+    rx_std_db: float | None
+
+
 class NodePositionOut(OutModel):
+    """One sensor's estimate. Keys after ``flag_reasons`` appear when the estimator computed them."""
+
     id: int
     x: float
     y: float
     cov: list[list[float]] = Field(description="2x2 covariance in m^2, in the frame of the positions")
     localizable: bool
     flags: list[Flag]
+    flag_reasons: dict[str, str] = Field(description="why each flag was raised, in words, with its figures")
+    links: int | None = Field(default=None, description="distinct neighbours measured")
+    ellipse: EllipseOut | None = None
+    crb_m: float | None = Field(default=None, description="the Cramer-Rao bound on its position error, m")
+    offset_db: float | None = Field(default=None, description="= offsets.total_db")
+    tx_offset_db: float | None = Field(default=None, description="= offsets.tx_db (directions kept separate)")
+    rx_offset_db: float | None = Field(default=None, description="= offsets.rx_db (directions kept separate)")
+    offsets: OffsetsOut | None = None
+    residual_rms: float | None = Field(default=None, description="RMS of its links' whitened residuals")
 
-    @classmethod
-    def from_domain(cls, n: NodePosition) -> NodePositionOut:
-        return cls(
-            id=n.id,
-            x=n.x,
-            y=n.y,
-            cov=[list(n.cov[0]), list(n.cov[1])],
-            localizable=n.localizable,
-            flags=list(n.flags),
-        )
+
+class UsedCalibrationOut(CalibrationOut):
+    """The calibration a solve used (its values as GET /api/v1/calibration gives them) and where
+    it came from (as in GET /api/v1/health)."""
+
+    source: CalibrationSource
+    name: str | None = Field(
+        description="the file's path when handed over, the scenario's name for a scenario's"
+    )
 
 
 class PositionsOut(OutModel):
-    """The positions JSON (docs/formats.md)."""
+    """The positions JSON (docs/formats.md): exactly what ``snapd locate`` writes for the same solve,
+    plus ``round``. Built by the one writer, ``snapd.formats.positions.positions_to_dict``."""
 
     frame: Frame
     stage: Stage
     round: int | None
     updated_at: datetime | None
+    scale_known: bool = Field(
+        description="false when nothing fixed the scale (the default calibration and no anchors):"
+        " the layout's shape holds, its size in metres does not"
+    )
+    reflection_p: float | None = Field(
+        default=None, description="the probability that the relative layout is the mirror image of the truth"
+    )
+    calibration: UsedCalibrationOut | None = None
     nodes: list[NodePositionOut]
+    info: dict[str, Any] = Field(
+        description="the solve's details: method, cost, iterations, outlier links, ..."
+    )
 
     @classmethod
     def from_domain(cls, p: Positions) -> PositionsOut:
-        return cls(
-            frame=p.frame,
-            stage=p.stage,
-            round=p.round,
-            updated_at=p.updated_at,
-            nodes=[NodePositionOut.from_domain(n) for n in p.nodes],
-        )
+        return cls.model_validate(positions_to_dict(p))
 
 
 class RoundIn(BodyModel):

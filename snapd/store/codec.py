@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import json
-import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict
 from datetime import UTC, datetime
-from typing import Any, Literal, cast, get_args
+from typing import cast, get_args
 
-from snapd.domain import Anchor, Cov2, NodePosition, NodeState, Positions, RoundProgress
+from snapd.domain import Anchor, NodeState, RoundProgress
 from snapd.estimator import Calibration
 from snapd.formats import calibration_from_dict, calibration_to_dict
 
@@ -64,63 +63,3 @@ def anchors_to_json(anchors: Sequence[Anchor]) -> str:
 
 def anchors_from_json(text: str) -> list[Anchor]:
     return [Anchor(id=int(a["id"]), x=float(a["x"]), y=float(a["y"])) for a in json.loads(text)]
-
-
-def positions_to_dict(positions: Positions) -> dict[str, Any]:
-    """The positions JSON (docs/formats.md), plus ``round`` and ``updated_at``."""
-    return {
-        "frame": positions.frame,
-        "stage": positions.stage,
-        "round": positions.round,
-        "updated_at": iso(positions.updated_at),
-        "nodes": [
-            {
-                "id": n.id,
-                "x": n.x,
-                "y": n.y,
-                "cov": [list(n.cov[0]), list(n.cov[1])],
-                "localizable": n.localizable,
-                "flags": list(n.flags),
-            }
-            for n in positions.nodes
-        ],
-    }
-
-
-def _cov(raw: Sequence[Sequence[float]]) -> Cov2:
-    (xx, xy), (yx, yy) = raw
-    return ((float(xx), float(xy)), (float(yx), float(yy)))
-
-
-def positions_from_dict(data: Mapping[str, Any]) -> Positions:
-    updated = data.get("updated_at")
-    nodes = tuple(
-        NodePosition(
-            id=int(n["id"]),
-            x=float(n["x"]),
-            y=float(n["y"]),
-            cov=_cov(n.get("cov", ((0.0, 0.0), (0.0, 0.0)))),
-            localizable=bool(n.get("localizable", True)),
-            flags=tuple(str(f) for f in n.get("flags", ())),
-        )
-        for n in data.get("nodes", ())
-    )
-    return Positions(
-        nodes=nodes,
-        frame=cast(Literal["relative", "absolute"], data.get("frame", "relative")),
-        stage=cast(Literal["none", "streaming", "final"], data.get("stage", "final")),
-        round=None if data.get("round") is None else int(data["round"]),
-        updated_at=None if updated is None else datetime.fromisoformat(str(updated)).astimezone(UTC),
-    )
-
-
-def positions_to_json(positions: Positions) -> str:
-    data = positions_to_dict(positions)
-    for node in data["nodes"]:
-        if not (math.isfinite(node["x"]) and math.isfinite(node["y"])):
-            raise ValueError(f"sensor {node['id']}: positions must be finite (docs/formats.md)")
-    return json.dumps(data, separators=(",", ":"), allow_nan=False)
-
-
-def positions_from_json(text: str) -> Positions:
-    return positions_from_dict(json.loads(text))

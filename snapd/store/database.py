@@ -20,7 +20,9 @@ from typing import IO, Any, TypeVar
 
 from snapd.domain import Anchor, NodeInfo, Positions, Round, RoundProgress, RoundState, Sample
 from snapd.estimator import Calibration
-from snapd.formats import write_measurements_csv
+
+# The positions JSON has one writer and one reader (snapd.formats): the store keeps what the API serves.
+from snapd.formats import positions_from_json, positions_to_json, write_measurements_csv
 from snapd.store import codec
 from snapd.store.connection import DB_NAME, Database, StoreError
 
@@ -419,7 +421,7 @@ class Store:
         """Store the round's positions under their stage (``streaming`` or ``final``)."""
         if positions.stage not in ("streaming", "final"):
             raise ValueError(f"positions of stage {positions.stage!r} are not stored")
-        body = codec.positions_to_json(replace(positions, round=round_id))
+        body = positions_to_json(replace(positions, round=round_id))
         updated = codec.to_epoch(positions.updated_at) or time.time()
         self._write(
             lambda conn: conn.execute(
@@ -432,9 +434,9 @@ class Store:
 
     def get_positions(self, round_id: int, stage: str = "final") -> Positions | None:
         rows = self._read("SELECT body FROM positions WHERE round = ? AND stage = ?", (round_id, stage))
-        return codec.positions_from_json(rows[0]["body"]) if rows else None
+        return positions_from_json(rows[0]["body"]) if rows else None
 
     def latest_positions(self) -> Positions | None:
         """The most recent positions of any round (to show at start-up)."""
         rows = self._read("SELECT body FROM positions ORDER BY updated_at DESC, round DESC LIMIT 1")
-        return codec.positions_from_json(rows[0]["body"]) if rows else None
+        return positions_from_json(rows[0]["body"]) if rows else None

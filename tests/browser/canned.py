@@ -57,6 +57,10 @@ def positions_json(shift: float = 0.0) -> dict[str, Any]:
                 "cov": [[0.64, -0.2], [-0.2, 0.3]],
                 "localizable": False,
                 "flags": ["flip_ambiguous"],
+                "flag_reasons": {
+                    "flip_ambiguous": "its mirror image across its neighbours fits the readings nearly as well"
+                },
+                "crb_m": 0.41,
             },
             {
                 "id": 5,
@@ -64,9 +68,27 @@ def positions_json(shift: float = 0.0) -> dict[str, Any]:
                 "y": 2.2,
                 "cov": [[0.5, 0.0], [0.0, 0.5]],
                 "localizable": True,
-                "flags": ["outlier"],
+                "flags": ["outlier", "biased"],
+                "flag_reasons": {
+                    "outlier": "its readings disagree with the model more than chance allows (residual RMS 3.2 sigma)",
+                    "biased": "its radio is off the calibration: transmits +6.1 dB (std 1.2 dB), receives +0.3 dB",
+                },
+                "crb_m": 0.35,
+                "offset_db": 6.4,
+                "offsets": {
+                    "total_db": 6.4,
+                    "total_std_db": 1.3,
+                    "tx_db": 6.1,
+                    "rx_db": 0.3,
+                    "tx_std_db": 1.2,
+                    "rx_std_db": 1.1,
+                },
+                "residual_rms": 3.2,
             },
         ],
+        "scale_known": True,
+        "reflection_p": 0.04,
+        "info": {},
     }
 
 

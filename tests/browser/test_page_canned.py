@@ -224,7 +224,7 @@ async def test_table_sorts_and_copies_as_csv(open_page: PageOpener, canned: tupl
     await page.wait_for_function("document.querySelector('#copy-state').textContent === 'Copied.'")
     csv = await page.evaluate("navigator.clipboard.readText()")
     lines = csv.split("\r\n")
-    assert lines[0] == "id,x,y,major,minor,status,flags,anchor,state,last_seen,battery"
+    assert lines[0] == "id,x,y,major,minor,status,flags,anchor,state,last_seen,battery,crb,offset,residual"
     assert lines[1].startswith("2,5.100,0.000,")
     assert "not localizable,flip_ambiguous" in csv
     assert len([line for line in lines if line]) == 7
@@ -316,4 +316,36 @@ async def test_a_huge_ellipse_does_not_shrink_the_network(
     label = await page.get_attribute("#map g.sensor[data-id='4']", "aria-label")
     assert label is not None
     assert "not localizable (not rigid)" in label
+    assert log.errors == []
+
+
+async def test_what_the_estimator_computed_is_shown_and_explained(
+    open_page: PageOpener, canned: tuple[CannedDaemon, str]
+) -> None:
+    daemon, url = canned
+    page, log = await open_page(url)
+    row = "#table tbody tr[data-id='5']"
+    await page.wait_for_selector(row)
+    cells = await page.eval_on_selector_all(f"{row} > *", "els => els.map(e => e.textContent)")
+    header = await page.eval_on_selector_all("#table th button", "els => els.map(e => e.textContent)")
+    values = dict(zip(header, cells, strict=True))
+    assert (values["bound (m)"], values["offset (dB)"], values["residual RMS"]) == ("0.350", "6.4", "3.20")
+    # Tooltips: each flag says why, the offsets cell gives transmit and receive, headers say what they mean.
+    flags_title = await page.get_attribute(f"{row} td:nth-child(7)", "title") or ""
+    assert "biased: its radio is off the calibration: transmits +6.1 dB" in flags_title
+    assert "outlier: its readings disagree" in flags_title
+    assert "transmit 6.1 ± 1.2 dB" in (await page.get_attribute(f"{row} td:nth-child(13)", "title") or "")
+    assert "Cramér-Rao" in (await page.get_attribute("#table th[data-key='crb'] button", "title") or "")
+    on_map = await page.text_content("#map g.sensor[data-id='5'] > title") or ""
+    assert "Cramér-Rao bound 0.35 m" in on_map
+    assert "biased: its radio is off the calibration" in on_map
+    # The frame line gives the mirror image's probability; the scale is known: no note.
+    assert "mirror image: 4.0 % likely" in await page.inner_text("#frame-name")
+    assert await page.is_hidden("#scale-note")
+    # A default calibration with no anchors: the page says the scale is not known.
+    unknown = positions_json()
+    unknown["scale_known"] = False
+    daemon.publish("positions", unknown)
+    await page.wait_for_selector("#scale-note", state="visible")
+    assert "Scale unknown" in await page.inner_text("#scale-note")
     assert log.errors == []

@@ -24,7 +24,8 @@ pytestmark = [pytest.mark.browser, pytest.mark.asyncio(loop_scope="session")]
 # Sensor 2's battery cell in the table (the last column); FakeService.nodes() says 3000 mV.
 BATTERY_OF_2 = """() => {
     for (const row of document.querySelectorAll('#table tbody tr')) {
-        if (row.cells[0].textContent.trim() === '2') return row.cells[row.cells.length - 1].textContent.trim();
+        const battery = document.querySelector("#table th[data-key='battery']").cellIndex;
+        if (row.cells[0].textContent.trim() === '2') return row.cells[battery].textContent.trim();
     }
     return null;
 }"""

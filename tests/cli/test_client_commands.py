@@ -183,8 +183,9 @@ def test_a_round_from_start_to_final_positions(daemon: Daemon, capsys: pytest.Ca
     assert code == 0
     lines = out.splitlines()
     assert lines[0].startswith(f"final positions of round {number}, relative frame (sensor 1 at the origin")
-    assert lines[1].split() == ["id", "x_m", "y_m", "semi_major_m", "semi_minor_m", "localizable", "flags"]
-    rows = {int(line.split()[0]): line.split() for line in lines[2:]}
+    assert lines[1] == "calibration: scenario"  # the embedded network's, as the positions say
+    assert lines[2].split() == ["id", "x_m", "y_m", "semi_major_m", "semi_minor_m", "localizable", "flags"]
+    rows = {int(line.split()[0]): line.split() for line in lines[3:]}
     served = {n["id"]: n for n in daemon.get("/positions")["nodes"]}
     assert set(rows) == set(served) == {1, 2, 3, 4, 5}
     assert float(rows[2][1]) == pytest.approx(served[2]["x"], abs=0.006)

@@ -184,4 +184,18 @@ def test_the_positions_json_has_one_sensor_per_line_and_reads_back_whole(tmp_pat
     node_lines = [line for line in text.splitlines() if line.startswith('    {"id": ')]
     assert len(node_lines) == len(doc["nodes"]) == 9
     assert [json.loads(line.rstrip(",")) for line in node_lines] == doc["nodes"]
-    assert set(doc) == {"frame", "stage", "nodes", "info"}
+    assert set(doc) == {
+        "frame",
+        "stage",
+        "round",
+        "updated_at",
+        "scale_known",
+        "reflection_p",
+        "calibration",
+        "nodes",
+        "info",
+    }
+    assert (doc["calibration"]["source"], doc["calibration"]["name"]) == (
+        "handed",
+        str(tmp_path / "cal.toml"),
+    )

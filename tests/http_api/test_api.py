@@ -32,6 +32,7 @@ async def test_health_nodes_positions(client: Client) -> None:
         "cov": [[0.09, 0.01], [0.01, 0.16]],
         "localizable": True,
         "flags": [],
+        "flag_reasons": {},
     }
 
 

@@ -227,7 +227,8 @@ export function drawMap(svg, model, options) {
       class: classes.join(" "), transform: `translate(${view.x(s.x).toFixed(1)} ${view.y(s.y).toFixed(1)})`,
       "data-id": s.id, "data-x": s.x, "data-y": s.y, tabindex: 0, role: "img", "aria-label": label,
     }, sensors);
-    title(g, label);
+    const bound = s.crb !== null ? `\nCramér-Rao bound ${fmt(s.crb)} m` : "";
+    title(g, `${label}${bound}${s.reasons ? `\n${s.reasons}` : ""}`);
     el("circle", { class: "focus-ring", r: 15 }, g);
     if (s.active) el("circle", { class: "active-ring", r: 11 }, g);
     if (s.status === "outlier") el("path", { class: "mk outlier", d: "M0,-8 L8,0 L0,8 L-8,0 Z" }, g);

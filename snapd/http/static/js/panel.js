@@ -134,6 +134,7 @@ export function drawFrame(positions, anchors) {
   if (!positions) {
     frame.textContent = "frame: —";
     stage.textContent = "";
+    $("scale-note").hidden = true;
     return;
   }
   frame.replaceChildren("frame: ");
@@ -142,10 +143,20 @@ export function drawFrame(positions, anchors) {
   frame.append(name, positions.frame === "absolute"
     ? ` (fitted to ${anchors.length} anchor${anchors.length === 1 ? "" : "s"})`
     : " (sensor 1 at the origin, sensor 2 on +x, sensor 3 above)");
+  if (Number.isFinite(positions.reflection_p) && positions.frame !== "absolute") {
+    frame.append(` · mirror image: ${(100 * positions.reflection_p).toFixed(positions.reflection_p < 0.1 ? 1 : 0)} % likely`);
+    frame.title = "the probability that the whole layout is the mirror image of the truth (the relative frame fixes the reflection by sensor 3's side)";
+  } else {
+    frame.removeAttribute("title");
+  }
+  const scale = $("scale-note");
+  scale.hidden = positions.scale_known !== false;
   const bits = [];
   if (positions.stage === "none") bits.push("no estimate yet");
   else if (positions.stage) bits.push(`estimate: ${positions.stage}`);
   if (positions.round !== undefined && positions.round !== null) bits.push(`round ${positions.round}`);
   if (positions.updated_at) bits.push(`updated ${clockTime(new Date(positions.updated_at))}`);
+  const cal = positions.calibration;
+  if (cal && cal.source) bits.push(`calibration: ${cal.source}${cal.name ? ` (${cal.name})` : ""}`);
   stage.textContent = bits.join(" · ");
 }

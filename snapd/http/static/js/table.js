@@ -1,18 +1,24 @@
 // The table view: the map's data as sortable rows, and the same rows as CSV.
 
-/** Columns: key, header, kind ("num" sorts numerically and right-aligns, "text" otherwise), digits. */
+/**
+ * Columns: key, header, kind ("num" sorts numerically and right-aligns, "text" otherwise), digits,
+ * and what the column means (the header's tooltip). New columns go last: the CSV keeps its order.
+ */
 export const COLUMNS = [
-  { key: "id", header: "id", kind: "num", digits: 0 },
-  { key: "x", header: "x (m)", kind: "num", digits: 3 },
-  { key: "y", header: "y (m)", kind: "num", digits: 3 },
-  { key: "major", header: "95 % major (m)", kind: "num", digits: 3 },
-  { key: "minor", header: "95 % minor (m)", kind: "num", digits: 3 },
-  { key: "status", header: "status", kind: "text" },
-  { key: "flags", header: "flags", kind: "text" },
-  { key: "anchor", header: "anchor", kind: "text" },
-  { key: "state", header: "node state", kind: "text" },
-  { key: "last_seen", header: "last seen", kind: "text" },
-  { key: "battery", header: "battery (mV)", kind: "num", digits: 0 },
+  { key: "id", header: "id", kind: "num", digits: 0, help: "the sensor's id" },
+  { key: "x", header: "x (m)", kind: "num", digits: 3, help: "estimated x, in the frame named above the map" },
+  { key: "y", header: "y (m)", kind: "num", digits: 3, help: "estimated y, in the frame named above the map" },
+  { key: "major", header: "95 % major (m)", kind: "num", digits: 3, help: "semi-major axis of the 95 % confidence ellipse" },
+  { key: "minor", header: "95 % minor (m)", kind: "num", digits: 3, help: "semi-minor axis of the 95 % confidence ellipse" },
+  { key: "status", header: "status", kind: "text", help: "how the sensor is drawn: localized, not localizable, outlier or silent" },
+  { key: "flags", header: "flags", kind: "text", help: "what the estimator noticed; hover a cell for why" },
+  { key: "anchor", header: "anchor", kind: "text", help: "a sensor whose position is known (it fixes the absolute frame)" },
+  { key: "state", header: "node state", kind: "text", help: "what the sensor last announced" },
+  { key: "last_seen", header: "last seen", kind: "text", help: "when the daemon last heard from it (UTC)" },
+  { key: "battery", header: "battery (mV)", kind: "num", digits: 0, help: "its supply voltage as last announced" },
+  { key: "crb", header: "bound (m)", kind: "num", digits: 3, help: "Cramér-Rao bound: the smallest RMS position error any unbiased estimate can reach from these links" },
+  { key: "offset", header: "offset (dB)", kind: "num", digits: 1, help: "estimated radio offset, transmit + receive: how much hotter than the calibration its links read" },
+  { key: "residual", header: "residual RMS", kind: "num", digits: 2, help: "RMS of its links' residuals in units of the calibration's sigma (about 1 when the model fits)" },
 ];
 
 function cellText(row, column) {
@@ -64,6 +70,7 @@ export function drawTable(table, rows, sort, activeId, onSort) {
       const button = document.createElement("button");
       button.type = "button";
       button.textContent = column.header;
+      button.title = column.help;
       button.addEventListener("click", () => onSort(column.key));
       th.appendChild(button);
       head.appendChild(th);
@@ -83,6 +90,8 @@ export function drawTable(table, rows, sort, activeId, onSort) {
       if (column.key === "id") td.scope = "row";
       if (column.kind === "text") td.className = "text";
       td.textContent = cellText(row, column);
+      const why = row.why && row.why[column.key];
+      if (why) td.title = why;
       tr.appendChild(td);
     }
     body.appendChild(tr);

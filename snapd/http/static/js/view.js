@@ -34,6 +34,24 @@ export function progressFraction(round) {
   return null;
 }
 
+/** Each flag with why it was raised ("biased: transmits +6.1 dB ..."), one per line; "" without flags. */
+export function flagReasons(position) {
+  const flags = (position && Array.isArray(position.flags) && position.flags) || [];
+  const reasons = (position && position.flag_reasons) || {};
+  return flags.map((f) => (reasons[f] ? `${f}: ${reasons[f]}` : String(f))).join("\n");
+}
+
+/** A sensor's offsets in words (transmit and receive apart when known), "" when none were estimated. */
+function offsetText(position) {
+  const o = position.offsets;
+  if (!o || !Number.isFinite(o.total_db)) return "";
+  const std = (v) => (Number.isFinite(v) ? ` ± ${v.toFixed(1)}` : "");
+  const parts = [`total ${o.total_db.toFixed(1)}${std(o.total_std_db)} dB`];
+  if (Number.isFinite(o.tx_db)) parts.push(`transmit ${o.tx_db.toFixed(1)}${std(o.tx_std_db)} dB`);
+  if (Number.isFinite(o.rx_db)) parts.push(`receive ${o.rx_db.toFixed(1)}${std(o.rx_std_db)} dB`);
+  return parts.join(", ");
+}
+
 /** The view model drawMap() takes, from the state main.js keeps. */
 export function mapModel(state) {
   const positions = (state.positions && state.positions.nodes) || [];
@@ -48,6 +66,8 @@ export function mapModel(state) {
       ellipse: ellipse95(p.cov),
       status: statusOf(p, state.nodes.get(Number(p.id))),
       flags: Array.isArray(p.flags) ? p.flags.map(String) : [],
+      reasons: flagReasons(p),
+      crb: Number.isFinite(p.crb_m) ? p.crb_m : null,
       anchor: anchorIds.has(Number(p.id)),
       active: Number(p.id) === active,
     }));
@@ -107,6 +127,10 @@ export function tableRows(state) {
       state: node && node.state !== undefined ? `${node.state}${node.relay ? " (relay)" : ""}${node.warning ? `: ${node.warning}` : ""}` : "",
       last_seen: node && node.last_seen ? utcSeconds(node.last_seen) : "",
       battery: node && Number.isFinite(node.battery_mv ?? node.battery) ? Number(node.battery_mv ?? node.battery) : null,
+      crb: p && Number.isFinite(p.crb_m) ? p.crb_m : null,
+      offset: p && Number.isFinite(p.offset_db) ? p.offset_db : null,
+      residual: p && Number.isFinite(p.residual_rms) ? p.residual_rms : null,
+      why: { flags: p ? flagReasons(p) : "", offset: p ? offsetText(p) : "" },
     };
   });
 }
