@@ -30,8 +30,10 @@ class NodePosition:
     (``outlier``, ``biased``). ``crb_m`` is the relative Cramér-Rao bound of this node (RMS,
     after best alignment, or absolute with anchors) at the estimated layout; ``offset_db`` the
     estimated transmit + receive offset (dB), with ``tx_offset_db`` and ``rx_offset_db`` apart
-    when the directions were kept separate; ``residual_rms`` the RMS of its links' whitened
-    residuals; ``links`` its number of distinct neighbours.
+    when the directions were kept separate, and each one's std (``offset_std_db``,
+    ``tx_offset_std_db``, ``rx_offset_std_db``: conditional on the positions and the other
+    sensors' offsets, a lower bound); ``residual_rms`` the RMS of its links' whitened residuals;
+    ``links`` its number of distinct neighbours.
     """
 
     id: int
@@ -47,6 +49,9 @@ class NodePosition:
     rx_offset_db: float | None = None
     residual_rms: float | None = None
     links: int = 0
+    offset_std_db: float | None = None
+    tx_offset_std_db: float | None = None
+    rx_offset_std_db: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {

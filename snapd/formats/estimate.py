@@ -57,8 +57,11 @@ def _node(n: EstNode) -> NodePosition:
     if n.offset_db is not None and math.isfinite(n.offset_db):
         offsets = NodeOffsets(
             total_db=float(n.offset_db),
+            total_std_db=finite_or_none(n.offset_std_db),
             tx_db=finite_or_none(n.tx_offset_db),
             rx_db=finite_or_none(n.rx_offset_db),
+            tx_std_db=finite_or_none(n.tx_offset_std_db),
+            rx_std_db=finite_or_none(n.rx_offset_std_db),
         )
     ellipse = (
         None if n.ellipse is None else Ellipse(n.ellipse.major_m, n.ellipse.minor_m, n.ellipse.angle_deg)

@@ -79,6 +79,11 @@ def test_what_the_estimator_computed_is_served() -> None:
     hot = next(n for n in doc["nodes"] if n["id"] == 5)
     assert "biased" in hot["flags"]
     assert hot["offsets"]["tx_db"] > 5.0
+    # Each offset with its std (conditional on the positions: a lower bound), the reason with it.
+    stds = [hot["offsets"][k] for k in ("total_std_db", "tx_std_db", "rx_std_db")]
+    assert all(0.0 < v < 5.0 for v in stds), stds
+    assert abs(hot["offsets"]["tx_db"] - 8.0) < 4.0 * hot["offsets"]["tx_std_db"] + 2.0
+    assert f"(std {hot['offsets']['tx_std_db']:.1f} dB)" in hot["flag_reasons"]["biased"]
     assert "transmits +" in hot["flag_reasons"]["biased"]
 
 

@@ -127,6 +127,7 @@ def build(meas: Measurements, fit: Fit, opts: LocateOptions) -> Positions:
             # Conditional std of each offset (positions held): a lower bound, fine for a z-test.
             std_t = 1.0 / np.sqrt(np.maximum(diag[:n], 1e-300))
             offset_std = std_t / math.sqrt(2.0)
+    stds = _offset_stds(res.information, n) if p.offsets else None
     if p.offsets:
         total_offset = res.tx_offset + res.rx_offset
         for k in trust.biased_nodes(total_offset, offset_std):
@@ -172,6 +173,13 @@ def build(meas: Measurements, fit: Fit, opts: LocateOptions) -> Positions:
                 else None,
                 residual_rms=float(math.sqrt(ss[k] / kcount[k])) if kcount[k] else None,
                 links=int(degree[k]),
+                offset_std_db=_std(stds[2], k) if stds is not None else None,
+                tx_offset_std_db=_std(stds[0], k)
+                if stds is not None and opts.bidirectional == "separate"
+                else None,
+                rx_offset_std_db=_std(stds[1], k)
+                if stds is not None and opts.bidirectional == "separate"
+                else None,
             )
         )
     frame: Literal["relative", "absolute"] = "absolute" if fit.absolute else "relative"
@@ -207,6 +215,27 @@ def build(meas: Measurements, fit: Fit, opts: LocateOptions) -> Positions:
         if finite.size:
             info["crb_rms_m"] = float(np.sqrt((finite**2).mean()))
     return Positions(frame=frame, nodes=tuple(nodes), info=info)
+
+
+def _offset_stds(information: sp.spmatrix, n: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Each sensor's transmit, receive and total offset std (dB), conditional on the positions
+    and the other sensors' offsets (its own 2x2 block of the information: a lower bound)."""
+    info = sp.csr_matrix(information)
+    k = np.arange(n)
+    d_t = np.asarray(info[2 * n + k, 2 * n + k]).ravel()
+    d_r = np.asarray(info[3 * n + k, 3 * n + k]).ravel()
+    c = np.asarray(info[2 * n + k, 3 * n + k]).ravel()
+    det = d_t * d_r - c * c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        var_t = np.where(det > 0, d_r / det, np.inf)
+        var_r = np.where(det > 0, d_t / det, np.inf)
+        var_total = np.where(det > 0, (d_t + d_r - 2.0 * c) / det, np.inf)
+    return np.sqrt(var_t), np.sqrt(var_r), np.sqrt(np.maximum(var_total, 0.0))
+
+
+def _std(values: FloatArray, k: int) -> float | None:
+    value = float(values[k])
+    return value if math.isfinite(value) else None
 
 
 def _unknowns(fit: Fit, active: IntArray) -> int:
