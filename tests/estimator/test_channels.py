@@ -60,3 +60,11 @@ def test_the_static_sigma_follows_the_number_of_channels() -> None:
     assert s1**2 == pytest.approx(49.0 + fast1)
     assert s8**2 == pytest.approx(49.0 * (CHANNEL_SHARED + (1 - CHANNEL_SHARED) / 8) + fast8)
     assert pytest.approx(0.627, abs=1e-3) == CHANNEL_SHARED
+
+
+def test_the_recursive_estimator_takes_a_sample_of_a_new_channel_as_new() -> None:
+    from snapd.estimator.recursive.links import report_values
+
+    on_11 = Sample(2, 1, -50.0, round=1, seq=0, t=1.0, active=1, channel=11)
+    on_12 = Sample(2, 1, -57.0, round=1, seq=0, t=1.0, active=1, channel=12)
+    assert [v for _, _, v in report_values([on_11, on_12, on_11], "dbm")] == [-50.0, -57.0]
