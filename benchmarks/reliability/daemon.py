@@ -79,6 +79,9 @@ class DaemonProcess:
     restarts it on the same state directory and port.
     """
 
+    timeout_scale = 1.0
+    """Every wait below is stretched by this (the tests set SNAPD_TEST_TIMEOUT_SCALE's value)."""
+
     def __init__(
         self,
         workdir: Path,
@@ -121,7 +124,8 @@ class DaemonProcess:
         t0 = time.monotonic()
         proc = self.spawn()
         if self.session is None:
-            self.session = aiohttp.ClientSession(timeout=aiohttp.ClientTimeout(total=10))
+            self.session = aiohttp.ClientSession(timeout=aiohttp.ClientTimeout(total=10 * self.timeout_scale))
+        timeout_s *= self.timeout_scale
         deadline = t0 + timeout_s
         while True:
             if proc.poll() is not None:
@@ -202,6 +206,7 @@ class DaemonProcess:
         self, path: str, check: Callable[[Any], bool], *, timeout_s: float = 60.0, poll_s: float = 0.05
     ) -> Any:
         """GET ``path`` until ``check(body)``; the body. TimeoutError names the path and last body."""
+        timeout_s *= self.timeout_scale
         deadline = time.monotonic() + timeout_s
         body: Any = None
         while time.monotonic() < deadline:
@@ -216,7 +221,7 @@ class DaemonProcess:
 
     async def start_round(self, polls: int, *, timeout_s: float = 30.0) -> dict[str, Any]:
         """POST a round, retrying 409s (link down, a round still running) until the deadline."""
-        deadline = time.monotonic() + timeout_s
+        deadline = time.monotonic() + timeout_s * self.timeout_scale
         while True:
             status, body = await self.post("/api/v1/rounds", {"polls": polls})
             if status == 202:
@@ -231,7 +236,7 @@ class DaemonProcess:
         ended: dict[str, Any] = await self.wait_for(
             f"/api/v1/rounds/{round_id}",
             lambda r: r["state"] in ("complete", "stopped", "failed"),
-            timeout_s=timeout_s,
+            timeout_s=timeout_s,  # scaled by wait_for
             poll_s=0.1,
         )
         return ended

@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 from typing import Any
 from urllib.parse import urlsplit
 
+from tests.timeouts import scaled
+
 
 @dataclass
 class PageLog:
@@ -45,7 +47,7 @@ class PageOpener:
         page.on("console", log.record_console)
         page.on("pageerror", log.record_exception)
         page.on("request", log.record_request)
-        page.set_default_timeout(30_000)  # a bound, not a speed check: the machine may be loaded
+        page.set_default_timeout(scaled(30_000))  # a bound, not a speed check: the machine may be loaded
         await page.goto(url)
         await page.wait_for_selector("body[data-ready='true']")
         return page, log

@@ -17,8 +17,10 @@ from pathlib import Path
 
 import aiohttp
 
+from tests.timeouts import scaled
+
 SNAPD = [sys.executable, "-c", "import sys; from snapd.cli.main import main; sys.exit(main())"]
-STOP_WAIT_S = 10.0
+STOP_WAIT_S = scaled(10.0)
 
 
 def free_port() -> int:
@@ -96,6 +98,7 @@ async def start(
 async def wait_healthy(child: Child, base_url: str, *, timeout_s: float = 30.0) -> None:
     """Returns once GET /api/v1/health answers 200; raises with the child's log if it exits or never does."""
     loop = asyncio.get_running_loop()
+    timeout_s = scaled(timeout_s)
     deadline = loop.time() + timeout_s
     async with aiohttp.ClientSession() as session:
         while loop.time() < deadline:
@@ -115,7 +118,7 @@ async def read_device_path(child: Child, *, timeout_s: float = 15.0) -> str:
     """The first stdout line of `snapd sim --pty`: the device path it serves."""
     assert child.process.stdout is not None
     try:
-        line = await asyncio.wait_for(child.process.stdout.readline(), timeout_s)
+        line = await asyncio.wait_for(child.process.stdout.readline(), scaled(timeout_s))
     except TimeoutError:
         raise AssertionError(f"{child.name} printed no device path:\n{child.log_tail()}") from None
     path = line.decode().strip()

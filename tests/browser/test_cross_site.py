@@ -19,10 +19,11 @@ from aiohttp import web
 
 from tests.browser import processes
 from tests.browser.pages import PageOpener
+from tests.timeouts import scaled
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.asyncio(loop_scope="session")]
 
-WAIT_MS = 60_000  # a bound, not a speed check
+WAIT_MS = scaled(60_000)  # a bound, not a speed check
 
 EVIL_PAGE = """<!doctype html>
 <html><head><meta charset="utf-8"><title>another site</title></head><body>

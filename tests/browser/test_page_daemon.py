@@ -16,6 +16,7 @@ import pytest_asyncio
 
 from tests.browser import processes
 from tests.browser.pages import PageOpener
+from tests.timeouts import scaled
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.asyncio(loop_scope="session")]
 
@@ -24,7 +25,7 @@ SENSORS = [1, 2, 3, 4, 5]  # the scenario's motes (sensor 1 is also the relay)
 TIME_SCALE = 20
 POLLS = 20  # per sensor: a round of a few seconds, long enough to watch it stream
 TOKEN = "page-test-token"
-ROUND_TIMEOUT_MS = 60_000  # bounded waits in the browser; the rounds take a few seconds
+ROUND_TIMEOUT_MS = scaled(60_000)  # bounded waits in the browser; the rounds take a few seconds
 
 
 @dataclass

@@ -15,6 +15,7 @@ import pytest
 
 from tests.browser import processes
 from tests.browser.pages import PageOpener
+from tests.timeouts import scaled
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.asyncio(loop_scope="session")]
 
@@ -24,7 +25,7 @@ SENSORS = 100
 # when every sensor has a position already (the first sweep measures them all).
 SERIAL = "sim://hall?time_scale=100"
 LINKS_ENOUGH = 1000
-ROUND_TIMEOUT_MS = 240_000
+ROUND_TIMEOUT_MS = scaled(240_000)
 
 # Every visible label's box on the screen, and whether any two overlap.
 LABELS_JS = """() => {

@@ -22,6 +22,7 @@ from snapd.store.database import Store
 from snapd.wire import messages as m
 from snapd.wire.link import SerialLink
 from snapd.wire.relay import RelayClient
+from tests.fakes.harness import wait_until
 from tests.fakes.pty import PtyRelay
 
 FAST = RotationSettings(
@@ -117,7 +118,7 @@ async def test_a_round_stopped_while_pending_never_runs(rig: Rig) -> None:
         await asyncio.sleep(0.05)
         assert (await rig.scheduler.get_round(started.id)).state is RoundState.PENDING
         stopping = asyncio.create_task(rig.scheduler.stop_round(started.id))
-        await asyncio.sleep(0.05)
+        await wait_until(lambda: rig.scheduler._run is not None and rig.scheduler._run.stop_requested)
     stopped = await stopping
     assert stopped.state is RoundState.STOPPED
     assert not any(isinstance(msg, m.SetActive) for _, msg in rig.pty.relay.acted)

@@ -19,6 +19,7 @@ from typing import Any
 import aiohttp
 
 from benchmarks.reliability.daemon import FAST_ENV as RELIABILITY_FAST_ENV
+from tests.timeouts import scaled
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -60,7 +61,9 @@ class Daemon:
             return resp.status, await _body(resp)
 
     async def wait_for(self, path: str, check: Any, timeout_s: float = 30.0, **params: Any) -> Any:
-        """GET ``path`` until ``check(body)`` holds; the last body. TimeoutError names the path."""
+        """GET ``path`` until ``check(body)`` holds; the last body. TimeoutError names the path.
+        ``timeout_s`` is stretched by SNAPD_TEST_TIMEOUT_SCALE (a bound on a hang, not a speed check)."""
+        timeout_s = scaled(timeout_s)
         deadline = time.monotonic() + timeout_s
         body: Any = None
         while time.monotonic() < deadline:
@@ -104,10 +107,10 @@ def kill(proc: subprocess.Popen[bytes], sig: int = signal.SIGKILL) -> None:
         with contextlib.suppress(ProcessLookupError):
             os.kill(proc.pid, sig)
     with contextlib.suppress(subprocess.TimeoutExpired):
-        proc.wait(timeout=10)
+        proc.wait(timeout=scaled(10))
     if proc.poll() is None:
         os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=10)
+        proc.wait(timeout=scaled(10))
 
 
 @contextlib.asynccontextmanager
@@ -123,8 +126,9 @@ async def running_daemon(
     state_dir = tmp_path / "state"
     log_path = tmp_path / f"{name}.log"
     proc = spawn(["--listen", f"127.0.0.1:{port}", *args], state_dir=state_dir, env=env, log_path=log_path)
-    session = aiohttp.ClientSession(timeout=aiohttp.ClientTimeout(total=10))
+    session = aiohttp.ClientSession(timeout=aiohttp.ClientTimeout(total=scaled(10)))
     daemon = Daemon(proc, f"http://127.0.0.1:{port}", session, log_path)
+    start_timeout_s = scaled(start_timeout_s)
     try:
         deadline = time.monotonic() + start_timeout_s
         while True:

@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 from snapd.wire.transport import Connection
 from tests.fakes.relay import FakeRelay
 from tests.fakes.transport import PERFECT, FakeConnection, WireProfile
+from tests.timeouts import scaled
 
 
 @dataclass
@@ -54,8 +55,10 @@ class FakeOpener:
         return self.ports[-1]
 
 
-async def wait_until(condition: Callable[[], bool], timeout_s: float = 5.0) -> None:
-    """Poll ``condition`` until it holds; TimeoutError (a failed test) after ``timeout_s``."""
-    async with asyncio.timeout(timeout_s):
+async def wait_until(condition: Callable[[], bool], timeout_s: float = 20.0) -> None:
+    """Poll ``condition`` until it holds; TimeoutError (a failed test) after ``timeout_s``
+    stretched by SNAPD_TEST_TIMEOUT_SCALE: a bound on a hang, so generous (it returns as soon as
+    the condition holds)."""
+    async with asyncio.timeout(scaled(timeout_s)):
         while not condition():  # noqa: ASYNC110 - the conditions are counters, with no event to wait on
             await asyncio.sleep(0.002)
