@@ -15,8 +15,8 @@ UNIT = Path(__file__).resolve().parents[2] / "systemd" / "wsn-snapd.service"
 # Why each exposure the analyzer still reports is there; a new one without a reason fails the
 # quick test, so that a weakened unit is noticed.
 WHY: dict[str, str] = {
-    "RootDirectory=/RootImage=": "a pip-installed Python daemon: a private root image would have to ship "
-    "the interpreter and every wheel; ProtectSystem=strict already makes the host's tree read-only",
+    "RootDirectory=/RootImage=": "a Python daemon in a venv under /opt: a private root image would have to "
+    "ship the interpreter and every wheel; ProtectSystem=strict already makes the host's tree read-only",
     "SupplementaryGroups=": "dialout: the group that owns the relay's /dev/ttyUSB* (the only way a "
     "DynamicUser may open it)",
     "PrivateDevices=": "the relay is a serial device; DevicePolicy=closed with DeviceAllow= for the "
