@@ -1,6 +1,6 @@
 """The repository's prose stands alone: no doc, help text or comment sends a reader to a file
-outside it. Tests and benchmarks may read the shared data sets (``../shared/data``,
-``SNAPD_SHARED_DATA``); nothing else names that folder."""
+outside it. Tests and benchmarks (and the scripts that run them) may read the shared data sets
+(``../shared/data``, ``SNAPD_SHARED_DATA``); nothing else names that folder."""
 
 from __future__ import annotations
 
@@ -43,8 +43,8 @@ def test_no_file_names_a_document_outside_the_repository() -> None:
 def test_only_tests_and_benchmarks_name_the_shared_data_folder() -> None:
     offenders = []
     for path in _files():
-        if path.relative_to(REPO).parts[0] in ("tests", "benchmarks"):
-            continue
+        if path.relative_to(REPO).parts[0] in ("tests", "benchmarks", ".ci", "Makefile"):
+            continue  # the test suite and its runners may point at the data sets
         text = path.read_text(encoding="utf-8", errors="replace")
         for number, line in enumerate(text.splitlines(), start=1):
             if SHARED.search(line):
