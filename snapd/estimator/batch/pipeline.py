@@ -7,7 +7,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -204,11 +204,13 @@ def fit(
     best: tuple[str, solver.BatchResult] | None = None
     tried: list[tuple[str, float]] = []
     bases: dict[str, FloatArray] = {}
+    layouts: list[FloatArray] = []
     for name in start_names(opts.start, active.shape[0]):
         x0 = _start_positions(name, ranges, start_ranges, opts.seed, bases)
         if absolute:
             m = procrustes(x0[anchor_idx], anchor_xy)
             x0 = m.apply(x0)
+        layouts.append(x0)
         if opts.solver == "gauss-newton":
             res = solver.gauss_newton(problem, x0, iterations=opts.max_iterations)
         else:
@@ -219,7 +221,7 @@ def fit(
     assert best is not None
     result = best[1]
     if problem.offsets and opts.offsets == "auto":
-        problem, result = _keep_significant_offsets(problem, result, opts)
+        problem, result = _keep_significant_offsets(problem, result, opts, layouts)
     slope = 0.0
     enough = links.size >= SLOPE_MIN_LINKS_PER_NODE * active.shape[0] or opts.shadowing != "auto"
     if opts.solver == "ml" and opts.shadowing != "uniform" and enough:
@@ -304,16 +306,28 @@ def _fit_shadowing_slope(
 
 
 def _keep_significant_offsets(
-    problem: solver.Problem, result: solver.BatchResult, opts: LocateOptions
+    problem: solver.Problem,
+    result: solver.BatchResult,
+    opts: LocateOptions,
+    layouts: Sequence[FloatArray] = (),
 ) -> tuple[solver.Problem, solver.BatchResult]:
     """Keep the offsets only when they explain the data significantly better (likelihood ratio).
 
     Without offsets the model has k fewer unknowns (``offsets.identifiable``); the test is
     ``offsets.significant``. Unbiased networks then keep the efficiency of the smaller model; a real
     office (Patwari's 44 devices: 2 x 74.6 against 68.7) keeps its offsets.
+
+    The model without offsets is solved from the offsets' solution and from every start in
+    ``layouts``, and its lowest cost is both the test's and the result: started only from the
+    offsets' solution it can stay in that solution's basin (the 28-node ring of utah-rti28:
+    3.53 m aligned RMSE there, 1.48 m at a lower cost from the multi-start's own starts).
     """
     plain = replace(problem, offsets=False)
     without = solver.levenberg_marquardt(plain, result.positions, max_iterations=opts.max_iterations)
+    for x0 in layouts:
+        other = solver.levenberg_marquardt(plain, x0, max_iterations=opts.max_iterations)
+        if math.isfinite(other.cost) and other.cost < without.cost:
+            without = other
     k = offsets.identifiable(problem.n_nodes, bool(problem.links.symmetric.all()))
     if offsets.significant(result.cost, without.cost, k):
         return problem, result
