@@ -13,7 +13,8 @@ experiments re-created, honest covariances, speed.
 - paper: 5 sensors in 6 x 7 m and 7 x 14 m, sensor 5 transmitting 6 dB hot, sigma_dB / n_p = 1.0,
   both directions measured (50 samples each): share of sensors within 1 m, ours / oracle's
   (which knows the channel and sensor 5's bias and starts at the truth), and sensor 5's bias found.
-- coverage: how often the 95 % ellipse holds the true position, in the reported frame, with its
+- coverage: how often the 95 % region (the ellipse, and the mirror place's ellipse when the frame's
+  reflection is uncertain) holds the true position, in the reported frame, with its
   binomial standard error over nodes and the (larger, honest) one clustered by trial.
 - speed: sparse networks (degree about 12), N = 2000 and 10,000: positions, then covariances.
 """
@@ -37,8 +38,8 @@ from snapd.estimator.model import link_channel
 from snapd.estimator.synthetic import random_layout, simulate
 from snapd.estimator.uncertainty import (
     REFLECTION_P,
+    covers,
     fisher_information,
-    inside_ellipse,
     relative_bound,
 )
 
@@ -250,7 +251,8 @@ def coverage_se(inside: list[int], total: list[int]) -> tuple[float, float, floa
 
 
 def coverage(args: argparse.Namespace) -> None:
-    print("coverage: share of true positions inside the reported 95 % ellipse (reported frame)")
+    print("coverage: share of true positions inside the reported 95 % region (reported frame; the")
+    print("  ellipse, or the mirror place's ellipse when the frame's reflection is uncertain)")
     print(
         f"  {'N':>4s} {'sigma/n_p':>9s} {'frame':>9s} {'trials':>6s} {'nodes':>6s} {'coverage':>8s}"
         f" {'binom se':>8s} {'trial se':>8s} {'mirrored':>8s}"
@@ -279,9 +281,8 @@ def coverage(args: argparse.Namespace) -> None:
                     for i, node in enumerate(p.nodes):
                         if i in skip or not node.localizable:
                             continue
-                        e = np.array([node.x, node.y]) - ref[i]
                         count += 1
-                        hits += int(inside_ellipse(e, np.array(node.cov)))
+                        hits += int(covers(node, ref[i]))  # its ellipse or its mirror place's
                     inside.append(hits)
                     total.append(count)
                 c, se, cse = coverage_se(inside, total)

@@ -20,7 +20,7 @@ import numpy as np
 from benchmarks.synthetic import make_network, reports
 from snapd.estimator import Positions, RecursiveEstimator, RecursiveOptions, locate
 from snapd.estimator.coordinates import relative_frame
-from snapd.estimator.uncertainty import inside_ellipse
+from snapd.estimator.uncertainty import covers
 
 
 def score(p: Positions, truth: np.ndarray, ids: list[int]) -> tuple[int, int]:
@@ -33,7 +33,7 @@ def score(p: Positions, truth: np.ndarray, ids: list[int]) -> tuple[int, int]:
         if k == 1:
             hits += bool(abs(err[0]) <= 1.96 * np.sqrt(cov[0, 0]))
         else:
-            hits += inside_ellipse(err, cov)
+            hits += covers(n, truth[k])  # its ellipse, or its mirror place's
     return hits, len(ids) - 1
 
 

@@ -31,7 +31,7 @@ from snapd.estimator.options import (
     Start,
 )
 from snapd.estimator.recursive.estimator import RecursiveEstimator, RecursiveOptions
-from snapd.estimator.results import Ellipse, NodePosition, Positions
+from snapd.estimator.results import Ellipse, MirrorPlace, NodePosition, Positions
 from snapd.estimator.robust import HUBER_K
 
 __all__ = [
@@ -51,6 +51,7 @@ __all__ = [
     "LocateOptions",
     "MeasurementError",
     "Measurements",
+    "MirrorPlace",
     "NodeCalibration",
     "NodePosition",
     "Offsets",

@@ -21,6 +21,35 @@ class Ellipse:
 
 
 @dataclass(frozen=True, slots=True)
+class MirrorPlace:
+    """A node's second place when the data do not fix the frame's reflection.
+
+    In the relative frame the reflection rests on the sign of the third frame sensor's y; when
+    that sign is uncertain the whole layout may be the mirror image across the x axis. Then each
+    node off the axis has two places: its estimate, with probability ``1 - p``, and its mirror
+    image ``(x, -y)`` with its covariance mirrored, with probability ``p`` (the frame's
+    ``reflection_p``). The 95 % region is the union of the two ellipses.
+    """
+
+    x: float
+    y: float
+    cov: tuple[tuple[float, float], tuple[float, float]]
+    p: float
+    ellipse: Ellipse | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "x": self.x,
+            "y": self.y,
+            "cov": [list(self.cov[0]), list(self.cov[1])],
+            "p": self.p,
+        }
+        if self.ellipse is not None:
+            out["ellipse"] = self.ellipse.to_json()
+        return out
+
+
+@dataclass(frozen=True, slots=True)
 class NodePosition:
     """One sensor's estimate in the reported frame.
 
@@ -33,7 +62,10 @@ class NodePosition:
     when the directions were kept separate, and each one's std (``offset_std_db``,
     ``tx_offset_std_db``, ``rx_offset_std_db``: conditional on the positions and the other
     sensors' offsets, a lower bound); ``residual_rms`` the RMS of its links' whitened residuals;
-    ``links`` its number of distinct neighbours.
+    ``links`` its number of distinct neighbours. ``mirror`` is the node's second place
+    when the frame's reflection is uncertain (``MirrorPlace``; the node is then flagged
+    ``flip_ambiguous`` but stays localizable: it is at one of two known places), and
+    ``reflection_p`` the probability that it is there rather than at ``x, y``.
     """
 
     id: int
@@ -52,6 +84,12 @@ class NodePosition:
     offset_std_db: float | None = None
     tx_offset_std_db: float | None = None
     rx_offset_std_db: float | None = None
+    mirror: MirrorPlace | None = None
+
+    @property
+    def reflection_p(self) -> float:
+        """Probability that the node is at its mirror place (0 without one)."""
+        return self.mirror.p if self.mirror is not None else 0.0
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -75,6 +113,9 @@ class NodePosition:
             out["rx_offset_db"] = self.rx_offset_db
         if self.residual_rms is not None:
             out["residual_rms"] = self.residual_rms
+        if self.mirror is not None:
+            out["mirror"] = self.mirror.to_json()
+            out["reflection_p"] = self.mirror.p
         return out
 
 

@@ -18,6 +18,7 @@ import scipy.sparse.linalg as spla
 
 from snapd.estimator.calibration import Calibration
 from snapd.estimator.model import LN10, MIN_DISTANCE_M, FloatArray, IntArray
+from snapd.estimator.results import Ellipse, MirrorPlace, NodePosition
 from snapd.estimator.selected_inverse import NotFactorizable, SelectedInverse
 
 CHI2_2_95 = -2.0 * math.log(0.05)
@@ -29,8 +30,8 @@ DENSE_COV_LIMIT = 1000
 # fall back to the dense inverse, above to solves with blocks of right-hand sides.
 DENSE_FALLBACK_LIMIT = 4000
 # In the paper's relative frame the reflection is fixed by the sign of sensor 3's y. When the
-# estimate's sign is wrong with more than this probability, every ellipse is widened to hold the
-# mirror image too (``cover_mirror``).
+# estimate's sign is wrong with more than this probability, every node off the x axis is also
+# reported at its mirror image, with that probability (``mirror_place``).
 REFLECTION_P = 0.01
 
 
@@ -174,15 +175,30 @@ def reflection_probability(y3: float, var_y3: float) -> float:
     return 0.5 * math.erfc(abs(y3) / math.sqrt(2.0 * var_y3))
 
 
-def cover_mirror(positions: FloatArray, covs: FloatArray) -> FloatArray:
-    """Covariances that also hold each node's mirror image ``(x, -y)``: ``C + d d'``, ``d = (0, 2y)``.
+def mirror_place(
+    x: float, y: float, cov: FloatArray, p: float, *, with_ellipse: bool = True
+) -> MirrorPlace | None:
+    """The node's second place when the frame's reflection is wrong with probability ``p``:
+    ``(x, -y)`` with the covariance mirrored across the x axis. None on the axis (one place)."""
+    if y == 0.0:
+        return None
+    mc = np.asarray(cov, dtype=np.float64) * np.array([[1.0, -1.0], [-1.0, 1.0]])
+    return MirrorPlace(
+        x=float(x),
+        y=float(-y),
+        cov=((float(mc[0, 0]), float(mc[0, 1])), (float(mc[1, 0]), float(mc[1, 1]))),
+        p=float(p),
+        ellipse=Ellipse(*ellipse(mc)) if with_ellipse else None,
+    )
 
-    With ``d`` large against ``C`` the mirror then sits at a Mahalanobis distance of about 1 (well
-    inside the 95 % ellipse); with ``d`` small the ellipse barely grows.
-    """
-    d = np.zeros_like(positions)
-    d[:, 1] = 2.0 * positions[:, 1]
-    return np.asarray(covs + d[:, :, None] * d[:, None, :], dtype=np.float64)
+
+def covers(node: NodePosition, xy: FloatArray | Sequence[float], chi2: float = CHI2_2_95) -> bool:
+    """Whether ``xy`` is inside the node's 95 % region: its ellipse, or its mirror place's."""
+    point = np.asarray(xy, dtype=np.float64)
+    if inside_ellipse(point - np.array([node.x, node.y]), np.array(node.cov), chi2):
+        return True
+    m = node.mirror
+    return m is not None and inside_ellipse(point - np.array([m.x, m.y]), np.array(m.cov), chi2)
 
 
 def fisher_information(

@@ -108,6 +108,9 @@ def flag_reason(flag: str, node: NodePosition) -> str:
     if flag == "not_rigid":
         return "the network around it can bend, or its data leave a direction free: its position is not fixed"
     if flag == "flip_ambiguous":
+        if node.localizable:
+            # The estimator's mirror place: the relative frame's reflection is uncertain.
+            return "the whole layout's mirror image across the x axis fits the readings nearly as well"
         return "its mirror image across its neighbours fits the readings nearly as well"
     if flag == "outlier":
         rms = f" (residual RMS {node.residual_rms:.1f} sigma)" if node.residual_rms is not None else ""

@@ -85,7 +85,9 @@ Flag = TypeAliasType(
         ],
         Field(
             description="how far to trust a position: no_links, too_few_links, disconnected, not_rigid"
-            " and flip_ambiguous make it not localizable; outlier: its links disagree with the fit;"
+            " and flip_ambiguous make it not localizable (flip_ambiguous with a mirror place: the"
+            " frame's reflection is uncertain, it is at one of two places); outlier: its links"
+            " disagree with the fit;"
             " biased: its RSSI is offset from the others'; moving: it moved during the round"
         ),
     ],

@@ -14,10 +14,11 @@ from snapd.estimator.synthetic import random_layout, simulate
 from snapd.estimator.trust import non_rigid_nodes
 from snapd.estimator.uncertainty import (
     CHI2_2_95,
-    cover_mirror,
+    covers,
     ellipse,
     fisher_information,
     inside_ellipse,
+    mirror_place,
     predict_bound,
     reflection_probability,
     relative_bound,
@@ -77,7 +78,8 @@ def test_95_ellipses_cover_the_truth_about_95_percent_in_simulation() -> None:
 def test_defaults_95_ellipses_are_not_overconfident_in_small_networks() -> None:
     # The defaults (Huber, offsets test, multi-start) on 10-node networks in the paper's frame,
     # where the linearized covariances alone cover about 82 % (docs/benchmarks.md): the
-    # bootstrap inflation and the mirror rule must bring coverage up to about 95 %.
+    # bootstrap inflation and the mirror place (the two-ellipse region when the frame's reflection
+    # is uncertain) must bring coverage up to about 95 %.
     inside = total = 0
     for seed in range(12):
         rng = np.random.default_rng(100 + seed)
@@ -87,24 +89,28 @@ def test_defaults_95_ellipses_are_not_overconfident_in_small_networks() -> None:
         ref = relative_frame(truth, 0, 1, 2).apply(truth)
         for k, node in enumerate(p.nodes[2:], start=2):
             if node.localizable:
-                inside += int(inside_ellipse(np.array([node.x, node.y]) - ref[k], np.array(node.cov)))
+                inside += int(covers(node, ref[k]))
                 total += 1
     assert total >= 80
     assert 0.90 <= inside / total <= 0.995
 
 
-def test_reflection_probability_and_mirror_cover() -> None:
+def test_reflection_probability_and_mirror_place() -> None:
     assert reflection_probability(0.0, 1.0) == pytest.approx(0.5)
     assert reflection_probability(1.96, 1.0) == pytest.approx(0.025, abs=1e-4)
     assert reflection_probability(3.0, 0.0) == 0.0
-    pos = np.array([[1.0, 4.0], [2.0, -0.5]])
-    covs = np.stack([np.eye(2) * 0.1, np.eye(2) * 0.2])
-    wide = cover_mirror(pos, covs)
-    for k in range(2):
-        mirror_error = np.array([0.0, -2.0 * pos[k, 1]])
-        assert not inside_ellipse(mirror_error, covs[k]) or k == 1
-        assert inside_ellipse(mirror_error, wide[k])
-        assert wide[k][0, 0] == pytest.approx(covs[k][0, 0])
+    cov = np.array([[0.3, 0.1], [0.1, 0.2]])
+    m = mirror_place(1.0, 4.0, cov, 0.2)
+    assert m is not None
+    assert (m.x, m.y, m.p) == (1.0, -4.0, 0.2)
+    assert m.cov == ((0.3, -0.1), (-0.1, 0.2))
+    assert m.ellipse is not None
+    assert (m.ellipse.major_m, m.ellipse.minor_m) == pytest.approx(ellipse(cov)[:2])
+    # The true position of a wrongly reflected layout is inside the mirror's ellipse, not the estimate's.
+    truth = np.array([1.1, -4.1])
+    assert inside_ellipse(truth - np.array([m.x, m.y]), np.array(m.cov))
+    assert not inside_ellipse(truth - np.array([1.0, 4.0]), cov)
+    assert mirror_place(2.0, 0.0, cov, 0.2) is None  # on the axis: one place
 
 
 def test_bootstrap_inflation_is_at_least_one_and_grows_with_noise() -> None:

@@ -104,6 +104,7 @@ def build(meas: Measurements, fit: Fit, opts: LocateOptions) -> Positions:
     covs = np.zeros((n, 2, 2))
     cov_method = "none"
     offset_std = np.full(n, np.inf)
+    p_mirror = 0.0
     if opts.covariance and active.shape[0] >= 2:
         covs, cov_method = _covariances(fit, rigid, trio, active)
         unknowns = _unknowns(fit, active)
@@ -120,8 +121,6 @@ def build(meas: Measurements, fit: Fit, opts: LocateOptions) -> Positions:
             third = trio[2]
             p_mirror = uncertainty.reflection_probability(float(out_pos[third, 1]), float(covs[third, 1, 1]))
             info["reflection_p"] = p_mirror
-            if p_mirror > uncertainty.REFLECTION_P:
-                covs[active] = uncertainty.cover_mirror(out_pos[active], covs[active])
         if p.offsets:
             diag = res.information.diagonal()[2 * n :]
             # Conditional std of each offset (positions held): a lower bound, fine for a z-test.
@@ -154,13 +153,22 @@ def build(meas: Measurements, fit: Fit, opts: LocateOptions) -> Positions:
         if cov_method != "none" and is_active[k]:
             major, minor, angle = uncertainty.ellipse(c)
             ell = Ellipse(major, minor, angle)
+        mirror = None
+        if p_mirror > uncertainty.REFLECTION_P and is_active[k]:
+            # The frame's reflection is uncertain: the node's second place, across the x axis.
+            mirror = uncertainty.mirror_place(
+                out_pos[k, 0], out_pos[k, 1], c, p_mirror, with_ellipse=ell is not None
+            )
+        localizable = not (set(flags[k]) & not_localizable)
+        if mirror is not None and "flip_ambiguous" not in flags[k]:
+            flags[k].append("flip_ambiguous")
         nodes.append(
             NodePosition(
                 id=int(meas.node_ids[k]),
                 x=float(out_pos[k, 0]),
                 y=float(out_pos[k, 1]),
                 cov=((float(c[0, 0]), float(c[0, 1])), (float(c[1, 0]), float(c[1, 1]))),
-                localizable=not (set(flags[k]) & not_localizable),
+                localizable=localizable,
                 flags=tuple(flags[k]),
                 ellipse=ell,
                 crb_m=float(bounds[k]) if bounds is not None and math.isfinite(bounds[k]) else None,
@@ -180,6 +188,7 @@ def build(meas: Measurements, fit: Fit, opts: LocateOptions) -> Positions:
                 rx_offset_std_db=_std(stds[1], k)
                 if stds is not None and opts.bidirectional == "separate"
                 else None,
+                mirror=mirror,
             )
         )
     frame: Literal["relative", "absolute"] = "absolute" if fit.absolute else "relative"

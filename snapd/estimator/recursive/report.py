@@ -16,7 +16,7 @@ import numpy as np
 from snapd.estimator.model import FloatArray
 from snapd.estimator.recursive.links import LinkBook
 from snapd.estimator.results import Ellipse, NodePosition, Positions
-from snapd.estimator.uncertainty import REFLECTION_P, cover_mirror, ellipse, reflection_probability
+from snapd.estimator.uncertainty import REFLECTION_P, ellipse, mirror_place, reflection_probability
 
 
 def streaming_positions(
@@ -44,8 +44,8 @@ def streaming_positions(
     flip = -1.0 if third is not None and pos[third, 1] < 0.0 else 1.0
     span = float(np.ptp(pos, axis=0).max()) if pos.shape[0] > 1 else 10.0
     # The relative frame's reflection rests on the sign of the third frame sensor's y: when the
-    # data leave it uncertain, every ellipse also holds the node's mirror image (as in the batch
-    # report; uncertainty.cover_mirror).
+    # data leave it uncertain, every node is also reported at its mirror image with that
+    # probability (as in the batch report; uncertainty.mirror_place).
     p_mirror = 0.0
     if third is not None:
         p_mirror = reflection_probability(float(pos[third, 1]), float(blocks[third, 1, 1]))
@@ -58,9 +58,10 @@ def streaming_positions(
             cov[0, 1] *= flip
             cov[1, 0] *= flip
             xy = (float(pos[k, 0]), float(pos[k, 1] * flip))
-            if mirror:
-                cov = cover_mirror(np.array([xy]), cov[None])[0]
+            second = mirror_place(xy[0], xy[1], cov, p_mirror) if mirror else None
             flags: tuple[str, ...] = ("moving",) if node_id in moving else ()
+            if second is not None:
+                flags += ("flip_ambiguous",)
             localizable = True
         else:
             peers = [p for p in book.neighbours(node_id) if p in index]
@@ -68,6 +69,7 @@ def streaming_positions(
             xy = (float(centre[0]), float(centre[1] * flip))
             cov = np.eye(2) * max(span, 1.0) ** 2
             flags, localizable = ("too_few_links",), False
+            second = None
         major, minor, angle = ellipse(cov)
         nodes.append(
             NodePosition(
@@ -79,6 +81,7 @@ def streaming_positions(
                 flags=flags,
                 ellipse=Ellipse(major, minor, angle),
                 links=links,
+                mirror=second,
             )
         )
     return Positions(

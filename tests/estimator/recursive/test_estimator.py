@@ -452,18 +452,20 @@ def _streamed_layout(
     return est.positions()
 
 
-def test_an_uncertain_reflection_widens_every_streamed_ellipse_to_hold_the_mirror_image() -> None:
+def test_an_uncertain_reflection_gives_every_streamed_node_its_mirror_place() -> None:
     # Sensor 3 a few centimetres off the line through 1 and 2: the frame's reflection is a coin
-    # toss, so each 95 % ellipse must also hold (x, -y).
+    # toss, so each node off the axis is also reported at (x, -y), flagged flip_ambiguous.
     layout = {1: (0.0, 0.0), 2: (6.0, 0.0), 3: (3.0, 0.05), 4: (1.0, 5.0), 5: (5.0, -4.0), 6: (2.0, -6.0)}
     pos = _streamed_layout(layout, seed=3)
     assert pos.info["reflection_p"] > 0.01
     for node in pos.nodes:
-        if not node.localizable:
+        if not node.localizable or node.y == 0.0:
             continue
-        cov = np.array(node.cov)
-        d = np.array([0.0, 2.0 * node.y])
-        assert d @ np.linalg.pinv(cov) @ d <= 5.99
+        assert node.mirror is not None
+        assert "flip_ambiguous" in node.flags
+        assert (node.mirror.x, node.mirror.y) == (node.x, -node.y)
+        assert node.reflection_p == pos.info["reflection_p"]
+        assert node.mirror.cov[0][1] == -node.cov[0][1]
 
 
 def test_a_certain_reflection_leaves_the_streamed_ellipses_alone() -> None:
@@ -472,3 +474,4 @@ def test_a_certain_reflection_leaves_the_streamed_ellipses_alone() -> None:
     assert pos.info["reflection_p"] <= 0.01
     node3 = next(n for n in pos.nodes if n.id == 3)
     assert node3.cov[1][1] < (2.0 * node3.y) ** 2 / 5.99  # the mirror would lie outside
+    assert all(n.mirror is None and "flip_ambiguous" not in n.flags for n in pos.nodes)
