@@ -54,6 +54,7 @@ FAST_ENV = {
 
 @dataclass(frozen=True)
 class Result:
+    seed: int
     budget: str
     channels: int
     rmse_m: float
@@ -115,7 +116,7 @@ async def one_seed(seed: int, polls: int, time_scale: float, equal_polls: bool) 
                 )
                 bound = float(solved.info.get("crb_rms_m", math.nan))
                 seconds = (t_swept if t_swept is not None else sim.now()) - t_start
-                out.append(Result(budget, k, rmse, bound, seconds))
+                out.append(Result(seed, budget, k, rmse, bound, seconds))
                 print(
                     f"seed {seed} {budget:24s} K={k}: rmse {rmse:.2f} m, bound {bound:.2f} m,"
                     f" round {seconds:.0f} s",
@@ -128,22 +129,28 @@ async def one_seed(seed: int, polls: int, time_scale: float, equal_polls: bool) 
 
 def table(results: list[Result]) -> str:
     lines = [
-        "| budget | channels | served RMSE (m) | bound (m) | round (sim s) | RMSE vs 1 channel | bound vs 1 |",
-        "|---|---|---|---|---|---|---|",
+        "| budget | channels | served RMSE, mean (m) | median (m) | bound (m) | round (sim s) | RMSE vs 1 channel"
+        " | bound vs 1 |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    base = [r for r in results if r.channels == 1]
-    rmse1 = float(np.mean([r.rmse_m for r in base]))
-    bound1 = float(np.mean([r.bound_m for r in base]))
     for budget in ("equal airtime", "equal polls per channel"):
+        seeds = {r.seed for r in results if r.budget == budget}
+        # each budget against one channel on the same networks
+        base = [r for r in results if r.channels == 1 and r.seed in seeds]
+        rmse1 = float(np.mean([r.rmse_m for r in base]))
+        bound1 = float(np.mean([r.bound_m for r in base]))
         for k in COUNTS:
-            rows = [r for r in results if r.channels == k and (r.budget == budget or k == 1)]
+            rows = [
+                r for r in results if r.channels == k and r.seed in seeds and (r.budget == budget or k == 1)
+            ]
             if not rows:
                 continue
             rmse = float(np.mean([r.rmse_m for r in rows]))
+            median = float(np.median([r.rmse_m for r in rows]))
             bound = float(np.mean([r.bound_m for r in rows]))
             seconds = float(np.mean([r.round_s for r in rows]))
             lines.append(
-                f"| {budget} | {k} | {rmse:.2f} | {bound:.2f} | {seconds:.0f} |"
+                f"| {budget} | {k} | {rmse:.2f} | {median:.2f} | {bound:.2f} | {seconds:.0f} |"
                 f" {100 * (rmse / rmse1 - 1):+.1f} % | {100 * (bound / bound1 - 1):+.1f} % |"
             )
     return "\n".join(lines)
