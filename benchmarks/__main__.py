@@ -14,6 +14,7 @@ import sys
 import time
 
 BENCHMARKS: dict[str, list[str]] = {
+    "served": ["benchmarks.served"],
     "decode": ["benchmarks.decode"],
     "sim_round": ["benchmarks.sim_round", "--time-scale", "1"],
     "sim_speed": ["benchmarks.sim_speed", "--time-scale", "1000"],
