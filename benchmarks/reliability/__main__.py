@@ -206,7 +206,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="the small budget CI runs")
     parser.add_argument("--only", metavar="SECTIONS", help=f"comma-separated: {','.join(SECTIONS)}")
     parser.add_argument(
-        "--fuzz-targets", metavar="NAMES", help="comma-separated: frames,csv,calibration,config (default all)"
+        "--fuzz-targets",
+        metavar="NAMES",
+        help="comma-separated: frames,csv,calibration,config,bodies (default all)",
     )
     parser.add_argument("--json", metavar="FILE", help="also write every figure as JSON")
     parser.add_argument(

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 import re
 import statistics
 import sys
@@ -18,6 +19,7 @@ import aiohttp
 
 from benchmarks.reliability.daemon import DaemonProcess
 
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 CHECKS = "not_a_server_error,response_schema_conformance,status_code_conformance,content_type_conformance"
 STATE_CHANGING = ("post", "put", "patch", "delete")
 SIM_URL = "sim://paper-exp1?time_scale=20&seed=3"
@@ -51,8 +53,12 @@ async def schemathesis(
         cmd += ["-H", f"Authorization: Bearer {token}"]
     if phases:
         cmd += ["--phases", phases]
+    # Deep and wide bodies among the generated ones (st_hooks.py), importable from the repository.
+    root = REPO_ROOT
+    path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH", "")) if p)
+    env = {**os.environ, "SCHEMATHESIS_HOOKS": "benchmarks.reliability.st_hooks", "PYTHONPATH": path}
     proc = await asyncio.create_subprocess_exec(
-        *cmd, cwd=workdir, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT
+        *cmd, cwd=workdir, env=env, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT
     )
     try:
         out, _ = await asyncio.wait_for(proc.communicate(), timeout_s)

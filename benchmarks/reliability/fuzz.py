@@ -1,4 +1,5 @@
-"""Mutation fuzzing of every input snapd parses: frames, measurements CSV, calibration TOML, config.
+"""Mutation fuzzing of every input snapd parses: frames, measurements CSV, calibration TOML, config,
+the API's JSON bodies (deep and wide ones among the seeds).
 
 Each target takes bytes. Inputs are generated from a seeded random source: valid seeds (built
 here from the project's own writers), mutated 1 to 6 times each (bit flips, special bytes,
@@ -31,7 +32,14 @@ from types import FrameType
 from snapd.config import load_settings
 from snapd.errors import ConfigError, InputFileError
 from snapd.estimator import Calibration, NodeCalibration
-from snapd.formats import calibration_to_toml, parse_calibration_toml, read_measurements_csv
+from snapd.formats import (
+    anchor_problem,
+    calibration_from_dict,
+    calibration_to_toml,
+    parse_calibration_toml,
+    read_measurements_csv,
+)
+from snapd.http import bodies, schemas
 from snapd.wire import frames, messages
 
 SPECIAL_BYTES = (0x00, 0x7E, 0x7D, 0x5E, 0x5D, 0x44, 0x45, 0x43, 0xFF, 0x80, 0x0A, 0x0D, 0x22, 0x2C)
@@ -54,6 +62,8 @@ class Target:
     run: Callable[[bytes], object]
     allowed: tuple[type[BaseException], ...]
     seeds: list[bytes]
+    once: list[bytes] = field(default_factory=list)
+    """Inputs run once at the start but never mutated (too large to breed: a megabyte each)."""
 
 
 @dataclass
@@ -183,6 +193,40 @@ class Scratch:
         self.path.unlink(missing_ok=True)
 
 
+def _body_seeds() -> list[bytes]:
+    """Valid bodies of every JSON endpoint, and the deep and wide ones that once reached the
+    parser's recursion limit (100,000 levels: a 500) or would cost their memory first."""
+    return [
+        b'{"polls": 5, "continuous": false, "give_up": 3}',
+        b"{}",
+        b'{"unit": "dbm", "a": -23.0, "b": 1.0, "c": -37.7, "sigma_db": 3.9, "nodes": {"5": {"c": -41.0}}}',
+        b'[{"id": 1, "x": 0, "y": 0}, {"id": 2, "x": 6, "y": 0}, {"id": 3, "x": 0, "y": 7}]',
+        b'{"polls": ' + b"[" * 500 + b"]" * 500 + b"}",  # deep enough, small enough to breed
+        b'{"nodes": ' + b'{"1": ' * 200 + b"0" + b"}" * 201,
+    ]
+
+
+def _huge_bodies() -> list[bytes]:
+    return [
+        b'{"polls": ' + b"[" * 100_000 + b"]" * 100_000 + b"}",
+        b"[" + b"0," * 500_000 + b"0]",
+        b'[{"id": 1, "x": 0, "y": 0}' + b', {"id": 2, "x": 1, "y": 1}' * 120_000 + b"]",
+    ]
+
+
+def _body(data: bytes) -> object:
+    """What PUT/POST does with a body: the bounded parse (snapd.http.bodies), the endpoint's
+    model, then the one check of a calibration or of anchors."""
+    value = bodies.parse_json(data)
+    if data.lstrip().startswith(b"["):
+        anchors = schemas.AnchorsIn.model_validate(value)
+        return anchor_problem({a.id: (a.x, a.y) for a in anchors.root})
+    if any(key in data for key in (b'"unit"', b'"nodes"', b'"sigma_db"')):
+        cal = schemas.CalibrationIn.model_validate(value)
+        return calibration_from_dict(cal.model_dump(exclude_none=True), "body")
+    return schemas.RoundIn.model_validate(value)
+
+
 def make_targets(scratch: Scratch) -> dict[str, Target]:
     def csv(data: bytes) -> object:
         return read_measurements_csv(scratch.write(data))
@@ -202,6 +246,11 @@ def make_targets(scratch: Scratch) -> dict[str, Target]:
         "measurements CSV": Target("measurements CSV", csv, (InputFileError,), _csv_seeds()),
         "calibration TOML": Target("calibration TOML", calibration, (InputFileError,), _calibration_seeds()),
         "config": Target("config", config, (ConfigError,), _config_seeds()),
+        # ValueError: what the API answers 400 or 422 (BodyLimit, JSONDecodeError, UnicodeDecodeError
+        # and pydantic's ValidationError are all ValueErrors); a RecursionError would escape.
+        "JSON bodies": Target(
+            "JSON bodies", _body, (ValueError, InputFileError), _body_seeds(), _huge_bodies()
+        ),
     }
 
 
@@ -254,6 +303,7 @@ def fuzz(
     rng = random.Random(seed)
     result = FuzzResult(target.name, memory="tracemalloc" if trace_memory else "rss")
     pool = list(target.seeds)
+    first = [*target.seeds, *target.once]
     previous = signal.signal(signal.SIGALRM, _on_alarm)
     started_tracing = trace_memory and not tracemalloc.is_tracing()
     if started_tracing:
@@ -268,8 +318,8 @@ def fuzz(
             if i == inputs // 10:
                 result.traced_start = memory()
             r = rng.random()
-            if i < len(target.seeds):
-                data = target.seeds[i]
+            if i < len(first):
+                data = first[i]
             elif r < 0.03:
                 data = bytes(rng.randrange(256) for _ in range(rng.randint(0, 200)))
             else:
@@ -314,6 +364,7 @@ SHORT_NAMES = {
     "csv": "measurements CSV",
     "calibration": "calibration TOML",
     "config": "config",
+    "bodies": "JSON bodies",
 }
 
 

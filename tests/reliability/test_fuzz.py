@@ -8,6 +8,7 @@ from collections.abc import Iterator
 import pytest
 
 from benchmarks.reliability import fuzz
+from snapd.http.bodies import BodyLimit
 from snapd.wire.frames import FrameDecoder
 
 MEMORY_SLACK = 2 << 20
@@ -22,7 +23,7 @@ def targets() -> Iterator[dict[str, fuzz.Target]]:
         scratch.remove()
 
 
-@pytest.mark.parametrize("name", ["frames", "measurements CSV", "calibration TOML", "config"])
+@pytest.mark.parametrize("name", ["frames", "measurements CSV", "calibration TOML", "config", "JSON bodies"])
 def test_no_exception_escapes_no_hang_memory_bounded(targets: dict[str, fuzz.Target], name: str) -> None:
     result = fuzz.fuzz(targets[name], 10_000, seed=1)
     assert result.problems(MEMORY_SLACK) == []
@@ -31,7 +32,7 @@ def test_no_exception_escapes_no_hang_memory_bounded(targets: dict[str, fuzz.Tar
 
 def test_the_seeds_are_valid_inputs(targets: dict[str, fuzz.Target]) -> None:
     # A fuzzer whose seeds are all rejected would only ever test the first check of a parser.
-    for name in ("measurements CSV", "calibration TOML", "config"):
+    for name in ("measurements CSV", "calibration TOML", "config", "JSON bodies"):
         target = targets[name]
         accepted = 0
         for seed in target.seeds:
@@ -42,6 +43,11 @@ def test_the_seeds_are_valid_inputs(targets: dict[str, fuzz.Target]) -> None:
                 pass
         assert accepted >= 1, name
     assert len(FrameDecoder().feed(targets["frames"].seeds[0])) == 5
+    # and the deep and wide bodies are refused by the limits, not by a crash
+    bodies = targets["JSON bodies"]
+    for seed in [*bodies.seeds[4:], *bodies.once]:
+        with pytest.raises(BodyLimit):
+            bodies.run(seed)
 
 
 def test_an_escaping_exception_is_counted() -> None:
