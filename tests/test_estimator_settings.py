@@ -195,3 +195,5 @@ def test_the_recursive_estimator_follows_the_same_settings() -> None:
     )
     assert recursive_options(EstimatorSettings(bidirectional="merge")).link_mode == "merge"
     assert recursive_options(EstimatorSettings(offsets="on", huber_k=2.0)).offsets == "on"
+    assert recursive_options(EstimatorSettings()).offset_sigma_db == batch.offset_sigma_db
+    assert recursive_options(EstimatorSettings(offset_sigma_db=1.5)).offset_sigma_db == 1.5

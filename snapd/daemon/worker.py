@@ -47,12 +47,13 @@ class SolveFailed(SnapdError):
 def recursive_options(settings: EstimatorSettings) -> RecursiveOptions:
     """The recursive estimator's options from the same settings: its relinearization follows the
     batch solve's link mode (average and merge pool a pair's directions, separate keeps them
-    apart), Huber threshold, offsets policy and anchor priors."""
+    apart), Huber threshold, offsets policy and the anchors' and offsets' priors."""
     return RecursiveOptions(
         link_mode="separate" if settings.bidirectional == "separate" else "merge",
         huber_k=None if settings.huber_k == "none" else settings.huber_k,
         offsets=settings.offsets,
         anchor_sigma_m=settings.anchor_sigma_m,
+        offset_sigma_db=settings.offset_sigma_db,
     )
 
 

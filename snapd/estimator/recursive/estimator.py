@@ -57,7 +57,7 @@ from snapd.estimator.recursive.links import (
     multilaterate,
     report_values,
 )
-from snapd.estimator.recursive.relinearize import FilterState, Relinearized, solve
+from snapd.estimator.recursive.relinearize import OFFSET_SIGMA_DB, FilterState, Relinearized, solve
 from snapd.estimator.recursive.report import streaming_positions
 from snapd.estimator.recursive.update import LowRankCovariance, update_columns
 from snapd.estimator.results import Positions
@@ -132,6 +132,7 @@ class RecursiveOptions:
     process_noise_m2_per_s : random-walk variance growth of moving sensors, m^2/s per axis
     start_sigma_m : std of the prior on a start position (default: ten median ranges, at least 10 m)
     anchor_sigma_m : std of the anchor priors
+    offset_sigma_db : std of the robust zero-mean prior on each offset at the relinearization
     min_links : links to localized sensors before a sensor is admitted
     min_bootstrap : sensors in the first group before the filter starts (a noisy triangle can be
         laid out flat, and a flat start is a saddle the solve cannot leave)
@@ -149,6 +150,7 @@ class RecursiveOptions:
     process_noise_m2_per_s: float = 0.05
     start_sigma_m: float | None = None
     anchor_sigma_m: float = 0.01
+    offset_sigma_db: float = OFFSET_SIGMA_DB
     min_links: int = 3
     min_bootstrap: int = 4
     max_rank: int = 48
@@ -160,6 +162,8 @@ class RecursiveOptions:
             raise MeasurementError(f"relinearize {self.relinearize!r} is not never, ekf or iterated")
         if not self.sigma_fast_db >= 0.0 or self.iterations < 1 or self.min_links < 2:
             raise MeasurementError("sigma_fast_db >= 0, iterations >= 1 and min_links >= 2 are needed")
+        if not self.offset_sigma_db > 0.0:
+            raise MeasurementError("offset_sigma_db must be > 0")
         if self.process_noise_m2_per_s < 0.0 or not self.anchor_sigma_m > 0.0:
             raise MeasurementError("process noise must be >= 0 and anchor_sigma_m > 0")
         if self.offsets not in ("auto", "on", "off"):
@@ -532,7 +536,14 @@ class RecursiveEstimator:
         rebuild = covariance if covariance is not None else self._since_rebuild >= self._rebuild_every()
         state = self._filter_state()
         best = solve(
-            self.book, state, dense, moving_idx, offsets=self.use_offsets, huber_k=huber, covariance=False
+            self.book,
+            state,
+            dense,
+            moving_idx,
+            offsets=self.use_offsets,
+            huber_k=huber,
+            covariance=False,
+            offset_sigma_db=self.options.offset_sigma_db,
         )
         moved = False
         if restart and not moving_idx and len(self.ids) > 4:
@@ -549,6 +560,7 @@ class RecursiveEstimator:
                     start=start.reshape(-1),
                     offsets=self.use_offsets,
                     huber_k=huber,
+                    offset_sigma_db=self.options.offset_sigma_db,
                     covariance=False,
                     iterations=RESTART_ITERATIONS,
                 )
@@ -563,6 +575,7 @@ class RecursiveEstimator:
                     start=best.x,
                     offsets=not self.use_offsets,
                     huber_k=huber,
+                    offset_sigma_db=self.options.offset_sigma_db,
                     covariance=False,
                 )
                 with_off, without = (best, flipped) if self.use_offsets else (flipped, best)
@@ -580,6 +593,7 @@ class RecursiveEstimator:
                 offsets=self.use_offsets,
                 huber_k=huber,
                 covariance=True,
+                offset_sigma_db=self.options.offset_sigma_db,
                 iterations=0,
             )
             assert final.P is not None

@@ -113,6 +113,7 @@ def solve(
     huber_k: float | None = None,
     covariance: bool = True,
     iterations: int = 15,
+    offset_sigma_db: float = OFFSET_SIGMA_DB,
 ) -> Relinearized:
     """The relinearized solve of ``book``'s links from ``start`` (default: the state's positions and
     offsets); ``P_current`` is the current covariance, needed for the moving sensors' priors."""
@@ -132,7 +133,7 @@ def solve(
         off_u, off_v = 2 * n + u, 2 * n + v
     else:
         off_u, off_v = 2 * n + u, 3 * n + v
-    off_sigma = OFFSET_SIGMA_DB / math.sqrt(2.0) if merged else OFFSET_SIGMA_DB
+    off_sigma = offset_sigma_db / math.sqrt(2.0) if merged else offset_sigma_db
     size = n2 + n_off
 
     free = np.concatenate([~state.fixed, np.ones(n_off, dtype=bool)])
