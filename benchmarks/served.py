@@ -40,6 +40,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+# snapd locate and the daemon's worker solve with one BLAS thread; so does this comparison (set
+# before numpy is imported; a thread count the user set is kept).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 import numpy as np
 
 from benchmarks.estimator_accuracy import oracle
