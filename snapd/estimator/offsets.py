@@ -21,7 +21,9 @@ from collections.abc import Sequence
 
 from scipy.special import chdtri
 
-# Huber's threshold of the offsets' prior, in units of its std.
+# The prior on each of t_i and r_i: zero-mean, this std (``LocateOptions.offset_sigma_db`` and
+# ``RecursiveOptions.offset_sigma_db``), Huber beyond OFFSET_HUBER_K of it.
+OFFSET_SIGMA_DB = 4.0
 OFFSET_HUBER_K = 0.5
 # The likelihood-ratio test's level: offsets stay when the 99 % quantile is exceeded.
 TEST_LEVEL = 0.01

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from snapd.estimator.model import MeasurementError
+from snapd.estimator.offsets import OFFSET_SIGMA_DB
 from snapd.estimator.robust import HUBER_K
 
 Start = Literal["auto", "trilateration", "mds", "mds-map", "smacof", "multi"]
@@ -63,7 +64,7 @@ class LocateOptions:
     frame: Frame = "auto"
     offsets: Offsets = "auto"
     shadowing: Shadowing = "auto"
-    offset_sigma_db: float = 4.0
+    offset_sigma_db: float = OFFSET_SIGMA_DB
     huber_k: float | None = HUBER_K
     anchor_sigma_m: float = 0.01
     first_readings: int | None = None

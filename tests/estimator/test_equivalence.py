@@ -86,9 +86,8 @@ def test_residuals_and_jacobian_are_the_same(mode: str) -> None:
     np.testing.assert_allclose(H, positions_part, rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize(
-    ("mode", "with_offsets"), [("separate", True), ("separate", False), ("merge", False)]
-)
+@pytest.mark.parametrize("with_offsets", [True, False])
+@pytest.mark.parametrize("mode", ["separate", "merge"])
 def test_cost_is_the_same_in_one_convention(mode: str, with_offsets: bool) -> None:
     meas, est, pos, t, r = _case(mode, seed=5)
     problem, _ = _batch(meas, est, mode, with_offsets)
@@ -144,5 +143,5 @@ def test_the_offset_decision_is_the_same(mode: str, max_range_m: float | None) -
         solver.total_cost(problem, np.concatenate([pos, est.tx_offset, est.rx_offset])),
         solver.total_cost(batch_plain, pos),
     )
-    if mode == "separate":
-        assert offsets.significant(rel.cost, plain.cost, k) == offsets.significant(*batch_costs, k)
+    assert (rel.cost, plain.cost) == pytest.approx(batch_costs, rel=1e-12)
+    assert offsets.significant(rel.cost, plain.cost, k) == offsets.significant(*batch_costs, k)

@@ -33,7 +33,7 @@ from snapd.estimator.model import (
     link_model,
     state_jacobian,
 )
-from snapd.estimator.offsets import OFFSET_HUBER_K
+from snapd.estimator.offsets import OFFSET_HUBER_K, OFFSET_SIGMA_DB
 from snapd.estimator.robust import HUBER_K, huber_cost, huber_weights
 
 Domain = Literal["rss", "range"]
@@ -73,7 +73,7 @@ class Problem:
     range_sigma: FloatArray | None = None
     huber_k: float | None = HUBER_K
     offsets: bool = False
-    offset_sigma_db: float = 2.0
+    offset_sigma_db: float = OFFSET_SIGMA_DB
     offset_huber: bool = True
     offset_huber_k: float = OFFSET_HUBER_K
     offset_gauge: bool = False

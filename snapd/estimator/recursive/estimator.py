@@ -49,6 +49,7 @@ from snapd.estimator import offsets
 from snapd.estimator.calibration import Calibration
 from snapd.estimator.coordinates import procrustes, relative_frame
 from snapd.estimator.model import FloatArray, MeasurementError, SampleLike, rss_links
+from snapd.estimator.offsets import OFFSET_SIGMA_DB
 from snapd.estimator.recursive.links import (
     LinkBook,
     LinkKey,
@@ -57,7 +58,7 @@ from snapd.estimator.recursive.links import (
     multilaterate,
     report_values,
 )
-from snapd.estimator.recursive.relinearize import OFFSET_SIGMA_DB, FilterState, Relinearized, solve
+from snapd.estimator.recursive.relinearize import FilterState, Relinearized, solve
 from snapd.estimator.recursive.report import streaming_positions
 from snapd.estimator.recursive.update import LowRankCovariance, update_columns
 from snapd.estimator.results import Positions
@@ -126,13 +127,12 @@ class RecursiveOptions:
         (every relinearization up to 250 sensors)
     huber_k : Huber threshold on whitened link residuals in the relinearization (IRLS weights, kept
         per link until the next one); None: plain least squares
-    offsets : per-node transmit/receive offsets estimated at the relinearization under a robust
-        prior, held between relinearizations: "on", "off", or "auto" (kept when a likelihood-ratio
+    offsets : per-node transmit/receive offsets estimated at the relinearization under the batch
+        solve's robust prior (std ``offset_sigma_db``), held between relinearizations: "on", "off", or "auto" (kept when a likelihood-ratio
         test says they explain the data, like the batch solve's; tried up to 300 sensors)
     process_noise_m2_per_s : random-walk variance growth of moving sensors, m^2/s per axis
     start_sigma_m : std of the prior on a start position (default: ten median ranges, at least 10 m)
     anchor_sigma_m : std of the anchor priors
-    offset_sigma_db : std of the robust zero-mean prior on each offset at the relinearization
     min_links : links to localized sensors before a sensor is admitted
     min_bootstrap : sensors in the first group before the filter starts (a noisy triangle can be
         laid out flat, and a flat start is a saddle the solve cannot leave)
@@ -147,10 +147,10 @@ class RecursiveOptions:
     covariance_every: int | None = None
     huber_k: float | None = HUBER_K
     offsets: OffsetsPolicy = "auto"
+    offset_sigma_db: float = OFFSET_SIGMA_DB
     process_noise_m2_per_s: float = 0.05
     start_sigma_m: float | None = None
     anchor_sigma_m: float = 0.01
-    offset_sigma_db: float = OFFSET_SIGMA_DB
     min_links: int = 3
     min_bootstrap: int = 4
     max_rank: int = 48
@@ -162,14 +162,14 @@ class RecursiveOptions:
             raise MeasurementError(f"relinearize {self.relinearize!r} is not never, ekf or iterated")
         if not self.sigma_fast_db >= 0.0 or self.iterations < 1 or self.min_links < 2:
             raise MeasurementError("sigma_fast_db >= 0, iterations >= 1 and min_links >= 2 are needed")
-        if not self.offset_sigma_db > 0.0:
-            raise MeasurementError("offset_sigma_db must be > 0")
         if self.process_noise_m2_per_s < 0.0 or not self.anchor_sigma_m > 0.0:
             raise MeasurementError("process noise must be >= 0 and anchor_sigma_m > 0")
         if self.offsets not in ("auto", "on", "off"):
             raise MeasurementError(f"offsets {self.offsets!r} is not auto, on or off")
         if self.huber_k is not None and not self.huber_k > 0.0:
             raise MeasurementError("huber_k must be > 0 (or None for least squares)")
+        if not self.offset_sigma_db > 0.0:
+            raise MeasurementError("offset_sigma_db must be positive")
 
 
 class RecursiveEstimator:
@@ -542,8 +542,8 @@ class RecursiveEstimator:
             moving_idx,
             offsets=self.use_offsets,
             huber_k=huber,
-            covariance=False,
             offset_sigma_db=self.options.offset_sigma_db,
+            covariance=False,
         )
         moved = False
         if restart and not moving_idx and len(self.ids) > 4:
@@ -592,8 +592,8 @@ class RecursiveEstimator:
                 moving_idx,
                 offsets=self.use_offsets,
                 huber_k=huber,
-                covariance=True,
                 offset_sigma_db=self.options.offset_sigma_db,
+                covariance=True,
                 iterations=0,
             )
             assert final.P is not None

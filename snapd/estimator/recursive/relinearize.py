@@ -5,7 +5,8 @@ free coordinates (the relative frame's fixed ones stay put) and, when asked, per
 ``e_l = (zbar_l - h_l) / sqrt(var_l)`` is link l's whitened residual (``var_l`` the honest variance
 of its mean: static floor + fast / k), ``rho`` Huber's loss (k 1.345, the batch solve's default;
 plain least squares without it) and ``rho_o`` the robust prior on offsets (``offsets``: Huber, k 0.5
-in units of ``OFFSET_SIGMA_DB``). The cost is in the batch solve's convention (``offsets``). Sensors
+in units of ``offset_sigma_db``, the batch solve's prior). The cost is in the batch solve's
+convention (``offsets``). Sensors
 declared moving carry their current estimate and marginal covariance as their prior (their links are
 not pooled, so nothing else remembers them). IRLS weights are re-evaluated at every iteration.
 
@@ -20,7 +21,6 @@ the filter would hold had it been linearized there all along.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TypeAlias
@@ -31,7 +31,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from snapd.estimator.model import FloatArray, IntArray, RssLinks, rss_links
-from snapd.estimator.offsets import OFFSET_HUBER_K
+from snapd.estimator.offsets import OFFSET_HUBER_K, OFFSET_SIGMA_DB
 from snapd.estimator.recursive.links import LinkBook, LinkKey
 from snapd.estimator.robust import huber_cost, huber_weights
 
@@ -46,8 +46,6 @@ START_PRIOR_INFLATION = 1e4
 GN_RELATIVE_TOL = 1e-8
 # Dense linear algebra up to this many unknowns (assembly and solve beat sparse ones there).
 DENSE_LIMIT = 400
-# The prior on each of t_i and r_i (the batch solve's): std 2 dB, Huber beyond half of it.
-OFFSET_SIGMA_DB = 2.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -110,10 +108,10 @@ def solve(
     *,
     start: FloatArray | None = None,
     offsets: bool = False,
+    offset_sigma_db: float = OFFSET_SIGMA_DB,
     huber_k: float | None = None,
     covariance: bool = True,
     iterations: int = 15,
-    offset_sigma_db: float = OFFSET_SIGMA_DB,
 ) -> Relinearized:
     """The relinearized solve of ``book``'s links from ``start`` (default: the state's positions and
     offsets); ``P_current`` is the current covariance, needed for the moving sensors' priors."""
@@ -133,7 +131,9 @@ def solve(
         off_u, off_v = 2 * n + u, 2 * n + v
     else:
         off_u, off_v = 2 * n + u, 3 * n + v
-    off_sigma = offset_sigma_db / math.sqrt(2.0) if merged else offset_sigma_db
+    # The batch solve's prior on t_i and r_i; a merged o_i stands for t_i = r_i = o_i, so it counts twice.
+    off_sigma = offset_sigma_db
+    off_copies = 2.0 if merged else 1.0
     size = n2 + n_off
 
     free = np.concatenate([~state.fixed, np.ones(n_off, dtype=bool)])
@@ -170,7 +170,7 @@ def solve(
         for k, B in blocks:
             value += 0.5 * float(dp[k : k + 2] @ B @ dp[k : k + 2])
         if n_off:
-            value += huber_cost(s[n2:] / off_sigma, OFFSET_HUBER_K)
+            value += off_copies * huber_cost(s[n2:] / off_sigma, OFFSET_HUBER_K)
         return value
 
     def cost(s: FloatArray) -> float:
@@ -197,8 +197,8 @@ def solve(
         if n_off:
             o = s[n2:] / off_sigma
             wo = huber_weights(o, OFFSET_HUBER_K)
-            diag_full[n2:] += wo / off_sigma**2
-            grad_full[n2:] -= wo * o / off_sigma
+            diag_full[n2:] += off_copies * wo / off_sigma**2
+            grad_full[n2:] -= off_copies * wo * o / off_sigma
         rows_l = index[cols]
         r_idx = np.repeat(rows_l, width, axis=1).reshape(-1)
         c_idx = np.tile(rows_l, (1, width)).reshape(-1)

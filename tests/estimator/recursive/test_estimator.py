@@ -285,6 +285,8 @@ def test_bad_input_and_early_positions() -> None:
         RecursiveOptions(link_mode="average")  # type: ignore[arg-type]
     with pytest.raises(MeasurementError, match="relinearize"):
         RecursiveOptions(relinearize="sometimes")  # type: ignore[arg-type]
+    with pytest.raises(MeasurementError, match="offset_sigma_db"):
+        RecursiveOptions(offset_sigma_db=0.0)
     est.update([Sample(1, 2, -50.0), Sample(2, 1, -51.0)])
     p = est.positions()
     assert {n.id for n in p.nodes} == {1, 2}
