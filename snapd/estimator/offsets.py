@@ -25,6 +25,9 @@ from scipy.special import chdtri
 # ``RecursiveOptions.offset_sigma_db``), Huber beyond OFFSET_HUBER_K of it.
 OFFSET_SIGMA_DB = 4.0
 OFFSET_HUBER_K = 0.5
+# "auto" tries offsets up to this many nodes: beyond, the test's two more solves with n or 2n more
+# unknowns cost too much for a default (ask for offsets with "on").
+AUTO_LIMIT = 1000
 # The likelihood-ratio test's level: offsets stay when the 99 % quantile is exceeded.
 TEST_LEVEL = 0.01
 
@@ -35,13 +38,12 @@ def identifiable(n_nodes: int, symmetric: bool) -> int:
     return n_nodes if symmetric else max(2 * n_nodes - 1, 1)
 
 
-def testable(degrees: Sequence[int], pairs: int, *, limit: int) -> bool:
+def testable(degrees: Sequence[int], pairs: int) -> bool:
     """Offsets can be told from geometry: every node has at least three neighbours and there are
     more linked pairs than position and offset unknowns together (about 3n), so offsets cannot absorb
-    the geometry; and at most ``limit`` nodes (beyond, the test's two more solves cost too much: ask
-    for offsets explicitly)."""
+    the geometry; and at most ``AUTO_LIMIT`` nodes."""
     n = len(degrees)
-    return 0 < n <= limit and min(degrees) >= 3 and pairs >= 3 * n
+    return 0 < n <= AUTO_LIMIT and min(degrees) >= 3 and pairs >= 3 * n
 
 
 def significant(cost_with: float, cost_without: float, k: int) -> bool:

@@ -166,7 +166,7 @@ def use_offsets(opts: LocateOptions, links: Links, active: IntArray) -> bool:
     pairs = int(
         np.unique(np.minimum(links.tx, links.rx) * links.n_nodes + np.maximum(links.tx, links.rx)).size
     )
-    return offsets.testable(links.degree()[active].tolist(), pairs, limit=MULTI_START_LIMIT)
+    return offsets.testable(links.degree()[active].tolist(), pairs)
 
 
 def fit(

@@ -84,8 +84,6 @@ OffsetsPolicy = Literal["auto", "on", "off"]
 # Up to this many sensors a restart tries the batch solve's three layouts (small networks are the
 # multimodal ones, docs/estimation.md); beyond, MDS-MAP refined by weighted SMACOF only.
 MULTI_START_LIMIT = 30
-# "auto" offsets are tried (likelihood-ratio test) up to this many sensors; beyond, ask with "on".
-OFFSETS_AUTO_LIMIT = 300
 # Above 2 x this many sensors the covariance is rebuilt less often than the mean is relinearized:
 # every max(relinearize_every, 2n, n^2 / COVARIANCE_REBUILD_DIVISOR) reports (its dense inverse costs
 # O(n^3); the mean's sparse re-solve O(n)).
@@ -129,7 +127,7 @@ class RecursiveOptions:
         per link until the next one); None: plain least squares
     offsets : per-node transmit/receive offsets estimated at the relinearization under the batch
         solve's robust prior (std ``offset_sigma_db``), held between relinearizations: "on", "off", or "auto" (kept when a likelihood-ratio
-        test says they explain the data, like the batch solve's; tried up to 300 sensors)
+        test says they explain the data, like the batch solve's; tried up to 1000 sensors)
     process_noise_m2_per_s : random-walk variance growth of moving sensors, m^2/s per axis
     start_sigma_m : std of the prior on a start position (default: ten median ranges, at least 10 m)
     anchor_sigma_m : std of the anchor priors
@@ -637,7 +635,7 @@ class RecursiveEstimator:
         """``offsets.testable`` on the links between sensors in the state."""
         inside = set(self.index)
         degrees = [len(self.book.neighbours(i) & inside) for i in self.ids]
-        return offsets.testable(degrees, sum(degrees) // 2, limit=OFFSETS_AUTO_LIMIT)
+        return offsets.testable(degrees, sum(degrees) // 2)
 
     # -- results -----------------------------------------------------------------------------------
 
