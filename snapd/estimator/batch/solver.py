@@ -21,6 +21,7 @@ import numpy.typing as npt
 import scipy.sparse as sp
 
 from snapd.estimator.batch.normal_equations import LinearSolver, NormalAssembler, PatternGrew, UpperMatrix
+from snapd.estimator.limits import DENSE_LIMIT
 from snapd.estimator.model import (
     CHANNEL_SHARED,
     LN10,
@@ -38,8 +39,6 @@ from snapd.estimator.robust import HUBER_K, huber_cost, huber_weights
 
 Domain = Literal["rss", "range"]
 FIXED_OFFSET_SIGMA_DB = 1e-6
-# Above this many unknowns the normal equations are solved sparse (L D L'), below dense.
-DENSE_LIMIT = 600
 
 
 @dataclass(frozen=True, slots=True)

@@ -30,6 +30,7 @@ import numpy.typing as npt
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from snapd.estimator.limits import DENSE_LIMIT
 from snapd.estimator.model import FloatArray, IntArray, RssLinks, rss_links
 from snapd.estimator.offsets import OFFSET_HUBER_K, OFFSET_SIGMA_DB
 from snapd.estimator.recursive.links import LinkBook, LinkKey
@@ -44,8 +45,6 @@ START_PRIOR_INFLATION = 1e4
 # Gauss-Newton stops when a step gains less than this share of the cost (IRLS converges linearly:
 # 1e-12 ran restarts to their iteration limit for changes far below a millimetre).
 GN_RELATIVE_TOL = 1e-8
-# Dense linear algebra up to this many unknowns (assembly and solve beat sparse ones there).
-DENSE_LIMIT = 400
 
 
 @dataclass(frozen=True, slots=True)
