@@ -17,6 +17,7 @@ from snapd.estimator.batch import solver
 from snapd.estimator.bidirectional import links_for
 from snapd.estimator.calibration import Calibration
 from snapd.estimator.coordinates import procrustes
+from snapd.estimator.limits import MULTI_START_LIMIT
 from snapd.estimator.model import (
     MIN_DISTANCE_M,
     Channel,
@@ -43,12 +44,6 @@ SLOPE_MIN_LINKS_PER_NODE = 8
 # up to this many columns (unknowns plus node means); above, the raw residuals are used, whose
 # slope estimate is biased low (the slope is then found less often, never invented).
 LEVERAGE_LIMIT = 1200
-
-# With more nodes than this, only one start is tried (MDS-MAP refined by weighted SMACOF): each
-# extra start is another full solve. Landmark MDS-MAP alone folds large sparse networks (aligned
-# RMSE 27 m at N = 2000, degree 14) and the solve does not unfold them; SMACOF on the measured
-# pairs does (docs/benchmarks.md, "Estimator accuracy").
-MULTI_START_LIMIT = 1000
 
 
 @dataclass(frozen=True, slots=True)

@@ -48,6 +48,7 @@ from scipy import special
 from snapd.estimator import offsets
 from snapd.estimator.calibration import Calibration
 from snapd.estimator.coordinates import procrustes, relative_frame
+from snapd.estimator.limits import MULTI_START_LIMIT
 from snapd.estimator.model import FloatArray, MeasurementError, SampleLike, rss_links
 from snapd.estimator.offsets import OFFSET_SIGMA_DB
 from snapd.estimator.recursive.links import (
@@ -81,9 +82,6 @@ ITERATION_REL_TOL = 0.05
 FLAT_LIMIT = 0.05
 Relinearize = Literal["never", "ekf", "iterated"]
 OffsetsPolicy = Literal["auto", "on", "off"]
-# Up to this many sensors a restart tries the batch solve's three layouts (small networks are the
-# multimodal ones, docs/estimation.md); beyond, MDS-MAP refined by weighted SMACOF only.
-MULTI_START_LIMIT = 30
 # Above 2 x this many sensors the covariance is rebuilt less often than the mean is relinearized:
 # every max(relinearize_every, 2n, n^2 / COVARIANCE_REBUILD_DIVISOR) reports (its dense inverse costs
 # O(n^3); the mean's sparse re-solve O(n)).
