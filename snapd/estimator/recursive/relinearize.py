@@ -99,6 +99,158 @@ class Relinearized:
     unknowns: int
 
 
+class _LinkSystem:
+    """One relinearization's links, priors and unknowns: the objective, and its normal equations.
+
+    Unknowns: the 2n positions in state order, then the offsets (merged: ``o_1..o_n``; separate:
+    ``t_1..t_n, r_1..r_n``). Each link's Jacobian has non-zeros in its two positions' columns and,
+    with offsets, its two offsets' columns (``cols``).
+    """
+
+    def __init__(
+        self,
+        book: LinkBook,
+        state: FilterState,
+        P_current: FloatArray | None,
+        moving_idx: list[int],
+        *,
+        offsets: bool,
+        offset_sigma_db: float,
+        huber_k: float | None,
+        mark: bool,
+    ) -> None:
+        n2 = state.x.shape[0]
+        n = n2 // 2
+        self.keys, self.zbar, var = book.static_links(state.index, mark=mark)
+        self.u = np.array([state.index[k[0]] for k in self.keys], dtype=np.intp)
+        self.v = np.array([state.index[k[1]] for k in self.keys], dtype=np.intp)
+        ch = np.array([book.channel(k) for k in self.keys]).reshape(-1, 2)
+        self.a, self.c = ch[:, 0], ch[:, 1]
+        self.sd = np.sqrt(var)
+        self.huber_k = huber_k
+        self.merged = book.symmetric
+        self.n2 = n2
+        # Offset columns of each link (after the 2n position columns): merged o_u + o_v, else t_u + r_v.
+        self.n_off = (n if self.merged else 2 * n) if offsets else 0
+        self.off_u = 2 * n + self.u
+        self.off_v = 2 * n + self.v if self.merged else 3 * n + self.v
+        # The batch solve's prior on t_i and r_i; a merged o_i stands for t_i = r_i = o_i: twice.
+        self.off_sigma = offset_sigma_db
+        self.off_copies = 2.0 if self.merged else 1.0
+        self.size = n2 + self.n_off
+        self.free = np.concatenate([~state.fixed, np.ones(self.n_off, dtype=bool)])
+        self._set_priors(state, P_current, moving_idx)
+        cols = np.stack([2 * self.u, 2 * self.u + 1, 2 * self.v, 2 * self.v + 1], axis=1)
+        if self.n_off:
+            cols = np.concatenate([cols, self.off_u[:, None], self.off_v[:, None]], axis=1)
+        self.cols = cols
+        self.dense = self.size <= DENSE_LIMIT
+
+    def _set_priors(self, state: FilterState, P_current: FloatArray | None, moving_idx: list[int]) -> None:
+        """Gaussian priors on the positions: a diagonal, and a 2x2 block per moving sensor."""
+        n2 = self.n2
+        self.prior_mean = np.concatenate([state.prior_mean, np.zeros(self.n_off)])
+        self.prior_diag = np.zeros(self.size)
+        positive = state.prior_var > 0.0
+        # Start priors are made up (a broad regularizer at the multilaterated admission point, not
+        # information): at full strength they would hold a large network near its admission layout,
+        # many weak springs that bend it (docs/estimation.md). Here they only keep the information
+        # regular; anchors keep theirs.
+        strength = np.where(state.anchored, 1.0, 1.0 / START_PRIOR_INFLATION)
+        self.prior_diag[:n2][positive] = strength[positive] / state.prior_var[positive]
+        # Moving sensors: their links are not pooled, so their current estimate and marginal
+        # covariance are their prior.
+        self.blocks: list[tuple[int, FloatArray]] = []
+        for k in moving_idx:
+            assert P_current is not None, "moving sensors need the current covariance"
+            self.prior_diag[2 * k : 2 * k + 2] = 0.0
+            block = P_current[2 * k : 2 * k + 2, 2 * k : 2 * k + 2]
+            self.blocks.append(
+                (2 * k, np.asarray(np.linalg.inv(block + 1e-12 * np.eye(2)), dtype=np.float64))
+            )
+            self.prior_mean[2 * k : 2 * k + 2] = state.x[2 * k : 2 * k + 2]
+
+    def predict(self, s: FloatArray) -> RssLinks:
+        """Eq. 1 for every link at the unknowns ``s`` (``model.rss_links``)."""
+        pos = s[: self.n2].reshape(-1, 2)
+        offset = s[self.off_u] + s[self.off_v] if self.n_off else None
+        return rss_links(pos[self.u], pos[self.v], self.a, self.c, offset)
+
+    def prior_cost(self, s: FloatArray) -> float:
+        n2 = self.n2
+        dp = s - self.prior_mean
+        value = 0.5 * float(self.prior_diag[:n2] @ (dp[:n2] * dp[:n2]))
+        for k, B in self.blocks:
+            value += 0.5 * float(dp[k : k + 2] @ B @ dp[k : k + 2])
+        if self.n_off:
+            value += self.off_copies * huber_cost(s[n2:] / self.off_sigma, OFFSET_HUBER_K)
+        return value
+
+    def cost(self, s: FloatArray) -> float:
+        """The objective in the batch solve's convention (``offsets``)."""
+        return huber_cost(self.predict(s).residual(self.zbar) / self.sd, self.huber_k) + self.prior_cost(s)
+
+    def normal(
+        self, s: FloatArray, index: IntArray, n_out: int
+    ) -> tuple[Matrix, FloatArray, FloatArray, FloatArray]:
+        """The IRLS information ``J' W J`` plus the priors' and the gradient side (``J' W e`` minus
+        the priors'), over the unknowns ``index`` maps to (-1: left out); with the whitened residuals
+        and their IRLS weights."""
+        ev = self.predict(s)
+        e = ev.residual(self.zbar) / self.sd
+        w = huber_weights(e, self.huber_k)
+        g2 = ev.d_tx
+        vals = np.stack([g2[:, 0], g2[:, 1], -g2[:, 0], -g2[:, 1]], axis=1)
+        if self.n_off:
+            vals = np.concatenate([vals, np.ones((len(self.keys), 2))], axis=1)
+        vals = vals / self.sd[:, None]
+        dp = s - self.prior_mean
+        weighted = (vals * (w * e)[:, None]).reshape(-1)
+        grad_full = np.bincount(self.cols.reshape(-1), weights=weighted, minlength=self.size).astype(
+            np.float64
+        )
+        grad_full -= self.prior_diag * dp
+        diag_full = self.prior_diag.copy()
+        if self.n_off:
+            o = s[self.n2 :] / self.off_sigma
+            wo = huber_weights(o, OFFSET_HUBER_K)
+            diag_full[self.n2 :] += self.off_copies * wo / self.off_sigma**2
+            grad_full[self.n2 :] -= self.off_copies * wo * o / self.off_sigma
+        for k, B in self.blocks:
+            grad_full[k : k + 2] -= B @ dp[k : k + 2]
+        A = self._information(vals, w, diag_full, index, n_out)
+        grad = np.zeros(n_out)
+        sel = index >= 0
+        grad[index[sel]] = grad_full[sel]
+        return A, grad, e, w
+
+    def _information(
+        self, vals: FloatArray, w: FloatArray, diag_full: FloatArray, index: IntArray, n_out: int
+    ) -> Matrix:
+        """``sum_l w_l J_l' J_l`` (rows ``vals``, whitened) plus the priors' diagonal and blocks."""
+        width = self.cols.shape[1]
+        rows_l = index[self.cols]
+        r_idx = np.repeat(rows_l, width, axis=1).reshape(-1)
+        c_idx = np.tile(rows_l, (1, width)).reshape(-1)
+        v_all = ((w[:, None] * vals)[:, :, None] * vals[:, None, :]).reshape(-1)
+        extra_r = [np.arange(self.size)]
+        extra_c = [np.arange(self.size)]
+        extra_v = [diag_full]
+        for k, B in self.blocks:
+            extra_r.append(np.array([k, k, k + 1, k + 1]))
+            extra_c.append(np.array([k, k + 1, k, k + 1]))
+            extra_v.append(B.reshape(-1))
+        r_idx = np.concatenate([r_idx, index[np.concatenate(extra_r)]])
+        c_idx = np.concatenate([c_idx, index[np.concatenate(extra_c)]])
+        v_all = np.concatenate([v_all, np.concatenate(extra_v)])
+        keep = (r_idx >= 0) & (c_idx >= 0)
+        r_idx, c_idx, v_all = r_idx[keep], c_idx[keep], v_all[keep]
+        if self.dense:
+            flat = np.bincount(r_idx * n_out + c_idx, weights=v_all, minlength=n_out * n_out)
+            return flat.reshape(n_out, n_out)
+        return sp.csc_matrix((v_all, (r_idx, c_idx)), shape=(n_out, n_out))
+
+
 def solve(
     book: LinkBook,
     state: FilterState,
@@ -114,136 +266,48 @@ def solve(
 ) -> Relinearized:
     """The relinearized solve of ``book``'s links from ``start`` (default: the state's positions and
     offsets); ``P_current`` is the current covariance, needed for the moving sensors' priors."""
-    n2 = state.x.shape[0]
+    system = _LinkSystem(
+        book,
+        state,
+        P_current,
+        moving_idx,
+        offsets=offsets,
+        offset_sigma_db=offset_sigma_db,
+        huber_k=huber_k,
+        mark=covariance,
+    )
+    n2, n_off = system.n2, system.n_off
+    s0 = np.concatenate([state.x if start is None else start, _offsets_of(state, n_off, book.symmetric)])
+    s, current = _gauss_newton(system, s0, iterations)
+    A_all, _g, e, w = system.normal(s, np.arange(system.size, dtype=np.intp), system.size)
+    P = _position_covariance(A_all, n2, state.fixed) if covariance else None
     n = n2 // 2
-    keys, zbar, var = book.static_links(state.index, mark=covariance)
-    m = len(keys)
-    u = np.array([state.index[k[0]] for k in keys], dtype=np.intp)
-    v = np.array([state.index[k[1]] for k in keys], dtype=np.intp)
-    ch = np.array([book.channel(k) for k in keys]).reshape(-1, 2)
-    a, c = ch[:, 0], ch[:, 1]
-    sd = np.sqrt(var)
-    merged = book.symmetric
-    # Offset columns of each link (after the 2n position columns): merged o_u + o_v, else t_u + r_v.
-    n_off = (n if merged else 2 * n) if offsets else 0
-    if merged:
-        off_u, off_v = 2 * n + u, 2 * n + v
+    off = s[n2:]
+    if not n_off:
+        t_off = r_off = np.zeros(n)
+    elif book.symmetric:
+        t_off = r_off = off.copy()
     else:
-        off_u, off_v = 2 * n + u, 3 * n + v
-    # The batch solve's prior on t_i and r_i; a merged o_i stands for t_i = r_i = o_i, so it counts twice.
-    off_sigma = offset_sigma_db
-    off_copies = 2.0 if merged else 1.0
-    size = n2 + n_off
+        t_off, r_off = off[:n].copy(), off[n:].copy()
+    unknowns = int((~state.fixed).sum()) + n_off
+    return Relinearized(s[:n2].copy(), P, current, t_off, r_off, system.keys, w, e, unknowns)
 
-    free = np.concatenate([~state.fixed, np.ones(n_off, dtype=bool)])
-    prior_mean = np.concatenate([state.prior_mean, np.zeros(n_off)])
-    prior_diag = np.zeros(size)
-    positive = state.prior_var > 0.0
-    # Start priors are made up (a broad regularizer at the multilaterated admission point, not
-    # information): kept at full strength they would hold a large network near its admission layout,
-    # a thousand weak springs that bend it (N = 1000: 17 m instead of 1.8 m). Here they only keep the
-    # information regular; anchors keep theirs.
-    strength = np.where(state.anchored, 1.0, 1.0 / START_PRIOR_INFLATION)
-    prior_diag[:n2][positive] = strength[positive] / state.prior_var[positive]
-    blocks: list[tuple[int, FloatArray]] = []
-    for k in moving_idx:
-        assert P_current is not None, "moving sensors need the current covariance"
-        prior_diag[2 * k : 2 * k + 2] = 0.0
-        block = P_current[2 * k : 2 * k + 2, 2 * k : 2 * k + 2]
-        blocks.append((2 * k, np.asarray(np.linalg.inv(block + 1e-12 * np.eye(2)), dtype=np.float64)))
-        prior_mean[2 * k : 2 * k + 2] = state.x[2 * k : 2 * k + 2]
-    # The Jacobian's non-zero columns per link: its two positions, then its two offsets.
-    cols = np.stack([2 * u, 2 * u + 1, 2 * v, 2 * v + 1], axis=1)
-    if n_off:
-        cols = np.concatenate([cols, off_u[:, None], off_v[:, None]], axis=1)
-    width = cols.shape[1]
-    dense = size <= DENSE_LIMIT
 
-    def predict(s: FloatArray) -> RssLinks:
-        pos = s[:n2].reshape(-1, 2)
-        return rss_links(pos[u], pos[v], a, c, s[off_u] + s[off_v] if n_off else None)
-
-    def prior_cost(s: FloatArray) -> float:
-        dp = s - prior_mean
-        value = 0.5 * float(prior_diag[:n2] @ (dp[:n2] * dp[:n2]))
-        for k, B in blocks:
-            value += 0.5 * float(dp[k : k + 2] @ B @ dp[k : k + 2])
-        if n_off:
-            value += off_copies * huber_cost(s[n2:] / off_sigma, OFFSET_HUBER_K)
-        return value
-
-    def cost(s: FloatArray) -> float:
-        return huber_cost(predict(s).residual(zbar) / sd, huber_k) + prior_cost(s)
-
-    def normal(
-        s: FloatArray, index: IntArray, n_out: int
-    ) -> tuple[Matrix, FloatArray, FloatArray, FloatArray]:
-        """Information and gradient (``J' W e`` minus the priors') over the coordinates ``index``
-        maps to (-1: left out), with the residuals and IRLS weights."""
-        ev = predict(s)
-        e = ev.residual(zbar) / sd
-        w = huber_weights(e, huber_k)
-        g2 = ev.d_tx
-        vals = np.stack([g2[:, 0], g2[:, 1], -g2[:, 0], -g2[:, 1]], axis=1)
-        if n_off:
-            vals = np.concatenate([vals, np.ones((m, 2))], axis=1)
-        vals = vals / sd[:, None]
-        dp = s - prior_mean
-        weighted = (vals * (w * e)[:, None]).reshape(-1)
-        grad_full = np.bincount(cols.reshape(-1), weights=weighted, minlength=size).astype(np.float64)
-        grad_full -= prior_diag * dp
-        diag_full = prior_diag.copy()
-        if n_off:
-            o = s[n2:] / off_sigma
-            wo = huber_weights(o, OFFSET_HUBER_K)
-            diag_full[n2:] += off_copies * wo / off_sigma**2
-            grad_full[n2:] -= off_copies * wo * o / off_sigma
-        rows_l = index[cols]
-        r_idx = np.repeat(rows_l, width, axis=1).reshape(-1)
-        c_idx = np.tile(rows_l, (1, width)).reshape(-1)
-        v_all = ((w[:, None] * vals)[:, :, None] * vals[:, None, :]).reshape(-1)
-        extra_r = [np.arange(size)]
-        extra_c = [np.arange(size)]
-        extra_v = [diag_full]
-        for k, B in blocks:
-            grad_full[k : k + 2] -= B @ dp[k : k + 2]
-            bi = np.array([k, k, k + 1, k + 1])
-            bj = np.array([k, k + 1, k, k + 1])
-            extra_r.append(bi)
-            extra_c.append(bj)
-            extra_v.append(B.reshape(-1))
-        er = index[np.concatenate(extra_r)]
-        ec = index[np.concatenate(extra_c)]
-        r_idx = np.concatenate([r_idx, er])
-        c_idx = np.concatenate([c_idx, ec])
-        v_all = np.concatenate([v_all, np.concatenate(extra_v)])
-        keep = (r_idx >= 0) & (c_idx >= 0)
-        r_idx, c_idx, v_all = r_idx[keep], c_idx[keep], v_all[keep]
-        A: Matrix
-        if dense:
-            A = np.bincount(r_idx * n_out + c_idx, weights=v_all, minlength=n_out * n_out).reshape(
-                n_out, n_out
-            )
-        else:
-            A = sp.csc_matrix((v_all, (r_idx, c_idx)), shape=(n_out, n_out))
-        grad = np.zeros(n_out)
-        sel = index >= 0
-        grad[index[sel]] = grad_full[sel]
-        return A, grad, e, w
-
-    s = np.concatenate([state.x if start is None else start, _offsets_of(state, n_off, merged)])
-    current = cost(s)
-    free_idx = np.flatnonzero(free)
-    to_free = np.full(size, -1, dtype=np.intp)
+def _gauss_newton(system: _LinkSystem, s: FloatArray, iterations: int) -> tuple[FloatArray, float]:
+    """IRLS Gauss-Newton over the free unknowns, each step halved until the cost does not rise;
+    returns the unknowns and their cost."""
+    current = system.cost(s)
+    free_idx = np.flatnonzero(system.free)
+    to_free = np.full(system.size, -1, dtype=np.intp)
     to_free[free_idx] = np.arange(free_idx.shape[0])
     for _ in range(iterations):
-        A, g, _e, _w = normal(s, to_free, free_idx.shape[0])
-        step = np.zeros(size)
+        A, g, _e, _w = system.normal(s, to_free, free_idx.shape[0])
+        step = np.zeros(system.size)
         step[free_idx] = _solve_spd(A, g)
         t = 1.0
         for _ in range(12):
             trial = s + t * step
-            new = cost(trial)
+            new = system.cost(trial)
             if new <= current:
                 break
             t *= 0.5
@@ -254,17 +318,7 @@ def solve(
             previous, 1.0
         ):
             break
-    A_all, _g, e, w = normal(s, np.arange(size, dtype=np.intp), size)
-    P = _position_covariance(A_all, n2, state.fixed) if covariance else None
-    off = s[n2:]
-    if not n_off:
-        t_off = r_off = np.zeros(n)
-    elif merged:
-        t_off = r_off = off.copy()
-    else:
-        t_off, r_off = off[:n].copy(), off[n:].copy()
-    unknowns = int((~state.fixed).sum()) + n_off
-    return Relinearized(s[:n2].copy(), P, current, t_off, r_off, keys, w, e, unknowns)
+    return s, current
 
 
 def _solve_spd(A: Matrix, g: FloatArray) -> FloatArray:
