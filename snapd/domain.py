@@ -121,6 +121,30 @@ class RoundState(enum.StrEnum):
         return self in (RoundState.COMPLETE, RoundState.STOPPED, RoundState.FAILED)
 
 
+class NodeFlag(enum.StrEnum):
+    """How far to trust a sensor's position (the positions JSON's ``flags``)."""
+
+    NO_LINKS = "no_links"  # no measurement involves it
+    TOO_FEW_LINKS = "too_few_links"  # fewer than three neighbours (or not yet localized)
+    DISCONNECTED = "disconnected"  # outside the frame's (or the anchors') connected part
+    NOT_RIGID = "not_rigid"  # the links leave it free to move (a flexible part)
+    FLIP_AMBIGUOUS = "flip_ambiguous"  # its mirror image across its neighbours fits about as well
+    OUTLIER = "outlier"  # its links' residuals fail a chi-square test
+    BIASED = "biased"  # its transmit + receive offset is significant (3 dB or more)
+    MOVING = "moving"  # declared moving (the recursive estimator)
+
+    @property
+    def localizable(self) -> bool:
+        """False for the flags that say the data cannot fix the position uniquely."""
+        return self not in (
+            NodeFlag.NO_LINKS,
+            NodeFlag.TOO_FEW_LINKS,
+            NodeFlag.DISCONNECTED,
+            NodeFlag.NOT_RIGID,
+            NodeFlag.FLIP_AMBIGUOUS,
+        )
+
+
 class CalibrationSource(enum.StrEnum):
     """Where the calibration in use came from (health, the first log line, positions)."""
 

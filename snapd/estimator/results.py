@@ -7,6 +7,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from snapd.domain import NodeFlag
+
 
 @dataclass(frozen=True, slots=True)
 class Ellipse:
@@ -54,9 +56,8 @@ class NodePosition:
     """One sensor's estimate in the reported frame.
 
     ``cov`` is its 2x2 covariance in m² in that frame (zero for sensor 1 in the relative frame).
-    ``localizable`` is False when the data cannot fix the position uniquely; ``flags`` say why
-    (``too_few_links``, ``not_rigid``, ``flip_ambiguous``, ``no_links``) or what else is wrong
-    (``outlier``, ``biased``). ``crb_m`` is the relative Cramér-Rao bound of this node (RMS,
+    ``localizable`` is False when the data cannot fix the position uniquely; ``flags``
+    (``domain.NodeFlag``) say why or what else is wrong. ``crb_m`` is the relative Cramér-Rao bound of this node (RMS,
     after best alignment, or absolute with anchors) at the estimated layout; ``offset_db`` the
     estimated transmit + receive offset (dB), with ``tx_offset_db`` and ``rx_offset_db`` apart
     when the directions were kept separate, and each one's std (``offset_std_db``,
@@ -73,7 +74,7 @@ class NodePosition:
     y: float
     cov: tuple[tuple[float, float], tuple[float, float]]
     localizable: bool = True
-    flags: tuple[str, ...] = ()
+    flags: tuple[NodeFlag, ...] = ()
     ellipse: Ellipse | None = None
     crb_m: float | None = None
     offset_db: float | None = None
@@ -98,7 +99,7 @@ class NodePosition:
             "y": self.y,
             "cov": [list(self.cov[0]), list(self.cov[1])],
             "localizable": self.localizable,
-            "flags": list(self.flags),
+            "flags": [str(f) for f in self.flags],
             "links": self.links,
         }
         if self.ellipse is not None:

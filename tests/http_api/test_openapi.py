@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-import ast
 import re
-from pathlib import Path
 from typing import Any, get_args
 
 import jsonschema
 from openapi_spec_validator import validate
 
-import snapd.estimator
 from snapd import domain
 from snapd.http.routes import ENDPOINTS
 from snapd.http.schema_base import Flag, NodeState
@@ -99,32 +96,10 @@ async def test_operation_ids_are_unique_and_verb_first(client: Client) -> None:
     assert doc["paths"]["/api/v1/events"]["get"]["operationId"] == "stream_events"
 
 
-def _flags_in_source(root: Path) -> set[str]:
-    """Every string the estimator puts into a ``flags`` value: ``flags[k].append("x")``,
-    ``flags = ("x",)`` and the like, found in its syntax tree (wherever the code moves)."""
-    found: set[str] = set()
-    for path in root.rglob("*.py"):
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
-            values: list[ast.expr] = []
-            if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute):
-                target = ast.unparse(node.func.value)
-                if node.func.attr in ("append", "add") and "flags" in target:
-                    values = list(node.args)
-            elif isinstance(node, ast.Assign | ast.AnnAssign):
-                targets = node.targets if isinstance(node, ast.Assign) else [node.target]
-                if any("flags" in ast.unparse(t) for t in targets) and node.value is not None:
-                    values = [node.value]
-            for value in values:
-                for leaf in ast.walk(value):
-                    if isinstance(leaf, ast.Constant) and isinstance(leaf.value, str):
-                        found.add(leaf.value)
-    return found
-
-
 def test_every_flag_the_estimator_sets_is_in_the_flag_enumeration() -> None:
-    emitted = _flags_in_source(Path(snapd.estimator.__file__).parent)
-    assert {"outlier", "moving", "too_few_links"} <= emitted  # the search finds them
-    assert emitted <= set(get_args(get_args(Flag.__value__)[0]))
+    """The estimator's NodePosition flags are domain.NodeFlag values (mypy holds it to that type);
+    the schema's Flag lists exactly those."""
+    assert set(get_args(get_args(Flag.__value__)[0])) == {flag.value for flag in domain.NodeFlag}
 
 
 def test_node_states_are_the_domain_ones() -> None:

@@ -9,11 +9,12 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 
+from snapd.domain import NodeFlag
 from snapd.estimator import trust, uncertainty
 from snapd.estimator.batch import resampling
 from snapd.estimator.batch.pipeline import Fit
 from snapd.estimator.coordinates import RigidMap, frame_nodes, relative_frame
-from snapd.estimator.model import FloatArray, IntArray, Measurements, predict_rssi
+from snapd.estimator.model import FloatArray, IntArray, Measurements, link_model
 from snapd.estimator.options import LocateOptions
 from snapd.estimator.results import Ellipse, NodePosition, Positions
 
@@ -45,15 +46,11 @@ def _components(fit: Fit) -> IntArray:
 
 def build(meas: Measurements, fit: Fit, opts: LocateOptions) -> Positions:
     """Positions in the reported frame with covariances, ellipses, bounds and flags."""
-    p = fit.problem
     res = fit.result
-    links = p.links
     n = meas.n_nodes
     active = fit.active
     pos = res.positions.copy()
     inactive = np.setdiff1d(np.arange(n), active)
-    is_active = np.zeros(n, dtype=bool)
-    is_active[active] = True
     if active.shape[0]:
         pos[inactive] = pos[active].mean(axis=0)
     rigid, trio = _frame(fit, meas, pos)
@@ -62,92 +59,166 @@ def build(meas: Measurements, fit: Fit, opts: LocateOptions) -> Positions:
         # Exactly what the frame says, not 1e-16 off it.
         out_pos[trio[0]] = 0.0
         out_pos[trio[1], 1] = 0.0
+    info: dict[str, Any] = {}
+    flags = _geometry_flags(fit, pos, trio, inactive, opts.seed, info)
+    e_rss, bad_links = _residual_flags(fit, pos, flags)
+    covs, cov_method, offset_std, p_mirror = _reported_covariances(fit, rigid, trio, out_pos, opts, info)
+    _offset_and_covariance_flags(fit, out_pos, covs, cov_method, offset_std, inactive, flags)
+    bounds = _bounds(fit, active) if opts.covariance else None
+    nodes = _nodes(meas, fit, opts, out_pos, covs, cov_method, bounds, e_rss, p_mirror, flags)
+    info.update(_solve_info(meas, fit, opts, cov_method, e_rss, bad_links))
+    if trio is not None:
+        info["frame_nodes"] = [int(meas.node_ids[k]) for k in trio if k is not None]
+    if bounds is not None:
+        finite = bounds[active][np.isfinite(bounds[active])]
+        if finite.size:
+            info["crb_rms_m"] = float(np.sqrt((finite**2).mean()))
+    frame: Literal["relative", "absolute"] = "absolute" if fit.absolute else "relative"
+    return Positions(frame=frame, nodes=tuple(nodes), info=info)
+
+
+def _geometry_flags(
+    fit: Fit,
+    pos: FloatArray,
+    trio: tuple[int, int, int | None] | None,
+    inactive: IntArray,
+    seed: int,
+    info: dict[str, Any],
+) -> list[list[NodeFlag]]:
+    """What the network's shape leaves unfixed: no links, fewer than three, outside the frame's
+    connected part, not rigid (exact rank at a generic realization, small networks only)."""
+    links = fit.problem.links
+    active = fit.active
     degree = links.degree()
-    flags: list[list[str]] = [[] for _ in range(n)]
+    flags: list[list[NodeFlag]] = [[] for _ in range(links.n_nodes)]
     for k in inactive:
-        flags[k].append("no_links")
+        flags[k].append(NodeFlag.NO_LINKS)
     for k in active:
         if degree[k] < 3:
-            flags[k].append("too_few_links")
-
+            flags[k].append(NodeFlag.TOO_FEW_LINKS)
     # Nodes outside the frame's (or the anchors') connected part have no relation to it.
     labels = _components(fit)
     ref = trio[0] if trio is not None else (int(fit.anchor_idx[0]) if fit.anchor_idx.size else None)
     if ref is not None:
         for k in active:
             if labels[k] != labels[ref]:
-                flags[k].append("disconnected")
-
-    # Rigidity (exact rank at a generic realization) for networks small enough for a dense SVD.
-    info: dict[str, Any] = {}
+                flags[k].append(NodeFlag.DISCONNECTED)
     if active.shape[0] <= trust.RIGIDITY_RANK_LIMIT and active.shape[0] >= 3:
-        rank, moving = trust.non_rigid_nodes(pos, links.tx, links.rx, active, seed=opts.seed)
+        rank, moving = trust.non_rigid_nodes(pos, links.tx, links.rx, active, seed=seed)
         info["rigidity_rank"] = rank
         info["rigid"] = bool(rank == 2 * active.shape[0] - 3)
         for k in moving:
-            if "too_few_links" not in flags[k] and "disconnected" not in flags[k]:
-                flags[k].append("not_rigid")
+            if NodeFlag.TOO_FEW_LINKS not in flags[k] and NodeFlag.DISCONNECTED not in flags[k]:
+                flags[k].append(NodeFlag.NOT_RIGID)
+    return flags
 
-    # RSS-domain residuals for flip tests and outlier checks (whatever the solver's domain).
+
+def _residual_flags(fit: Fit, pos: FloatArray, flags: list[list[NodeFlag]]) -> tuple[FloatArray, IntArray]:
+    """Flip ambiguity and outliers from the RSS-domain residuals (whatever the solver's domain);
+    returns the whitened residuals and the outlier links."""
+    p, res = fit.problem, fit.result
+    links = p.links
+    degree = links.degree()
     t_off, r_off = (res.tx_offset, res.rx_offset) if p.offsets else (None, None)
-    e_rss = (links.mean - predict_rssi(pos, links, p.channel, t_off, r_off)) / p.sigma
-    gain = p.channel.a / p.sigma
-    mirrorable = trust.flip_ambiguous_nodes(pos, links, e_rss, gain)
-    for k in active:
+    e_rss = link_model(pos, links, p.channel, t_off, r_off).residual(links.mean) / p.sigma
+    mirrorable = trust.flip_ambiguous_nodes(pos, links, e_rss, p.channel.a / p.sigma)
+    for k in fit.active:
         if degree[k] >= 3 and not flags[k] and mirrorable[k]:
-            flags[k].append("flip_ambiguous")
-    bad_links = trust.outlier_links(e_rss)
+            flags[k].append(NodeFlag.FLIP_AMBIGUOUS)
     for k in trust.outlier_nodes(links, e_rss):
-        flags[k].append("outlier")
-    ss, kcount = trust.node_residuals(links, e_rss)
+        flags[k].append(NodeFlag.OUTLIER)
+    return e_rss, np.asarray(trust.outlier_links(e_rss), dtype=np.intp)
 
+
+def _reported_covariances(
+    fit: Fit,
+    rigid: RigidMap,
+    trio: tuple[int, int, int | None] | None,
+    out_pos: FloatArray,
+    opts: LocateOptions,
+    info: dict[str, Any],
+) -> tuple[FloatArray, str, FloatArray, float]:
+    """Per-node 2x2 covariances in the reported frame: the information's, scaled by the residual
+    variance factor and (small networks) the bootstrap's inflation; with the offsets' conditional
+    std (inf without) and the probability that the frame's reflection is wrong."""
+    p, res, active = fit.problem, fit.result, fit.active
+    n = p.n_nodes
     covs = np.zeros((n, 2, 2))
-    cov_method = "none"
     offset_std = np.full(n, np.inf)
     p_mirror = 0.0
-    if opts.covariance and active.shape[0] >= 2:
-        covs, cov_method = _covariances(fit, rigid, trio, active)
-        unknowns = _unknowns(fit, active)
-        scale = uncertainty.covariance_scale(res.residuals, p.huber_k, unknowns=unknowns)
-        covs *= scale
-        info["covariance_scale"] = scale
-        if active.shape[0] <= resampling.BOOTSTRAP_LIMIT:
-            factors = resampling.inflation(
-                p, res, covs, rigid, trio, active, unknowns=unknowns, seed=opts.seed
-            )
-            covs *= factors[:, None, None]
-            info["bootstrap_inflation_max"] = float(factors.max())
-        if trio is not None and trio[2] is not None:
-            third = trio[2]
-            p_mirror = uncertainty.reflection_probability(float(out_pos[third, 1]), float(covs[third, 1, 1]))
-            info["reflection_p"] = p_mirror
-        if p.offsets:
-            diag = res.information.diagonal()[2 * n :]
-            # Conditional std of each offset (positions held): a lower bound, fine for a z-test.
-            std_t = 1.0 / np.sqrt(np.maximum(diag[:n], 1e-300))
-            offset_std = std_t / math.sqrt(2.0)
-    stds = _offset_stds(res.information, n) if p.offsets else None
+    if not (opts.covariance and active.shape[0] >= 2):
+        return covs, "none", offset_std, p_mirror
+    covs, cov_method = _covariances(fit, rigid, trio, active)
+    unknowns = _unknowns(fit, active)
+    scale = uncertainty.covariance_scale(res.residuals, p.huber_k, unknowns=unknowns)
+    covs *= scale
+    info["covariance_scale"] = scale
+    if active.shape[0] <= resampling.BOOTSTRAP_LIMIT:
+        factors = resampling.inflation(p, res, covs, rigid, trio, active, unknowns=unknowns, seed=opts.seed)
+        covs *= factors[:, None, None]
+        info["bootstrap_inflation_max"] = float(factors.max())
+    if trio is not None and trio[2] is not None:
+        third = trio[2]
+        p_mirror = uncertainty.reflection_probability(float(out_pos[third, 1]), float(covs[third, 1, 1]))
+        info["reflection_p"] = p_mirror
     if p.offsets:
-        total_offset = res.tx_offset + res.rx_offset
-        for k in trust.biased_nodes(total_offset, offset_std):
+        diag = res.information.diagonal()[2 * n :]
+        # Conditional std of each offset (positions held): a lower bound, fine for a z-test.
+        std_t = 1.0 / np.sqrt(np.maximum(diag[:n], 1e-300))
+        offset_std = std_t / math.sqrt(2.0)
+    return covs, cov_method, offset_std, p_mirror
+
+
+def _offset_and_covariance_flags(
+    fit: Fit,
+    out_pos: FloatArray,
+    covs: FloatArray,
+    cov_method: str,
+    offset_std: FloatArray,
+    inactive: IntArray,
+    flags: list[list[NodeFlag]],
+) -> None:
+    """``biased`` where an offset is significant; a variance beyond (100 x the network's extent)²
+    is a direction the data do not fix (``not_rigid``, and that variance reported)."""
+    p, res, active = fit.problem, fit.result, fit.active
+    if p.offsets:
+        is_active = np.zeros(p.n_nodes, dtype=bool)
+        is_active[active] = True
+        for k in trust.biased_nodes(res.tx_offset + res.rx_offset, offset_std):
             if is_active[k]:
-                flags[k].append("biased")
+                flags[k].append(NodeFlag.BIASED)
     extent = float(np.ptp(out_pos[active], axis=0).max()) if active.shape[0] > 1 else 1.0
     big = max(extent, 1.0) ** 2
     for k in active:
-        # A variance beyond (100 x the network's extent)² is a direction the data do not fix.
         if not np.all(np.isfinite(covs[k])) or covs[k].trace() > 1e4 * big:
             covs[k] = np.eye(2) * 1e4 * big
             if cov_method != "none" and not flags[k]:
-                flags[k].append("not_rigid")
+                flags[k].append(NodeFlag.NOT_RIGID)
     for k in inactive:
         covs[k] = np.eye(2) * 1e4 * big
 
-    bounds = _bounds(fit, active) if opts.covariance else None
 
-    not_localizable = {"no_links", "too_few_links", "not_rigid", "flip_ambiguous", "disconnected"}
+def _nodes(
+    meas: Measurements,
+    fit: Fit,
+    opts: LocateOptions,
+    out_pos: FloatArray,
+    covs: FloatArray,
+    cov_method: str,
+    bounds: FloatArray | None,
+    e_rss: FloatArray,
+    p_mirror: float,
+    flags: list[list[NodeFlag]],
+) -> list[NodePosition]:
+    p, res = fit.problem, fit.result
+    degree = p.links.degree()
+    ss, kcount = trust.node_residuals(p.links, e_rss)
+    is_active = np.zeros(meas.n_nodes, dtype=bool)
+    is_active[fit.active] = True
+    separate = p.offsets and opts.bidirectional == "separate"
+    stds = _offset_stds(res.information, meas.n_nodes) if p.offsets else None
     nodes: list[NodePosition] = []
-    for k in range(n):
+    for k in range(meas.n_nodes):
         c = covs[k]
         ell = None
         if cov_method != "none" and is_active[k]:
@@ -159,9 +230,10 @@ def build(meas: Measurements, fit: Fit, opts: LocateOptions) -> Positions:
             mirror = uncertainty.mirror_place(
                 out_pos[k, 0], out_pos[k, 1], c, p_mirror, with_ellipse=ell is not None
             )
-        localizable = not (set(flags[k]) & not_localizable)
-        if mirror is not None and "flip_ambiguous" not in flags[k]:
-            flags[k].append("flip_ambiguous")
+        localizable = all(f.localizable for f in flags[k])
+        if mirror is not None and NodeFlag.FLIP_AMBIGUOUS not in flags[k]:
+            # Two places, each fixed by the data: localizable still.
+            flags[k].append(NodeFlag.FLIP_AMBIGUOUS)
         nodes.append(
             NodePosition(
                 id=int(meas.node_ids[k]),
@@ -173,57 +245,48 @@ def build(meas: Measurements, fit: Fit, opts: LocateOptions) -> Positions:
                 ellipse=ell,
                 crb_m=float(bounds[k]) if bounds is not None and math.isfinite(bounds[k]) else None,
                 offset_db=float(res.tx_offset[k] + res.rx_offset[k]) if p.offsets else None,
-                tx_offset_db=float(res.tx_offset[k])
-                if p.offsets and opts.bidirectional == "separate"
-                else None,
-                rx_offset_db=float(res.rx_offset[k])
-                if p.offsets and opts.bidirectional == "separate"
-                else None,
+                tx_offset_db=float(res.tx_offset[k]) if separate else None,
+                rx_offset_db=float(res.rx_offset[k]) if separate else None,
                 residual_rms=float(math.sqrt(ss[k] / kcount[k])) if kcount[k] else None,
                 links=int(degree[k]),
                 offset_std_db=_std(stds[2], k) if stds is not None else None,
-                tx_offset_std_db=_std(stds[0], k)
-                if stds is not None and opts.bidirectional == "separate"
-                else None,
-                rx_offset_std_db=_std(stds[1], k)
-                if stds is not None and opts.bidirectional == "separate"
-                else None,
+                tx_offset_std_db=_std(stds[0], k) if stds is not None and separate else None,
+                rx_offset_std_db=_std(stds[1], k) if stds is not None and separate else None,
                 mirror=mirror,
             )
         )
-    frame: Literal["relative", "absolute"] = "absolute" if fit.absolute else "relative"
-    info.update(
-        {
-            "solver": opts.solver,
-            "start": fit.start,
-            "starts_tried": [{"start": s, "cost": c} for s, c in fit.tried],
-            "bidirectional": opts.bidirectional,
-            "offsets": p.offsets,
-            "shadowing_slope": fit.shadowing_slope,
-            "huber_k": p.huber_k,
-            "cost": res.cost,
-            "iterations": res.iterations,
-            "converged": res.converged,
-            "links": links.size,
-            "covariance": cov_method,
-            "outlier_links": [
-                {
-                    "tx": int(meas.node_ids[links.tx[i]]),
-                    "rx": int(meas.node_ids[links.rx[i]]),
-                    "z": float(e_rss[i]),
-                }
-                for i in bad_links
-            ],
-            "duplicates_dropped": meas.duplicates,
-        }
-    )
-    if trio is not None:
-        info["frame_nodes"] = [int(meas.node_ids[k]) for k in trio if k is not None]
-    if bounds is not None:
-        finite = bounds[active][np.isfinite(bounds[active])]
-        if finite.size:
-            info["crb_rms_m"] = float(np.sqrt((finite**2).mean()))
-    return Positions(frame=frame, nodes=tuple(nodes), info=info)
+    return nodes
+
+
+def _solve_info(
+    meas: Measurements, fit: Fit, opts: LocateOptions, cov_method: str, e_rss: FloatArray, bad_links: IntArray
+) -> dict[str, Any]:
+    """How the solve went, for the positions JSON's ``info``."""
+    p, res = fit.problem, fit.result
+    links = p.links
+    return {
+        "solver": opts.solver,
+        "start": fit.start,
+        "starts_tried": [{"start": s, "cost": c} for s, c in fit.tried],
+        "bidirectional": opts.bidirectional,
+        "offsets": p.offsets,
+        "shadowing_slope": fit.shadowing_slope,
+        "huber_k": p.huber_k,
+        "cost": res.cost,
+        "iterations": res.iterations,
+        "converged": res.converged,
+        "links": links.size,
+        "covariance": cov_method,
+        "outlier_links": [
+            {
+                "tx": int(meas.node_ids[links.tx[i]]),
+                "rx": int(meas.node_ids[links.rx[i]]),
+                "z": float(e_rss[i]),
+            }
+            for i in bad_links
+        ],
+        "duplicates_dropped": meas.duplicates,
+    }
 
 
 def _offset_stds(information: sp.spmatrix, n: int) -> tuple[FloatArray, FloatArray, FloatArray]:

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from snapd.domain import NodeFlag
 from snapd.estimator.model import FloatArray
 from snapd.estimator.recursive.links import LinkBook
 from snapd.estimator.results import Ellipse, NodePosition, Positions
@@ -59,16 +60,16 @@ def streaming_positions(
             cov[1, 0] *= flip
             xy = (float(pos[k, 0]), float(pos[k, 1] * flip))
             second = mirror_place(xy[0], xy[1], cov, p_mirror) if mirror else None
-            flags: tuple[str, ...] = ("moving",) if node_id in moving else ()
+            flags: tuple[NodeFlag, ...] = (NodeFlag.MOVING,) if node_id in moving else ()
             if second is not None:
-                flags += ("flip_ambiguous",)
+                flags += (NodeFlag.FLIP_AMBIGUOUS,)
             localizable = True
         else:
             peers = [p for p in book.neighbours(node_id) if p in index]
             centre = pos[[index[p] for p in peers]].mean(axis=0) if peers else np.zeros(2)
             xy = (float(centre[0]), float(centre[1] * flip))
             cov = np.eye(2) * max(span, 1.0) ** 2
-            flags, localizable = ("too_few_links",), False
+            flags, localizable = (NodeFlag.TOO_FEW_LINKS,), False
             second = None
         major, minor, angle = ellipse(cov)
         nodes.append(
