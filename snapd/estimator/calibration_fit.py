@@ -167,7 +167,7 @@ def _irls(
     r = y - X @ beta
     # sigma is the plain dof-corrected spread around the robust line, tails included: the estimator
     # takes it as the shadowing's standard deviation, and a Huber-weighted spread would understate it
-    # (3.40 instead of 3.86 dB on the 44-node office data) and make its covariances overconfident.
+    # and make its covariances overconfident (docs/benchmarks.md).
     sigma = math.sqrt(float((r * r).sum()) / max(m - p, 1))
     cov = np.asarray(sigma**2 * np.linalg.inv((X * w[:, None]).T @ X), dtype=np.float64)
     return np.asarray(beta, dtype=np.float64), w, cov, sigma

@@ -144,8 +144,8 @@ def classical_mds(D: FloatArray) -> FloatArray:
 
     The centring subtracts row and column means (O(n²), not two dense products) and only the two
     largest eigenpairs are computed, by Lanczos iteration above LANCZOS_MDS_LIMIT nodes: a few
-    dozen matrix-vector products instead of a dense eigendecomposition (at n = 1000 about 0.5 s
-    with one BLAS thread, and 10 s or more with several on a loaded 2-core machine).
+    dozen matrix-vector products instead of a dense eigendecomposition, whose BLAS threads contend
+    on a loaded machine (docs/benchmarks.md, "Measurements behind the estimator's choices").
     """
     n = D.shape[0]
     D2 = D * D

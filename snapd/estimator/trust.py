@@ -150,8 +150,8 @@ def flip_ambiguous(
 def flip_ambiguous_nodes(
     positions: FloatArray, links: Links, residuals: FloatArray, gain: FloatArray
 ) -> npt.NDArray[np.bool_]:
-    """``flip_ambiguous`` for every node at once, (n,) bool (vectorized: at N = 10,000 the
-    per-node loop took 1.6 s CPU).
+    """``flip_ambiguous`` for every node at once, (n,) bool (vectorized: a per-node loop costs
+    seconds on large networks).
 
     The line through a node's neighbours is the principal axis of their scatter matrix (the
     eigenvector of its larger eigenvalue, the first right singular vector of the centred points).

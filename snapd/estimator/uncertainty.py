@@ -23,8 +23,8 @@ from snapd.estimator.selected_inverse import NotFactorizable, SelectedInverse
 
 CHI2_2_95 = -2.0 * math.log(0.05)
 # Up to this many position coordinates the covariances come from one dense inverse; above, from
-# the sparse factorization by selected inversion (Takahashi's equations, ``selected_inverse``).
-# Measured at N = 2000 (3997 coordinates): dense inverse 4.7 s, selected inversion 0.7 s.
+# the sparse factorization by selected inversion (Takahashi's equations, ``selected_inverse``),
+# which is faster beyond (docs/benchmarks.md).
 DENSE_COV_LIMIT = 1000
 # When selected inversion is not possible (a pivot off the diagonal), up to this many coordinates
 # fall back to the dense inverse, above to solves with blocks of right-hand sides.
@@ -264,8 +264,8 @@ def relative_bound(info: sp.spmatrix, positions: FloatArray | None = None) -> Fl
     """Per-node relative Cramér-Rao bound (m): ``sqrt(trace(pinv(F)_ii))`` (anchor-free, aligned).
 
     With the ``positions`` the information was evaluated at, a large rigid network takes the sparse
-    path (``aligned_node_covariances``; at N = 1000 about 0.1 s against 2.3 s for the dense
-    pseudo-inverse); otherwise, and whenever that path declines, the dense pseudo-inverse.
+    path (``aligned_node_covariances``, far cheaper than the dense pseudo-inverse); otherwise, and
+    whenever that path declines, the dense pseudo-inverse.
     """
     C: FloatArray | None = None
     if positions is not None and info.shape[0] > DENSE_COV_LIMIT:

@@ -33,12 +33,11 @@ from snapd.estimator.options import LocateOptions
 from snapd.estimator.robust import huber_weights
 
 # The shadowing slope and the solve are alternated at most this often, until the slope moves by
-# less than SLOPE_TOLERANCE (Patwari's office: 6 rounds, 0 -> 0.37).
+# less than SLOPE_TOLERANCE (a few rounds on real data: docs/benchmarks.md).
 SLOPE_ROUNDS = 10
 SLOPE_TOLERANCE = 0.005
 # "auto" looks for a slope only with at least this many links per node (4 per coordinate): with
-# fewer, the leverages are too large for the test to hold its level (10-node networks: a slope
-# in 3 of 32 homoscedastic draws at the 99 % test).
+# fewer, the leverages are too large for the test to hold its level (docs/benchmarks.md).
 SLOPE_MIN_LINKS_PER_NODE = 8
 # The residuals' leverages (for the slope's estimate) need a dense SVD of the whitened design:
 # up to this many columns (unknowns plus node means); above, the raw residuals are used, whose
@@ -310,7 +309,7 @@ def _keep_significant_offsets(
 
     Without offsets the model has k fewer unknowns (``offsets.identifiable``); the test is
     ``offsets.significant``. Unbiased networks then keep the efficiency of the smaller model; a real
-    office (Patwari's 44 devices: 2 x 74.6 against 68.7) keeps its offsets.
+    office keeps its offsets (docs/benchmarks.md).
 
     The model without offsets is solved from the offsets' solution and from every start in
     ``layouts``, and its lowest cost is both the test's and the result: started only from the

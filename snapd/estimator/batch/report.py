@@ -18,8 +18,8 @@ from snapd.estimator.model import FloatArray, IntArray, Measurements, link_model
 from snapd.estimator.options import LocateOptions
 from snapd.estimator.results import Ellipse, NodePosition, Positions
 
-# The per-node bound needs a dense pseudo-inverse: up to this many nodes (measured: about 40 s at
-# 2000 nodes on this machine); above, crb_m is left out.
+# The per-node bound needs a dense pseudo-inverse: up to this many nodes (its cost grows as n³:
+# docs/benchmarks.md); above, crb_m is left out.
 BOUND_LIMIT = 1000
 
 

@@ -26,8 +26,8 @@ from snapd.estimator.coordinates import RigidMap
 from snapd.estimator.model import FloatArray, IntArray
 
 # Networks up to this many active nodes are resampled. Above, the replicates cost several times
-# the solve (measured under load: 100 nodes, 40 replicates, 48 s against 9 s), although the
-# relative frame would still gain (docs/benchmarks.md "Estimator accuracy", coverage).
+# the solve, although the relative frame would still gain (docs/benchmarks.md "Estimator
+# accuracy", coverage, and "Measurements behind the estimator's choices").
 BOOTSTRAP_LIMIT = 40
 REPLICATES = 24
 # Iterations per replicate: it starts at the estimate, next to its own optimum, but at high noise

@@ -69,8 +69,8 @@ from snapd.estimator.uncertainty import covariance_scale
 
 LinkMode = Literal["merge", "separate"]
 # A start is computed from the very links the filter then applies: a prior as tight as the start's
-# real error would count them twice (95 % ellipses held 82 % of the true positions instead of 88 % in
-# a 10-sensor simulation, benchmarks/recursive_coverage.py). Ten median ranges: a mere regularizer.
+# real error would count them twice, and the ellipses would hold the truth less often
+# (benchmarks/recursive_coverage.py). Ten median ranges: a mere regularizer.
 START_SIGMA_RANGES = 10.0
 # The iterated update stops once an iteration moves no coordinate by more than this (0.1 mm: far
 # below any position's uncertainty; iterating to 1e-9 m only burns time).

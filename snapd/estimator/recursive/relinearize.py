@@ -371,9 +371,8 @@ def _position_covariance(A: Matrix, n2: int, fixed: npt.NDArray[np.bool_]) -> Fl
 def _spd_inverse(A: FloatArray) -> FloatArray:
     """Inverse of the (symmetric positive definite) information; pseudo-inverse if singular.
 
-    numpy's LU inverse: scipy's LAPACK potri measured 15 ms on a 14 x 14 matrix here (thread
-    start-up in its BLAS), a thousand times numpy's, and several times slower than numpy's inverse on
-    large ones whenever the machine is loaded (its BLAS threads contend). Returned F-ordered (the
+    numpy's LU inverse: scipy's LAPACK potri pays its BLAS threads' start-up on small matrices and
+    is slower than numpy's inverse on large ones whenever the machine is loaded (docs/benchmarks.md). Returned F-ordered (the
     transpose of the symmetric C-ordered inverse, no copy) for ``LowRankCovariance``, which reads
     its lower triangle only: no symmetrizing pass is needed.
     """

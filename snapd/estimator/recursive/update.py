@@ -32,7 +32,8 @@ def gain(PHt: FloatArray, S: FloatArray) -> FloatArray:
 
     ``S`` is small (one report: m <= 6) and well conditioned (it contains R), so it is inverted
     once and applied from the right: a solve with the (m, n) right-hand side ``(P H')'`` costs far
-    more for the same numbers (and scipy's Cholesky of a 3 x 3 matrix costs 50x numpy's inverse).
+    more for the same numbers (and scipy's Cholesky of so small a matrix costs more than numpy's
+    inverse: docs/benchmarks.md).
     """
     S_inv = np.linalg.inv(S)
     return np.asarray(PHt @ (0.5 * (S_inv + S_inv.T)), dtype=np.float64)
@@ -55,7 +56,7 @@ def update(
     PHt = P @ H.T
     # (13) S = H P H' + R
     S = H @ PHt + R
-    # (12) K = P H' S^-1   (solved, not inverted: S is symmetric positive definite)
+    # (12) K = P H' S^-1   (S is small: inverted once and applied from the right, ``gain``)
     K = gain(PHt, S)
     # (11) s(k+1) = s(k) + K (z - h(s(k)))
     x_new = x + K @ (z - predicted)
@@ -228,7 +229,7 @@ class LowRankCovariance:
     def _fold(self, W: FloatArray) -> None:
         if self.size <= SMALL_FOLD:
             # numpy's own loops, no BLAS: OpenBLAS threads a 100 x 100 product, and on a loaded
-            # machine its threads wait for each other (measured 7-12 ms instead of 0.1 ms).
+            # machine its threads wait for each other (docs/benchmarks.md).
             self.base -= np.einsum("ik,jk->ij", W, W)
             return
         sla.blas.dsyrk(-1.0, W, beta=1.0, c=self.base, lower=1, overwrite_c=1)
