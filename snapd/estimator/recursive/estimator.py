@@ -528,67 +528,22 @@ class RecursiveEstimator:
             return
         moving_idx = [self.index[i] for i in self.moving if i in self.index]
         dense = self.P.dense() if moving_idx else None  # only moving sensors' marginals are needed
-        huber = self.options.huber_k
         rebuild = covariance if covariance is not None else self._since_rebuild >= self._rebuild_every()
         state = self._filter_state()
-        best = solve(
-            self.book,
-            state,
-            dense,
-            moving_idx,
-            offsets=self.use_offsets,
-            huber_k=huber,
-            offset_sigma_db=self.options.offset_sigma_db,
-            covariance=False,
-        )
+        best = self._solve(state, dense, moving_idx, offsets=self.use_offsets)
         moved = False
         if restart and not moving_idx and len(self.ids) > 4:
-            # A second start from MDS-MAP of all link means: the sequence of admissions is the
-            # paper's trilateration, the weakest start (docs/estimation.md); keep the better likelihood.
-            # Repeated only once the links have grown by a quarter: it costs far more than a step.
-            self._mds_size = self.book.size
-            for start in self._mds_starts(self.ids, every=len(self.ids) <= MULTI_START_LIMIT):
-                other = solve(
-                    self.book,
-                    state,
-                    dense,
-                    moving_idx,
-                    start=start.reshape(-1),
-                    offsets=self.use_offsets,
-                    huber_k=huber,
-                    offset_sigma_db=self.options.offset_sigma_db,
-                    covariance=False,
-                    iterations=RESTART_ITERATIONS,
-                )
-                if other.cost < best.cost:
-                    best, moved = other, True
+            best, moved = self._restart(state, dense, best)
             if self.options.offsets == "auto" and self._offsets_testable():
-                flipped = solve(
-                    self.book,
-                    state,
-                    dense,
-                    moving_idx,
-                    start=best.x,
-                    offsets=not self.use_offsets,
-                    huber_k=huber,
-                    offset_sigma_db=self.options.offset_sigma_db,
-                    covariance=False,
-                )
-                with_off, without = (best, flipped) if self.use_offsets else (flipped, best)
-                k = offsets.identifiable(len(self.ids), self.book.symmetric)
-                keep = offsets.significant(with_off.cost, without.cost, k)
-                if keep != self.use_offsets:
-                    self.use_offsets, best, moved = keep, (with_off if keep else without), True
+                best, flipped = self._test_offsets(state, dense, best)
+                moved = moved or flipped
         self._take(best)
         if rebuild or moved:
-            final = solve(
-                self.book,
+            final = self._solve(
                 self._filter_state(),
                 dense,
                 moving_idx,
                 offsets=self.use_offsets,
-                huber_k=huber,
-                offset_sigma_db=self.options.offset_sigma_db,
                 covariance=True,
                 iterations=0,
             )
@@ -599,6 +554,70 @@ class RecursiveEstimator:
         self.relinearizations += 1
         self._since_relin = 0
         self._relin_size = len(self.ids)
+
+    def _solve(
+        self,
+        state: FilterState,
+        dense: FloatArray | None,
+        moving_idx: list[int],
+        *,
+        offsets: bool,
+        start: FloatArray | None = None,
+        covariance: bool = False,
+        iterations: int = 15,
+    ) -> Relinearized:
+        """``relinearize.solve`` of the link book with this estimator's loss and offsets' prior."""
+        return solve(
+            self.book,
+            state,
+            dense,
+            moving_idx,
+            start=start,
+            offsets=offsets,
+            huber_k=self.options.huber_k,
+            offset_sigma_db=self.options.offset_sigma_db,
+            covariance=covariance,
+            iterations=iterations,
+        )
+
+    def _restart(
+        self, state: FilterState, dense: FloatArray | None, best: Relinearized
+    ) -> tuple[Relinearized, bool]:
+        """Solves from fresh layouts of all link means; the best likelihood, and whether it moved.
+
+        The sequence of admissions is the paper's trilateration, the weakest start
+        (docs/estimation.md). Repeated only once the links have grown by a quarter: it costs far
+        more than a step.
+        """
+        self._mds_size = self.book.size
+        moved = False
+        for start in self._mds_starts(self.ids, every=len(self.ids) <= MULTI_START_LIMIT):
+            other = self._solve(
+                state,
+                dense,
+                [],
+                offsets=self.use_offsets,
+                start=start.reshape(-1),
+                iterations=RESTART_ITERATIONS,
+            )
+            if other.cost < best.cost:
+                best, moved = other, True
+        return best, moved
+
+    def _test_offsets(
+        self, state: FilterState, dense: FloatArray | None, best: Relinearized
+    ) -> tuple[Relinearized, bool]:
+        """The offsets' likelihood-ratio test (``offsets.significant``) from the best solve: the solve
+        with or without them that it keeps, and whether that flipped ``use_offsets``."""
+        flipped = self._solve(state, dense, [], offsets=not self.use_offsets, start=best.x)
+        with_off, without = (best, flipped) if self.use_offsets else (flipped, best)
+        keep = offsets.significant(
+            with_off.cost, without.cost, offsets.identifiable(len(self.ids), self.book.symmetric)
+        )
+        if keep == self.use_offsets:
+            return best, False
+        self.use_offsets = keep
+        return (with_off if keep else without), True
 
     def _filter_state(self) -> FilterState:
         anchored = (
