@@ -141,15 +141,15 @@ async def test_host_frames_during_the_relays_switch_go_out_after_it(
 
 
 async def test_the_lease_ends_a_stay_however_busy_the_channel() -> None:
-    sim = await EmbeddedSimulator.start(mixed(), seed=3, time_scale=200.0)
+    sim = await EmbeddedSimulator.start(mixed(), seed=3, time_scale=40.0)
     host = await SimHost(sim.device_path).open()
     try:
-        await host.send(BCAST, configure(AWAY))
-        # at once (the relay sends it after its switch): a sweep of 9 x 800 polls (720 s) keeps
-        # the channel busy past the 600 s lease, so the quiet rule never fires
+        await tune_away(sim, host)
+        # at once (30 s of quiet is 0.75 s here): a sweep of 9 x 800 polls (720 s) keeps the
+        # channel busy past the 600 s lease, so the quiet rule never fires
         await host.send(2, m.SetActive(round=7, polls=800, first=1, last=10, give_up=0))
-        await wait_until(lambda: sim.network.counts["sweeps"] == 1)
-        await wait_until(lambda: set(channels(sim).values()) == {HOME}, timeout_s=20)
+        await wait_until(lambda: sim.network.counts["sweeps"] == 1, timeout_s=60)
+        await wait_until(lambda: set(channels(sim).values()) == {HOME}, timeout_s=60)
         assert sim.network.counts["home_by_lease"] == 9
         assert sim.network.counts["home_by_quiet"] == 0
     finally:
