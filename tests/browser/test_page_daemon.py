@@ -23,7 +23,8 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.asyncio(loop_sc
 SCENARIO = "paper-exp1"
 SENSORS = [1, 2, 3, 4, 5]  # the scenario's motes (sensor 1 is also the relay)
 TIME_SCALE = 8
-POLLS = 60  # per sensor: a round of some 15 s at 8x: each sweep lasts seconds, so the page draws it under load
+# Per sensor: a round of some 15 s at 8x, so each sweep lasts seconds and the page draws it under load.
+POLLS = 60
 TOKEN = "page-test-token"
 ROUND_TIMEOUT_MS = scaled(60_000)  # bounded waits in the browser; the rounds take a few seconds
 
