@@ -5,8 +5,9 @@ from __future__ import annotations
 import csv
 import io
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import IO
 
 from snapd.errors import InputFileError
 
@@ -99,3 +100,12 @@ def format_cell(value: float | int | str | None) -> str:
             repr(value) if not value.is_integer() else str(int(value)) if abs(value) < 1e15 else repr(value)
         )
     return str(value)
+
+
+def write_to(out: str | Path | IO[str], write: Callable[[IO[str]], None]) -> None:
+    """Run ``write`` on ``out``: a path (created or replaced, UTF-8) or an open text stream."""
+    if isinstance(out, str | Path):
+        with open(out, "w", encoding="utf-8", newline="") as stream:
+            write(stream)
+    else:
+        write(out)

@@ -10,7 +10,7 @@ from typing import IO
 
 from snapd.domain import Sample
 from snapd.errors import InputFileError
-from snapd.formats.cells import cell_rows, float_cell, format_cell, int_cell, whole_cell
+from snapd.formats.cells import cell_rows, float_cell, format_cell, int_cell, whole_cell, write_to
 
 RSSI_KINDS = ("dbm", "adc")
 MEASUREMENT_COLUMNS = ("tx", "rx", "rssi", "round", "seq", "t", "kind", "battery_mv", "tx_power")
@@ -138,8 +138,4 @@ def write_measurements_csv(out: str | Path | IO[str], samples: Iterable[Sample])
                 cells.append(format_cell(s.active))
             writer.writerow(cells)
 
-    if isinstance(out, str | Path):
-        with open(out, "w", encoding="utf-8", newline="") as stream:
-            write(stream)
-    else:
-        write(out)
+    write_to(out, write)

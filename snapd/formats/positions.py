@@ -14,7 +14,7 @@ from typing import IO, Any, Literal
 
 from snapd.domain import CalibrationOrigin, CalibrationSource, Ellipse, NodeOffsets, NodePosition, Positions
 from snapd.errors import InputFileError
-from snapd.formats.cells import dict_rows, float_cell, format_cell, int_cell
+from snapd.formats.cells import dict_rows, float_cell, format_cell, int_cell, write_to
 
 
 @dataclass(frozen=True, slots=True)
@@ -71,11 +71,7 @@ def write_positions_csv(out: str | Path | IO[str], rows: Iterable[PositionRow]) 
                 cells.append(format_cell(r.t))
             writer.writerow(cells)
 
-    if isinstance(out, str | Path):
-        with open(out, "w", encoding="utf-8", newline="") as stream:
-            write(stream)
-    else:
-        write(out)
+    write_to(out, write)
 
 
 def positions_rows(positions: Mapping[int, tuple[float, float]], t: float | None = None) -> list[PositionRow]:
