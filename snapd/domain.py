@@ -53,7 +53,8 @@ def sample_key(sample: Sample) -> SampleKey | None:  # or any object with Sample
     a repeat.
 
     The round engine drops repeated exchanges with it, the store's unique key on (round,
-    channel, active, tx, rx, seq) guarantees it, and the measurements reader's ``dedupe`` applies it to files.
+    channel, active, tx, rx, seq) guarantees it, and the estimator applies it to what it is handed
+    (``estimator.model.repeat_key``), so concatenated exports do not count a sample twice.
     """
     seq = getattr(sample, "seq", None)
     if seq is None:
