@@ -167,3 +167,14 @@ def test_no_import_circles() -> None:
 def test_the_top_level_holds_a_handful_of_plain_modules() -> None:
     plain = sorted(p.name for p in SNAPD.glob("*.py"))
     assert len(plain) < 10, plain
+
+
+def test_no_wait_uses_asyncio_wait_for() -> None:
+    # On Python 3.11, asyncio.wait_for loses a cancel that arrives in the step its awaitable
+    # completes (fixed in 3.12 by building it on asyncio.timeout): a stop then waits for ever.
+    users = [
+        str(path.relative_to(SNAPD))
+        for path in sorted(SNAPD.rglob("*.py"))
+        if "asyncio.wait_for(" in path.read_text(encoding="utf-8")
+    ]
+    assert users == [], f"use `async with asyncio.timeout(...)` instead of asyncio.wait_for in {users}"

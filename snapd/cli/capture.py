@@ -62,7 +62,8 @@ async def record(url: str, output: str, duration_s: float | None, mtu: int) -> N
         await link.start(fail_fast=True)  # a busy or missing port is an error, not a wait
         try:
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(asyncio.Event().wait(), duration_s)
+                async with asyncio.timeout(duration_s):
+                    await asyncio.Event().wait()
         finally:
             await link.stop()
 

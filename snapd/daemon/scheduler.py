@@ -198,7 +198,8 @@ class RoundScheduler:
             # Not ended in time, or its task died of a bug (``alive`` tells the watchdog):
             # either way the answer is the round as it stands.
             with contextlib.suppress(Exception):
-                await asyncio.wait_for(asyncio.shield(task), self._stop_wait_s)
+                async with asyncio.timeout(self._stop_wait_s):
+                    await asyncio.shield(task)
         return await self.get_round(round_id)
 
     async def close(self) -> None:
@@ -211,7 +212,8 @@ class RoundScheduler:
         self._series_stopped = True
         self._rotation.request_stop()
         try:
-            await asyncio.wait_for(asyncio.shield(task), self._stop_wait_s)
+            async with asyncio.timeout(self._stop_wait_s):
+                await asyncio.shield(task)
         except TimeoutError:
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):

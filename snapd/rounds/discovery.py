@@ -116,7 +116,8 @@ class DiscoveryTask:
             else:
                 log.info("%d usable sensors found: discovering again in %.1f s", len(found), delay)
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._relinked.wait(), delay)
+                async with asyncio.timeout(delay):
+                    await self._relinked.wait()
             delay = min(delay * 2, self.settings.retry_max_s)
 
     async def _discover_once(self) -> set[int]:

@@ -513,7 +513,8 @@ class Rotation:
             if remaining <= 0:
                 return False
             try:
-                message = await asyncio.wait_for(sweep.inbox.get(), remaining)
+                async with asyncio.timeout(remaining):
+                    message = await sweep.inbox.get()
             except TimeoutError:
                 return False
             if message is STOP:

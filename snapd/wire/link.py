@@ -214,7 +214,8 @@ class SerialLink:
 
     async def wait_up(self, timeout_s: float | None = None) -> None:
         """Return once the link is up; TimeoutError if it is not within ``timeout_s``."""
-        await asyncio.wait_for(self._up.wait(), timeout_s)
+        async with asyncio.timeout(timeout_s):
+            await self._up.wait()
 
     def subscribe(self, callback: Callable[[frames.AmPacket], None]) -> Callable[[], None]:
         """Call ``callback`` with every packet from a mote; returns the unsubscribe function."""
@@ -278,7 +279,8 @@ class SerialLink:
                 log.debug("%s: no ACK for seq %d, resend %d of %d", self.name, seq, attempt, self.max_retries)
             await self._write(conn, data)
             try:
-                await asyncio.wait_for(asyncio.shield(acked), self.ack_timeout_s)
+                async with asyncio.timeout(self.ack_timeout_s):
+                    await asyncio.shield(acked)
                 return
             except TimeoutError:
                 continue
@@ -293,7 +295,8 @@ class SerialLink:
             log.log(TRACE, "%s tx %s", self.name, data.hex(" "))
         self._record("tx", data)
         try:
-            await asyncio.wait_for(conn.write(data), self.write_timeout_s)
+            async with asyncio.timeout(self.write_timeout_s):
+                await conn.write(data)
         except TimeoutError as err:
             # A port that never drains (a wedged adapter, flow control stuck) is as dead as EIO.
             problem = f"write did not complete in {self.write_timeout_s} s"

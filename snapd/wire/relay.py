@@ -205,7 +205,8 @@ class RelayClient:
                     self._opened.set()
             if not enough(waiter.answers):  # (an empty ``expected`` needs no wait at all)
                 with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(waiter.done.wait(), wait_s)
+                    async with asyncio.timeout(wait_s):
+                        await waiter.done.wait()
             if waiter.failure is not None:
                 raise waiter.failure
             return list(waiter.answers)

@@ -54,8 +54,10 @@ async def exchange_versions(
     Raises HandshakeError when the peer's first byte is not ``U`` or it says nothing in time."""
     writer.write(VERSION + SUBVERSION)
     try:
-        await asyncio.wait_for(writer.drain(), timeout_s)
-        partner = await asyncio.wait_for(reader.readexactly(2), timeout_s)
+        async with asyncio.timeout(timeout_s):
+            await writer.drain()
+        async with asyncio.timeout(timeout_s):
+            partner = await reader.readexactly(2)
     except TimeoutError:
         raise HandshakeError(f"no SerialForwarder version bytes within {timeout_s} s") from None
     except asyncio.IncompleteReadError as err:

@@ -241,7 +241,8 @@ async def open_forwarder(address: str, *, timeout_s: float = CONNECT_TIMEOUT_S) 
     SerialForwarder (the link retries it with backoff, as a port that is not plugged in)."""
     host, port = split_host_port(address)
     try:
-        reader, writer = await asyncio.wait_for(asyncio.open_connection(host, port), timeout_s)
+        async with asyncio.timeout(timeout_s):
+            reader, writer = await asyncio.open_connection(host, port)
     except TimeoutError:
         raise PortUnavailable(address, f"no connection within {timeout_s} s") from None
     except OSError as err:

@@ -12,7 +12,7 @@ import pytest
 
 from snapd.wire import frames
 from snapd.wire import messages as m
-from snapd.wire.link import LinkDown, SerialLink
+from snapd.wire.link import LinkDown, LinkEvent, LinkState, SerialLink
 from snapd.wire.relay import AnswerTimeout, RelayClient
 from tests.fakes.harness import FakeOpener, wait_until
 from tests.fakes.relay import FakeRelay
@@ -301,3 +301,17 @@ async def test_commands_do_not_hang_when_the_link_up_task_is_cancelled() -> None
         assert opener.current.relay.acted == [(1, m.SetPassive(0))]
     finally:
         await link.stop()
+
+
+async def test_a_cancel_in_the_same_step_as_the_link_going_down_is_not_swallowed(setup: Setup) -> None:
+    # Python 3.11's asyncio.wait_for returns the awaited result when the outer task is cancelled in
+    # the very step that result arrives, and the cancel is lost: a daemon's stop then waited for
+    # ever on its discovery task. The waits use asyncio.timeout, which keeps the cancel.
+    setup.relay.nodes[2].silent = True
+    task = asyncio.create_task(setup.client.set_passive(4, dest=2, timeout_s=30))
+    await wait_until(lambda: setup.client.pending_waiters == 1 and bool(setup.relay.acted))
+    setup.client._on_link(LinkEvent(LinkState.DOWN, "unplugged"))  # the waiter's end ...
+    task.cancel()  # ... and the cancel, in one step of the loop
+    with pytest.raises(asyncio.CancelledError):
+        await task
+    assert setup.client.pending_waiters == 0
