@@ -16,7 +16,7 @@ from snapd.daemon.scheduler import RoundScheduler
 from snapd.daemon.worker import Tracker
 from snapd.domain import Conflict, InvalidRequest, RoundRequest, RoundState
 from snapd.estimator import Calibration
-from snapd.rounds.engine import Rotation, RotationSettings
+from snapd.rounds.engine import Rotation
 from snapd.store.aio import AsyncStore
 from snapd.store.database import Store
 from snapd.wire import messages as m
@@ -24,17 +24,9 @@ from snapd.wire.link import SerialLink
 from snapd.wire.relay import RelayClient
 from tests.fakes.harness import wait_until
 from tests.fakes.pty import PtyRelay
+from tests.fakes.rotation import fast_rotation
 
-FAST = RotationSettings(
-    discover_window_s=0.2,
-    discover_backoff_ms=10,
-    configure_window_s=0.1,
-    ack_timeout_s=0.2,
-    done_margin_s=0.3,
-    sweep_time_scale=0.0,
-    max_retries=1,
-    link_wait_s=1.0,
-)
+FAST = fast_rotation(max_retries=1)
 
 
 @dataclass

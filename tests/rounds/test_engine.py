@@ -26,17 +26,9 @@ from snapd.wire import messages as m
 from snapd.wire.link import SerialLink
 from snapd.wire.relay import RelayClient
 from tests.fakes.pty import PtyRelay
+from tests.fakes.rotation import fast_rotation
 
-FAST = RotationSettings(
-    discover_window_s=0.2,
-    discover_backoff_ms=10,
-    configure_window_s=0.1,
-    ack_timeout_s=0.2,
-    done_margin_s=0.3,
-    sweep_time_scale=0.0,
-    max_retries=2,
-    link_wait_s=1.0,
-)
+FAST = fast_rotation(max_retries=2)
 
 
 class Observer:
