@@ -23,6 +23,7 @@ BENCHMARKS: dict[str, list[str]] = {
     "store_commit": ["benchmarks.store_commit"],
     "estimator_real": ["benchmarks.estimator_accuracy", "real"],
     "estimator_paper": ["benchmarks.estimator_accuracy", "paper", "--trials", "8"],
+    "biased_sensor": ["benchmarks.biased_sensor"],
     "estimator_coverage": ["benchmarks.estimator_accuracy", "coverage", "--trials", "8"],
     "peers": ["benchmarks.peers"],
     "recursive_speed": ["benchmarks.recursive_speed"],
