@@ -32,9 +32,10 @@ import numpy as np
 
 from snapd.config import load_settings
 from snapd.daemon.core import Daemon
-from snapd.domain import RoundRequest, RoundState
+from snapd.domain import RoundRequest, RoundState, Sample
 from snapd.estimator import locate
 from snapd.estimator.coordinates import aligned_rmse
+from snapd.store import Store
 
 CHANNELS = (26, 11, 16, 21, 13, 18, 23, 15)
 """lab-2g4's home channel, then others spread over the band."""
@@ -50,6 +51,10 @@ FAST_ENV = {
     "SNAPD_ROUND__GIVE_UP": "0",
     "SNAPD_LOG__LEVEL": "warning",
 }
+
+
+def _round_samples(store: Store, round_id: int) -> list[Sample]:
+    return list(store.iter_samples(round_id))
 
 
 @dataclass(frozen=True)
@@ -110,7 +115,7 @@ async def one_seed(seed: int, polls: int, time_scale: float, equal_polls: bool) 
                 ids = sorted(set(xy) & set(truth))
                 rmse = aligned_rmse(np.array([xy[i] for i in ids]), np.array([truth[i] for i in ids]))
                 # The bound the estimator reports with the same samples, calibration and options.
-                samples = await daemon.store.call(lambda s, r=started.id: list(s.iter_samples(r)))
+                samples = await daemon.store.call(_round_samples, started.id)
                 solved = locate(
                     samples, daemon.tracker.calibration, options=daemon.tracker.settings.locate_options()
                 )

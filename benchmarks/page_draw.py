@@ -57,7 +57,12 @@ async def measure(sensor_counts: list[int], repeat: int) -> None:
     from playwright.async_api import async_playwright
 
     app = web.Application()
-    app.router.add_get("/", lambda request: web.FileResponse(STATIC / "index.html"))
+
+    async def index(request: web.Request) -> web.StreamResponse:
+        del request
+        return web.FileResponse(STATIC / "index.html")
+
+    app.router.add_get("/", index)
     app.router.add_static("/static/", STATIC)
     runner = web.AppRunner(app)
     await runner.setup()

@@ -88,7 +88,7 @@ def isam2_stream(net: Network, seed: int = 0) -> tuple[list[float], float]:
         isam.update(graph, values)
         times.append(clock() - t)
     est = isam.calculateEstimate()
-    return times, _rmse({i: tuple(est.atPoint2(i)) for i in net.positions}, net)  # type: ignore[misc]
+    return times, _rmse({i: tuple(est.atPoint2(i)) for i in net.positions}, net)
 
 
 def large(n: int) -> None:

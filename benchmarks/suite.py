@@ -29,6 +29,7 @@ Needs the ``bench`` extra (gtsam, scikit-learn).
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -129,6 +130,10 @@ def simulated(kind: str, seed: int) -> DataSet:
     return DataSet(f"sim {kind} #{seed}", samples, truth, cal, _corners(truth))
 
 
+def _same(ds: DataSet) -> DataSet:
+    return ds
+
+
 def real_sets() -> list[DataSet]:
     out: list[DataSet] = []
     root = shared_data()
@@ -210,8 +215,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ImportError:
         print("skipped: the peers need the bench extra (pip install -e '.[bench]')")
         return 0
-    makers: list[Callable[[], DataSet]] = [lambda ds=ds: ds for ds in real_sets()]
-    makers += [lambda k=k, s=s: simulated(k, s) for k in KINDS for s in range(1, args.seeds + 1)]
+    makers: list[Callable[[], DataSet]] = [functools.partial(_same, ds) for ds in real_sets()]
+    makers += [functools.partial(simulated, k, s) for k in KINDS for s in range(1, args.seeds + 1)]
     print(
         f"{'data set':22s} | {'anchor-free: snapd':>18s} {'GTSAM':>6s} {'+Huber':>6s} {'SMACOF':>6s} {'bound':>6s}"
         f" | {'anchored: snapd':>15s} {'GTSAM':>6s} {'+Huber':>6s} {'bound':>6s} | {'snapd s':>7s}"

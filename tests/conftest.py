@@ -4,11 +4,20 @@ and the reliability harness's waits on the real daemon."""
 
 from __future__ import annotations
 
-import pytest
-from hypothesis import HealthCheck, settings
+import os
 
-from benchmarks.reliability.daemon import DaemonProcess
-from tests.timeouts import TIMEOUT_SCALE
+# One BLAS thread, set before anything imports numpy: on a busy 2-core machine OpenBLAS's threads
+# wait for each other's cores, and an estimator test of a few CPU-seconds took over two minutes
+# (tests/estimator/test_shadowing.py: 123 s against 51 s at load 11). The daemon's estimator
+# worker runs with one thread for the same reason (snapd/daemon/worker.py). A user's choice stands.
+for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_name, "1")
+
+import pytest  # noqa: E402
+from hypothesis import HealthCheck, settings  # noqa: E402
+
+from benchmarks.reliability.daemon import DaemonProcess  # noqa: E402
+from tests.timeouts import TIMEOUT_SCALE  # noqa: E402
 
 settings.register_profile(
     "snapd",

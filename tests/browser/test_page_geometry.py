@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import random
+from typing import Any
 
 import numpy as np
 import pytest
@@ -211,7 +212,7 @@ async def test_labels_never_overlap_each_other_or_a_marker(
     _, url = canned
     page, _ = await open_page(url)
     rng = random.Random(3)
-    items = [
+    items: list[dict[str, Any]] = [
         {"id": k, "x": rng.uniform(0, 300), "y": rng.uniform(0, 200), "text": str(k)} for k in range(1, 121)
     ]
     placed = await page.evaluate(

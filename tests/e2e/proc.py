@@ -101,7 +101,7 @@ def spawn(
         out.close()
 
 
-def kill(proc: subprocess.Popen[bytes], sig: int = signal.SIGKILL) -> None:
+def kill(proc: subprocess.Popen[bytes] | subprocess.Popen[str], sig: int = signal.SIGKILL) -> None:
     """Signal the process we started (by its pid) unless it has exited, then reap it."""
     if proc.poll() is None:
         with contextlib.suppress(ProcessLookupError):

@@ -108,7 +108,7 @@ def test_noise_free_data_is_recovered_with_the_slope_forced_on() -> None:
     truth = random_layout(12, 10.0, rng)
     meas = simulate(truth, a=CAL.a, c=CAL.c, sigma_db=0.0, rng=rng)
     for law in ("distance", "power"):
-        opts = LocateOptions(shadowing=law, offsets="off")  # type: ignore[arg-type]
+        opts = LocateOptions(shadowing=law, offsets="off")
         p = locate(meas, CAL, options=opts)
         assert aligned_rmse(_xy(p), truth) < 1e-6
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 
-from aiohttp import web
+from aiohttp import ClientResponse, web
 from aiohttp.test_utils import TestClient
 
 from snapd.config import load_settings
@@ -17,12 +17,12 @@ from tests.http_api.conftest import Client, ClientMaker
 from tests.http_api.fake_service import FakeService
 
 
-async def _line(response: web.StreamResponse | object) -> str:
-    raw: bytes = await response.content.readline()  # type: ignore[attr-defined]
+async def _line(response: ClientResponse) -> str:
+    raw: bytes = await response.content.readline()
     return raw.decode().rstrip("\n")
 
 
-async def _opening(response: web.StreamResponse | object) -> str:
+async def _opening(response: ClientResponse) -> str:
     """A new stream's first two lines, the retry hint and a comment: the comment's text."""
     assert await _line(response) == "retry: 2000"
     comment = await _line(response)
@@ -30,7 +30,7 @@ async def _opening(response: web.StreamResponse | object) -> str:
     return comment[2:]
 
 
-async def _next_block(response: web.StreamResponse | object) -> dict[str, str]:
+async def _next_block(response: ClientResponse) -> dict[str, str]:
     """The fields of the next event, or a comment line (a heartbeat) as {':': its text}.
 
     Every blank line must end an event: a blank line after nothing, or after a comment, is what
@@ -47,7 +47,7 @@ async def _next_block(response: web.StreamResponse | object) -> dict[str, str]:
     return dict(line.split(": ", 1) for line in lines)
 
 
-async def _next_message(response: web.StreamResponse | object) -> tuple[str, str]:
+async def _next_message(response: ClientResponse) -> tuple[str, str]:
     """The next SSE block as (kind, value): ('event name', data) or (':', comment)."""
     fields = await _next_block(response)
     if ":" in fields:

@@ -111,7 +111,8 @@ async def test_short_payloads_of_acked_commands_get_status_2(rig: tuple[Embedded
         pkt = frames.AmPacket(dest=4, src=0, group=frames.DEFAULT_GROUP, am_type=am_type, payload=b"\x00")
         await host.send_frame(frames.HostFrame(seq=host.seq, packet=pkt))
     heard = await host.wait_for(lambda h: isinstance(h.message, m.Ack) and h.src == 4, timeout_s=5, count=3)
-    assert [(h.message.acked_type, h.message.status) for h in heard] == [
+    acks = [h.message for h in heard if isinstance(h.message, m.Ack)]
+    assert [(a.acked_type, a.status) for a in acks] == [
         (m.AmType.CONFIGURE, 2),
         (m.AmType.SET_ACTIVE, 2),
         (m.AmType.SET_PASSIVE, 2),

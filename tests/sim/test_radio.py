@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 
 import numpy as np
 import pytest
 
+from snapd.domain import Sample
 from snapd.estimator import adc_to_dbm, fit_path_loss
 from snapd.sim import load_scenario
 from snapd.sim.offline import calibration_layout, calibration_session, round_samples
@@ -24,12 +26,18 @@ from snapd.sim.radio import (
 from snapd.sim.scenario import NodeSpec, Scenario
 
 
-def _link_means(samples: list, positions: dict[int, tuple[float, float]], skip_tx: int | None = None):  # type: ignore[type-arg]
+def _link_means(
+    samples: Sequence[Sample], positions: dict[int, tuple[float, float]], skip_tx: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     by_link: dict[tuple[int, int], list[float]] = {}
     for s in samples:
         if s.tx == skip_tx:
             continue
-        dbm = adc_to_dbm(s.rssi, s.battery_mv) if s.kind == "adc" else s.rssi
+        if s.kind == "adc":
+            assert s.battery_mv is not None  # the simulator reports the battery with every ADC sample
+            dbm = adc_to_dbm(s.rssi, s.battery_mv)
+        else:
+            dbm = s.rssi
         by_link.setdefault((s.tx, s.rx), []).append(dbm)
     d = np.array([math.dist(positions[tx], positions[rx]) for tx, rx in by_link])
     mean = np.array([np.mean(v) for v in by_link.values()])
@@ -114,7 +122,7 @@ def test_residual_spread_of_a_round_matches_the_scenario() -> None:
 def test_fading_is_correlated_over_its_time_constant() -> None:
     params = RadioParams(fading_db=2.0, fading_tau_s=5.0, drift_db=0.0)
     ch = RadioChannel(params, 2, np.random.default_rng(2), np.zeros(2))
-    t = np.arange(40_000)[None, :] * 0.5
+    t = np.arange(40_000, dtype=np.float64)[None, :] * 0.5
     x = ch.fading(0, np.array([1]), t)[0]
     assert x.std() == pytest.approx(2.0, rel=0.08)
     lag = 10  # 5 s

@@ -177,7 +177,9 @@ def test_the_hall_relay_hears_everyone_but_not_every_pair_hears_each_other() -> 
 
     def margin(p: np.ndarray, q: np.ndarray) -> np.ndarray:
         d = np.maximum(np.hypot(*(p - q).T), 0.1)
-        return prm.p0_dbm - 10 * prm.n_p * np.log10(d) - wall_loss_db(p, q, prm.walls) - prm.sensitivity_dbm
+        margin_db: np.ndarray = prm.p0_dbm - 10 * prm.n_p * np.log10(d) - wall_loss_db(p, q, prm.walls)
+        margin_db -= prm.sensitivity_dbm
+        return margin_db
 
     to_relay = margin(np.repeat(relay[None, :], len(pos), axis=0), pos)
     assert to_relay.min() > 3 * prm.static_sigma_db

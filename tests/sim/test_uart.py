@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import cast
 
 from hypothesis import given
 from hypothesis import strategies as st
 
+from snapd.sim.timing import SimClock
 from snapd.sim.uart import RelayUart
 from snapd.wire import frames
 from snapd.wire import messages as m
@@ -23,6 +25,11 @@ class InstantClock:
     def call_at(self, t: float, callback: Callable[..., object], *args: object) -> None:
         del t
         callback(*args)
+
+
+def instant_clock() -> SimClock:
+    """The stand-in, typed as the clock it stands in for (it has the two methods RelayUart uses)."""
+    return cast(SimClock, InstantClock())
 
 
 class NullPort:
@@ -49,7 +56,7 @@ def test_good_frames_are_acked_and_acted_on_once_whatever_surrounds_them(
     parts: list[tuple[str, object, int]], chunk: int
 ) -> None:
     delivered: list[frames.AmPacket] = []
-    uart = RelayUart(InstantClock(), 57600, delivered.append)  # a stand-in clock: tests are not type-checked
+    uart = RelayUart(instant_clock(), 57600, delivered.append)
     uart.attach(NullPort())
     stream = bytearray()
     sent: list[bytes] = []
@@ -82,10 +89,10 @@ def _accepted_at_once(uart: RelayUart, packet: frames.AmPacket, tries: int) -> i
 
 async def test_a_replugged_line_takes_as_many_frames_as_a_fresh_one() -> None:
     packet = m.to_packet(m.Discover(nonce=1, backoff_ms=0), dest=frames.BROADCAST, src=1)
-    fresh = RelayUart(InstantClock(), 57600, lambda _: None, queue_limit=4)
+    fresh = RelayUart(instant_clock(), 57600, lambda _: None, queue_limit=4)
     fresh.attach(NullPort())
     expected = _accepted_at_once(fresh, packet, 10)
-    uart = RelayUart(InstantClock(), 57600, lambda _: None, queue_limit=4)
+    uart = RelayUart(instant_clock(), 57600, lambda _: None, queue_limit=4)
     uart.attach(NullPort())
     _accepted_at_once(uart, packet, 10)  # a full queue, lost with the cable
     uart.detach()

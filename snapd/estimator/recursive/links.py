@@ -9,7 +9,7 @@ holds each link at ``var_k = static_var + fast_var / k`` (see ``recursive.estima
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -173,7 +173,7 @@ class LinkBook:
         return {pair: float(10.0 ** np.mean(v)) for pair, v in acc.items()}
 
 
-def report_values(samples: list[SampleLike], unit: str) -> list[tuple[int, int, float]]:
+def report_values(samples: Sequence[SampleLike], unit: str) -> list[tuple[int, int, float]]:
     """One report's samples as (tx, rx, value in ``unit``): ``Measurements.from_samples``'s checks and
     conversion (a sensor measuring itself, non-finite RSSI, ADC without battery: MeasurementError;
     exact repeats by ``repeat_key`` dropped) without building arrays for a handful of samples."""

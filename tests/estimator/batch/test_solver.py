@@ -12,6 +12,7 @@ from snapd.estimator.batch import solver
 from snapd.estimator.batch.normal_equations import LinearSolver, NormalAssembler, upper_of
 from snapd.estimator.batch.solver import Problem, levenberg_marquardt
 from snapd.estimator.bidirectional import links_for
+from snapd.estimator.limits import DENSE_LIMIT
 from snapd.estimator.model import link_channel
 from snapd.estimator.robust import huber_weights
 from snapd.estimator.synthetic import random_layout, simulate
@@ -25,7 +26,7 @@ def _problem(
     rng = np.random.default_rng(seed)
     truth = random_layout(n, 5.0 * np.sqrt(n), rng)
     meas = simulate(truth, a=CAL.a, c=CAL.c, sigma_db=CAL.sigma_db, rng=rng, max_range_m=14.0)
-    links = links_for(meas, mode)  # type: ignore[arg-type]
+    links = links_for(meas, mode)
     channel = link_channel(links, CAL, meas.node_ids)
     sigma = solver.rss_sigma(links, CAL.sigma_db)
     return Problem(links, channel, sigma, offsets=offsets), truth
@@ -89,7 +90,7 @@ def test_a_zero_pivot_is_a_linalg_error() -> None:
 
 def test_sparse_and_dense_solves_reach_the_same_optimum(monkeypatch: pytest.MonkeyPatch) -> None:
     p, truth = _problem(350, seed=5)
-    assert p.n_state > solver.DENSE_LIMIT
+    assert p.n_state > DENSE_LIMIT
     start = truth + np.random.default_rng(1).normal(0.0, 0.5, truth.shape)
     sparse = levenberg_marquardt(p, start, max_iterations=200)
     monkeypatch.setattr(solver, "DENSE_LIMIT", 10**6)

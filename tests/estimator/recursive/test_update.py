@@ -87,7 +87,11 @@ def test_column_form_and_low_rank_covariance_equal_the_dense_update(n: int) -> N
         z = rng.normal(size=3)
         R = np.diag(rng.uniform(0.5, 2.0, size=3))
         x_dense, P_dense = update(x_dense, P_dense, z, R, H)
-        x_cols = update_columns(x_cols, lazy, cols, lambda xc, Hc=Hc: (Hc @ xc, Hc), z, R)
+
+        def model(xc: np.ndarray, Hc: np.ndarray = Hc) -> tuple[np.ndarray, np.ndarray]:
+            return Hc @ xc, Hc
+
+        x_cols = update_columns(x_cols, lazy, cols, model, z, R)
         np.testing.assert_allclose(lazy.columns(cols), P_dense[:, cols], atol=1e-10)
     np.testing.assert_allclose(x_cols, x_dense, atol=1e-10)
     blocks = lazy.node_blocks()  # read with down-dates still pending
