@@ -230,11 +230,30 @@ class NodeOffsets:
 
 
 @dataclass(frozen=True, slots=True)
+class MirrorPlace:
+    """A sensor's second place when the data do not fix the relative frame's reflection.
+
+    The whole layout may be the mirror image across the x axis: then the sensor is at ``x, y``
+    (its ``NodePosition``) with probability ``1 - p``, or here, with probability ``p`` (the
+    frame's ``reflection_p``), ``cov`` its covariance at this place (the mirrored one). Its 95 %
+    region is the union of the two ellipses.
+    """
+
+    x: float
+    y: float
+    cov: Cov2
+    p: float
+    ellipse: Ellipse | None = None
+
+
+@dataclass(frozen=True, slots=True)
 class NodePosition:
     """One sensor's estimate; what the estimator computed beyond x, y, cov is None when it did not.
 
     ``reasons`` pairs each of ``flags`` with why it was raised, in words for people (the page's
-    tooltips): ``(("biased", "transmits and receives 6.1 dB hot (std 1.2 dB)"),)``.
+    tooltips): ``(("biased", "transmits and receives 6.1 dB hot (std 1.2 dB)"),)``. ``mirror`` is its
+    second place when the frame's reflection is uncertain (flag ``flip_ambiguous``; it stays
+    localizable: it is at one of two known places).
     """
 
     id: int
@@ -249,6 +268,7 @@ class NodePosition:
     crb_m: float | None = None  # the Cramer-Rao bound on its position error (m)
     offsets: NodeOffsets | None = None
     residual_rms: float | None = None  # RMS of its links' whitened residuals
+    mirror: MirrorPlace | None = None
 
 
 @dataclass(frozen=True, slots=True)

@@ -11,12 +11,22 @@ from dataclasses import replace
 from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Literal
 
-from snapd.domain import CalibrationOrigin, CalibrationSource, Ellipse, NodeOffsets, NodePosition, Positions
+from snapd.domain import (
+    CalibrationOrigin,
+    CalibrationSource,
+    Ellipse,
+    MirrorPlace,
+    NodeOffsets,
+    NodePosition,
+    Positions,
+)
 from snapd.formats.calibration import calibration_to_dict
 from snapd.formats.positions import finite_or_none
 
 if TYPE_CHECKING:
     from snapd.estimator import Calibration
+    from snapd.estimator import Ellipse as EstEllipse
+    from snapd.estimator import MirrorPlace as EstMirror
     from snapd.estimator import NodePosition as EstNode
     from snapd.estimator import Positions as EstPositions
 
@@ -63,9 +73,7 @@ def _node(n: EstNode) -> NodePosition:
             tx_std_db=finite_or_none(n.tx_offset_std_db),
             rx_std_db=finite_or_none(n.rx_offset_std_db),
         )
-    ellipse = (
-        None if n.ellipse is None else Ellipse(n.ellipse.major_m, n.ellipse.minor_m, n.ellipse.angle_deg)
-    )
+    ellipse = _ellipse(n.ellipse)
     node = NodePosition(
         id=n.id,
         x=float(n.x),
@@ -78,8 +86,27 @@ def _node(n: EstNode) -> NodePosition:
         crb_m=finite_or_none(n.crb_m),
         offsets=offsets,
         residual_rms=finite_or_none(n.residual_rms),
+        mirror=_mirror(n.mirror),
     )
     return _with_reasons(node)
+
+
+def _ellipse(e: EstEllipse | None) -> Ellipse | None:
+    return None if e is None else Ellipse(e.major_m, e.minor_m, e.angle_deg)
+
+
+def _mirror(m: EstMirror | None) -> MirrorPlace | None:
+    """The node's second place (the frame's reflection uncertain), or None; never with a non-finite
+    coordinate (the writer refuses those)."""
+    if m is None or not (math.isfinite(m.x) and math.isfinite(m.y) and math.isfinite(m.p)):
+        return None
+    return MirrorPlace(
+        x=float(m.x),
+        y=float(m.y),
+        cov=((float(m.cov[0][0]), float(m.cov[0][1])), (float(m.cov[1][0]), float(m.cov[1][1]))),
+        p=float(m.p),
+        ellipse=_ellipse(m.ellipse),
+    )
 
 
 def _with_reasons(node: NodePosition) -> NodePosition:
@@ -108,10 +135,19 @@ def flag_reason(flag: str, node: NodePosition) -> str:
     if flag == "not_rigid":
         return "the network around it can bend, or its data leave a direction free: its position is not fixed"
     if flag == "flip_ambiguous":
+        m = node.mirror
+        own = "its mirror image across its neighbours fits the readings nearly as well"
+        if m is not None:
+            # The estimator's mirror place: the relative frame's reflection is uncertain (and
+            # when the node is not localizable, its own flip across its neighbours as well).
+            whole = (
+                "the mirror image of the whole layout across the x axis fits the readings nearly as"
+                f" well: p = {m.p:.2f} that it is at ({m.x:.2f}, {m.y:.2f}) m instead"
+            )
+            return whole if node.localizable else f"{own}; and {whole}"
         if node.localizable:
-            # The estimator's mirror place: the relative frame's reflection is uncertain.
             return "the whole layout's mirror image across the x axis fits the readings nearly as well"
-        return "its mirror image across its neighbours fits the readings nearly as well"
+        return own
     if flag == "outlier":
         rms = f" (residual RMS {node.residual_rms:.1f} sigma)" if node.residual_rms is not None else ""
         return f"its readings disagree with the model more than chance allows{rms}"

@@ -12,7 +12,15 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import IO, Any, Literal
 
-from snapd.domain import CalibrationOrigin, CalibrationSource, Ellipse, NodeOffsets, NodePosition, Positions
+from snapd.domain import (
+    CalibrationOrigin,
+    CalibrationSource,
+    Ellipse,
+    MirrorPlace,
+    NodeOffsets,
+    NodePosition,
+    Positions,
+)
 from snapd.errors import InputFileError
 from snapd.formats.cells import dict_rows, float_cell, format_cell, int_cell, write_to
 
@@ -178,11 +186,7 @@ def _node_to_dict(n: NodePosition) -> dict[str, Any]:
     if n.links is not None:
         out["links"] = n.links
     if n.ellipse is not None:
-        out["ellipse"] = {
-            "major_m": n.ellipse.major_m,
-            "minor_m": n.ellipse.minor_m,
-            "angle_deg": n.ellipse.angle_deg,
-        }
+        out["ellipse"] = _ellipse_to_dict(n.ellipse)
     if n.crb_m is not None:
         out["crb_m"] = n.crb_m
     if n.offsets is not None:
@@ -201,7 +205,42 @@ def _node_to_dict(n: NodePosition) -> dict[str, Any]:
         }
     if n.residual_rms is not None:
         out["residual_rms"] = n.residual_rms
+    if n.mirror is not None:
+        m = n.mirror
+        if not (math.isfinite(m.x) and math.isfinite(m.y)):
+            raise ValueError(f"sensor {n.id}: its mirror place must be finite")
+        mirror: dict[str, Any] = {"x": m.x, "y": m.y, "cov": [list(m.cov[0]), list(m.cov[1])], "p": m.p}
+        if m.ellipse is not None:
+            mirror["ellipse"] = _ellipse_to_dict(m.ellipse)
+        out["mirror"] = mirror
     return out
+
+
+def _ellipse_to_dict(e: Ellipse) -> dict[str, float]:
+    return {"major_m": e.major_m, "minor_m": e.minor_m, "angle_deg": e.angle_deg}
+
+
+def _ellipse_from_dict(e: Mapping[str, Any] | None) -> Ellipse | None:
+    if e is None:
+        return None
+    return Ellipse(float(e["major_m"]), float(e["minor_m"]), float(e["angle_deg"]))
+
+
+def _cov_from(value: Any) -> tuple[tuple[float, float], tuple[float, float]]:
+    (xx, xy), (yx, yy) = value
+    return ((float(xx), float(xy)), (float(yx), float(yy)))
+
+
+def _mirror_from_dict(m: Mapping[str, Any] | None) -> MirrorPlace | None:
+    if m is None:
+        return None
+    return MirrorPlace(
+        x=float(m["x"]),
+        y=float(m["y"]),
+        cov=_cov_from(m.get("cov", ((0.0, 0.0), (0.0, 0.0)))),
+        p=float(m["p"]),
+        ellipse=_ellipse_from_dict(m.get("ellipse")),
+    )
 
 
 def positions_from_dict(data: Mapping[str, Any]) -> Positions:
@@ -245,8 +284,6 @@ def _stage(value: object) -> Literal["none", "streaming", "final"]:
 
 
 def _node_from_dict(n: Mapping[str, Any]) -> NodePosition:
-    (xx, xy), (yx, yy) = n.get("cov", ((0.0, 0.0), (0.0, 0.0)))
-    ellipse = n.get("ellipse")
     offsets = n.get("offsets")
     if offsets is None and n.get("offset_db") is not None:  # written before "offsets" existed
         offsets = {"total_db": n["offset_db"], "tx_db": n.get("tx_offset_db"), "rx_db": n.get("rx_offset_db")}
@@ -254,14 +291,12 @@ def _node_from_dict(n: Mapping[str, Any]) -> NodePosition:
         id=int(n["id"]),
         x=float(n["x"]),
         y=float(n["y"]),
-        cov=((float(xx), float(xy)), (float(yx), float(yy))),
+        cov=_cov_from(n.get("cov", ((0.0, 0.0), (0.0, 0.0)))),
         localizable=bool(n.get("localizable", True)),
         flags=tuple(str(f) for f in n.get("flags", ())),
         reasons=tuple((str(k), str(v)) for k, v in (n.get("flag_reasons") or {}).items()),
         links=None if n.get("links") is None else int(n["links"]),
-        ellipse=None
-        if ellipse is None
-        else Ellipse(float(ellipse["major_m"]), float(ellipse["minor_m"]), float(ellipse["angle_deg"])),
+        ellipse=_ellipse_from_dict(n.get("ellipse")),
         crb_m=_opt_float(n.get("crb_m")),
         offsets=None
         if offsets is None
@@ -274,6 +309,7 @@ def _node_from_dict(n: Mapping[str, Any]) -> NodePosition:
             rx_std_db=_opt_float(offsets.get("rx_std_db")),
         ),
         residual_rms=_opt_float(n.get("residual_rms")),
+        mirror=_mirror_from_dict(n.get("mirror")),
     )
 
 

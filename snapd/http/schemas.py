@@ -189,6 +189,19 @@ class OffsetsOut(OutModel):
     rx_std_db: float | None
 
 
+class MirrorOut(OutModel):
+    """A sensor's second place when the data do not fix the relative frame's reflection: where it
+    is if the whole layout is the mirror image across the x axis."""
+
+    x: float
+    y: float
+    cov: list[list[float]] = Field(description="2x2 covariance in m^2 at this place (the mirrored one)")
+    p: float = Field(
+        description="the probability that the sensor is here rather than at x, y (= reflection_p)"
+    )
+    ellipse: EllipseOut | None = Field(default=None, description="the 95 % ellipse at this place")
+
+
 class NodePositionOut(OutModel):
     """One sensor's estimate. Keys after ``flag_reasons`` appear when the estimator computed them."""
 
@@ -207,6 +220,11 @@ class NodePositionOut(OutModel):
     rx_offset_db: float | None = Field(default=None, description="= offsets.rx_db (directions kept separate)")
     offsets: OffsetsOut | None = None
     residual_rms: float | None = Field(default=None, description="RMS of its links' whitened residuals")
+    mirror: MirrorOut | None = Field(
+        default=None,
+        description="its second place when the frame's reflection is uncertain (flag flip_ambiguous):"
+        " its 95 % region is the union of the two ellipses",
+    )
 
 
 class UsedCalibrationOut(CalibrationOut):

@@ -7,7 +7,13 @@ import json
 import re
 from pathlib import Path
 
-from snapd.formats import parse_calibration_toml, read_measurements_csv, read_positions_csv
+from snapd.formats import (
+    parse_calibration_toml,
+    positions_from_dict,
+    positions_to_dict,
+    read_measurements_csv,
+    read_positions_csv,
+)
 from snapd.http.schemas import PositionsOut
 from snapd.wire.capture import Chunk, Event, read_capture, replay
 
@@ -39,8 +45,16 @@ def test_the_positions_csv_example(tmp_path: Path) -> None:
 def test_the_positions_json_example_is_what_the_api_serves() -> None:
     doc = json.loads(BLOCKS[2][1])
     served = PositionsOut.model_validate({**doc, "round": None, "updated_at": None})
-    assert [n.id for n in served.nodes] == [1, 2]
+    assert [n.id for n in served.nodes] == [1, 2, 3]
     assert served.nodes[0].cov == [[0.0, 0.0], [0.0, 0.0]]
+    # The one writer, given what the example says, writes the example again, key for key.
+    again = positions_to_dict(positions_from_dict(doc))
+    assert {**again, "updated_at": None} == {**doc, "updated_at": None}
+    # A sensor with two places: its mirror image across the x axis, with the frame's reflection_p.
+    third = doc["nodes"][2]
+    assert third["mirror"]["p"] == doc["reflection_p"]
+    assert (third["mirror"]["x"], third["mirror"]["y"]) == (third["x"], -third["y"])
+    assert f"p = {doc['reflection_p']:.2f}" in third["flag_reasons"]["flip_ambiguous"]
 
 
 def test_the_calibration_example() -> None:

@@ -12,11 +12,12 @@ from snapd.domain import (
     CalibrationOrigin,
     CalibrationSource,
     Ellipse,
+    MirrorPlace,
     NodeOffsets,
     NodePosition,
     Positions,
 )
-from snapd.estimator import Calibration, LocateOptions, locate
+from snapd.estimator import Calibration, LocateOptions, locate, uncertainty
 from snapd.estimator.synthetic import random_layout, simulate
 from snapd.formats import (
     flag_reason,
@@ -40,6 +41,66 @@ def _biased_network() -> Positions:
     meas = simulate(truth, a=CAL.a, c=CAL.c, sigma_db=CAL.sigma_db, rng=rng, samples=5, tx_offset_db=hot)
     result = locate(meas, CAL, options=LocateOptions(bidirectional="separate", offsets="on"))
     return from_estimate(result, stage="final", calibration=CAL, origin=HANDED, round_id=7)
+
+
+def _mirrored_network() -> tuple[Positions, np.ndarray]:
+    """Six sensors, sensor 3 close to the line through sensors 1 and 2: the relative frame's
+    reflection (fixed by sensor 3's side) is uncertain. Returns the served positions and the truth
+    in the relative frame."""
+    cal = Calibration(a=-25.0, c=-40.0, sigma_db=4.0)
+    rng = np.random.default_rng(3)
+    truth = random_layout(6, 8.0, rng)
+    truth[2] = truth[0] + 0.6 * (truth[1] - truth[0]) + np.array([0.0, 0.3])
+    meas = simulate(truth, a=cal.a, c=cal.c, sigma_db=cal.sigma_db, rng=rng, samples=3)
+    result = locate(meas, cal)
+    return from_estimate(result, stage="final", calibration=cal, origin=HANDED), truth
+
+
+def test_a_reflection_the_data_do_not_fix_is_served_as_two_places() -> None:
+    served, _ = _mirrored_network()
+    doc = positions_to_dict(served)
+    p = doc["reflection_p"]
+    assert 0.05 < p <= 0.5
+    by_id = {n["id"]: n for n in doc["nodes"]}
+    # Sensors 1 and 2 define the x axis: their mirror image is themselves, one place.
+    assert "mirror" not in by_id[1]
+    assert "mirror" not in by_id[2]
+    for node_id in (3, 4, 5, 6):
+        node = by_id[node_id]
+        m = node["mirror"]
+        assert (m["x"], m["y"], m["p"]) == (node["x"], -node["y"], p)
+        (xx, xy), (yx, yy) = node["cov"]
+        assert m["cov"] == [[xx, -xy], [-yx, yy]]
+        assert (m["ellipse"]["major_m"], m["ellipse"]["minor_m"]) == pytest.approx(
+            (node["ellipse"]["major_m"], node["ellipse"]["minor_m"])
+        )
+        # Two places, each fixed by the data: flagged and told why with p; still localizable
+        # unless it could also be mirrored across its own neighbours (then both are said).
+        assert "flip_ambiguous" in node["flags"]
+        why = node["flag_reasons"]["flip_ambiguous"]
+        assert f"p = {p:.2f}" in why
+        assert "mirror image of the whole layout" in why
+        assert node["localizable"] is ("across its neighbours" not in why)
+    assert [by_id[k]["localizable"] for k in (4, 5, 6)] == [True, True, True]
+    # Each ellipse is the node's own covariance's, not one widened to hold the mirror image too:
+    # some mirror places lie outside their node's ellipse (a widened one would hold every one).
+    outside = 0
+    for node in served.nodes:
+        if node.mirror is None or node.ellipse is None:
+            continue
+        major, minor, _ = uncertainty.ellipse(np.array(node.cov))
+        assert (node.ellipse.major_m, node.ellipse.minor_m) == pytest.approx((major, minor))
+        error = np.array([node.mirror.x - node.x, node.mirror.y - node.y])
+        outside += not uncertainty.inside_ellipse(error, np.array(node.cov))
+    assert outside >= 2
+    assert s.PositionsOut.model_validate(doc).nodes[2].mirror is not None
+
+
+def test_the_two_places_read_back_from_the_store() -> None:
+    served, _ = _mirrored_network()
+    back = positions_from_json(positions_to_json(served))
+    assert back == served
+    assert back.nodes[3].mirror is not None
 
 
 def test_what_the_estimator_computed_is_served() -> None:
@@ -89,12 +150,17 @@ def test_what_the_estimator_computed_is_served() -> None:
 
 def test_the_schema_describes_exactly_what_is_written() -> None:
     doc = positions_to_dict(_biased_network())
+    mirrored = positions_to_dict(_mirrored_network()[0])
     # Every key written is in the schema, and the schema has no key the writer never writes.
     assert set(doc) == set(s.PositionsOut.model_fields)
-    node_keys = set().union(*(set(n) for n in doc["nodes"]))
+    node_keys = set().union(*(set(n) for n in doc["nodes"] + mirrored["nodes"]))
     assert node_keys == set(s.NodePositionOut.model_fields)
     assert set(doc["nodes"][0]["offsets"]) == set(s.OffsetsOut.model_fields)
     assert set(doc["nodes"][0]["ellipse"]) == set(s.EllipseOut.model_fields)
+    assert set(mirrored["nodes"][2]["mirror"]) == set(s.MirrorOut.model_fields)
+    assert (
+        s.PositionsOut.model_validate(mirrored).model_dump(exclude_unset=True)["nodes"][2]["mirror"]["p"] > 0
+    )
     # And it validates (types, not only names).
     assert s.PositionsOut.model_validate(doc).model_dump(exclude_unset=True)["nodes"][0]["id"] == 1
 
@@ -148,6 +214,11 @@ def test_a_non_finite_position_is_refused_and_non_finite_info_is_null() -> None:
             "read -6.0 dB off the calibration (std 1.2 dB)",
         ),
         ("flip_ambiguous", NodePosition(id=1, x=0, y=0), "mirror image"),
+        (
+            "flip_ambiguous",
+            NodePosition(id=3, x=2, y=1.5, mirror=MirrorPlace(2.0, -1.5, ((1.0, 0.0), (0.0, 1.0)), 0.234)),
+            "p = 0.23 that it is at (2.00, -1.50) m instead",
+        ),
         ("something_new", NodePosition(id=1, x=0, y=0), "flagged something new"),
     ],
 )
@@ -168,6 +239,7 @@ def test_an_ellipse_and_offsets_survive_the_round_trip() -> None:
         crb_m=0.4,
         offsets=NodeOffsets(6.0, 1.0, 5.0, 1.0, 0.8, 0.9),
         residual_rms=1.1,
+        mirror=MirrorPlace(1.5, -2.5, ((0.1, -0.0), (-0.0, 0.2)), 0.2, Ellipse(1.0, 0.5, -30.0)),
     )
     positions = Positions(nodes=(node,), frame="relative", stage="final", reflection_p=0.2, scale_known=False)
     assert positions_from_json(positions_to_json(positions)) == positions
