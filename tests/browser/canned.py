@@ -92,6 +92,28 @@ def positions_json(shift: float = 0.0) -> dict[str, Any]:
     }
 
 
+def mirrored_positions() -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """What the real estimator and the one writer serve for six sensors whose relative frame's
+    reflection the data do not fix (sensor 3 close to the line through sensors 1 and 2): every
+    sensor off the x axis has a ``mirror``. Returns the positions JSON and the truth."""
+    import numpy as np
+
+    from snapd.domain import CalibrationOrigin, CalibrationSource
+    from snapd.estimator import Calibration, locate
+    from snapd.estimator.synthetic import random_layout, simulate
+    from snapd.formats import from_estimate, positions_to_dict
+
+    cal = Calibration(a=-25.0, c=-40.0, sigma_db=4.0)
+    rng = np.random.default_rng(3)
+    truth = random_layout(6, 8.0, rng)
+    truth[2] = truth[0] + 0.6 * (truth[1] - truth[0]) + np.array([0.0, 0.3])
+    meas = simulate(truth, a=cal.a, c=cal.c, sigma_db=cal.sigma_db, rng=rng, samples=3)
+    origin = CalibrationOrigin(CalibrationSource.SCENARIO, "mirror")
+    served = from_estimate(locate(meas, cal), stage="final", calibration=cal, origin=origin, round_id=1)
+    points = [{"id": k + 1, "x": float(x), "y": float(y)} for k, (x, y) in enumerate(truth)]
+    return positions_to_dict(served), points
+
+
 NODES = [
     {"id": i, "state": "idle", "last_seen": "2026-12-12T08:30:00Z", "battery_mv": 2950 + i}
     for i in range(1, 6)

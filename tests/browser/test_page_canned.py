@@ -151,8 +151,10 @@ async def test_link_down_and_daemon_unreachable_are_shown(
     await daemon.wait_subscribed()
     daemon.link = "down"  # as a real daemon, health and the event agree
     daemon.publish("link", {"state": "down", "reason": "EOF"})
-    await page.wait_for_selector("#banner[data-kind='link']")
-    assert "link to the relay is down (EOF)" in await page.inner_text("#banner")
+    # The health poll may show the banner before the event brings the reason: wait for the reason.
+    await page.wait_for_function(
+        "document.querySelector('#banner[data-kind=\"link\"]')?.textContent.includes('relay is down (EOF)')"
+    )
     assert await page.get_attribute("#link-state", "data-state") == "down"
     daemon.link = "up"
     daemon.publish("link", {"state": "up", "reason": "opened"})
@@ -224,7 +226,10 @@ async def test_table_sorts_and_copies_as_csv(open_page: PageOpener, canned: tupl
     await page.wait_for_function("document.querySelector('#copy-state').textContent === 'Copied.'")
     csv = await page.evaluate("navigator.clipboard.readText()")
     lines = csv.split("\r\n")
-    assert lines[0] == "id,x,y,major,minor,status,flags,anchor,state,last_seen,battery,crb,offset,residual"
+    assert (
+        lines[0]
+        == "id,x,y,major,minor,status,flags,anchor,state,last_seen,battery,crb,offset,residual,mirror"
+    )
     assert lines[1].startswith("2,5.100,0.000,")
     assert "not localizable,flip_ambiguous" in csv
     assert len([line for line in lines if line]) == 7

@@ -72,6 +72,10 @@ function redraw() {
     $("zoom-out").disabled = state.zoom.k <= 1;
     $("zoom-fit").disabled = state.zoom.k <= 1;
     $("legend-truth").hidden = !options.truth;
+    // The ghosts' legend says why there are two places, with the frame's probability.
+    const ghost = model.sensors.find((s) => s.mirror);
+    $("legend-mirror").hidden = !ghost;
+    if (ghost) $("legend-mirror-text").textContent = `mirror place: the mirror image of the layout fits the readings nearly as well: p = ${ghost.mirror.p.toFixed(2)}`;
     const rows = tableRows(state);
     const active = model.sensors.find((s) => s.active);
     drawTable($("table"), rows, state.sort, active ? active.id : null, (key) => {

@@ -3,6 +3,7 @@
 // state that could drift from the data.
 import { boundingBox, ellipseExtent, fitView, placeLabels, scaleBar, zoomView } from "./geometry.js";
 import { bestPerSensor } from "./links.js";
+import { mirrorText } from "./view.js";
 
 const SVG_NS = "http://www.w3.org/2000/svg";
 const MARGIN_PX = 36;
@@ -140,6 +141,8 @@ export function drawMap(svg, model, options) {
   for (const child of [...svg.children]) if (child.tagName !== "desc") child.remove();
 
   const points = model.sensors.map((s) => ({ x: s.x, y: s.y }));
+  // A sensor's second place (the frame's reflection uncertain) is in the view too.
+  for (const s of model.sensors) if (s.mirror) points.push({ x: s.mirror.x, y: s.mirror.y });
   const showAnchors = model.frame === "absolute";
   if (showAnchors) points.push(...model.anchors);
   if (options.truth && model.truth) points.push(...model.truth);
@@ -154,6 +157,10 @@ export function drawMap(svg, model, options) {
       if (!s.ellipse) continue;
       const ext = ellipseExtent(s.ellipse);
       points.push({ x: s.x, y: s.y, ext: { dx: Math.min(ext.dx, cap), dy: Math.min(ext.dy, cap) } });
+      if (s.mirror && s.mirror.ellipse) {
+        const m = ellipseExtent(s.mirror.ellipse);
+        points.push({ x: s.mirror.x, y: s.mirror.y, ext: { dx: Math.min(m.dx, cap), dy: Math.min(m.dy, cap) } });
+      }
     }
   }
   const box = boundingBox(points);
@@ -185,6 +192,35 @@ export function drawMap(svg, model, options) {
         class: `ell ${s.status}`, cx, cy, rx: s.ellipse.major * view.scale, ry: s.ellipse.minor * view.scale,
         transform: `rotate(${(-s.ellipse.angle * 180) / Math.PI} ${cx} ${cy})`, "data-id": s.id,
       }, ells);
+    }
+  }
+
+  // Ghosts: each sensor's second place when the whole layout may be its mirror image (faded, with
+  // its own ellipse and a line to the estimate it mirrors). Drawn under the sensors.
+  const mirrored = model.sensors.filter((s) => s.mirror);
+  svg.dataset.ghosts = String(mirrored.length);
+  if (mirrored.length) {
+    const ghosts = el("g", { class: "ghosts" }, svg);
+    for (const s of mirrored) {
+      const m = s.mirror;
+      const cx = view.x(m.x);
+      const cy = view.y(m.y);
+      el("line", { class: "ghost-line", x1: view.x(s.x), y1: view.y(s.y), x2: cx, y2: cy, "data-id": s.id }, ghosts);
+      if (options.ellipses && m.ellipse && m.ellipse.major * view.scale >= 0.5) {
+        el("ellipse", {
+          class: "ell ghost", cx, cy, rx: m.ellipse.major * view.scale, ry: m.ellipse.minor * view.scale,
+          transform: `rotate(${(-m.ellipse.angle * 180) / Math.PI} ${cx} ${cy})`, "data-id": s.id,
+        }, ghosts);
+      }
+      const label = `sensor ${s.id}, mirror place: x ${fmt(m.x)} m, y ${fmt(m.y)} m, p = ${fmt(m.p)}`;
+      const g = el("g", {
+        class: "ghost", transform: `translate(${cx.toFixed(1)} ${cy.toFixed(1)})`, "data-id": s.id,
+        "data-x": m.x, "data-y": m.y, "data-p": m.p, role: "img", "aria-label": label,
+      }, ghosts);
+      title(g, `${label}\n${mirrorText(m)}`);
+      el("circle", { class: "mk ghost", r: 6 }, g);
+      const text = el("text", { class: "label ghost-label", x: 8, y: -8 }, g);
+      text.textContent = `${s.id}′`;
     }
   }
 
@@ -228,7 +264,8 @@ export function drawMap(svg, model, options) {
       "data-id": s.id, "data-x": s.x, "data-y": s.y, tabindex: 0, role: "img", "aria-label": label,
     }, sensors);
     const bound = s.crb !== null ? `\nCramér-Rao bound ${fmt(s.crb)} m` : "";
-    title(g, `${label}${bound}${s.reasons ? `\n${s.reasons}` : ""}`);
+    const second = s.mirror ? `\nor at its mirror place (${fmt(s.mirror.x)}, ${fmt(s.mirror.y)}) m: ${mirrorText(s.mirror)}` : "";
+    title(g, `${label}${bound}${s.reasons ? `\n${s.reasons}` : ""}${second}`);
     el("circle", { class: "focus-ring", r: 15 }, g);
     if (s.active) el("circle", { class: "active-ring", r: 11 }, g);
     if (s.status === "outlier") el("path", { class: "mk outlier", d: "M0,-8 L8,0 L0,8 L-8,0 Z" }, g);

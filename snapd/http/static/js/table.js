@@ -19,6 +19,7 @@ export const COLUMNS = [
   { key: "crb", header: "bound (m)", kind: "num", digits: 3, help: "Cramér-Rao bound: the smallest RMS position error any unbiased estimate can reach from these links" },
   { key: "offset", header: "offset (dB)", kind: "num", digits: 1, help: "estimated radio offset, transmit + receive: how much hotter than the calibration its links read" },
   { key: "residual", header: "residual RMS", kind: "num", digits: 2, help: "RMS of its links' residuals in units of the calibration's sigma (about 1 when the model fits)" },
+  { key: "mirror", header: "mirror place (m)", kind: "text", help: "where the sensor is if the whole layout is the mirror image across the x axis, and how likely that is (p): the data leave the reflection open, so it is at one of two places" },
 ];
 
 function cellText(row, column) {

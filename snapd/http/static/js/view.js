@@ -52,6 +52,23 @@ function offsetText(position) {
   return parts.join(", ");
 }
 
+/**
+ * A sensor's second place when the frame's reflection is uncertain ({x, y, p, ellipse}), or null.
+ * The whole layout may be the mirror image across the x axis: then the sensor is there, with
+ * probability p.
+ */
+export function mirrorOf(position) {
+  const m = position && position.mirror;
+  if (!m || !Number.isFinite(m.x) || !Number.isFinite(m.y) || !Number.isFinite(m.p)) return null;
+  return { x: m.x, y: m.y, p: m.p, ellipse: ellipse95(m.cov) };
+}
+
+/** Why a sensor has a second place, with both places' probabilities, in words. */
+export function mirrorText(mirror) {
+  const pct = (v) => `${(100 * v).toFixed(v < 0.1 || v > 0.9 ? 1 : 0)} %`;
+  return `the mirror image of the layout fits the readings nearly as well: p = ${mirror.p.toFixed(2)} that the sensor is at (${mirror.x.toFixed(2)}, ${mirror.y.toFixed(2)}) m (${pct(mirror.p)}) rather than at its estimate (${pct(1 - mirror.p)}); its 95 % region is both ellipses together`;
+}
+
 /** The view model drawMap() takes, from the state main.js keeps. */
 export function mapModel(state) {
   const positions = (state.positions && state.positions.nodes) || [];
@@ -68,6 +85,7 @@ export function mapModel(state) {
       flags: Array.isArray(p.flags) ? p.flags.map(String) : [],
       reasons: flagReasons(p),
       crb: Number.isFinite(p.crb_m) ? p.crb_m : null,
+      mirror: mirrorOf(p),
       anchor: anchorIds.has(Number(p.id)),
       active: Number(p.id) === active,
     }));
@@ -130,7 +148,8 @@ export function tableRows(state) {
       crb: p && Number.isFinite(p.crb_m) ? p.crb_m : null,
       offset: p && Number.isFinite(p.offset_db) ? p.offset_db : null,
       residual: p && Number.isFinite(p.residual_rms) ? p.residual_rms : null,
-      why: { flags: p ? flagReasons(p) : "", offset: p ? offsetText(p) : "" },
+      mirror: s && s.mirror ? `(${s.mirror.x.toFixed(2)}, ${s.mirror.y.toFixed(2)}), p = ${s.mirror.p.toFixed(2)}` : "",
+      why: { flags: p ? flagReasons(p) : "", offset: p ? offsetText(p) : "", mirror: s && s.mirror ? mirrorText(s.mirror) : "" },
     };
   });
 }
