@@ -12,7 +12,14 @@ outside the estimator import from here; the modules behind it may change.
 """
 
 from snapd.estimator.api import locate
-from snapd.estimator.calibration import Calibration, NodeCalibration, Unit, adc_to_dbm, dbm_to_adc
+from snapd.estimator.calibration import (
+    Calibration,
+    ChannelCalibration,
+    NodeCalibration,
+    Unit,
+    adc_to_dbm,
+    dbm_to_adc,
+)
 from snapd.estimator.calibration_fit import CalibrationError, CalibrationFit, fit_calibration, fit_path_loss
 from snapd.estimator.model import MeasurementError, Measurements, SampleLike
 from snapd.estimator.options import (
@@ -46,6 +53,7 @@ __all__ = [
     "Calibration",
     "CalibrationError",
     "CalibrationFit",
+    "ChannelCalibration",
     "Ellipse",
     "Frame",
     "LocateOptions",

@@ -24,8 +24,25 @@ class NodeCalibration:
 
 
 @dataclass(frozen=True, slots=True)
+class ChannelCalibration:
+    """Per-radio-channel intercept: ``c`` is the calibration's ``c`` for readings on this channel.
+
+    Only ``c - Calibration.c`` matters: the estimator subtracts it from every reading on the channel
+    (so from each channel's mean before the channels are combined), which brings every channel to
+    the one model the rest of the calibration describes.
+    """
+
+    c: float
+
+
+@dataclass(frozen=True, slots=True)
 class Calibration:
-    """The calibration TOML's content (docs/formats.md). With log10 and b = 1: a = -10 n_p, c = RSSI at 1 m."""
+    """The calibration TOML's content (docs/formats.md). With log10 and b = 1: a = -10 n_p, c = RSSI at 1 m.
+
+    ``channels`` (by channel label) are per-channel intercepts; without an entry a channel's
+    readings are taken as they are, and ``c`` describes each link's power-averaged mean over the
+    channels it was measured on (docs/estimation.md, "Channels").
+    """
 
     unit: Unit = "dbm"
     a: float = -23.0
@@ -33,6 +50,15 @@ class Calibration:
     c: float = -37.7
     sigma_db: float = 3.9
     nodes: dict[int, NodeCalibration] = field(default_factory=dict)
+    channels: dict[int, ChannelCalibration] = field(default_factory=dict)
+
+    def channel_offset(self, channel: int | None) -> float:
+        """How far readings on ``channel`` sit above this calibration's model: its ``c`` minus
+        ``c`` (0 for a channel without an entry, or none recorded)."""
+        if channel is None or not self.channels:
+            return 0.0
+        entry = self.channels.get(channel)
+        return 0.0 if entry is None else entry.c - self.c
 
     @property
     def path_loss_exponent(self) -> float:

@@ -9,6 +9,13 @@ fifty samples of one link are one observation of its shadowing, not fifty), with
 that a few reflected or blocked links do not tilt the line. ``sigma_db`` is the spread of the link
 means around the fitted line: the static shadowing the estimator must weigh links by.
 
+Samples on several radio channels (``fit_channels``): each link's mean is the power average of
+its channels' means, as the estimator takes it; each channel's offset is fitted from the links
+themselves (a link effect plus a channel effect, no geometry) and written as the channel's ``c``;
+the line is fitted to the links' means with those offsets taken out; and ``sigma_db`` is the
+single-channel spread that, lowered with each link's K as the estimator lowers it, gives the
+spread the fit found (docs/estimation.md, "Channels").
+
 Lives beside ``calibration.py`` rather than inside it because it builds on ``model.py``'s sample
 containers, and ``model.py`` itself imports ``calibration.py``.
 """
@@ -23,8 +30,16 @@ import numpy as np
 import numpy.typing as npt
 
 from snapd.errors import UsageError
-from snapd.estimator.calibration import Calibration, NodeCalibration, Unit
-from snapd.estimator.model import FloatArray, Links, Measurements, SampleLike, distances, group_links
+from snapd.estimator.calibration import Calibration, ChannelCalibration, NodeCalibration, Unit
+from snapd.estimator.model import (
+    CHANNEL_SHARED,
+    FloatArray,
+    Links,
+    Measurements,
+    SampleLike,
+    distances,
+    group_links,
+)
 from snapd.estimator.robust import HUBER_K, huber_weights
 
 # A fitted sigma below this is a noise-free (simulated or quantized) data set; the estimator
@@ -33,6 +48,8 @@ SIGMA_FLOOR_DB = 0.1
 OUTLIER_SIGMAS = 3.0
 # Two links whose log10-distances differ by less than this carry no information on the slope.
 MIN_LOG_SPREAD = 0.02
+# A channel's offset is fitted from at least this many links measured on it and on another channel.
+MIN_LINKS_PER_CHANNEL = 3
 
 
 class CalibrationError(UsageError):
@@ -82,6 +99,34 @@ class SensorFit:
 
 
 @dataclass(frozen=True, slots=True)
+class ChannelFit:
+    """The per-channel part of a fit on samples of several radio channels.
+
+    ``offset_db`` by channel label: how far that channel reads above the links' mean over their
+    channels (the gauge: the offsets average to 0 over the channels); ``sigma_links_db`` the
+    spread of the links' channel-combined means around the line; ``mean_channels`` how many
+    channels a link was measured on, on average; ``skipped`` channels without an offset (too few
+    links measured on them and another channel: their readings are taken as they are).
+    """
+
+    offset_db: dict[int, float]
+    sigma_links_db: float
+    mean_channels: float
+    skipped: tuple[int, ...] = ()
+
+    def summary(self) -> str:
+        shown = ", ".join(f"{k}: {v:+.2f}" for k, v in sorted(self.offset_db.items()))
+        line = (
+            f"{len(self.offset_db)} channel(s) (a link on {self.mean_channels:.1f} on average), offsets "
+            f"{shown}; links' channel-combined means spread {self.sigma_links_db:.3f}, so sigma_db is "
+            "the single-channel spread"
+        )
+        if self.skipped:
+            line += f"; channel(s) {', '.join(map(str, self.skipped))}: too few links, no offset"
+        return line
+
+
+@dataclass(frozen=True, slots=True)
 class CalibrationFit:
     """A fitted calibration and how well it fits.
 
@@ -101,6 +146,7 @@ class CalibrationFit:
     outliers: tuple[tuple[int, int], ...]
     sensors: dict[int, SensorFit] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
+    channels: ChannelFit | None = None
 
     def summary(self) -> str:
         """Several lines for a person: the fit in the paper's form, its quality, its warnings."""
@@ -108,7 +154,7 @@ class CalibrationFit:
         if self.unit == "dbm":
             slope = (
                 f"path-loss exponent n_p = {net.path_loss_exponent:.3f} +- {net.a_stderr / 10:.3f}, "
-                f"RSSI at 1 m = {net.c:.2f} +- {net.c_stderr:.2f}"
+                f"RSSI at 1 m = {cal.c:.2f} +- {net.c_stderr:.2f}"
             )
             spread = f"; sigma/n_p = {cal.sigma_db / abs(net.path_loss_exponent):.2f}"
         else:
@@ -116,7 +162,7 @@ class CalibrationFit:
             # signal, and the scale depends on the battery): say what the numbers are instead.
             slope = (
                 f"slope a = {net.a:.3f} +- {net.a_stderr:.3f} ADC counts per decade of distance, "
-                f"reading at 1 m = {net.c:.2f} +- {net.c_stderr:.2f} (fit with --unit dbm for n_p)"
+                f"reading at 1 m = {cal.c:.2f} +- {net.c_stderr:.2f} (fit with --unit dbm for n_p)"
             )
             spread = ""
         lines = [
@@ -127,6 +173,8 @@ class CalibrationFit:
             f"{self.links} links from {self.samples} samples, d = {self.distance_range_m[0]:.2f} .. "
             f"{self.distance_range_m[1]:.2f} m, R^2 = {net.r_squared:.3f}, rmse {net.rmse_db:.3f}",
         ]
+        if self.channels is not None:
+            lines.append(self.channels.summary())
         if self.outliers:
             shown = ", ".join(f"{t}->{r}" for t, r in self.outliers[:10])
             more = f" and {len(self.outliers) - 10} more" if len(self.outliers) > 10 else ""
@@ -292,7 +340,13 @@ def fit_calibration(
     chosen: Unit = unit if unit is not None else infer_unit(sample_list)
     meas = Measurements.from_samples(sample_list, Calibration(unit=chosen))
     pos = _positions_array(meas.node_ids, positions)
-    links = group_links(meas.n_nodes, meas.tx, meas.rx, meas.rssi)
+    channel_offsets: dict[int, float] = {}
+    skipped: tuple[int, ...] = ()
+    raw = links = group_links(meas.n_nodes, meas.tx, meas.rx, meas.rssi, channel=meas.channel)
+    if meas.channel is not None:
+        channel_offsets, skipped = fit_channel_offsets(meas)
+        shift = np.array([channel_offsets.get(int(k), 0.0) for k in meas.channel])
+        links = group_links(meas.n_nodes, meas.tx, meas.rx, meas.rssi - shift, channel=meas.channel)
     d = distances(pos, links.tx, links.rx)
     if np.any(d <= 0.0):
         k = int(np.flatnonzero(d <= 0.0)[0])
@@ -305,6 +359,14 @@ def fit_calibration(
     if per_sensor:
         sensors, sigma, sensor_notes = _fit_sensors(meas, links, d, chosen, robust, min_links_per_sensor)
         notes += sensor_notes
+    channel_fit: ChannelFit | None = None
+    if meas.channel is not None:
+        per_link = links.channel_count().astype(np.float64)
+        share = float(
+            np.mean(np.where(per_link > 1, CHANNEL_SHARED + (1.0 - CHANNEL_SHARED) / per_link, 1.0))
+        )
+        channel_fit = ChannelFit(channel_offsets, sigma, float(per_link.mean()), skipped)
+        sigma = sigma / math.sqrt(share)
     if sigma < SIGMA_FLOOR_DB:
         notes.append(f"sigma {sigma:.3g} raised to the floor {SIGMA_FLOOR_DB} (noise-free data?)")
         sigma = SIGMA_FLOOR_DB
@@ -313,7 +375,19 @@ def fit_calibration(
         for i, f in sensors.items()
         if f.c is not None or f.tx_offset_db
     }
-    cal = Calibration(unit=chosen, a=net.a, b=1.0, c=net.c, sigma_db=sigma, nodes=nodes)
+    # The offsets moved every link's mean by about the same amount: c describes the links' means
+    # as they were (a reader that knows no channel sees them so), and channel N's c is the line's
+    # value for readings on N, so that c_N - c takes each channel onto it (the estimator's rule).
+    lift = float(np.mean(raw.mean - links.mean)) if channel_offsets else 0.0
+    cal = Calibration(
+        unit=chosen,
+        a=net.a,
+        b=1.0,
+        c=net.c + lift,
+        sigma_db=sigma,
+        nodes=nodes,
+        channels={k: ChannelCalibration(c=net.c + v) for k, v in sorted(channel_offsets.items())},
+    )
     outlier_idx = np.flatnonzero(np.abs(net.residuals) > OUTLIER_SIGMAS * max(net.sigma_db, 1e-12))
     outliers = tuple((int(meas.node_ids[links.tx[k]]), int(meas.node_ids[links.rx[k]])) for k in outlier_idx)
     return CalibrationFit(
@@ -327,7 +401,46 @@ def fit_calibration(
         outliers=outliers,
         sensors=sensors,
         notes=tuple(notes),
+        channels=channel_fit,
     )
+
+
+def fit_channel_offsets(meas: Measurements) -> tuple[dict[int, float], tuple[int, ...]]:
+    """Each channel's offset from the (link, channel) means: ``m_lc = mu_l + o_c`` by least squares
+    (alternating means), the offsets averaging to 0; no geometry, so neither the distances nor
+    the line's fit can lean on them. Channels measured on fewer than MIN_LINKS_PER_CHANNEL links
+    that were also measured on another channel get none (returned as skipped)."""
+    assert meas.channel is not None
+    n = meas.n_nodes
+    key = meas.tx.astype(np.int64) * n + meas.rx
+    pairs, inv = np.unique(np.stack([key, meas.channel], axis=1), axis=0, return_inverse=True)
+    inv = np.asarray(inv).reshape(-1)
+    m_lc = np.bincount(inv, weights=meas.rssi) / np.bincount(inv)
+    links, link_of = np.unique(pairs[:, 0], return_inverse=True)
+    labels, chan_of = np.unique(pairs[:, 1], return_inverse=True)
+    per_link = np.bincount(link_of, minlength=links.shape[0])
+    shared = per_link[link_of] > 1  # a (link, channel) whose link was measured on another channel too
+    support = np.bincount(chan_of[shared], minlength=labels.shape[0])
+    keep_chan = support >= MIN_LINKS_PER_CHANNEL
+    skipped = tuple(int(c) for c in labels[~keep_chan])
+    use = shared & keep_chan[chan_of]
+    if not use.any():
+        return {}, skipped
+    lo, co, y = link_of[use], chan_of[use], m_lc[use]
+    n_l, n_c = links.shape[0], labels.shape[0]
+    count_l = np.maximum(np.bincount(lo, minlength=n_l), 1)
+    count_c = np.maximum(np.bincount(co, minlength=n_c), 1)
+    off = np.zeros(n_c)
+    for _ in range(500):
+        mu = np.bincount(lo, weights=y - off[co], minlength=n_l) / count_l
+        new = np.bincount(co, weights=y - mu[lo], minlength=n_c) / count_c
+        new[~keep_chan] = 0.0
+        new[keep_chan] -= new[keep_chan].mean()
+        done = bool(np.max(np.abs(new - off)) < 1e-9)
+        off = new
+        if done:
+            break
+    return {int(labels[k]): float(off[k]) for k in np.flatnonzero(keep_chan)}, skipped
 
 
 def _fit_sensors(

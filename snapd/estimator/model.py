@@ -83,6 +83,14 @@ def _to_unit(sample: SampleLike, unit: str, where: str) -> float:
 RepeatKey = SampleKey
 
 
+def channel_offsets(calibration: Calibration | None) -> dict[int, float]:
+    """What to subtract from a reading on each channel with a ``[calibration.channels.N]`` entry:
+    ``c_N - c`` (``Calibration.channel_offset``); a channel without one keeps its readings."""
+    if calibration is None:
+        return {}
+    return {label: calibration.channel_offset(label) for label in calibration.channels}
+
+
 def repeat_key(sample: SampleLike) -> RepeatKey | None:
     """What makes two samples one delivered twice: snapd's one rule, ``snapd.domain.sample_key``."""
     return sample_key(sample)  # type: ignore[arg-type]  # SampleLike has Sample's fields
@@ -177,11 +185,13 @@ class Measurements:
         """From sample objects (``snapd.domain.Sample`` or any ``SampleLike``).
 
         Readings are converted to the calibration's unit (ADC <-> dBm with the measuring sensor's
-        battery voltage). Exact repeats (same tx, rx, ``round``, ``seq`` and ``t``, when the sample
+        battery voltage), and a reading on a channel with a per-channel entry in the calibration is
+        moved by that channel's offset (``channel_offsets``) onto the calibration's one model. Exact repeats (same tx, rx, ``round``, ``seq`` and ``t``, when the sample
         has a ``seq``) are dropped and counted in ``duplicates``: a sample delivered twice is one
         sample (``repeat_key``).
         """
         unit = calibration.unit if calibration is not None else "dbm"
+        offsets = channel_offsets(calibration)
         tx: list[int] = []
         rx: list[int] = []
         values: list[float] = []
@@ -198,10 +208,11 @@ class Measurements:
                     duplicates += 1
                     continue
                 seen.add(key)
-            values.append(_to_unit(sample, unit, where))
+            label = int(getattr(sample, "channel", None) or 0)
+            values.append(_to_unit(sample, unit, where) - offsets.get(label, 0.0))
             tx.append(int(sample.tx))
             rx.append(int(sample.rx))
-            channels.append(int(getattr(sample, "channel", None) or 0))
+            channels.append(label)
         m = cls.from_arrays(tx, rx, values, unit=unit, nodes=nodes)
         labels = np.asarray(channels, dtype=np.int64)
         # One channel (or none recorded) is the single-channel case: no channel array at all.

@@ -9,12 +9,13 @@ from pathlib import Path
 from typing import Any
 
 from snapd.errors import InputFileError
-from snapd.estimator import Calibration, NodeCalibration, Unit
+from snapd.estimator import Calibration, ChannelCalibration, NodeCalibration, Unit
 from snapd.formats.cells import read_text
 from snapd.formats.measurements import RSSI_KINDS
 
-_CAL_KEYS = {"unit", "a", "b", "c", "sigma_db", "nodes"}
+_CAL_KEYS = {"unit", "a", "b", "c", "sigma_db", "nodes", "channels"}
 _NODE_KEYS = {"a", "b", "c", "tx_offset_db"}
+_CHANNEL_KEYS = {"c"}
 
 
 def _number(where: str, key: str, value: Any) -> float:
@@ -56,8 +57,46 @@ def calibration_from_dict(data: Mapping[str, Any], source: str = "calibration") 
         nodes[node_id] = NodeCalibration(
             a=vals.get("a"), b=vals.get("b"), c=vals.get("c"), tx_offset_db=vals.get("tx_offset_db", 0.0)
         )
+    channels = _channels_from_dict(data.get("channels", {}), source)
     unit_value: Unit = "adc" if unit == "adc" else "dbm"
-    return check_calibration(Calibration(unit=unit_value, a=a, b=b, c=c, sigma_db=sigma, nodes=nodes), source)
+    cal = Calibration(unit=unit_value, a=a, b=b, c=c, sigma_db=sigma, nodes=nodes, channels=channels)
+    return check_calibration(cal, source)
+
+
+def _channel_label(source: str, key: Any) -> int:
+    """A ``[calibration.channels.N]`` table name as a channel label (an integer from 1, as in the
+    measurements CSV's ``channel`` column)."""
+    text = str(key).strip()
+    if isinstance(key, bool) or not text.isdigit():
+        raise InputFileError(
+            source, f"{key!r} is not a channel label (an integer from 1)", field=f"calibration.channels.{key}"
+        )
+    label = int(text)
+    if label < 1:
+        raise InputFileError(
+            source, f"{label} is not a channel label (labels start at 1)", field=f"calibration.channels.{key}"
+        )
+    return label
+
+
+def _channels_from_dict(raw: Any, source: str) -> dict[int, ChannelCalibration]:
+    if not isinstance(raw, Mapping):
+        raise InputFileError(source, "must be a table of channel labels", field="calibration.channels")
+    out: dict[int, ChannelCalibration] = {}
+    for key, entry in raw.items():
+        label = _channel_label(source, key)
+        prefix = f"calibration.channels.{label}"
+        if label in out:
+            raise InputFileError(source, f"channel {label} is given twice", field=prefix)
+        if not isinstance(entry, Mapping):
+            raise InputFileError(source, "must be a table with c", field=prefix)
+        bad = set(entry) - _CHANNEL_KEYS
+        if bad:
+            raise InputFileError(source, f"unknown key(s) {', '.join(sorted(bad))}", field=prefix)
+        if "c" not in entry:
+            raise InputFileError(source, "needs c (the channel's intercept)", field=f"{prefix}.c")
+        out[label] = ChannelCalibration(c=_number(source, f"{prefix}.c", entry["c"]))
+    return out
 
 
 # What a usable calibration is, the same whatever it came from (a file, the API, a fit, the
@@ -130,6 +169,13 @@ def calibration_problems(cal: Calibration) -> list[tuple[str, str]]:
         if n.c is not None:
             check(f"{prefix}.c", n.c, within(n.c, LEVEL_MAX))
         check(f"{prefix}.tx_offset_db", n.tx_offset_db, within(n.tx_offset_db, OFFSET_MAX))
+    for label, ch in sorted(cal.channels.items()):
+        if label < 1:
+            out.append(
+                (f"calibration.channels.{label}", f"{label} is not a channel label (labels start at 1)")
+            )
+            continue
+        check(f"calibration.channels.{label}.c", ch.c, within(ch.c, LEVEL_MAX))
     return out
 
 
@@ -153,6 +199,8 @@ def calibration_to_dict(cal: Calibration) -> dict[str, Any]:
                 entry["tx_offset_db"] = n.tx_offset_db
             nodes[str(node_id)] = entry
         out["nodes"] = nodes
+    if cal.channels:
+        out["channels"] = {str(label): {"c": ch.c} for label, ch in sorted(cal.channels.items())}
     return out
 
 
@@ -187,6 +235,10 @@ def calibration_to_toml(cal: Calibration, comment: str | None = None) -> str:
     for node_id, entry in d.get("nodes", {}).items():
         lines.append("")
         lines.append(f"[calibration.nodes.{node_id}]")
+        lines += [f"{k} = {v!r}" for k, v in entry.items()]
+    for label, entry in d.get("channels", {}).items():
+        lines.append("")
+        lines.append(f"[calibration.channels.{label}]")
         lines += [f"{k} = {v!r}" for k, v in entry.items()]
     return "\n".join(lines) + "\n"
 

@@ -33,6 +33,7 @@ Offset = Annotated[float, Field(ge=-OFFSET_MAX, le=OFFSET_MAX, allow_inf_nan=Fal
 
 
 NodeKey = Annotated[str, Field(pattern=r"^[1-9][0-9]{0,4}$")]
+ChannelKey = Annotated[str, Field(pattern=r"^[1-9][0-9]{0,9}$")]
 
 
 class NodeCalibrationIn(BodyModel):
@@ -40,6 +41,10 @@ class NodeCalibrationIn(BodyModel):
     b: Scale | None = None
     c: Level | None = None
     tx_offset_db: Offset = 0.0
+
+
+class ChannelCalibrationIn(BodyModel):
+    c: Level
 
 
 class CalibrationIn(BodyModel):
@@ -55,6 +60,11 @@ class CalibrationIn(BodyModel):
         description="per-sensor entries by id",
         json_schema_extra={"additionalProperties": False},
     )
+    channels: dict[ChannelKey, ChannelCalibrationIn] = Field(
+        default_factory=dict,
+        description="per-channel intercepts by channel label (docs/estimation.md, 'Channels')",
+        json_schema_extra={"additionalProperties": False},
+    )
 
 
 class NodeCalibrationOut(OutModel):
@@ -62,6 +72,10 @@ class NodeCalibrationOut(OutModel):
     b: float | None = None
     c: float | None = None
     tx_offset_db: float = 0.0
+
+
+class ChannelCalibrationOut(OutModel):
+    c: float
 
 
 class CalibrationOut(OutModel):
@@ -73,6 +87,7 @@ class CalibrationOut(OutModel):
     c: float
     sigma_db: float
     nodes: dict[str, NodeCalibrationOut] = Field(default_factory=dict)
+    channels: dict[str, ChannelCalibrationOut] = Field(default_factory=dict)
 
     @classmethod
     def from_domain(cls, cal: Calibration) -> CalibrationOut:

@@ -57,6 +57,8 @@ from snapd.http.schema_setup import (
     AnchorsOut,
     CalibrationIn,
     CalibrationOut,
+    ChannelCalibrationIn,
+    ChannelCalibrationOut,
     NodeCalibrationIn,
     NodeCalibrationOut,
 )
@@ -70,6 +72,8 @@ __all__ = [
     "CalibrationIn",
     "CalibrationOriginOut",
     "CalibrationOut",
+    "ChannelCalibrationIn",
+    "ChannelCalibrationOut",
     "DistanceOut",
     "DistanceQuery",
     "EllipseOut",

@@ -75,6 +75,33 @@ def test_calibrate_per_sensor_to_stdout(tmp_path: Path, capsys: pytest.CaptureFi
     assert "tx_offset_db" in text
 
 
+def test_calibrate_fits_the_channels_of_a_multi_channel_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rng = np.random.default_rng(4)
+    pos = {i + 1: (float(x), float(y)) for i, (x, y) in enumerate(rng.uniform(0, 15, (10, 2)))}
+    offsets = {1: -2.0, 2: 0.0, 3: 4.0}  # a file may number its channels 1..K
+    samples = []
+    for i in pos:
+        for j in pos:
+            if i == j:
+                continue
+            line = -23.0 * math.log10(math.dist(pos[i], pos[j])) - 42.0 + float(rng.normal(0, 2.0))
+            for ch, off in offsets.items():
+                rssi = round(line + off + float(rng.normal(0, 1.5)), 2)
+                samples.append(Sample(i, j, rssi, round=1, seq=0, t=float(ch), channel=ch))
+    meas, positions = tmp_path / "m.csv", tmp_path / "p.csv"
+    write_measurements_csv(meas, samples)
+    write_positions_csv(positions, [PositionRow(i, x, y) for i, (x, y) in pos.items()])
+    out = tmp_path / "cal.toml"
+    assert main(["calibrate", str(meas), "--positions", str(positions), "-o", str(out)]) == 0
+    cal = read_calibration_toml(out)
+    assert sorted(cal.channels) == [1, 2, 3]
+    assert cal.channel_offset(3) - cal.channel_offset(1) == pytest.approx(6.0, abs=1.0)
+    assert "[calibration.channels.3]" in out.read_text()
+    assert "3 channel(s)" in capsys.readouterr().out
+
+
 def test_calibrate_errors_exit_2_naming_the_problem(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

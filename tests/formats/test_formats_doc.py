@@ -7,6 +7,8 @@ import json
 import re
 from pathlib import Path
 
+import pytest
+
 from snapd.formats import (
     parse_calibration_toml,
     positions_from_dict,
@@ -62,6 +64,7 @@ def test_the_calibration_example() -> None:
     assert (cal.unit, cal.a, cal.b, cal.c, cal.sigma_db) == ("dbm", -23.0, 1.0, -37.7, 3.9)
     assert cal.nodes[5].c == -41.0
     assert cal.nodes[5].tx_offset_db == 6.0
+    assert cal.channel_offset(26) == pytest.approx(-1.5)
 
 
 def test_the_capture_example(tmp_path: Path) -> None:

@@ -164,6 +164,9 @@ async def test_query_within_and_region(client: Client) -> None:
         ({"unit": "adc", "c": 300.0}, "a", "must be positive in adc"),  # the dbm default a is no adc slope
         ({"unit": "dbm", "nodes": {"4": {"a": 12.0}}}, "nodes.4.a", "must be negative in dbm"),
         ({"nodes": {"70000": {"c": -40.0}}}, "nodes", "sensor id 70000 is outside 1..65534"),
+        ({"channels": {"0": {"c": -40.0}}}, "channels.0.[key]", "should match pattern"),
+        ({"channels": {"3": {"c": "loud"}}}, "channels.3.c", "number"),
+        ({"channels": {"3": {}}}, "channels.3.c", "required"),
     ],
 )
 async def test_a_calibration_against_physics_is_422_naming_the_field(
@@ -193,6 +196,11 @@ async def test_calibration_round_trip(client: Client, service: FakeService) -> N
     assert service.calibration.nodes[5].c == 310.0
     got = await (await client.get("/api/v1/calibration")).json()
     assert got["nodes"] == {"5": {"a": None, "b": None, "c": 310.0, "tx_offset_db": 0.0}}
+    assert got["channels"] == {}
+    tuned = await client.put("/api/v1/calibration", json={**body, "channels": {"11": {"c": 296.0}}})
+    assert tuned.status == 200, await tuned.text()
+    assert service.calibration.channel_offset(11) == -4.0
+    assert (await (await client.get("/api/v1/calibration")).json())["channels"] == {"11": {"c": 296.0}}
     flat = await client.put("/api/v1/calibration", json={**body, "a": 0.0})
     assert flat.status == 422
     assert (await flat.json())["detail"] == [
