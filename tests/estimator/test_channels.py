@@ -10,11 +10,21 @@ import numpy as np
 import pytest
 
 from snapd.domain import Sample
-from snapd.estimator import Calibration, ChannelCalibration, Measurements, fit_calibration, locate
+from snapd.estimator import (
+    Calibration,
+    ChannelCalibration,
+    LocateOptions,
+    Measurements,
+    RecursiveEstimator,
+    RecursiveOptions,
+    fit_calibration,
+    locate,
+)
 from snapd.estimator.batch.solver import rss_sigma
 from snapd.estimator.bidirectional import links_for
 from snapd.estimator.coordinates import procrustes
 from snapd.estimator.model import CHANNEL_SHARED, group_links
+from snapd.estimator.recursive.links import LinkBook, channel_factor
 
 
 def test_a_link_is_the_power_mean_of_its_channels_means_each_channel_weighing_the_same() -> None:
@@ -170,3 +180,67 @@ def test_a_channel_measured_on_too_few_links_gets_no_offset() -> None:
     assert fit.channels is not None
     assert fit.channels.skipped == (20,)
     assert "channel(s) 20: too few links" in fit.summary()
+
+
+def test_the_recursive_book_reduces_per_channel_and_lowers_the_static_floor_with_k() -> None:
+    book = LinkBook(Calibration(), symmetric=True, static_var=49.0, fast_var=1.0)
+    for value, channel in ((-50.0, 11), (-52.0, 11), (-60.0, 12)):
+        book.add((1, 2), value, 1, 2, channel)
+    keys, means, var = book.static_links({1: 0, 2: 1}, mark=False)
+    assert keys == [(1, 2)]
+    assert means[0] == pytest.approx(10 * math.log10((10**-5.1 + 10**-6.0) / 2))  # -51 and -60 dB
+    assert var[0] == pytest.approx(49.0 * (CHANNEL_SHARED + (1 - CHANNEL_SHARED) / 2) + 1.0 / 3)
+    assert channel_factor(1) == 1.0
+    # Without labels (or one label) nothing changes: the plain running mean at the full floor.
+    plain = LinkBook(Calibration(), symmetric=True, static_var=49.0, fast_var=1.0)
+    for value in (-50.0, -52.0, -60.0):
+        plain.add((1, 2), value, 1, 2)
+    _, plain_means, plain_var = plain.static_links({1: 0, 2: 1}, mark=False)
+    assert (plain_means[0], plain_var[0]) == (pytest.approx(-54.0), pytest.approx(49.0 + 1.0 / 3))
+
+
+def test_a_new_channel_is_an_increment_that_the_filter_takes_at_the_lower_floor() -> None:
+    book = LinkBook(Calibration(), symmetric=True, static_var=49.0, fast_var=1.0)
+    book.add((1, 2), -50.0, 1, 2, 11)
+    first = book.increment((1, 2))
+    book.add((1, 2), -60.0, 1, 2, 12)
+    second = book.increment((1, 2))
+    assert first is not None
+    assert second is not None
+    # Summed, the increments are one measurement of the power mean at the two-channel variance.
+    w = 1 / first[1] + 1 / second[1]
+    assert 1 / w == pytest.approx(49.0 * (CHANNEL_SHARED + (1 - CHANNEL_SHARED) / 2) + 1.0 / 2)
+    assert (first[0] / first[1] + second[0] / second[1]) / w == pytest.approx(
+        10 * math.log10((10**-5.0 + 10**-6.0) / 2)
+    )
+
+
+def test_streaming_and_batch_take_the_channels_alike() -> None:
+    # The same multi-channel samples, reports per (channel, active sensor) as the daemon's rounds
+    # give them, with channel offsets in the calibration: the recursive estimator's link means
+    # are the batch's, and its positions end near the batch's.
+    offsets = {11: -4.0, 12: 0.0, 13: 4.0}
+    pos, samples = _channel_network(np.random.default_rng(21), offsets, n=9)
+    cal = fit_calibration(samples, pos).calibration
+    est = RecursiveEstimator(cal, options=RecursiveOptions(link_mode="merge"))
+    for channel in offsets:
+        for active in sorted(pos):
+            report = [s for s in samples if s.channel == channel and s.tx == active]
+            est.update(report)
+    meas = Measurements.from_samples(samples, cal)
+    links = links_for(meas, "merge")
+    batch_means = {
+        (int(meas.node_ids[a]), int(meas.node_ids[b])): float(m)
+        for a, b, m in zip(links.tx, links.rx, links.mean, strict=True)
+    }
+    keys, means, _ = est.book.static_links({i: i for i in pos}, mark=False)
+    assert len(keys) == len(batch_means) == 36
+    for key, mean in zip(keys, means.tolist(), strict=True):
+        assert mean == pytest.approx(batch_means[key], abs=1e-9)
+    assert set(links.channel_count().tolist()) == {3}
+    streamed = est.positions().by_id()
+    batch = locate(meas, cal, options=LocateOptions(bidirectional="merge")).by_id()
+    a = np.array([(streamed[i].x, streamed[i].y) for i in sorted(pos)])
+    b = np.array([(batch[i].x, batch[i].y) for i in sorted(pos)])
+    gap = float(np.sqrt(((procrustes(a, b).apply(a) - b) ** 2).sum(axis=1).mean()))
+    assert gap < 1.0, gap

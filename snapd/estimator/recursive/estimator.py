@@ -57,7 +57,7 @@ from snapd.estimator.recursive.links import (
     core_group,
     flatness,
     multilaterate,
-    report_values,
+    report_samples,
 )
 from snapd.estimator.recursive.relinearize import FilterState, Relinearized, solve
 from snapd.estimator.recursive.report import streaming_positions
@@ -257,17 +257,17 @@ class RecursiveEstimator:
         batch = list(samples)
         if not batch:
             return 0
-        values = report_values(batch, self.calibration.unit)
+        values = report_samples(batch, self.calibration)
         self._predict(t)
         touched: dict[LinkKey, None] = {}
         moving_values: dict[LinkKey, list[float]] = {}
-        for tx, rx, value in values:
+        for tx, rx, value, channel in values:
             key = self.book.key(tx, rx)
             if tx in self.moving or rx in self.moving:
                 self.book.see(tx, rx)
                 moving_values.setdefault(key, []).append(value)
             else:
-                self.book.add(key, value, tx, rx)
+                self.book.add(key, value, tx, rx, channel)
                 touched[key] = None
         for key, moved in moving_values.items():
             self.book.latest(key, float(np.mean(moved)))

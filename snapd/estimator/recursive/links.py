@@ -4,24 +4,32 @@ A ``LinkBook`` keeps, for every link, the running mean of its samples (in dB), t
 what the filter has already been told about it (``used_count``, ``used_mean``). ``increment``
 turns the difference into one pseudo-measurement so that the filter, summed over increments,
 holds each link at ``var_k = static_var + fast_var / k`` (see ``recursive.estimator``).
+
+Samples on several radio channels are reduced as the batch solve reduces them
+(``model.group_links``): a running mean per (link, channel), the link's mean the power average
+of its channels' means, and its static variance lowered with the number K of its channels,
+``static_var (CHANNEL_SHARED + (1 - CHANNEL_SHARED) / K)`` (``channel_factor``); so the daemon's
+streaming positions and its final batch treat channels alike.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from snapd.estimator.calibration import Calibration
 from snapd.estimator.model import (
+    CHANNEL_SHARED,
     FloatArray,
     Links,
     MeasurementError,
     RepeatKey,
     SampleLike,
     _to_unit,
+    channel_offsets,
     link_channel,
     repeat_key,
 )
@@ -37,6 +45,29 @@ class LinkStat:
     used_mean: float = 0.0
     latest: float = 0.0  # the last value (links of moving sensors are not pooled)
     weight: float = 1.0  # Huber's IRLS weight from the last relinearization (variance / weight)
+    # With channels: (count, mean in dB) per channel label; ``mean`` is then their power average.
+    by_channel: dict[int, tuple[int, float]] = field(default_factory=dict)
+    used_channels: int = 1  # K when the filter was last told about this link
+
+    @property
+    def channels(self) -> int:
+        """On how many channels this link was measured (1 without channel labels)."""
+        return max(len(self.by_channel), 1)
+
+
+def channel_factor(channels: int) -> float:
+    """The share of the single-channel static variance left in a link measured on ``channels``
+    channels (``batch.solver.rss_sigma``'s rule): 1 for one channel."""
+    if channels <= 1:
+        return 1.0
+    return CHANNEL_SHARED + (1.0 - CHANNEL_SHARED) / channels
+
+
+def power_mean(means: Iterable[float]) -> float:
+    """The power (mW) average of dB values, in dB: ``model.group_links``'s channel combination."""
+    values = list(means)
+    top = max(values)
+    return top + 10.0 * math.log10(sum(10.0 ** ((v - top) / 10.0) for v in values) / len(values))
 
 
 class LinkBook:
@@ -81,21 +112,32 @@ class LinkBook:
     def latest(self, key: LinkKey, value: float) -> None:
         self._stats.setdefault(key, LinkStat()).latest = value
 
-    def add(self, key: LinkKey, value: float, tx: int, rx: int) -> None:
-        """One sample into its link's running mean."""
+    def add(self, key: LinkKey, value: float, tx: int, rx: int, channel: int = 0) -> None:
+        """One sample into its link's running mean (``channel`` 0: none recorded). A link whose
+        samples carry channel labels keeps a mean per channel and their power average."""
         self.see(tx, rx)
         stat = self._stats.setdefault(key, LinkStat())
         stat.count += 1
-        stat.mean += (value - stat.mean) / stat.count
         stat.latest = value
+        if channel <= 0 and not stat.by_channel:
+            stat.mean += (value - stat.mean) / stat.count
+            return
+        if not stat.by_channel and stat.count > 1:
+            # Earlier samples without a label: they count as one channel of their own (label 0).
+            stat.by_channel[0] = (stat.count - 1, stat.mean)
+        count, mean = stat.by_channel.get(channel, (0, 0.0))
+        count += 1
+        stat.by_channel[channel] = (count, mean + (value - mean) / count)
+        stat.mean = power_mean(m for _, m in stat.by_channel.values())
 
     def neighbours(self, node: int) -> set[int]:
         return self._adj.get(node, set())
 
-    def variance(self, count: int, weight: float = 1.0) -> float:
-        """Variance of a link mean over ``count`` samples: the static floor plus the fast part / k,
-        divided by the link's robust (IRLS) weight."""
-        return (self.static_var + self.fast_var / count) / weight
+    def variance(self, count: int, weight: float = 1.0, channels: int = 1) -> float:
+        """Variance of a link mean over ``count`` samples on ``channels`` channels: the static
+        floor (lowered with the channels, ``channel_factor``) plus the fast part / k, divided by
+        the link's robust (IRLS) weight."""
+        return (self.static_var * channel_factor(channels) + self.fast_var / count) / weight
 
     def set_weights(self, keys: list[LinkKey], weights: FloatArray) -> None:
         """The IRLS weights of a relinearization that rebuilt the covariance (the increments that
@@ -112,13 +154,15 @@ class LinkBook:
         stat = self._stats.get(key)
         if stat is None or stat.count == stat.used_count:
             return None
-        w_new = 1.0 / self.variance(stat.count, stat.weight)
-        w_old = 1.0 / self.variance(stat.used_count, stat.weight) if stat.used_count else 0.0
+        w_new = 1.0 / self.variance(stat.count, stat.weight, stat.channels)
+        w_old = (
+            1.0 / self.variance(stat.used_count, stat.weight, stat.used_channels) if stat.used_count else 0.0
+        )
         dw = w_new - w_old
         if dw <= 1e-12 * w_new:
             return None
         value = (w_new * stat.mean - w_old * stat.used_mean) / dw
-        stat.used_count, stat.used_mean = stat.count, stat.mean
+        stat.used_count, stat.used_mean, stat.used_channels = stat.count, stat.mean, stat.channels
         return value, 1.0 / dw
 
     def static_links(
@@ -128,11 +172,11 @@ class LinkBook:
         with ``mark`` they count as used (the caller's covariance now holds them)."""
         keys = [k for k, s in self._stats.items() if s.count and k[0] in index and k[1] in index]
         means = np.array([self._stats[k].mean for k in keys])
-        var = np.array([self.variance(self._stats[k].count) for k in keys])
+        var = np.array([self.variance(self._stats[k].count, channels=self._stats[k].channels) for k in keys])
         if mark:
             for k in keys:
                 s = self._stats[k]
-                s.used_count, s.used_mean = s.count, s.mean
+                s.used_count, s.used_mean, s.used_channels = s.count, s.mean, s.channels
         return keys, means, var
 
     def channel(self, key: LinkKey) -> tuple[float, float]:
@@ -177,7 +221,17 @@ def report_values(samples: Sequence[SampleLike], unit: str) -> list[tuple[int, i
     """One report's samples as (tx, rx, value in ``unit``): ``Measurements.from_samples``'s checks and
     conversion (a sensor measuring itself, non-finite RSSI, ADC without battery: MeasurementError;
     exact repeats by ``repeat_key`` dropped) without building arrays for a handful of samples."""
-    out: list[tuple[int, int, float]] = []
+    return [(tx, rx, value) for tx, rx, value, _ in report_samples(samples, Calibration(unit=unit))]  # type: ignore[arg-type]
+
+
+def report_samples(
+    samples: Sequence[SampleLike], calibration: Calibration
+) -> list[tuple[int, int, float, int]]:
+    """``report_values`` with each sample's channel label (0: none recorded), and the reading moved
+    by its channel's calibration offset as ``Measurements.from_samples`` moves it."""
+    unit = calibration.unit
+    shift = channel_offsets(calibration)
+    out: list[tuple[int, int, float, int]] = []
     seen: set[RepeatKey] = set()
     for k, sample in enumerate(samples):
         tx, rx = int(sample.tx), int(sample.rx)
@@ -189,7 +243,8 @@ def report_values(samples: Sequence[SampleLike], unit: str) -> list[tuple[int, i
             if key in seen:
                 continue
             seen.add(key)
-        out.append((tx, rx, _to_unit(sample, unit, where)))
+        label = int(getattr(sample, "channel", None) or 0)
+        out.append((tx, rx, _to_unit(sample, unit, where) - shift.get(label, 0.0), label))
     return out
 
 
