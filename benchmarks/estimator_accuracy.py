@@ -2,7 +2,7 @@
 experiments re-created, honest covariances, speed.
 
     python -m benchmarks.estimator_accuracy [real|sim|paper|coverage|speed|all] [--trials K] [--quick]
-        [--sizes N ...]
+        [--sizes N ...] [--misses]
 
 - real: Patwari's 44-node office (read from ../shared/data/patwari44, skipped when absent):
   anchor-free RMSE after best rigid alignment (with reflection), every start and solver, and with
@@ -15,7 +15,11 @@ experiments re-created, honest covariances, speed.
   (which knows the channel and sensor 5's bias and starts at the truth), and sensor 5's bias found.
 - coverage: how often the 95 % region (the ellipse, and the mirror place's ellipse when the frame's
   reflection is uncertain) holds the true position, in the reported frame, with its
-  binomial standard error over nodes and the (larger, honest) one clustered by trial.
+  binomial standard error over nodes and the (larger, honest) one clustered by trial. With
+  ``--misses``, each relative-frame trial that misses a sensor is printed: the frame's
+  reflection_p, each miss's squared Mahalanobis distance to its estimate (5.99 is the 95 % edge)
+  and the plain least-squares cost of the estimate beside the oracle's (started at the truth): an
+  oracle cost below the estimate's means the starts missed the better optimum.
 - speed: sparse networks (degree about 12), N = 2000 and 10,000: positions, then covariances.
 """
 
@@ -285,12 +289,40 @@ def coverage(args: argparse.Namespace) -> None:
                         hits += int(covers(node, ref[i]))  # its ellipse or its mirror place's
                     inside.append(hits)
                     total.append(count)
+                    if args.misses and frame == "relative" and hits < count:
+                        _print_misses(t, p, ref, skip, meas, cal, truth)
                 c, se, cse = coverage_se(inside, total)
                 print(
                     f"  {n:4d} {ratio:9.1f} {frame:>9s} {trials:6d} {sum(total):6d} {c:8.3f}"
                     f" {se:8.3f} {cse:8.3f} {mirrored:8d}",
                     flush=True,
                 )
+
+
+def _print_misses(
+    trial: int,
+    p: Positions,
+    ref: np.ndarray,
+    skip: set[int],
+    meas: Measurements,
+    cal: Calibration,
+    truth: np.ndarray,
+) -> None:
+    """One trial's misses: which sensors, how far out (squared Mahalanobis distance to the
+    estimate), and whether a better optimum was there to find."""
+    misses = []
+    for i, node in enumerate(p.nodes):
+        if i in skip or not node.localizable or covers(node, ref[i]):
+            continue
+        e = ref[i] - np.array([node.x, node.y])
+        misses.append(f"{node.id}:{float(e @ np.linalg.solve(np.array(node.cov), e)):.1f}")
+    cost = _ls_cost(meas, cal, _xy(p))
+    best = _ls_cost(meas, cal, oracle(meas, cal, truth))
+    print(
+        f"    trial {trial}: reflection_p {float(p.info.get('reflection_p', 0.0)):.3f}, misses"
+        f" (sensor:distance²) {' '.join(misses)}; cost {cost:.2f}, oracle's {best:.2f}",
+        flush=True,
+    )
 
 
 def speed(args: argparse.Namespace) -> None:
@@ -337,6 +369,7 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=20)
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--sizes", type=int, nargs="+", help="network sizes for sim and coverage")
+    parser.add_argument("--misses", action="store_true", help="coverage: print each missing trial's misses")
     args = parser.parse_args()
     for name, fn in PARTS.items():
         if args.part in (name, "all"):
