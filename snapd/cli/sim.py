@@ -1,7 +1,7 @@
 """`snapd sim`: only the simulated sensor network, behind a pty or a TCP port, or as files.
 
 snapd sim [SCENARIO] (--pty | --tcp HOST:PORT) [--truth FILE] [--calibration-out FILE] [--seed N]
-snapd sim SCENARIO --measurements OUT.csv [--truth FILE]      # offline (e.g. the large field)
+snapd sim SCENARIO --measurements OUT.csv [--truth FILE] [--channels 26,11,...]   # offline
 snapd sim SCENARIO --calibration-session DIR                   # the paper's calibration phase
 snapd sim --list
 """
@@ -60,8 +60,29 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="polls per link for --measurements (default 20; 1 for an offline field, whose"
         " 132,000 links give 264,627 rows at one poll)",
     )
+    parser.add_argument(
+        "--channels",
+        metavar="LIST",
+        help="with --measurements: one pass per radio channel in turn, e.g. 26,11,16,21 (labels"
+        " 1..255; the samples get a channel column); default one channel, none recorded",
+    )
     parser.add_argument("--link-dir", metavar="DIR", help="where the stable symlink to the pty goes")
     parser.add_argument("--run-for", type=float, metavar="SECONDS", help="stop after this many wall seconds")
+
+
+def _channels(text: str | None) -> tuple[int, ...]:
+    """``--channels 26,11,16``: distinct labels 1..255, in the order given."""
+    if text is None:
+        return ()
+    out: list[int] = []
+    for part in text.split(","):
+        item = part.strip()
+        if not item.isdigit() or not 1 <= int(item) <= 255:
+            raise UsageError(f"--channels: {item!r} is not a channel (1..255)")
+        if int(item) in out:
+            raise UsageError(f"--channels: channel {item} is given twice")
+        out.append(int(item))
+    return tuple(out)
 
 
 def execute(args: argparse.Namespace) -> int:
@@ -74,7 +95,12 @@ def execute(args: argparse.Namespace) -> int:
         raise UsageError(f"--time-scale must be in (0, 1e6], not {args.time_scale}")
     if args.polls is not None and args.polls < 1:
         raise UsageError(f"--polls must be at least 1, not {args.polls}")
+    channels = _channels(args.channels)
+    if channels and not args.measurements:
+        raise UsageError("--channels goes with --measurements (a served network takes its rounds' channels)")
     scenario = load_scenario(args.scenario)
+    if channels and scenario.offline:
+        raise UsageError(f"--channels: {scenario.name} is an offline field, measured on one channel")
     if args.polls is None:
         args.polls = FIELD_POLLS if scenario.offline else POLLS
     if args.truth:
@@ -91,9 +117,8 @@ def execute(args: argparse.Namespace) -> int:
             progress.end()
             write_measurements_csv(args.measurements, progress.track(samples, "writing rows", len(samples)))
         else:
-            write_measurements_csv(
-                args.measurements, round_samples(scenario, polls=args.polls, seed=args.seed)
-            )
+            one_round = round_samples(scenario, polls=args.polls, seed=args.seed, channels=channels)
+            write_measurements_csv(args.measurements, one_round)
         return 0
     if args.calibration_session:
         out = Path(args.calibration_session)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -33,10 +33,21 @@ GOLOMB_MARKS = {
 
 
 def round_samples(
-    scenario: Scenario, *, polls: int = 20, seed: int | None = None, round_id: int = 1
+    scenario: Scenario,
+    *,
+    polls: int = 20,
+    seed: int | None = None,
+    round_id: int = 1,
+    channels: Sequence[int] = (),
 ) -> list[Sample]:
-    """One round, every sensor active in turn, as the SNAP would record it (no serial line)."""
-    rng = np.random.default_rng(scenario.seed if seed is None else seed)
+    """One round, every sensor active in turn, as the SNAP would record it (no serial line).
+
+    With ``channels``, one pass per channel in turn (every sensor active once on each, all of
+    them tuned to it: the offline round does not model protocol 1 sensors staying home), each
+    sample labelled with its channel, the radio's per-(link, channel) shadowing as in the
+    simulated network (``RadioChannel.shadow_on``). Without, the one-channel round as before."""
+    draw_seed = scenario.seed if seed is None else seed
+    rng = np.random.default_rng(draw_seed)
     n = len(scenario.nodes)
     bias = np.zeros(n)
     dead_at = np.full(n, math.inf)
@@ -46,8 +57,13 @@ def round_samples(
             bias[index[f.node]] += f.tx_offset_db
         elif isinstance(f, Dead):
             dead_at[index[f.node]] = -math.inf
-    radio = RadioChannel(scenario.radio, n, rng, bias)
-    links = LinkState(
+    if channels:
+        radio = RadioChannel(
+            scenario.radio, n, rng, bias, home_channel=scenario.channel, channel_seed=draw_seed
+        )
+    else:
+        radio = RadioChannel(scenario.radio, n, rng, bias)
+    base = LinkState(
         specs=list(scenario.nodes),
         tx_power_dbm=np.array([pa_output_dbm(s.tx_power) for s in scenario.nodes]),
         battery_mv=np.array([s.battery_mv for s in scenario.nodes], dtype=np.int64),
@@ -59,6 +75,27 @@ def round_samples(
     )
     samples: list[Sample] = []
     t = 0.0
+    passes: list[int | None] = list(channels) if channels else [None]
+    for label in passes:
+        tuned = None if label is None else np.full(n, label, dtype=np.int64)
+        links = dataclasses.replace(base, channel=tuned)
+        t = _sweeps(scenario, radio, links, dead_at, polls, t, round_id, label, samples)
+    return samples
+
+
+def _sweeps(
+    scenario: Scenario,
+    radio: RadioChannel,
+    links: LinkState,
+    dead_at: FloatArray,
+    polls: int,
+    t: float,
+    round_id: int,
+    channel: int | None,
+    samples: list[Sample],
+) -> float:
+    """Every sensor active once from time ``t`` on (one pass), its samples appended; the end time."""
+    n = len(scenario.nodes)
     kind = scenario.rssi_kind
     for a in range(n):
         if dead_at[a] <= t:
@@ -74,14 +111,16 @@ def round_samples(
             seq, when = int(plan.seq[k]), round(float(plan.t_reply[k]), 4)
             samples.append(
                 Sample(tx=p_spec.id, rx=a_spec.id, rssi=float(plan.rssi_at_active[k]), kind=kind,
-                       round=round_id, seq=seq, t=when, battery_mv=a_spec.battery_mv, tx_power=p_spec.tx_power)
+                       round=round_id, seq=seq, t=when, battery_mv=a_spec.battery_mv, tx_power=p_spec.tx_power,
+                       channel=channel, active=a_spec.id if channel is not None else None)
             )  # fmt: skip
             samples.append(
                 Sample(tx=a_spec.id, rx=p_spec.id, rssi=float(plan.rssi_at_peer[k]), kind=kind,
-                       round=round_id, seq=seq, t=when, battery_mv=p_spec.battery_mv, tx_power=a_spec.tx_power)
+                       round=round_id, seq=seq, t=when, battery_mv=p_spec.battery_mv, tx_power=a_spec.tx_power,
+                       channel=channel, active=a_spec.id if channel is not None else None)
             )  # fmt: skip
         t = plan.t_end
-    return samples
+    return t
 
 
 def calibration_layout(scenario: Scenario, *, longest_m: float | None = None) -> Scenario:

@@ -32,6 +32,30 @@ def test_measurements_and_truth_of_a_round(tmp_path: Path) -> None:
     assert max(s.seq or 0 for s in samples) == 2
 
 
+def test_a_round_over_channels_as_measurements(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    one, several = tmp_path / "one.csv", tmp_path / "several.csv"
+    assert main(["sim", "lab-2g4", "--measurements", str(one), "--polls", "2"]) == 0
+    assert (
+        main(["sim", "lab-2g4", "--measurements", str(several), "--polls", "2", "--channels", "26,11,16"])
+        == 0
+    )
+    plain = read_measurements_csv(one)
+    tuned = read_measurements_csv(several)
+    assert {s.channel for s in plain} == {None}
+    assert {s.channel for s in tuned} == {26, 11, 16}
+    home = [s for s in tuned if s.channel == 26]
+    # The home channel draws what the one-channel round draws; another channel draws its own.
+    assert [s.rssi for s in home] == [s.rssi for s in plain]
+    other = {(s.tx, s.rx, s.seq): s.rssi for s in tuned if s.channel == 11}
+    assert [other[(s.tx, s.rx, s.seq)] for s in plain] != [s.rssi for s in plain]
+    assert main(["sim", "lab-2g4", "--measurements", str(several), "--channels", "26,0"]) == 2
+    assert "'0' is not a channel (1..255)" in capsys.readouterr().err
+    assert main(["sim", "lab-2g4", "--measurements", str(several), "--channels", "11,11"]) == 2
+    assert "channel 11 is given twice" in capsys.readouterr().err
+    assert main(["sim", "lab-2g4", "--pty", "--channels", "11"]) == 2
+    assert "--channels goes with --measurements" in capsys.readouterr().err
+
+
 def test_the_truth_of_moving_sensors_has_times(tmp_path: Path) -> None:
     truth = tmp_path / "t.csv"
     assert main(["sim", "mobile", "--measurements", str(tmp_path / "m.csv"), "--truth", str(truth)]) == 0
