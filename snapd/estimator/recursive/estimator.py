@@ -324,19 +324,19 @@ class RecursiveEstimator:
         lv = np.array([local[self.index[key[1]]] for key in keys], dtype=np.intp)
         ch = np.array([self.channel(key) for key in keys], dtype=np.float64).reshape(-1, 2)
         a, c = ch[:, 0], ch[:, 1]
-        rows = np.arange(len(keys))
-        width = 2 * len(nodes)
+        m, width = len(keys), 2 * len(nodes)
+        # Where each link's four derivatives (x and y of its ends) go in the flattened (m, width)
+        # Jacobian, worked out once: the iterated update evaluates the model about four times.
+        row = np.arange(m) * width
+        at = np.concatenate([row + 2 * lu, row + 2 * lu + 1, row + 2 * lv, row + 2 * lv + 1])
 
         def model(xc: FloatArray) -> tuple[FloatArray, FloatArray]:
             pos = xc.reshape(-1, 2)
             ev = rss_links(pos[lu], pos[lv], a, c)
-            g = ev.d_tx
-            H = np.zeros((len(keys), width))
-            H[rows, 2 * lu] = g[:, 0]
-            H[rows, 2 * lu + 1] = g[:, 1]
-            H[rows, 2 * lv] = -g[:, 0]
-            H[rows, 2 * lv + 1] = -g[:, 1]
-            return ev.predicted, H
+            g = ev.d_tx.T  # (2, m): d/dx, d/dy at the transmitter; the receiver's are negated
+            H = np.zeros(m * width)
+            H[at] = np.concatenate([g.reshape(-1), -g.reshape(-1)])
+            return ev.predicted, H.reshape(m, width)
 
         return model
 
