@@ -129,13 +129,46 @@ def _range_jacobian(pos: FloatArray, links: Links, n_state: int) -> sp.csr_matri
     return sp.csr_matrix((vals, (rows, cols)), shape=(m, n_state))
 
 
+def whitened_position_jacobian(d_tx: FloatArray, links: Links, scale: FloatArray) -> sp.csr_matrix:
+    """``diag(scale) @ state_jacobian(d_tx, links)`` (positions only), built directly.
+
+    The same matrix entry for entry and in the layout scipy's product gives it: each row's
+    non-zeros in descending column order, exact zeros dropped (a clipped link's row is empty).
+    Every Levenberg-Marquardt evaluation builds it; through the general sparse construction and
+    product it took 9 of the 15 ms of an evaluation at N = 10,000 (docs/benchmarks.md).
+    """
+    ti, rj = links.tx, links.rx
+    m = links.size
+    g0, g1 = d_tx[:, 0], d_tx[:, 1]
+    ahead = ti < rj  # the transmitter's columns come first in ascending order
+    first, second = np.where(ahead, rj, ti), np.where(ahead, ti, rj)
+    cols = np.stack([2 * first + 1, 2 * first, 2 * second + 1, 2 * second], axis=1)
+    vals = np.where(
+        ahead[:, None], np.stack([-g1, -g0, g1, g0], axis=1), np.stack([g1, g0, -g1, -g0], axis=1)
+    )
+    data = (scale[:, None] * vals).reshape(-1)
+    index = np.int32 if 2 * links.n_nodes < 2**31 else np.int64
+    indices = cols.reshape(-1).astype(index)
+    if np.count_nonzero(data) == data.shape[0]:
+        indptr = np.arange(0, 4 * m + 1, 4, dtype=index)
+    else:
+        keep = data != 0.0
+        indptr = np.zeros(m + 1, dtype=index)
+        np.cumsum(keep.reshape(m, 4).sum(axis=1), out=indptr[1:])
+        data, indices = data[keep], indices[keep]
+    return sp.csr_matrix((data, indices, indptr), shape=(m, 2 * links.n_nodes))
+
+
 def link_residuals(p: Problem, v: FloatArray) -> tuple[FloatArray, sp.csr_matrix]:
     """Whitened residuals ``e = (z - h(v)) / sigma`` and the whitened Jacobian of ``h``, (m, n_state)."""
     pos, t, r = _split(p, v)
     if p.domain == "rss":
         ev = link_model(pos, p.links, p.channel, t, r)
-        H = state_jacobian(ev.d_tx, p.links, with_offsets=p.offsets)
-        return ev.residual(p.links.mean) / p.sigma, sp.csr_matrix(sp.diags(1.0 / p.sigma) @ H)
+        e = ev.residual(p.links.mean) / p.sigma
+        if not p.offsets:
+            return e, whitened_position_jacobian(ev.d_tx, p.links, 1.0 / p.sigma)
+        H = state_jacobian(ev.d_tx, p.links, with_offsets=True)
+        return e, sp.csr_matrix(sp.diags(1.0 / p.sigma) @ H)
     assert p.range_sigma is not None
     z = range_measurements(p.links, p.channel)
     e = (z - np.maximum(distances(pos, p.links.tx, p.links.rx), MIN_DISTANCE_M)) / p.range_sigma

@@ -13,7 +13,7 @@ from snapd.estimator.batch.normal_equations import LinearSolver, NormalAssembler
 from snapd.estimator.batch.solver import Problem, levenberg_marquardt
 from snapd.estimator.bidirectional import links_for
 from snapd.estimator.limits import DENSE_LIMIT
-from snapd.estimator.model import link_channel
+from snapd.estimator.model import link_channel, state_jacobian
 from snapd.estimator.robust import huber_weights
 from snapd.estimator.synthetic import random_layout, simulate
 
@@ -135,3 +135,25 @@ def test_a_vanished_entry_then_the_full_pattern_again_stay_exact() -> None:
     for _ in range(2):
         assert _max_relative_gap(asm, p, v2, PJ) <= 1e-12
     assert _max_relative_gap(asm, p, v, PJ) <= 1e-12
+
+
+@pytest.mark.parametrize("zeros", [False, True])
+def test_the_whitened_jacobian_is_the_sparse_product_entry_for_entry(zeros: bool) -> None:
+    """``whitened_position_jacobian`` builds ``diag(1/sigma) @ state_jacobian`` directly: the same
+    entries in the same layout (each row's columns descending, exact zeros dropped), so that the
+    solve's sums run in the same order and its iterates are bit for bit the same."""
+    rng = np.random.default_rng(7)
+    for seed in range(5):
+        p, _ = _problem(30, seed)
+        d_tx = rng.standard_normal((p.links.size, 2))
+        if zeros:
+            d_tx[rng.random(p.links.size) < 0.2] = 0.0  # clipped links: empty rows
+            d_tx[rng.random(p.links.size) < 0.2, 1] = 0.0  # one zero derivative
+        scale = 1.0 / p.sigma
+        expected = sp.csr_matrix(sp.diags(scale) @ state_jacobian(d_tx, p.links))
+        got = solver.whitened_position_jacobian(d_tx, p.links, scale)
+        assert got.shape == expected.shape
+        assert np.array_equal(got.indptr, expected.indptr)
+        assert np.array_equal(got.indices, expected.indices)
+        assert np.array_equal(got.data, expected.data)
+        assert not np.any(got.data == 0.0)
