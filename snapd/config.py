@@ -34,7 +34,7 @@ from pydantic import (
 )
 
 from snapd.errors import ConfigError
-from snapd.estimator import Bidirectional, Frame, LocateOptions, Offsets, Shadowing, Solver, Start
+from snapd.estimator import Bidirectional, Calibrate, Frame, LocateOptions, Offsets, Shadowing, Solver, Start
 
 ENV_PREFIX = "SNAPD_"
 ENV_SEPARATOR = "__"
@@ -207,6 +207,7 @@ LOCATE_SETTINGS = (
     "frame",
     "offsets",
     "shadowing",
+    "calibrate",
     "huber_k",
     "offset_sigma_db",
     "anchor_sigma_m",
@@ -298,6 +299,7 @@ class EstimatorSettings(_Section):
     frame: Frame = LOCATE_DEFAULTS.frame
     offsets: Offsets = LOCATE_DEFAULTS.offsets
     shadowing: Shadowing = LOCATE_DEFAULTS.shadowing
+    calibrate: Calibrate = LOCATE_DEFAULTS.calibrate
     huber_k: HuberK = _spelled_huber_k(LOCATE_DEFAULTS.huber_k)
     offset_sigma_db: PositiveStd = LOCATE_DEFAULTS.offset_sigma_db
     anchor_sigma_m: PositiveStd = LOCATE_DEFAULTS.anchor_sigma_m
@@ -313,6 +315,7 @@ class EstimatorSettings(_Section):
             frame=self.frame,
             offsets=self.offsets,
             shadowing=self.shadowing,
+            calibrate=self.calibrate,
             huber_k=None if self.huber_k == "none" else self.huber_k,
             offset_sigma_db=self.offset_sigma_db,
             anchor_sigma_m=self.anchor_sigma_m,

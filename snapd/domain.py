@@ -153,7 +153,7 @@ class CalibrationSource(enum.StrEnum):
     STORED = "stored"  # PUT /api/v1/calibration, kept in the state directory
     SCENARIO = "scenario"  # the simulated scenario's own (sim://NAME)
     DEFAULT = "default"  # the built-in model (a = -23, c = -37.7 dBm, sigma 3.9 dB)
-    REFINED = "refined"  # fitted by the estimator itself (self-calibration; reserved)
+    REFINED = "refined"  # fitted by the estimator itself (self-calibration: [estimator] calibrate)
 
 
 @dataclass(frozen=True, slots=True)

@@ -23,6 +23,8 @@ HELP = {
     "redundant enough and they explain the data)",
     "shadowing": "the shadowing std per link: uniform (the paper's), distance or power (a power law "
     "of the fitted distance or of the received power), auto (distance when it explains the data)",
+    "calibrate": "self-calibration of the calibration's a and c with the positions (the handed "
+    "calibration as a prior): on, off, or auto (when the data determine them; c only with anchors)",
     "huber_k": 'the Huber threshold on whitened residuals, or "none" for plain least squares',
     "offset_sigma_db": "std (dB) of the robust zero-mean prior on each sensor's offset",
     "anchor_sigma_m": "std (m) of the anchors' position priors",

@@ -24,12 +24,14 @@ from snapd.estimator.calibration_fit import CalibrationError, CalibrationFit, fi
 from snapd.estimator.model import MeasurementError, Measurements, SampleLike
 from snapd.estimator.options import (
     BIDIRECTIONAL_CHOICES,
+    CALIBRATE_CHOICES,
     FRAME_CHOICES,
     OFFSET_CHOICES,
     SHADOWING_CHOICES,
     SOLVER_CHOICES,
     START_CHOICES,
     Bidirectional,
+    Calibrate,
     Frame,
     LocateOptions,
     Offsets,
@@ -43,6 +45,7 @@ from snapd.estimator.robust import HUBER_K
 
 __all__ = [
     "BIDIRECTIONAL_CHOICES",
+    "CALIBRATE_CHOICES",
     "FRAME_CHOICES",
     "HUBER_K",
     "OFFSET_CHOICES",
@@ -50,6 +53,7 @@ __all__ = [
     "SOLVER_CHOICES",
     "START_CHOICES",
     "Bidirectional",
+    "Calibrate",
     "Calibration",
     "CalibrationError",
     "CalibrationFit",

@@ -15,6 +15,7 @@ Bidirectional = Literal["average", "merge", "separate"]
 Frame = Literal["auto", "relative", "absolute"]
 Offsets = Literal["auto", "on", "off"]
 Shadowing = Literal["auto", "uniform", "distance", "power"]
+Calibrate = Literal["auto", "on", "off"]
 
 START_CHOICES: tuple[Start, ...] = ("auto", "trilateration", "mds", "mds-map", "smacof", "multi")
 SOLVER_CHOICES: tuple[Solver, ...] = ("ml", "ranges", "gauss-newton")
@@ -22,6 +23,7 @@ BIDIRECTIONAL_CHOICES: tuple[Bidirectional, ...] = ("average", "merge", "separat
 FRAME_CHOICES: tuple[Frame, ...] = ("auto", "relative", "absolute")
 OFFSET_CHOICES: tuple[Offsets, ...] = ("auto", "on", "off")
 SHADOWING_CHOICES: tuple[Shadowing, ...] = ("auto", "uniform", "distance", "power")
+CALIBRATE_CHOICES: tuple[Calibrate, ...] = ("auto", "on", "off")
 
 
 @dataclass(frozen=True, slots=True)
@@ -49,6 +51,12 @@ class LocateOptions:
         likelihood-ratio test says the slope explains the residuals, else "uniform"), "power"
         (a power law of the link's measured range, i.e. of its received power, kept by the same
         test: better on Patwari's office, biased where the std depends on the true distance)
+    calibrate : self-calibration of eq. 1's a and c with the positions, the handed calibration
+        as a Gaussian prior (``batch.selfcal``): "auto" (a, and with anchors c, when the data
+        determine them: their data-only std at most half the prior's), "on" (always; anchor-free
+        only a), "off" (the default: the handed calibration as it is; its check still warns in
+        ``info["warnings"]`` when the data contradict it). "off" by default because "auto" lost
+        where the handed calibration was right (docs/benchmarks.md, "Self-calibration")
     huber_k : Huber threshold on whitened residuals; None for plain least squares
     anchor_sigma_m : std of the anchor priors (anchors are priors in the solve, not a transform)
     first_readings : use the mean of only the first k readings of each link for the start (the
@@ -64,6 +72,7 @@ class LocateOptions:
     frame: Frame = "auto"
     offsets: Offsets = "auto"
     shadowing: Shadowing = "auto"
+    calibrate: Calibrate = "off"
     offset_sigma_db: float = OFFSET_SIGMA_DB
     huber_k: float | None = HUBER_K
     anchor_sigma_m: float = 0.01
@@ -80,6 +89,7 @@ class LocateOptions:
             ("frame", self.frame, FRAME_CHOICES),
             ("offsets", self.offsets, OFFSET_CHOICES),
             ("shadowing", self.shadowing, SHADOWING_CHOICES),
+            ("calibrate", self.calibrate, CALIBRATE_CHOICES),
         ]
         for name, value, choices in checks:
             if value not in choices:

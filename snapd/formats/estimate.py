@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 from datetime import UTC, datetime
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from snapd.domain import (
     CalibrationOrigin,
@@ -48,6 +48,10 @@ def from_estimate(
     info = dict(result.info)
     reflection = info.get("reflection_p")
     scale_known = not (origin.source is CalibrationSource.DEFAULT and result.frame == "relative")
+    values = calibration_to_dict(calibration)
+    refined = info.get("calibration_refined")
+    if isinstance(refined, dict) and refined.get("refined"):
+        values, origin = _refined(values, refined, origin)
     return Positions(
         nodes=tuple(_node(n) for n in sorted(result.nodes, key=lambda n: n.id)),
         frame=result.frame,
@@ -56,10 +60,26 @@ def from_estimate(
         updated_at=updated_at or datetime.now(UTC),
         reflection_p=finite_or_none(float(reflection)) if isinstance(reflection, int | float) else None,
         scale_known=scale_known,
-        calibration=calibration_to_dict(calibration),
+        calibration=values,
         calibration_origin=origin,
         info=info,
     )
+
+
+def _refined(
+    values: dict[str, Any], refined: dict[str, Any], origin: CalibrationOrigin
+) -> tuple[dict[str, Any], CalibrationOrigin]:
+    """The calibration the self-calibration ended at (source ``refined``, named after the prior's
+    origin): its a and c (c at the calibration's b) with their std; per-sensor entries as handed
+    (the refinement is one correction of every sensor's a and c, ``info.calibration_refined``)."""
+    a = float(refined["a"])
+    c_1m = float(refined["c"])
+    b = float(values.get("b", 1.0))
+    out = {**values, "a": a, "c": c_1m - a * math.log10(b)}
+    for key in ("a_std", "c_std"):
+        if refined.get(key) is not None:
+            out[key] = float(refined[key])
+    return out, CalibrationOrigin(CalibrationSource.REFINED, str(origin))
 
 
 def _node(n: EstNode) -> NodePosition:

@@ -237,7 +237,14 @@ class UsedCalibrationOut(CalibrationOut):
 
     source: CalibrationSource
     name: str | None = Field(
-        description="the file's path when handed over, the scenario's name for a scenario's"
+        description="the file's path when handed over, the scenario's name for a scenario's;"
+        " for a refined one, where its prior came from (e.g. 'handed (site.toml)')"
+    )
+    a_std: float | None = Field(
+        default=None, description="refined only: the std of a (the self-calibration's, prior included)"
+    )
+    c_std: float | None = Field(
+        default=None, description="refined only: the std of c, dB (only with anchors: c is refined then)"
     )
 
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from snapd.estimator import offsets, shadowing, starts
-from snapd.estimator.batch import solver
+from snapd.estimator.batch import selfcal, solver
 from snapd.estimator.bidirectional import links_for
 from snapd.estimator.calibration import Calibration
 from snapd.estimator.coordinates import procrustes
@@ -57,6 +57,7 @@ class Fit:
     anchor_idx: IntArray
     absolute: bool
     shadowing_slope: float = 0.0  # beta of ``shadowing``: 0 for the uniform model
+    calibration: selfcal.Refinement | None = None  # self-calibration (``selfcal``), None: not tried
 
 
 def validate(
@@ -190,16 +191,63 @@ def fit(
     problem = make_problem(
         links, channel, calibration, opts, anchor_idx, anchor_xy, use_offsets(opts, links, active)
     )
+    best, tried, layouts = _solve_starts(meas, links, problem, calibration, opts, anchor_idx, anchor_xy)
+    result = best[1]
+    # Self-calibration before the offsets' test (a wrong c would otherwise pass for a common
+    # offset) and once more on the final model (offsets and shadowing slope settled).
+    a0 = calibration.a
+    c0 = calibration.c + calibration.a * math.log10(calibration.b)
+    refine = {"absolute": absolute, "mode": opts.calibrate, "max_iterations": opts.max_iterations}
+    problem, result, cal = selfcal.refine(problem, result, a0=a0, c0=c0, **refine)  # type: ignore[arg-type]
+    if selfcal.moved(cal):
+        # The starts were laid out with the handed calibration's ranges: a calibration that moved
+        # this much can leave the solve in that layout's basin, so the starts are tried again.
+        again, more, layouts = _solve_starts(
+            meas, links, problem, calibration, opts, anchor_idx, anchor_xy, (cal.da, cal.dc)
+        )
+        tried += [(f"{name} (refined calibration)", cost) for name, cost in more]
+        if math.isfinite(again[1].cost) and again[1].cost < result.cost:
+            best, result = again, again[1]
+            problem, result, cal = selfcal.refine(problem, result, a0=a0, c0=c0, again=cal, **refine)  # type: ignore[arg-type]
+    if problem.offsets and opts.offsets == "auto":
+        problem, result = _keep_significant_offsets(problem, result, opts, layouts)
+    slope = 0.0
+    enough = links.size >= SLOPE_MIN_LINKS_PER_NODE * active.shape[0] or opts.shadowing != "auto"
+    if opts.solver == "ml" and opts.shadowing != "uniform" and enough:
+        problem, result, slope = _fit_shadowing_slope(problem, result, calibration, opts)
+    if cal.refined:
+        problem, result, cal = selfcal.refine(problem, result, a0=a0, c0=c0, again=cal, **refine)  # type: ignore[arg-type]
+    return Fit(problem, result, best[0], tuple(tried), active, anchor_idx, absolute, slope, cal)
+
+
+def _solve_starts(
+    meas: Measurements,
+    links: Links,
+    problem: solver.Problem,
+    calibration: Calibration,
+    opts: LocateOptions,
+    anchor_idx: IntArray,
+    anchor_xy: FloatArray,
+    shift: tuple[float, float] = (0.0, 0.0),
+) -> tuple[tuple[str, solver.BatchResult], list[tuple[str, float]], list[FloatArray]]:
+    """Solve ``problem`` from every start the options ask for: the best (name, solve), the cost of
+    each start and the start layouts. The starts' ranges come from ``problem``'s channel (and for
+    ``first_readings``, the calibration's shifted by the self-calibration's ``shift``)."""
+    channel = problem.channel
+    absolute = anchor_idx.shape[0] > 0
     ranges = starts.pair_ranges(links, channel)
     start_ranges = ranges
     if opts.first_readings is not None:
         early = links_for(meas, opts.bidirectional, first=opts.first_readings)
-        start_ranges = starts.pair_ranges(early, link_channel(early, calibration, meas.node_ids))
+        da, dc = shift
+        early_channel = selfcal.shifted(link_channel(early, calibration, meas.node_ids), da, dc)
+        start_ranges = starts.pair_ranges(early, early_channel)
     best: tuple[str, solver.BatchResult] | None = None
     tried: list[tuple[str, float]] = []
     bases: dict[str, FloatArray] = {}
     layouts: list[FloatArray] = []
-    for name in start_names(opts.start, active.shape[0]):
+    active = int((links.degree() > 0).sum())
+    for name in start_names(opts.start, active):
         x0 = _start_positions(name, ranges, start_ranges, opts.seed, bases)
         if absolute:
             m = procrustes(x0[anchor_idx], anchor_xy)
@@ -213,14 +261,7 @@ def fit(
         if best is None or (math.isfinite(res.cost) and res.cost < best[1].cost):
             best = (name, res)
     assert best is not None
-    result = best[1]
-    if problem.offsets and opts.offsets == "auto":
-        problem, result = _keep_significant_offsets(problem, result, opts, layouts)
-    slope = 0.0
-    enough = links.size >= SLOPE_MIN_LINKS_PER_NODE * active.shape[0] or opts.shadowing != "auto"
-    if opts.solver == "ml" and opts.shadowing != "uniform" and enough:
-        problem, result, slope = _fit_shadowing_slope(problem, result, calibration, opts)
-    return Fit(problem, result, best[0], tuple(tried), active, anchor_idx, absolute, slope)
+    return best, tried, layouts
 
 
 def _state(problem: solver.Problem, result: solver.BatchResult) -> FloatArray:

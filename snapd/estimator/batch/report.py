@@ -286,7 +286,25 @@ def _solve_info(
             for i in bad_links
         ],
         "duplicates_dropped": meas.duplicates,
+        **_calibration_info(fit),
     }
+
+
+def _calibration_info(fit: Fit) -> dict[str, Any]:
+    """Self-calibration's outcome (``calibration_refined``) and the check's warning, if any."""
+    ref = fit.calibration
+    if ref is None:
+        return {}
+    out: dict[str, Any] = {"calibration_refined": ref.info()}
+    chk = ref.check
+    if chk is not None and chk.contradicts:
+        said = f"a = {chk.a:.2f} +- {chk.a_std:.2f}"
+        if chk.c is not None and chk.c_std is not None:
+            said += f", c = {chk.c:.2f} +- {chk.c_std:.2f} dB"
+        handed = f"a = {ref.a0:.2f}" + ("" if chk.c is None else f", c = {ref.c0:.2f}")
+        done = "refined" if ref.refined else "not refined (calibrate is off or the data do not determine it)"
+        out["warnings"] = [f"the data contradict the calibration ({handed}): they say {said}; {done}"]
+    return out
 
 
 def _offset_stds(information: sp.spmatrix, n: int) -> tuple[FloatArray, FloatArray, FloatArray]:
