@@ -29,13 +29,14 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from benchmarks.shared_data import shared_data
-from snapd.estimator import Calibration, LocateOptions, Measurements, fit_calibration, locate
+from snapd.domain import Sample
+from snapd.estimator import Calibrate, Calibration, LocateOptions, Measurements, fit_calibration, locate
 from snapd.estimator.coordinates import aligned_rmse
 from snapd.estimator.synthetic import random_layout, simulate
 from snapd.formats import read_measurements_csv, read_positions_csv
 
 CORNERS = {"patwari44": (1, 11, 36, 44), "utah-rti28": (1, 8, 15, 22)}
-MODES = ("off", "auto", "on")
+MODES: tuple[Calibrate, ...] = ("off", "auto", "on")
 SIM_A, SIM_C, SIM_SIGMA = -25.0, -40.0, 4.0
 
 
@@ -68,7 +69,7 @@ def score(
 
 def run_case(
     cell: Cell,
-    data: Measurements | list,  # type: ignore[type-arg]
+    data: Measurements | list[Sample],
     cal: Calibration,
     truth: Mapping[int, tuple[float, float]],
     anchor_ids: tuple[int, ...],
