@@ -14,7 +14,20 @@ from snapd.cli.client import Client, DaemonUnreachable, add_connection_options, 
 from snapd.cli.table import print_json, table, when
 from snapd.errors import UsageError
 
-HEADERS = ("id", "x_m", "y_m", "semi_major_m", "semi_minor_m", "localizable", "flags")  # the 95 % ellipse
+# The 95 % ellipse's semi-axes; then, when the data leave the relative frame's reflection open,
+# the sensor's second place (its mirror image across the x axis) and the probability it is there.
+HEADERS = (
+    "id",
+    "x_m",
+    "y_m",
+    "semi_major_m",
+    "semi_minor_m",
+    "localizable",
+    "flags",
+    "mirror_x_m",
+    "mirror_y_m",
+    "mirror_p",
+)
 CHI2_95_2D = 5.991  # the chi-square quantile for 2 degrees of freedom at 95 %
 RECONNECT_FOR_S = 30.0  # a watch waits this long for a daemon that went away (a restart)
 CLEAR = "\x1b[H\x1b[2J"
@@ -75,6 +88,7 @@ def render(doc: dict[str, Any]) -> str:
     rows = []
     for n in nodes:
         major, minor = semi_axes(n.get("cov", [[0.0, 0.0], [0.0, 0.0]]))
+        mirror = n.get("mirror") if isinstance(n.get("mirror"), dict) else {}
         rows.append(
             [
                 n.get("id"),
@@ -84,9 +98,18 @@ def render(doc: dict[str, Any]) -> str:
                 minor,
                 n.get("localizable"),
                 ",".join(n.get("flags", [])) or None,
+                mirror.get("x"),
+                mirror.get("y"),
+                mirror.get("p"),
             ]
         )
-    return head + table(HEADERS, rows)
+    out = head + table(HEADERS, rows)
+    if any(row[-1] is not None for row in rows):
+        out += (
+            "mirror: the mirror image of the layout fits the readings nearly as well; each sensor with"
+            " mirror_p is there with that probability (its 95 % region: both ellipses)\n"
+        )
+    return out
 
 
 def watch(client: Client, args: argparse.Namespace) -> int:

@@ -19,6 +19,7 @@ from typing import Any
 
 import pytest
 
+from snapd.cli import positions as positions_cli
 from snapd.cli.main import main
 from tests.e2e.proc import REPO, SIM_URL, free_port, kill, spawn
 
@@ -184,8 +185,19 @@ def test_a_round_from_start_to_final_positions(daemon: Daemon, capsys: pytest.Ca
     lines = out.splitlines()
     assert lines[0].startswith(f"final positions of round {number}, relative frame (sensor 1 at the origin")
     assert lines[1] == "calibration: scenario"  # the embedded network's, as the positions say
-    assert lines[2].split() == ["id", "x_m", "y_m", "semi_major_m", "semi_minor_m", "localizable", "flags"]
-    rows = {int(line.split()[0]): line.split() for line in lines[3:]}
+    assert lines[2].split() == [
+        "id",
+        "x_m",
+        "y_m",
+        "semi_major_m",
+        "semi_minor_m",
+        "localizable",
+        "flags",
+        "mirror_x_m",
+        "mirror_y_m",
+        "mirror_p",
+    ]
+    rows = {int(line.split()[0]): line.split() for line in lines[3:] if not line.startswith("mirror:")}
     served = {n["id"]: n for n in daemon.get("/positions")["nodes"]}
     assert set(rows) == set(served) == {1, 2, 3, 4, 5}
     assert float(rows[2][1]) == pytest.approx(served[2]["x"], abs=0.006)
@@ -405,3 +417,33 @@ def test_a_watch_outlives_a_restart_of_the_daemon(tmp_path: Path) -> None:
             for stream in (watch.stdout, watch.stderr):
                 if stream is not None:
                     stream.close()
+
+
+def test_the_positions_table_gives_each_second_place() -> None:
+    # Sensor 3 has a mirror place (the frame's reflection open); sensor 1, on the axis, has one place.
+    doc: dict[str, Any] = {
+        "frame": "relative",
+        "stage": "final",
+        "round": 4,
+        "updated_at": None,
+        "reflection_p": 0.21,
+        "nodes": [
+            {"id": 1, "x": 0.0, "y": 0.0, "cov": [[0.0, 0.0], [0.0, 0.0]], "localizable": True, "flags": []},
+            {
+                "id": 3,
+                "x": 4.19,
+                "y": 1.22,
+                "cov": [[1.0, 0.2], [0.2, 0.5]],
+                "localizable": True,
+                "flags": ["flip_ambiguous"],
+                "mirror": {"x": 4.19, "y": -1.22, "cov": [[1.0, -0.2], [-0.2, 0.5]], "p": 0.21},
+            },
+        ],
+    }
+    lines = positions_cli.render(doc).splitlines()
+    assert lines[1].split()[-3:] == ["mirror_x_m", "mirror_y_m", "mirror_p"]
+    assert lines[2].split()[-3:] == ["-", "-", "-"]
+    assert lines[3].split()[-3:] == ["4.19", "-1.22", "0.21"]
+    assert lines[4].startswith("mirror: the mirror image of the layout fits the readings nearly as well")
+    del doc["nodes"][1]["mirror"]
+    assert "mirror:" not in positions_cli.render(doc)
