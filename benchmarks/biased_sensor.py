@@ -37,8 +37,10 @@ from snapd.domain import Sample
 from snapd.estimator import Calibration, LocateOptions, fit_calibration, locate
 from snapd.estimator.batch import solver
 from snapd.estimator.bidirectional import links_for
+from snapd.estimator.calibration import units_per_db
 from snapd.estimator.coordinates import aligned_rmse, relative_frame
 from snapd.estimator.model import Measurements, link_channel
+from snapd.estimator.offsets import OFFSET_SIGMA_DB
 from snapd.sim import Scenario, calibration_session, load_scenario, round_samples
 from snapd.sim.faults import Biased, Fault
 from snapd.sim.offline import calibration_layout
@@ -91,7 +93,8 @@ def oracle(samples: list[Sample], cal: Calibration, truth: np.ndarray) -> np.nda
     links = links_for(meas, "separate")
     channel = link_channel(links, cal, meas.node_ids)
     sigma = solver.rss_sigma(links, cal.sigma_db, separate_pairs=True)
-    problem = solver.Problem(links, channel, sigma, offsets=True)
+    prior = OFFSET_SIGMA_DB * abs(units_per_db(cal.unit))
+    problem = solver.Problem(links, channel, sigma, offsets=True, offset_sigma_db=prior)
     return solver.levenberg_marquardt(problem, truth, max_iterations=200).positions
 
 
@@ -137,15 +140,15 @@ def _snapd(options: LocateOptions) -> Method:
 
 
 def _db_per_unit(cal: Calibration) -> float:
-    """dB (hotter) per unit of offset: -0.15 for ADC counts at 3 V (CC1000 at 433 MHz: 51.3 dB per
-    volt, 3 / 1024 V per count, and a hotter reading is a lower count)."""
-    return -51.3 * 3.0 / 1024.0 if cal.unit == "adc" else 1.0
+    """Offsets are reported in dB (``units_per_db``): nothing to convert."""
+    return 1.0
 
 
 def methods(with_gtsam: bool) -> dict[str, Method]:
     out: dict[str, Method] = {
         "default": _snapd(LocateOptions()),
         "offsets on": _snapd(LocateOptions(offsets="on")),
+        "on separate": _snapd(LocateOptions(offsets="on", bidirectional="separate")),
         "oracle": lambda s, c, t, i, sc: sc.add(oracle(s, c, t), t),
     }
     if with_gtsam:
@@ -179,7 +182,7 @@ def _mean(v: Sequence[float]) -> float:
 
 def report(results: dict[str, dict[str, Score]], draws: int) -> None:
     print(
-        f"  {'case':22s} {'method':11s} {'within 1 m':>10s} {'sensor 5':>8s} {'aligned m':>9s}"
+        f"  {'case':22s} {'method':12s} {'within 1 m':>10s} {'sensor 5':>8s} {'aligned m':>9s}"
         f" {'flagged 5':>9s} {'tx5 dB':>7s}"
     )
     for case, scores in results.items():
@@ -187,7 +190,7 @@ def report(results: dict[str, dict[str, Score]], draws: int) -> None:
             tx = f"{float(np.median(s.tx5_db)):7.2f}" if s.tx5_db else f"{'-':>7s}"
             flagged = f"{s.flagged:4d}/{draws:<4d}" if m not in ("oracle", "gtsam") else f"{'-':>9s}"
             print(
-                f"  {case:22s} {m:11s} {_mean(s.within):10.3f} {_mean(s.s5):8.2f} {_mean(s.aligned):9.2f}"
+                f"  {case:22s} {m:12s} {_mean(s.within):10.3f} {_mean(s.s5):8.2f} {_mean(s.aligned):9.2f}"
                 f" {flagged} {tx}"
             )
     for kind in ("biased", "unbiased"):

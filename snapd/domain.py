@@ -131,7 +131,7 @@ class NodeFlag(enum.StrEnum):
     NOT_RIGID = "not_rigid"  # the links leave it free to move (a flexible part)
     FLIP_AMBIGUOUS = "flip_ambiguous"  # its mirror image across its neighbours fits about as well
     OUTLIER = "outlier"  # its links' residuals fail a chi-square test
-    BIASED = "biased"  # its transmit + receive offset is significant (3 dB or more)
+    BIASED = "biased"  # its transmit, receive or total offset is significant (3 dB or more)
     MOVING = "moving"  # declared moving (the recursive estimator)
 
     @property

@@ -69,6 +69,21 @@ class Calibration:
         return self.a * math.log10(self.b * distance_m) + self.c
 
 
+# The battery voltage at which an offset in ADC counts is read as dB (a fresh pair of AA cells):
+# at 433 MHz one dB is 1024 / (3.0 V * 51.3 dB/V) = 6.65 counts, within 10 % from 2.7 to 3.3 V.
+NOMINAL_BATTERY_MV = 3000.0
+
+
+def units_per_db(unit: str, *, band_mhz: int = 433) -> float:
+    """How much a reading in ``unit`` changes when the received power rises by 1 dB: 1 for dBm;
+    for CC1000 ADC counts about -6.65 (the count falls as the power rises), at
+    ``NOMINAL_BATTERY_MV``. An offset's prior, and its report in dB, are converted with it."""
+    if unit == "dbm":
+        return 1.0
+    slope = 51.3 if band_mhz == 433 else 50.0
+    return -1024.0 / (NOMINAL_BATTERY_MV / 1000.0 * slope)
+
+
 def adc_to_dbm(adc: float, battery_mv: float, *, band_mhz: int = 433) -> float:
     """CC1000 ADC reading to dBm (docs/protocol.md section 5): V = Vbatt * ADC / 1024; dBm = k * V + m."""
     volts = battery_mv / 1000.0 * adc / 1024.0

@@ -59,8 +59,9 @@ class NodePosition:
     ``localizable`` is False when the data cannot fix the position uniquely; ``flags``
     (``domain.NodeFlag``) say why or what else is wrong. ``crb_m`` is the relative Cramér-Rao bound of this node (RMS,
     after best alignment, or absolute with anchors) at the estimated layout; ``offset_db`` the
-    estimated transmit + receive offset (dB), with ``tx_offset_db`` and ``rx_offset_db`` apart
-    when the directions were kept separate, and each one's std (``offset_std_db``,
+    estimated transmit + receive offset (dB, whatever the readings' unit), with ``tx_offset_db``
+    and ``rx_offset_db`` apart when the directions were kept separate (always when they come from
+    the offsets model solved for the ``biased`` flag alone: ``info["offsets_diagnostic"]``), and each one's std (``offset_std_db``,
     ``tx_offset_std_db``, ``rx_offset_std_db``: conditional on the positions and the other
     sensors' offsets, a lower bound); ``residual_rms`` the RMS of its links' whitened residuals;
     ``links`` its number of distinct neighbours. ``mirror`` is the node's second place

@@ -15,7 +15,7 @@ import numpy as np
 from snapd.estimator import offsets, shadowing, starts
 from snapd.estimator.batch import selfcal, solver
 from snapd.estimator.bidirectional import links_for
-from snapd.estimator.calibration import Calibration
+from snapd.estimator.calibration import Calibration, units_per_db
 from snapd.estimator.coordinates import procrustes
 from snapd.estimator.limits import MULTI_START_LIMIT
 from snapd.estimator.model import (
@@ -43,6 +43,13 @@ SLOPE_MIN_LINKS_PER_NODE = 8
 # up to this many columns (unknowns plus node means); above, the raw residuals are used, whose
 # slope estimate is biased low (the slope is then found less often, never invented).
 LEVERAGE_LIMIT = 1200
+# When "auto" leaves offsets out of the positions (too few links to tell them from geometry, or
+# the likelihood-ratio test), networks up to this many nodes still get the offsets model solved,
+# from the reported layout and with both directions of each link apart, for the ``biased`` flag
+# and the per-node offsets alone: a hot transmitter shows in the two directions' difference,
+# which no layout explains. The positions stay the plain model's (issue 12: at 5 sensors, offsets
+# in the positions cost more accuracy than the bias does; docs/benchmarks.md).
+DIAGNOSTIC_LIMIT = 50
 
 
 @dataclass(frozen=True, slots=True)
@@ -58,6 +65,8 @@ class Fit:
     absolute: bool
     shadowing_slope: float = 0.0  # beta of ``shadowing``: 0 for the uniform model
     calibration: selfcal.Refinement | None = None  # self-calibration (``selfcal``), None: not tried
+    # The offsets model solved for the ``biased`` flag only (``DIAGNOSTIC_LIMIT``), or None.
+    diagnostic: tuple[solver.Problem, solver.BatchResult] | None = None
 
 
 def validate(
@@ -135,7 +144,8 @@ def make_problem(
             sigma,
             huber_k=opts.huber_k,
             offsets=offsets,
-            offset_sigma_db=opts.offset_sigma_db,
+            # The option is in dB; the readings (and so the offsets) are in the calibration's unit.
+            offset_sigma_db=opts.offset_sigma_db * abs(units_per_db(calibration.unit)),
             **common,  # type: ignore[arg-type]
         )
     proportional = opts.solver == "ranges"
@@ -217,7 +227,11 @@ def fit(
         problem, result, slope = _fit_shadowing_slope(problem, result, calibration, opts)
     if cal.refined:
         problem, result, cal = selfcal.refine(problem, result, a0=a0, c0=c0, again=cal, **refine)  # type: ignore[arg-type]
-    return Fit(problem, result, best[0], tuple(tried), active, anchor_idx, absolute, slope, cal)
+    diagnostic = None
+    if opts.offsets == "auto" and opts.solver == "ml" and not problem.offsets:
+        shift = (cal.da, cal.dc) if cal.refined else (0.0, 0.0)
+        diagnostic = offsets_diagnostic(meas, calibration, opts, anchor_idx, anchor_xy, result, active, shift)
+    return Fit(problem, result, best[0], tuple(tried), active, anchor_idx, absolute, slope, cal, diagnostic)
 
 
 def _solve_starts(
@@ -262,6 +276,29 @@ def _solve_starts(
             best = (name, res)
     assert best is not None
     return best, tried, layouts
+
+
+def offsets_diagnostic(
+    meas: Measurements,
+    calibration: Calibration,
+    opts: LocateOptions,
+    anchor_idx: IntArray,
+    anchor_xy: FloatArray,
+    result: solver.BatchResult,
+    active: IntArray,
+    shift: tuple[float, float] = (0.0, 0.0),
+) -> tuple[solver.Problem, solver.BatchResult] | None:
+    """The offsets model (directions apart) solved from ``result``'s layout, for the flag only,
+    with the calibration shifted as the self-calibration moved it (``shift``: da, dc); None above
+    ``DIAGNOSTIC_LIMIT`` active nodes or when it does not converge to a finite cost."""
+    if not 3 <= active.shape[0] <= DIAGNOSTIC_LIMIT:
+        return None
+    links = links_for(meas, "separate")
+    channel = selfcal.shifted(link_channel(links, calibration, meas.node_ids), *shift)
+    separate = replace(opts, bidirectional="separate")
+    problem = make_problem(links, channel, calibration, separate, anchor_idx, anchor_xy, True)
+    out = solver.levenberg_marquardt(problem, result.positions, max_iterations=opts.max_iterations)
+    return (problem, out) if math.isfinite(out.cost) else None
 
 
 def _state(problem: solver.Problem, result: solver.BatchResult) -> FloatArray:

@@ -13,6 +13,8 @@ from snapd.domain import NodeFlag
 from snapd.estimator import trust, uncertainty
 from snapd.estimator.batch import resampling
 from snapd.estimator.batch.pipeline import Fit
+from snapd.estimator.batch.solver import BatchResult
+from snapd.estimator.calibration import units_per_db
 from snapd.estimator.coordinates import RigidMap, frame_nodes, relative_frame
 from snapd.estimator.model import FloatArray, IntArray, Measurements, link_model
 from snapd.estimator.options import LocateOptions
@@ -63,7 +65,8 @@ def build(meas: Measurements, fit: Fit, opts: LocateOptions) -> Positions:
     flags = _geometry_flags(fit, pos, trio, inactive, opts.seed, info)
     e_rss, bad_links = _residual_flags(fit, pos, flags)
     covs, cov_method, offset_std, p_mirror = _reported_covariances(fit, rigid, trio, out_pos, opts, info)
-    _offset_and_covariance_flags(fit, out_pos, covs, cov_method, offset_std, inactive, flags)
+    per_db = units_per_db(meas.unit)  # offsets are solved in the readings' unit, reported in dB
+    _offset_and_covariance_flags(fit, out_pos, covs, cov_method, offset_std, inactive, flags, per_db)
     bounds = _bounds(fit, active) if opts.covariance else None
     nodes = _nodes(meas, fit, opts, out_pos, covs, cov_method, bounds, e_rss, p_mirror, flags)
     info.update(_solve_info(meas, fit, opts, cov_method, e_rss, bad_links))
@@ -177,16 +180,25 @@ def _offset_and_covariance_flags(
     offset_std: FloatArray,
     inactive: IntArray,
     flags: list[list[NodeFlag]],
+    per_db: float = 1.0,
 ) -> None:
-    """``biased`` where an offset is significant; a variance beyond (100 x the network's extent)²
-    is a direction the data do not fix (``not_rigid``, and that variance reported)."""
+    """``biased`` where an offset is significant (in dB: ``per_db`` readings' units per dB); a
+    variance beyond (100 x the network's extent)² is a direction the data do not fix
+    (``not_rigid``, and that variance reported)."""
     p, res, active = fit.problem, fit.result, fit.active
+    is_active = np.zeros(p.n_nodes, dtype=bool)
+    is_active[active] = True
+    found: set[int] = set()
     if p.offsets:
-        is_active = np.zeros(p.n_nodes, dtype=bool)
-        is_active[active] = True
-        for k in trust.biased_nodes(res.tx_offset + res.rx_offset, offset_std):
-            if is_active[k]:
-                flags[k].append(NodeFlag.BIASED)
+        total_db = (res.tx_offset + res.rx_offset) / per_db
+        found.update(trust.biased_nodes(total_db, offset_std / abs(per_db)).tolist())
+    if p.offsets and not p.links.symmetric.all() and np.isfinite(offset_std).any():
+        found.update(_one_sided_biases(res, p.n_nodes, per_db))
+    if fit.diagnostic is not None and cov_method != "none":
+        found.update(_one_sided_biases(fit.diagnostic[1], p.n_nodes, per_db, total=True))
+    for k in sorted(found):
+        if is_active[k]:
+            flags[k].append(NodeFlag.BIASED)
     extent = float(np.ptp(out_pos[active], axis=0).max()) if active.shape[0] > 1 else 1.0
     big = max(extent, 1.0) ** 2
     for k in active:
@@ -196,6 +208,17 @@ def _offset_and_covariance_flags(
                 flags[k].append(NodeFlag.NOT_RIGID)
     for k in inactive:
         covs[k] = np.eye(2) * 1e4 * big
+
+
+def _one_sided_biases(res: BatchResult, n: int, per_db: float, *, total: bool = False) -> list[int]:
+    """Nodes whose transmit or receive offset alone (or with ``total`` their sum) is a bias, each
+    against its own std (``_offset_stds``), in dB: a hot transmitter or a deaf receiver."""
+    stds = _offset_stds(res.information, n)
+    values = [res.tx_offset, res.rx_offset] + ([res.tx_offset + res.rx_offset] if total else [])
+    found: list[int] = []
+    for v, std in zip(values, stds, strict=False):
+        found += trust.biased_nodes(v / per_db, std / abs(per_db)).tolist()
+    return found
 
 
 def _nodes(
@@ -215,8 +238,15 @@ def _nodes(
     ss, kcount = trust.node_residuals(p.links, e_rss)
     is_active = np.zeros(meas.n_nodes, dtype=bool)
     is_active[fit.active] = True
-    separate = p.offsets and opts.bidirectional == "separate"
-    stds = _offset_stds(res.information, meas.n_nodes) if p.offsets else None
+    # The offsets come from the solve, or from the offsets model solved for the flag alone.
+    source = res if p.offsets else (fit.diagnostic[1] if fit.diagnostic is not None else None)
+    separate = source is not None and (opts.bidirectional == "separate" or not p.offsets)
+    stds = _offset_stds(source.information, meas.n_nodes) if source is not None else None
+    per_db = units_per_db(meas.unit)  # offsets in the readings' unit -> dB (ADC: hotter = fewer counts)
+    t_db = source.tx_offset / per_db if source is not None else np.zeros(meas.n_nodes)
+    r_db = source.rx_offset / per_db if source is not None else np.zeros(meas.n_nodes)
+    if stds is not None:
+        stds = (stds[0] / abs(per_db), stds[1] / abs(per_db), stds[2] / abs(per_db))
     nodes: list[NodePosition] = []
     for k in range(meas.n_nodes):
         c = covs[k]
@@ -244,9 +274,9 @@ def _nodes(
                 flags=tuple(flags[k]),
                 ellipse=ell,
                 crb_m=float(bounds[k]) if bounds is not None and math.isfinite(bounds[k]) else None,
-                offset_db=float(res.tx_offset[k] + res.rx_offset[k]) if p.offsets else None,
-                tx_offset_db=float(res.tx_offset[k]) if separate else None,
-                rx_offset_db=float(res.rx_offset[k]) if separate else None,
+                offset_db=float(t_db[k] + r_db[k]) if source is not None else None,
+                tx_offset_db=float(t_db[k]) if separate else None,
+                rx_offset_db=float(r_db[k]) if separate else None,
                 residual_rms=float(math.sqrt(ss[k] / kcount[k])) if kcount[k] else None,
                 links=int(degree[k]),
                 offset_std_db=_std(stds[2], k) if stds is not None else None,
@@ -270,6 +300,8 @@ def _solve_info(
         "starts_tried": [{"start": s, "cost": c} for s, c in fit.tried],
         "bidirectional": opts.bidirectional,
         "offsets": p.offsets,
+        # The per-node offsets come from the offsets model solved for the ``biased`` flag alone.
+        "offsets_diagnostic": fit.diagnostic is not None,
         "shadowing_slope": fit.shadowing_slope,
         "huber_k": p.huber_k,
         "cost": res.cost,

@@ -46,7 +46,7 @@ import numpy as np
 from scipy import special
 
 from snapd.estimator import offsets
-from snapd.estimator.calibration import Calibration
+from snapd.estimator.calibration import Calibration, units_per_db
 from snapd.estimator.coordinates import procrustes, relative_frame
 from snapd.estimator.limits import MULTI_START_LIMIT
 from snapd.estimator.model import FloatArray, MeasurementError, SampleLike, rss_links
@@ -575,7 +575,7 @@ class RecursiveEstimator:
             start=start,
             offsets=offsets,
             huber_k=self.options.huber_k,
-            offset_sigma_db=self.options.offset_sigma_db,
+            offset_sigma_db=self.options.offset_sigma_db * abs(units_per_db(self.calibration.unit)),
             covariance=covariance,
             iterations=iterations,
         )
