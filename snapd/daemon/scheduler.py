@@ -308,6 +308,9 @@ class RoundScheduler:
             return RoundState.FAILED, SOLVE_FAILED
         await self._store.call(Store.save_positions, run.round.id, positions)
         self.publish_positions(positions)
+        # The solve's warnings (e.g. data that contradict the calibration) reach the log too.
+        for warning in positions.info.get("warnings", ()):
+            log.warning("round %d: %s", run.round.id, warning)
         return RoundState.COMPLETE, None
 
     def publish_positions(self, positions: Positions) -> None:

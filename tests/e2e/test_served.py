@@ -55,16 +55,19 @@ def _close(served: Any, offline: Any, where: str) -> None:
 
 
 @pytest.mark.parametrize(
-    ("scenario", "polls"),
-    [("paper-exp1", 10), ("office", 5)],
+    ("scenario", "polls", "solver"),
+    [("paper-exp1", 10, ()), ("office", 5, ()), ("office", 5, ("--calibrate", "on"))],
 )
 async def test_a_rounds_final_positions_are_snapd_locate_on_its_export(
-    tmp_path: Path, scenario: str, polls: int
+    tmp_path: Path, scenario: str, polls: int, solver: tuple[str, ...]
 ) -> None:
+    """With ``--calibrate on`` (self-calibration) both serve the same refined calibration."""
     url = f"sim://{scenario}?time_scale=40&seed=3"
     calibration = tmp_path / "cal.toml"
     write_calibration_toml(calibration, load_scenario(scenario).calibration)
-    async with running_daemon(tmp_path, "--serial", url, "--calibration", str(calibration)) as daemon:
+    async with running_daemon(
+        tmp_path, "--serial", url, "--calibration", str(calibration), *solver
+    ) as daemon:
         expected = len(load_scenario(scenario).node_ids)
         await daemon.wait_for("/api/v1/nodes", lambda b: len(b["nodes"]) >= expected - 1, timeout_s=60)
         status, started = await daemon.post("/api/v1/rounds", {"polls": polls})
@@ -79,14 +82,14 @@ async def test_a_rounds_final_positions_are_snapd_locate_on_its_export(
         export = tmp_path / "round.csv"
         _cli("export", str(started["id"]), "--state-dir", str(tmp_path / "state"), "-o", str(export))
     out = tmp_path / "offline.json"
-    _cli("locate", str(export), "--calibration", str(calibration), "-o", str(out))
+    _cli("locate", str(export), "--calibration", str(calibration), *solver, "-o", str(out))
     offline = json.loads(out.read_text(encoding="utf-8"))
 
     assert served["stage"] == offline["stage"] == "final"
     assert served["round"] == started["id"]
     assert offline["round"] is None
     assert served["calibration"] == offline["calibration"]
-    assert served["calibration"]["source"] == "handed"
+    assert served["calibration"]["source"] == ("refined" if solver else "handed")
     assert len(served["nodes"]) >= 3
     # The positions to 1e-6 m, and every other key the same (numbers to the same tolerance).
     for a, b in zip(served["nodes"], offline["nodes"], strict=True):
