@@ -26,6 +26,8 @@ BENCHMARKS: dict[str, list[str]] = {
     "biased_sensor": ["benchmarks.biased_sensor"],
     "estimator_coverage": ["benchmarks.estimator_accuracy", "coverage", "--trials", "8"],
     "peers": ["benchmarks.peers"],
+    "channels_locate": ["benchmarks.channels_locate", "--seeds", "20"],
+    "channels_bound": ["benchmarks.channels_bound", "--seeds", "30"],
     "recursive_speed": ["benchmarks.recursive_speed"],
     "recursive_coverage": ["benchmarks.recursive_coverage"],
     "speed": ["benchmarks.speed", "1000", "2000", "10000"],
