@@ -19,8 +19,9 @@ directions separate, started at the true layout); GTSAM LM (range factors, sigma
 distance, from classical MDS; the ``bench`` extra, skipped without it).
 
 Scored in the paper's frame (sensor 1 at the origin, sensor 2 on +x, sensor 3 at y > 0): the share
-of sensors within 1 m of the truth, and sensor 5's alone; also how often sensor 5 is flagged
-``biased`` and its estimated transmit offset (dB: ADC counts converted at the sensor's battery).
+of sensors within 1 m of the truth, and sensor 5's alone; the aligned RMSE; how often sensor 5 is
+flagged ``biased``, how many flags the other sensors got (over all draws) and sensor 5's estimated
+transmit offset in dB (median).
 """
 
 from __future__ import annotations
@@ -111,6 +112,7 @@ class Score:
     within: list[float] = dataclasses.field(default_factory=list)  # share of sensors within 1 m
     s5: list[float] = dataclasses.field(default_factory=list)  # sensor 5 within 1 m
     flagged: int = 0
+    others_flagged: int = 0  # sensors other than 5 flagged ``biased`` (over all draws)
     tx5_db: list[float] = dataclasses.field(default_factory=list)
     aligned: list[float] = dataclasses.field(default_factory=list)  # RMSE after the best rigid map
 
@@ -131,17 +133,13 @@ def _snapd(options: LocateOptions) -> Method:
         score.add(np.array([xy[i] for i in ids]), truth)
         node = next(n for n in p.nodes if n.id == BIASED_NODE)
         score.flagged += int("biased" in node.flags)
+        score.others_flagged += sum("biased" in n.flags for n in p.nodes if n.id != BIASED_NODE)
         if node.tx_offset_db is not None:
-            score.tx5_db.append(node.tx_offset_db * _db_per_unit(cal))
+            score.tx5_db.append(node.tx_offset_db)
         elif node.offset_db is not None:
-            score.tx5_db.append(node.offset_db * _db_per_unit(cal))
+            score.tx5_db.append(node.offset_db)
 
     return run
-
-
-def _db_per_unit(cal: Calibration) -> float:
-    """Offsets are reported in dB (``units_per_db``): nothing to convert."""
-    return 1.0
 
 
 def methods(with_gtsam: bool) -> dict[str, Method]:
@@ -183,21 +181,23 @@ def _mean(v: Sequence[float]) -> float:
 def report(results: dict[str, dict[str, Score]], draws: int) -> None:
     print(
         f"  {'case':22s} {'method':12s} {'within 1 m':>10s} {'sensor 5':>8s} {'aligned m':>9s}"
-        f" {'flagged 5':>9s} {'tx5 dB':>7s}"
+        f" {'flagged 5':>9s} {'others':>6s} {'tx5 dB':>7s}"
     )
     for case, scores in results.items():
         for m, s in scores.items():
             tx = f"{float(np.median(s.tx5_db)):7.2f}" if s.tx5_db else f"{'-':>7s}"
-            flagged = f"{s.flagged:4d}/{draws:<4d}" if m not in ("oracle", "gtsam") else f"{'-':>9s}"
+            snapd = m not in ("oracle", "gtsam")
+            flagged = f"{s.flagged:4d}/{draws:<4d}" if snapd else f"{'-':>9s}"
+            others = f"{s.others_flagged:6d}" if snapd else f"{'-':>6s}"
             print(
                 f"  {case:22s} {m:12s} {_mean(s.within):10.3f} {_mean(s.s5):8.2f} {_mean(s.aligned):9.2f}"
-                f" {flagged} {tx}"
+                f" {flagged} {others} {tx}"
             )
     for kind in ("biased", "unbiased"):
         cases = [c for c in results if c.endswith(" " + kind)]
         pooled = {m: _mean([v for c in cases for v in results[c][m].within]) for m in results[cases[0]]}
         line = "  ".join(f"{m} {v:.3f}" for m, v in pooled.items())
-        ratio = pooled["default"] / pooled["oracle"] if pooled["oracle"] else math.nan
+        ratio = pooled["default"] / pooled["oracle"] if pooled.get("oracle") else math.nan
         print(f"  both layouts, {kind:8s}: {line}  (default / oracle {ratio:.3f})")
 
 

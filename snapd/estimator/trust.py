@@ -229,3 +229,44 @@ def biased_nodes(offset: FloatArray, offset_std: FloatArray) -> IntArray:
     """Nodes whose estimated offset is significant and at least BIASED_MIN_DB."""
     z = np.abs(offset) / np.maximum(offset_std, 1e-12)
     return np.flatnonzero((z > BIASED_Z) & (np.abs(offset) >= BIASED_MIN_DB)).astype(np.intp)
+
+
+def asymmetry(links: Links) -> tuple[FloatArray, FloatArray]:
+    """Each node's transmit minus receive offset, ``t_i - r_i``, from the difference of each
+    pair's two directions alone, and its std; nan where no pair has both directions.
+
+    ``z_ij - z_ji = (t_i - r_i) - (t_j - r_j) + noise``: no layout enters, and a link's shadowing,
+    shared by both directions, cancels, so a hot transmitter (or a deaf receiver) shows far more
+    sharply here than in the offsets' own std. Least squares over the pairs (a graph Laplacian),
+    centred on the nodes' median (a few biased sensors, most not); the noise's scale is the
+    differences' own scatter around the fit (in the readings' unit)."""
+    n = links.n_nodes
+    key = links.tx.astype(np.int64) * n + links.rx
+    order = np.argsort(key)
+    reverse = links.rx.astype(np.int64) * n + links.tx
+    at = np.searchsorted(key[order], reverse)
+    at = np.minimum(at, key.shape[0] - 1)
+    has = (key[order][at] == reverse) & (links.tx < links.rx)
+    i, j = links.tx[has], links.rx[has]
+    delta = links.mean[has] - links.mean[order][at[has]]
+    u = np.full(n, np.nan)
+    std = np.full(n, np.nan)
+    involved = np.unique(np.concatenate([i, j]))
+    dof = delta.shape[0] - (involved.shape[0] - 1)
+    if involved.shape[0] < 3 or dof < 2:
+        return u, std
+    L = np.zeros((n, n))
+    np.add.at(L, (i, i), 1.0)
+    np.add.at(L, (j, j), 1.0)
+    np.add.at(L, (i, j), -1.0)
+    np.add.at(L, (j, i), -1.0)
+    b = np.zeros(n)
+    np.add.at(b, i, delta)
+    np.add.at(b, j, -delta)
+    Lp = np.linalg.pinv(L)
+    fit = Lp @ b
+    r = delta - (fit[i] - fit[j])
+    scale2 = float(r @ r) / dof
+    u[involved] = fit[involved] - float(np.median(fit[involved]))
+    std[involved] = np.sqrt(scale2 * np.maximum(np.diag(Lp)[involved], 0.0))
+    return u, std

@@ -99,3 +99,35 @@ def test_the_served_positions_carry_the_flag_its_offsets_and_a_reason_naming_the
     assert 0.0 < offsets["tx_std_db"] < 3.0
     reason = node["flag_reasons"]["biased"]
     assert f"transmits {offsets['tx_db']:+.1f} dB (std {offsets['tx_std_db']:.1f} dB)" in reason
+
+
+def _asymmetric(meas: Measurements, sigma_db: float, seed: int) -> Measurements:
+    """``meas`` with a static error of its own on each direction of each link (in dBm)."""
+    rng = np.random.default_rng(seed)
+    n = meas.n_nodes
+    per_link = rng.normal(0.0, sigma_db, n * n)
+    rssi = meas.rssi + per_link[meas.tx * n + meas.rx]
+    return Measurements(meas.node_ids, meas.tx, meas.rx, rssi, meas.unit)
+
+
+def test_the_two_directions_difference_gives_transmit_minus_receive_without_the_layout() -> None:
+    from snapd.estimator import trust
+    from snapd.estimator.bidirectional import links_for
+
+    _, dbm, _ = _network(6, 8.0, 4.0, seed=7)  # heavy shadowing: shared by both directions
+    u, std = trust.asymmetry(links_for(_asymmetric(dbm, 0.5, seed=8), "separate"))
+    assert u[5] == pytest.approx(8.0, abs=1.5)
+    assert np.all(np.abs(u[:5]) < 1.5)
+    assert np.all((std > 0.05) & (std < 1.0))
+
+
+def test_five_sensors_under_heavy_shadowing_still_flag_the_hot_transmitter() -> None:
+    # 4 dB of shadowing over 4 links per direction: the offsets' own std (about 2 dB) cannot tell
+    # a 6 dB bias; the two directions' difference can.
+    flagged = 0
+    for seed in range(5):
+        _, dbm, _ = _network(5, 6.0, 4.0, seed=20 + seed)
+        p = locate(_asymmetric(dbm, 0.5, seed=40 + seed), DBM)
+        flagged += int("biased" in p.by_id()[5].flags)
+        assert not any("biased" in n.flags for n in p.nodes if n.id != 5)
+    assert flagged == 5

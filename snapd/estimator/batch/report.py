@@ -196,6 +196,13 @@ def _offset_and_covariance_flags(
         found.update(_one_sided_biases(res, p.n_nodes, per_db))
     if fit.diagnostic is not None and cov_method != "none":
         found.update(_one_sided_biases(fit.diagnostic[1], p.n_nodes, per_db, total=True))
+    apart = fit.diagnostic[0].links if fit.diagnostic is not None else p.links
+    if (p.offsets or fit.diagnostic is not None) and cov_method != "none" and not apart.symmetric.all():
+        # Transmit against receive, from the two directions' difference (no layout, no shadowing).
+        u, u_std = trust.asymmetry(apart)
+        ok = np.isfinite(u) & np.isfinite(u_std)
+        u_db, std_db = np.where(ok, u, 0.0) / per_db, np.where(ok, u_std, np.inf) / abs(per_db)
+        found.update(trust.biased_nodes(u_db, std_db).tolist())
     for k in sorted(found):
         if is_active[k]:
             flags[k].append(NodeFlag.BIASED)
