@@ -202,7 +202,10 @@ def _offset_and_covariance_flags(
         u, u_std = trust.asymmetry(apart)
         ok = np.isfinite(u) & np.isfinite(u_std)
         u_db, std_db = np.where(ok, u, 0.0) / per_db, np.where(ok, u_std, np.inf) / abs(per_db)
-        found.update(trust.biased_nodes(u_db, std_db).tolist())
+        # ... and only where the reported offsets show it too (the flag's reason names them).
+        src = fit.diagnostic[1] if fit.diagnostic is not None else res
+        shown = np.abs(src.tx_offset - src.rx_offset) / abs(per_db) >= trust.BIASED_MIN_DB
+        found.update(k for k in trust.biased_nodes(u_db, std_db).tolist() if shown[k])
     for k in sorted(found):
         if is_active[k]:
             flags[k].append(NodeFlag.BIASED)
