@@ -134,8 +134,8 @@ def whitened_position_jacobian(d_tx: FloatArray, links: Links, scale: FloatArray
 
     The same matrix entry for entry and in the layout scipy's product gives it: each row's
     non-zeros in descending column order, exact zeros dropped (a clipped link's row is empty).
-    Every Levenberg-Marquardt evaluation builds it; through the general sparse construction and
-    product it took 9 of the 15 ms of an evaluation at N = 10,000 (docs/benchmarks.md).
+    Every Levenberg-Marquardt evaluation builds it: 3.1 ms at N = 10,000 against 5.7 ms through
+    the general sparse construction and product (docs/benchmarks.md, "Issue 12 item 8").
     """
     ti, rj = links.tx, links.rx
     m = links.size
