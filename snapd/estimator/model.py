@@ -80,6 +80,11 @@ def _to_unit(sample: SampleLike, unit: str, where: str) -> float:
     return adc_to_dbm(value, battery) if unit == "dbm" else dbm_to_adc(value, battery)
 
 
+def _where(k: int, sample: SampleLike) -> str:
+    """How an error names the k-th sample (from 0)."""
+    return f"sample {k + 1} ({sample.tx}->{sample.rx})"
+
+
 RepeatKey = SampleKey
 
 
@@ -199,9 +204,8 @@ class Measurements:
         seen: set[RepeatKey] = set()
         duplicates = 0
         for k, sample in enumerate(samples):
-            where = f"sample {k + 1} ({sample.tx}->{sample.rx})"
             if sample.tx == sample.rx:
-                raise MeasurementError(f"{where}: a sensor cannot measure itself")
+                raise MeasurementError(f"{_where(k, sample)}: a sensor cannot measure itself")
             key = repeat_key(sample)
             if key is not None:
                 if key in seen:
@@ -209,7 +213,13 @@ class Measurements:
                     continue
                 seen.add(key)
             label = int(getattr(sample, "channel", None) or 0)
-            values.append(_to_unit(sample, unit, where) - offsets.get(label, 0.0))
+            # The common case, a finite reading already in the unit, without building the error
+            # text of ``_to_unit`` for each of a large file's samples (285,000 at 10,000 sensors);
+            # anything else goes through it for its checks, conversion and messages.
+            value = float(sample.rssi)
+            if not ((sample.kind or "dbm").lower() == unit and math.isfinite(value)):
+                value = _to_unit(sample, unit, _where(k, sample))
+            values.append(value - offsets.get(label, 0.0))
             tx.append(int(sample.tx))
             rx.append(int(sample.rx))
             channels.append(label)
