@@ -207,7 +207,12 @@ def fit(
     # offset) and once more on the final model (offsets and shadowing slope settled).
     a0 = calibration.a
     c0 = calibration.c + calibration.a * math.log10(calibration.b)
-    refine = {"absolute": absolute, "mode": opts.calibrate, "max_iterations": opts.max_iterations}
+    refine = {
+        "absolute": absolute,
+        "mode": opts.calibrate,
+        "max_iterations": opts.max_iterations,
+        "per_db": abs(units_per_db(calibration.unit)),  # the prior on c is in dB
+    }
     problem, result, cal = selfcal.refine(problem, result, a0=a0, c0=c0, **refine)  # type: ignore[arg-type]
     if selfcal.moved(cal):
         # The starts were laid out with the handed calibration's ranges: a calibration that moved

@@ -1,7 +1,8 @@
 """Self-calibration: eq. 1's ``a`` and ``c`` estimated with the positions (docs/estimation.md).
 
 The handed calibration is a Gaussian prior: ``a ~ N(a0, (PRIOR_A_REL |a0|)²)``,
-``c ~ N(c0, PRIOR_C_DB²)``. The refinement is a global correction ``(da, dc)`` of every link's
+``c ~ N(c0, PRIOR_C_DB²)`` (in dB: in CC1000 ADC counts, times their 6.65 counts per dB, as every
+threshold on ``c`` here). The refinement is a global correction ``(da, dc)`` of every link's
 ``a_l`` and ``c_l`` (per-sensor calibrations keep their differences). What the data can determine:
 
 - with anchors (the absolute frame), ``a`` and ``c`` both: the anchors fix the scale, so a common
@@ -83,6 +84,7 @@ class Refinement:
     rounds: int
     check: Check | None
     reason: str
+    per_db: float = 1.0  # c's units per dB (CC1000 ADC counts: 6.65): the dB widths below scale by it
 
     def info(self) -> dict[str, object]:
         out: dict[str, object] = {"refined": list(self.refined), "reason": self.reason}
@@ -93,7 +95,7 @@ class Refinement:
             "a": self.a0,
             "c": self.c0,
             "a_std": PRIOR_A_REL * abs(self.a0),
-            "c_std": PRIOR_C_DB,
+            "c_std": PRIOR_C_DB * self.per_db,
         }
         if self.check is not None:
             ch = self.check
@@ -116,7 +118,7 @@ MOVED_C_DB = 1.5
 
 def moved(ref: Refinement) -> bool:
     """The calibration moved enough that the starts, laid out with the handed one, may mislead."""
-    return abs(ref.da) > MOVED_A_REL * abs(ref.a0) or abs(ref.dc) > MOVED_C_DB
+    return abs(ref.da) > MOVED_A_REL * abs(ref.a0) or abs(ref.dc) > MOVED_C_DB * ref.per_db
 
 
 def shifted(channel: Channel, da: float, dc: float) -> Channel:
@@ -179,9 +181,12 @@ def _marginal(sys: _System, free: tuple[int, ...]) -> FloatArray:
     return np.asarray(C[ns:, ns:], dtype=np.float64)
 
 
-def check(p: solver.Problem, result: solver.BatchResult, absolute: bool, a0: float, c0: float) -> Check:
+def check(
+    p: solver.Problem, result: solver.BatchResult, absolute: bool, a0: float, c0: float, per_db: float = 1.0
+) -> Check:
     """The data-only estimate at this solve (one profile Gauss-Newton step from the handed
-    ``a0``, ``c0``) and its test. Anchor-free, c is profiled out with the scale: only a is tested."""
+    ``a0``, ``c0``) and its test. Anchor-free, c is profiled out with the scale: only a is tested.
+    ``per_db``: c's units per dB."""
     sys = _system(p, result)
     ns = sys.n_state
     cols = list(range(ns + 2))
@@ -192,7 +197,7 @@ def check(p: solver.Problem, result: solver.BatchResult, absolute: bool, a0: flo
         delta = step[ns:]
         stat = float(delta @ np.linalg.solve(cov, delta)) if np.all(np.isfinite(cov)) else 0.0
         a_std, c_std = float(math.sqrt(max(cov[0, 0], 0.0))), float(math.sqrt(max(cov[1, 1], 0.0)))
-        material = abs(delta[0]) > CHECK_A_REL * abs(a0) or abs(delta[1]) > CHECK_C_DB
+        material = abs(delta[0]) > CHECK_A_REL * abs(a0) or abs(delta[1]) > CHECK_C_DB * per_db
         return Check(
             a=a0 + float(delta[0]),
             a_std=a_std,
@@ -228,24 +233,29 @@ def refine(
     max_iterations: int,
     a0: float,
     c0: float,
+    per_db: float = 1.0,
     again: Refinement | None = None,
 ) -> tuple[solver.Problem, solver.BatchResult, Refinement]:
     """Self-calibration of ``p``'s channel (``a0``, ``c0``: the handed calibration's global values,
     the prior's centre) from the solve ``result``; returns the problem and solve at the refined
     calibration (or the given ones) and what was done. ``again``: a refinement already applied to
-    ``p``'s channel (the same parameters are refined on, the prior still centred on the handed)."""
+    ``p``'s channel (the same parameters are refined on, the prior still centred on the handed).
+    ``per_db``: the calibration's units per dB (1 for dBm, 6.65 for CC1000 ADC counts), so that the
+    prior and the thresholds on c, given in dB, hold in any unit."""
     if again is not None and again.refined:
         kept = ["ac".index(k) for k in again.refined]
-        return _iterate(p, result, kept, mode, max_iterations, a0, c0, again.check, (again.da, again.dc))
+        return _iterate(
+            p, result, kept, mode, max_iterations, a0, c0, per_db, again.check, (again.da, again.dc)
+        )
     n = p.n_nodes
     if mode == "off" or p.domain != "rss":
         why = "off" if mode == "off" else "the solver is not in the RSS domain"
-        chk = check(p, result, absolute, a0, c0) if p.domain == "rss" and n <= LIMIT_NODES else None
-        return p, result, Refinement(a0, c0, 0.0, 0.0, None, None, (), 0, chk, why)
+        chk = check(p, result, absolute, a0, c0, per_db) if p.domain == "rss" and n <= LIMIT_NODES else None
+        return p, result, Refinement(a0, c0, 0.0, 0.0, None, None, (), 0, chk, why, per_db)
     if n > LIMIT_NODES:
         why = f"not refined: more than {LIMIT_NODES} sensors"
-        return p, result, Refinement(a0, c0, 0.0, 0.0, None, None, (), 0, None, why)
-    chk = check(p, result, absolute, a0, c0)
+        return p, result, Refinement(a0, c0, 0.0, 0.0, None, None, (), 0, None, why, per_db)
+    chk = check(p, result, absolute, a0, c0, per_db)
     prior_a = PRIOR_A_REL * abs(a0)
     sys = _system(p, result)
     cov = _marginal(sys, (0, 1))
@@ -254,14 +264,14 @@ def refine(
     free: list[int] = []
     if mode == "on" or data_a <= AUTO_STD_RATIO * prior_a:
         free.append(0)
-    if absolute and (mode == "on" or data_c <= AUTO_STD_RATIO * PRIOR_C_DB):
+    if absolute and (mode == "on" or data_c <= AUTO_STD_RATIO * PRIOR_C_DB * per_db):
         free.append(1)
     if not free:
         why = f"not determined by the data: a's data std {data_a:.2g} against the prior's {prior_a:.2g}"
         if not absolute:
             why += " (anchor-free: c is not identifiable)"
-        return p, result, Refinement(a0, c0, 0.0, 0.0, None, None, (), 0, chk, why)
-    return _iterate(p, result, free, mode, max_iterations, a0, c0, chk, (0.0, 0.0))
+        return p, result, Refinement(a0, c0, 0.0, 0.0, None, None, (), 0, chk, why, per_db)
+    return _iterate(p, result, free, mode, max_iterations, a0, c0, per_db, chk, (0.0, 0.0))
 
 
 def _iterate(
@@ -272,12 +282,14 @@ def _iterate(
     max_iterations: int,
     a0: float,
     c0: float,
+    per_db: float,
     chk: Check | None,
     applied: tuple[float, float],
 ) -> tuple[solver.Problem, solver.BatchResult, Refinement]:
     """Profile Gauss-Newton steps on ``free`` with the prior, each followed by a warm re-solve."""
     prior_a = PRIOR_A_REL * abs(a0)
-    prior_var = np.array([prior_a**2, PRIOR_C_DB**2])[free]
+    prior_c = PRIOR_C_DB * per_db
+    prior_var = np.array([prior_a**2, prior_c**2])[free]
     da, dc = applied
     base = shifted(p.channel, -da, -dc)
     cur_p, cur_r = p, result
@@ -299,7 +311,7 @@ def _iterate(
         delta = np.zeros(2)
         delta[free] = step[ns:]
         # A step beyond the prior's 2 std is cut back (a profile step far from the optimum).
-        limit = np.array([2.0 * prior_a, 2.0 * PRIOR_C_DB])
+        limit = np.array([2.0 * prior_a, 2.0 * prior_c])
         delta = np.clip(delta, -limit, limit)
         da += float(delta[0])
         dc += float(delta[1])
@@ -307,7 +319,7 @@ def _iterate(
         cur_r = solver.levenberg_marquardt(
             cur_p, cur_r.positions, max_iterations=max_iterations, state=_state(cur_p, cur_r)
         )
-        if abs(delta[0]) < TOL_A_REL * abs(a0) and abs(delta[1]) < TOL_C_DB:
+        if abs(delta[0]) < TOL_A_REL * abs(a0) and abs(delta[1]) < TOL_C_DB * per_db:
             break
     stds = np.full(2, np.nan)
     stds[free] = np.sqrt(np.maximum(np.diag(cov_f), 0.0))
@@ -322,5 +334,6 @@ def _iterate(
         rounds,
         chk,
         "on" if mode == "on" else "determined by the data",
+        per_db,
     )
     return cur_p, cur_r, ref

@@ -8,6 +8,7 @@ a few solves of well under a second each.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -15,6 +16,7 @@ import pytest
 
 from snapd.domain import CalibrationOrigin, CalibrationSource
 from snapd.estimator import Calibration, LocateOptions, MeasurementError, Measurements, locate
+from snapd.estimator.calibration import units_per_db
 from snapd.estimator.synthetic import random_layout, simulate
 from snapd.formats import from_estimate, positions_to_dict
 from snapd.http.schemas import PositionsOut
@@ -112,3 +114,14 @@ def test_the_positions_json_says_refined_with_the_values_and_their_std() -> None
 def test_a_bad_calibrate_choice_is_named() -> None:
     with pytest.raises(MeasurementError, match="calibrate 'maybe' is not one of auto, on, off"):
         LocateOptions(calibrate="maybe")  # type: ignore[arg-type]
+
+
+def test_the_prior_on_c_is_six_db_in_adc_counts_too() -> None:
+    # An ADC calibration's c is in counts (6.65 a dB): a prior of 6 counts would be 0.9 dB.
+    meas, truth = _network()
+    adc = dataclasses.replace(meas, unit="adc", rssi=-6.65 * meas.rssi)  # counts fall as power rises
+    cal = Calibration(unit="adc", a=-A * 6.65, c=-C * 6.65, sigma_db=2.0 * 6.65)
+    p = locate(adc, cal, anchors=_corners(truth), options=LocateOptions(covariance=False, calibrate="on"))
+    prior = p.info["calibration_refined"]["prior"]
+    assert prior["c_std"] == pytest.approx(6.0 * abs(units_per_db("adc")))
+    assert prior["a_std"] == pytest.approx(0.25 * abs(cal.a))
