@@ -50,6 +50,12 @@ MIDDLE_JS = """() => {
 ZOOM_JS = "() => document.querySelector('#map').dataset.zoom.split(' ').map(Number)"
 
 
+def _get(url: str) -> dict[str, Any]:
+    with urllib.request.urlopen(url, timeout=30) as response:
+        body: dict[str, Any] = json.loads(response.read())
+    return body
+
+
 def _post(url: str, body: dict[str, Any]) -> dict[str, Any]:
     request = urllib.request.Request(
         url, data=json.dumps(body).encode(), headers={"Content-Type": "application/json"}, method="POST"
@@ -99,18 +105,28 @@ async def test_a_hundred_sensors_stay_readable(open_page: PageOpener, tmp_path: 
         await page.locator(".map-section").screenshot(path=str(tmp_path / "page-hall-fitted.png"))
         # Zoomed in with the wheel, three notches over the middle of the sensors (their median on the
         # screen): more labels fit, still without overlap, and the scale bar follows.
-        scale_before = await page.text_content("#scale-label")
-        middle = await page.evaluate(MIDDLE_JS)
-        await page.mouse.move(middle[0], middle[1])
-        for _ in range(3):
-            await page.mouse.wheel(0, -200)  # each notch zooms by exp(0.4) = 1.49
-        await page.wait_for_function(
-            "document.querySelector('#zoom-state').textContent.startsWith('zoom 3.3x')"
-        )
-        zoomed = await page.evaluate(LABELS_JS)
+        # A stopped round's streaming updates already queued may still arrive and move the layout
+        # (and with it the fitted scale): the scale bar is compared only across a zoom during
+        # which the positions held still, tried again (from the fitted view) when they moved.
+        for _ in range(5):
+            held = (_get(f"{url}api/v1/positions")["updated_at"], await page.inner_text("#stage"))
+            scale_before = await page.text_content("#scale-label")
+            middle = await page.evaluate(MIDDLE_JS)
+            await page.mouse.move(middle[0], middle[1])
+            for _ in range(3):
+                await page.mouse.wheel(0, -200)  # each notch zooms by exp(0.4) = 1.49
+            await page.wait_for_function(
+                "document.querySelector('#zoom-state').textContent.startsWith('zoom 3.3x')"
+            )
+            zoomed = await page.evaluate(LABELS_JS)
+            scale_zoomed = await page.text_content("#scale-label")
+            if held == (_get(f"{url}api/v1/positions")["updated_at"], await page.inner_text("#stage")):
+                break
+            await page.click("#zoom-fit")
+            await page.wait_for_function("document.querySelector('#zoom-state').textContent === ''")
         assert zoomed["overlapping"] == 0
         assert zoomed["shown"] > fitted["shown"]
-        assert await page.text_content("#scale-label") != scale_before
+        assert scale_zoomed != scale_before
         await page.locator(".map-section").screenshot(path=str(shot / "page-hall.png"))
         assert (shot / "page-hall.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         # Dragging pans the map by the drag.
