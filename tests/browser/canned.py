@@ -160,6 +160,7 @@ class CannedDaemon:
 
     token: str | None = None
     link: str = "up"
+    link_reason: str | None = None  # as a real daemon's health: why the link is down
     truth: bool = True
     truth_positions: list[dict[str, Any]] = field(default_factory=lambda: copy.deepcopy(TRUTH))
     positions: dict[str, Any] = field(default_factory=positions_json)
@@ -188,7 +189,8 @@ class CannedDaemon:
 
     async def health(self, request: web.Request) -> web.Response:
         serial = "sim://paper-exp1" if self.truth else "/dev/ttyUSB0"
-        return web.json_response({"status": "ok", "link": self.link, "serial": serial})
+        health = {"status": "ok", "link": self.link, "serial": serial, "link_reason": self.link_reason}
+        return web.json_response(health)
 
     async def get_nodes(self, request: web.Request) -> web.Response:
         return web.json_response(self.nodes)

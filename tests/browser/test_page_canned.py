@@ -149,14 +149,14 @@ async def test_link_down_and_daemon_unreachable_are_shown(
     daemon, url = canned
     page, _ = await open_page(f"{url}?health_ms=300")
     await daemon.wait_subscribed()
-    daemon.link = "down"  # as a real daemon, health and the event agree
+    daemon.link, daemon.link_reason = "down", "EOF"  # as a real daemon, health and the event agree
     daemon.publish("link", {"state": "down", "reason": "EOF"})
-    # The health poll may show the banner before the event brings the reason: wait for the reason.
+    # Whichever comes first, the event or the health poll, brings the reason.
     await page.wait_for_function(
         "document.querySelector('#banner[data-kind=\"link\"]')?.textContent.includes('relay is down (EOF)')"
     )
-    assert await page.get_attribute("#link-state", "data-state") == "down"
-    daemon.link = "up"
+    await page.wait_for_selector("#link-state[data-state='down']")
+    daemon.link, daemon.link_reason = "up", None
     daemon.publish("link", {"state": "up", "reason": "opened"})
     await page.wait_for_selector("#banner", state="hidden")
     # The event stream lost (and not coming back) while health still answers.

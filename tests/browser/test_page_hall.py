@@ -137,6 +137,13 @@ async def test_a_hundred_sensors_stay_readable(open_page: PageOpener, tmp_path: 
         await page.mouse.down()
         await page.mouse.move(box["x"] + box["width"] / 2 + 80, box["y"] + box["height"] / 2 + 30, steps=5)
         await page.mouse.up()
+        # The pan is drawn on animation frames, step by step of the drag: wait until it has followed
+        # the whole drag (a busy browser draws late), rather than read a view from before it.
+        await page.wait_for_function(
+            "(b) => { const z = document.querySelector('#map').dataset.zoom.split(' ').map(Number);"
+            " return Math.abs(z[1] - b[1] - 80) <= 1 && Math.abs(z[2] - b[2] - 30) <= 1; }",
+            arg=before,
+        )
         after = await page.evaluate(ZOOM_JS)
         assert after[0] == before[0]
         assert after[1] - before[1] == pytest.approx(80, abs=1)
