@@ -107,8 +107,9 @@ async def test_a_hundred_sensors_stay_readable(open_page: PageOpener, tmp_path: 
         # screen): more labels fit, still without overlap, and the scale bar follows.
         # A stopped round's streaming updates already queued may still arrive and move the layout
         # (and with it the fitted scale): the scale bar is compared only across a zoom during
-        # which the positions held still, tried again (from the fitted view) when they moved.
-        for _ in range(5):
+        # which the positions held still, tried again (from the fitted view) when they moved;
+        # the queue drains within a few tries.
+        for attempt in range(10):
             held = (_get(f"{url}api/v1/positions")["updated_at"], await page.inner_text("#stage"))
             scale_before = await page.text_content("#scale-label")
             middle = await page.evaluate(MIDDLE_JS)
@@ -120,8 +121,9 @@ async def test_a_hundred_sensors_stay_readable(open_page: PageOpener, tmp_path: 
             )
             zoomed = await page.evaluate(LABELS_JS)
             scale_zoomed = await page.text_content("#scale-label")
-            if held == (_get(f"{url}api/v1/positions")["updated_at"], await page.inner_text("#stage")):
-                break
+            still = held == (_get(f"{url}api/v1/positions")["updated_at"], await page.inner_text("#stage"))
+            if still or attempt == 9:
+                break  # zoomed in, as the pan below needs (it pans only a zoomed map)
             await page.click("#zoom-fit")
             await page.wait_for_function("document.querySelector('#zoom-state').textContent === ''")
         assert zoomed["overlapping"] == 0
