@@ -14,6 +14,7 @@ import socket
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import aiohttp
 
@@ -131,3 +132,10 @@ async def read_device_path(child: Child, *, timeout_s: float = 15.0) -> str:
 async def _discard(stream: asyncio.StreamReader) -> None:
     while await stream.read(4096):
         pass
+
+
+async def get(url: str) -> Any:
+    """A 200 answer's body from the daemon: JSON decoded, else text (without blocking the loop)."""
+    async with aiohttp.ClientSession() as session, session.get(url) as response:
+        assert response.status == 200
+        return await (response.json() if response.content_type == "application/json" else response.text())

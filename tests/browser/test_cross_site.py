@@ -12,7 +12,6 @@ from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
-import aiohttp
 import pytest
 import pytest_asyncio
 from aiohttp import web
@@ -81,12 +80,6 @@ async def _serve_other_site(html: str) -> tuple[web.AppRunner, str]:
     return runner, f"http://127.0.0.1:{runner.addresses[0][1]}/"
 
 
-async def _get(url: str) -> Any:
-    async with aiohttp.ClientSession() as session, session.get(url) as response:
-        assert response.status == 200
-        return await (response.json() if response.content_type == "application/json" else response.text())
-
-
 def _refused(metrics: str) -> int:
     """How many answers were 403 (snapd_http_responses_total{code="403"})."""
     for line in metrics.splitlines():
@@ -117,8 +110,8 @@ async def test_another_sites_page_cannot_start_or_stop_a_round(
         finally:
             await context.close()
         # Every one of the five requests reached the daemon and was refused; no round started.
-        assert _refused(await _get(f"{url}metrics")) >= 5, child.log_tail()
-        assert (await _get(f"{url}api/v1/rounds"))["total"] == 0
+        assert _refused(await processes.get(f"{url}metrics")) >= 5, child.log_tail()
+        assert (await processes.get(f"{url}api/v1/rounds"))["total"] == 0
     finally:
         await runner.cleanup()
 
@@ -132,5 +125,5 @@ async def test_another_sites_page_cannot_start_or_stop_a_round(
         "/^Round 1: (pending|running|complete)/.test(document.querySelector('#round-state').textContent)",
         timeout=WAIT_MS,
     )
-    assert (await _get(f"{url}api/v1/rounds"))["total"] == 1
+    assert (await processes.get(f"{url}api/v1/rounds"))["total"] == 1
     assert log.errors == []

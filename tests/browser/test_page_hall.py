@@ -50,12 +50,6 @@ MIDDLE_JS = """() => {
 ZOOM_JS = "() => document.querySelector('#map').dataset.zoom.split(' ').map(Number)"
 
 
-def _get(url: str) -> dict[str, Any]:
-    with urllib.request.urlopen(url, timeout=30) as response:
-        body: dict[str, Any] = json.loads(response.read())
-    return body
-
-
 def _post(url: str, body: dict[str, Any]) -> dict[str, Any]:
     request = urllib.request.Request(
         url, data=json.dumps(body).encode(), headers={"Content-Type": "application/json"}, method="POST"
@@ -110,7 +104,10 @@ async def test_a_hundred_sensors_stay_readable(open_page: PageOpener, tmp_path: 
         # which the positions held still, tried again (from the fitted view) when they moved;
         # the queue drains within a few tries.
         for attempt in range(10):
-            held = (_get(f"{url}api/v1/positions")["updated_at"], await page.inner_text("#stage"))
+            held = (
+                (await processes.get(f"{url}api/v1/positions"))["updated_at"],
+                await page.inner_text("#stage"),
+            )
             scale_before = await page.text_content("#scale-label")
             middle = await page.evaluate(MIDDLE_JS)
             await page.mouse.move(middle[0], middle[1])
@@ -121,7 +118,10 @@ async def test_a_hundred_sensors_stay_readable(open_page: PageOpener, tmp_path: 
             )
             zoomed = await page.evaluate(LABELS_JS)
             scale_zoomed = await page.text_content("#scale-label")
-            still = held == (_get(f"{url}api/v1/positions")["updated_at"], await page.inner_text("#stage"))
+            still = held == (
+                (await processes.get(f"{url}api/v1/positions"))["updated_at"],
+                await page.inner_text("#stage"),
+            )
             if still or attempt == 9:
                 break  # zoomed in, as the pan below needs (it pans only a zoomed map)
             await page.click("#zoom-fit")
