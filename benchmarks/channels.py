@@ -10,8 +10,11 @@ channels, in two budgets:
 For each it reports the RMSE of the positions the daemon serves after the round (anchor-free,
 after the best rigid alignment to the truth), the Cramér-Rao bound the estimator reports with
 them (``info.crb_rms_m`` of the same solve, which follows the number of channels of every link),
-and the round's duration in simulated seconds from the request to the end of its last turn (the
-batch solve after it is the host's, not the radio's), each the mean over ``--seeds`` networks (a seed draws another
+the same bound at the true layout (``benchmarks.channels_bound.bound_at_truth``: the solve's
+links and per-link sigma; the served bound sits at the estimate, and a worse estimate has a
+larger bound, so only the bound at the truth is the geometry's own), and the round's duration in
+simulated seconds from the request to the end of its last turn (the batch solve after it is the
+host's, not the radio's), each the mean over ``--seeds`` networks (a seed draws another
 shadowing). One daemon per seed runs every configuration, so they are compared on the same
 network.
 
@@ -30,10 +33,11 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.channels_bound import bound_at_truth
 from snapd.config import load_settings
 from snapd.daemon.core import Daemon
 from snapd.domain import RoundRequest, RoundState, Sample
-from snapd.estimator import locate
+from snapd.estimator import Measurements, locate
 from snapd.estimator.coordinates import aligned_rmse
 from snapd.store import Store
 
@@ -64,6 +68,7 @@ class Result:
     channels: int
     rmse_m: float
     bound_m: float
+    truth_bound_m: float
     round_s: float
 
 
@@ -120,11 +125,13 @@ async def one_seed(seed: int, polls: int, time_scale: float, equal_polls: bool) 
                     samples, daemon.tracker.calibration, options=daemon.tracker.settings.locate_options()
                 )
                 bound = float(solved.info.get("crb_rms_m", math.nan))
+                calibration = daemon.tracker.calibration
+                at_truth = bound_at_truth(Measurements.from_samples(samples, calibration), calibration, truth)
                 seconds = (t_swept if t_swept is not None else sim.now()) - t_start
-                out.append(Result(seed, budget, k, rmse, bound, seconds))
+                out.append(Result(seed, budget, k, rmse, bound, at_truth, seconds))
                 print(
                     f"seed {seed} {budget:24s} K={k}: rmse {rmse:.2f} m, bound {bound:.2f} m,"
-                    f" round {seconds:.0f} s",
+                    f" at the truth {at_truth:.2f} m, round {seconds:.0f} s",
                     flush=True,
                 )
             return out
@@ -134,16 +141,19 @@ async def one_seed(seed: int, polls: int, time_scale: float, equal_polls: bool) 
 
 def table(results: list[Result]) -> str:
     lines = [
-        "| budget | channels | served RMSE, mean (m) | median (m) | bound (m) | round (sim s) | RMSE vs 1 channel"
-        " | bound vs 1 |",
-        "|---|---|---|---|---|---|---|---|",
+        "| budget | channels | served RMSE, mean (m) | median (m) | bound (m) | bound at truth (m)"
+        " | round (sim s) | RMSE vs 1 channel | bound vs 1 | bound at truth vs 1 | RMSE change / truth bound change |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for budget in ("equal airtime", "equal polls per channel"):
         seeds = {r.seed for r in results if r.budget == budget}
+        if not seeds:
+            continue
         # each budget against one channel on the same networks
         base = [r for r in results if r.channels == 1 and r.seed in seeds]
         rmse1 = float(np.mean([r.rmse_m for r in base]))
         bound1 = float(np.mean([r.bound_m for r in base]))
+        truth1 = float(np.mean([r.truth_bound_m for r in base]))
         for k in COUNTS:
             rows = [
                 r for r in results if r.channels == k and r.seed in seeds and (r.budget == budget or k == 1)
@@ -153,10 +163,14 @@ def table(results: list[Result]) -> str:
             rmse = float(np.mean([r.rmse_m for r in rows]))
             median = float(np.median([r.rmse_m for r in rows]))
             bound = float(np.mean([r.bound_m for r in rows]))
+            at_truth = float(np.mean([r.truth_bound_m for r in rows]))
             seconds = float(np.mean([r.round_s for r in rows]))
+            rmse_change, truth_change = rmse / rmse1 - 1, at_truth / truth1 - 1
+            ratio = f"{rmse_change / truth_change:.2f}x" if k > 1 and truth_change != 0 else ""
             lines.append(
-                f"| {budget} | {k} | {rmse:.2f} | {median:.2f} | {bound:.2f} | {seconds:.0f} |"
-                f" {100 * (rmse / rmse1 - 1):+.1f} % | {100 * (bound / bound1 - 1):+.1f} % |"
+                f"| {budget} | {k} | {rmse:.2f} | {median:.2f} | {bound:.2f} | {at_truth:.2f} | {seconds:.0f} |"
+                f" {100 * rmse_change:+.1f} % | {100 * (bound / bound1 - 1):+.1f} % |"
+                f" {100 * truth_change:+.1f} % | {ratio} |"
             )
     return "\n".join(lines)
 

@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from snapd.estimator import LocateOptions, Measurements, locate
+from snapd.estimator import Calibration, LocateOptions, Measurements, locate
 from snapd.estimator.batch.pipeline import fit
 from snapd.estimator.coordinates import aligned_rmse
 from snapd.estimator.uncertainty import fisher_information, relative_bound
@@ -30,6 +30,16 @@ from snapd.sim.offline import round_samples
 CHANNELS = (26, 11, 16, 21, 13, 18, 23, 15)
 """As ``benchmarks.channels``: the home channel, then others spread over the band."""
 POLLS = 8
+
+
+def bound_at_truth(meas: Measurements, cal: Calibration, truth: dict[int, tuple[float, float]]) -> float:
+    """The relative Cramer-Rao bound (RMS over the sensors, m) of the solve's own links and per-link
+    sigma (``batch.pipeline.fit``'s problem: a link measured on K channels has the smaller static
+    sigma), evaluated at the true layout rather than at the estimate."""
+    problem = fit(meas, cal, {}, LocateOptions()).problem
+    T = np.array([truth[int(i)] for i in meas.node_ids])
+    F = fisher_information(T, problem.links.tx, problem.links.rx, problem.channel.a, problem.sigma)
+    return float(np.sqrt((relative_bound(F, T) ** 2).mean()))
 
 
 def one(seed: int, k: int) -> tuple[float, float, float]:
@@ -44,10 +54,7 @@ def one(seed: int, k: int) -> tuple[float, float, float]:
     T = np.array([truth[i] for i in ids])
     xy = positions.xy()
     rmse = aligned_rmse(np.array([xy[i] for i in ids]), T)
-    problem = fit(meas, cal, {}, LocateOptions()).problem
-    F = fisher_information(T, problem.links.tx, problem.links.rx, problem.channel.a, problem.sigma)
-    at_truth = float(np.sqrt((relative_bound(F, T) ** 2).mean()))
-    return rmse, float(positions.info["crb_rms_m"]), at_truth
+    return rmse, float(positions.info["crb_rms_m"]), bound_at_truth(meas, cal, truth)
 
 
 def main(argv: list[str] | None = None) -> int:
