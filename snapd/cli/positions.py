@@ -29,7 +29,7 @@ HEADERS = (
     "mirror_p",
 )
 CHI2_95_2D = 5.991  # the chi-square quantile for 2 degrees of freedom at 95 %
-RECONNECT_FOR_S = 30.0  # a watch waits this long for a daemon that went away (a restart)
+RECONNECT_FOR_S = 120.0  # a watch waits this long for a daemon that went away (a restart), by default
 CLEAR = "\x1b[H\x1b[2J"
 
 
@@ -42,6 +42,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         " each time the positions change; Ctrl-C stops",
     )
     parser.add_argument("--count", type=int, metavar="N", help="with --watch: stop after N updates")
+    parser.add_argument(
+        "--reconnect-for",
+        type=float,
+        metavar="SECONDS",
+        default=RECONNECT_FOR_S,
+        help="with --watch: how long to wait for a daemon that went away (a restart) before giving up"
+        f" (default {RECONNECT_FOR_S:g})",
+    )
     parser.add_argument("--round", type=int, metavar="ID", help="that round's final positions instead")
 
 
@@ -50,6 +58,10 @@ def execute(args: argparse.Namespace) -> int:
         raise UsageError(f"--count must be at least 1, not {args.count}")
     if args.count is not None and not args.watch:
         raise UsageError("--count goes with --watch")
+    if not args.reconnect_for > 0:
+        raise UsageError(f"--reconnect-for must be a positive number of seconds, not {args.reconnect_for:g}")
+    if args.reconnect_for != RECONNECT_FOR_S and not args.watch:
+        raise UsageError("--reconnect-for goes with --watch")
     if args.round is not None and args.watch:
         raise UsageError("--round shows a finished round's positions; --watch follows the latest")
     if args.round is not None and args.round < 1:
@@ -163,6 +175,6 @@ def watch(client: Client, args: argparse.Namespace) -> int:
             if down_since is None:
                 down_since = now
                 sys.stderr.write(f"snapd positions: lost the daemon at {client.target.url}; reconnecting\n")
-            if now - down_since > RECONNECT_FOR_S:
+            if now - down_since > args.reconnect_for:
                 raise
             time.sleep(1.0)

@@ -65,16 +65,17 @@ async def daemon(tmp_path: Path) -> AsyncIterator[Daemon]:
         await d.child.stop()
 
 
-# Records, at every change of the page while round 1 is running, whether a sensor was
-# highlighted active and whether any sensor's estimate moved (its metres, not the view refitting).
-# An observer rather than polling from the test: it sees every state, however short.
+# Records, at every change of the page while round 1 is running, whether any sensor's estimate
+# moved (its metres, not the view refitting). An observer rather than polling from the test: it
+# sees every state, however short. (Which sensor is active is checked on the continuous round 2,
+# which runs until stopped: on a starved machine the page may draw round 1 only a few times, none
+# of them inside a sensor's turn.)
 WATCH_ROUND_JS = """() => {
-    window.roundSeen = { running: false, active: false, moved: false };
+    window.roundSeen = { running: false, moved: false };
     const first = {};
     new MutationObserver(() => {
         if (!/^Round 1: running/.test(document.querySelector('#round-state').textContent)) return;
         window.roundSeen.running = true;
-        if (document.querySelector('#map g.sensor.active')) window.roundSeen.active = true;
         for (const e of document.querySelectorAll('#map g.sensor')) {
             const where = e.dataset.x + ',' + e.dataset.y;
             if (!(e.dataset.id in first)) first[e.dataset.id] = where;
@@ -104,8 +105,8 @@ async def test_page_follows_a_round_on_the_real_daemon(open_page: PageOpener, da
         "document.querySelector('#round-state').textContent.startsWith('Round 1: complete')",
         timeout=ROUND_TIMEOUT_MS,
     )
-    # While it ran, the active sensor was highlighted and the sensors moved, with no reload.
-    assert await page.evaluate("window.roundSeen") == {"running": True, "active": True, "moved": True}
+    # While it ran, the sensors moved, with no reload.
+    assert await page.evaluate("window.roundSeen") == {"running": True, "moved": True}
     # Every sensor is on the map with its id, in the frame the daemon names, with its links.
     ids = await page.eval_on_selector_all("#map g.sensor", "els => els.map(e => Number(e.dataset.id)).sort()")
     assert ids == SENSORS
@@ -122,6 +123,12 @@ async def test_page_follows_a_round_on_the_real_daemon(open_page: PageOpener, da
     await page.wait_for_function(
         "/^Round 2: (pending|running)/.test(document.querySelector('#round-state').textContent)"
     )
+    # While it runs, the sensor whose turn it is is highlighted, with its ring, on the map and in
+    # the table (the continuous round goes on until stopped, so this holds however slow the page).
+    active = page.locator("#map g.sensor.active")
+    await active.first.wait_for(state="attached", timeout=ROUND_TIMEOUT_MS)
+    await page.wait_for_selector("#map g.sensor.active circle.active-ring", state="attached")
+    await page.wait_for_selector("#table tr.row-active", state="attached")
     await page.click("#stop")
     await page.wait_for_function(
         "document.querySelector('#round-state').textContent.startsWith('Round 2: stopped')",

@@ -22,6 +22,7 @@ import pytest
 from snapd.cli import positions as positions_cli
 from snapd.cli.main import main
 from tests.e2e.proc import REPO, SIM_URL, free_port, kill, spawn
+from tests.timeouts import scaled
 
 pytestmark = pytest.mark.slow
 
@@ -52,7 +53,7 @@ class Daemon:
         with urllib.request.urlopen(self.url + "/api/v1" + path, timeout=10) as resp:
             return json.loads(resp.read())
 
-    def wait_for(self, path: str, check: Any, timeout_s: float = 60.0) -> Any:
+    def wait_for(self, path: str, check: Any, timeout_s: float = scaled(60.0)) -> Any:
         deadline = time.monotonic() + timeout_s
         body: Any = None
         while time.monotonic() < deadline:
@@ -137,6 +138,8 @@ def test_no_daemon_from_the_shell_has_no_traceback() -> None:
         (["status", "--url", "http://127.0.0.1:8080/api/v1"], "without a path"),
         (["positions", "--count", "2"], "--count goes with --watch"),
         (["positions", "--watch", "--count", "0"], "--count must be at least 1"),
+        (["positions", "--reconnect-for", "5"], "--reconnect-for goes with --watch"),
+        (["positions", "--watch", "--reconnect-for", "0"], "--reconnect-for must be a positive number"),
         (["rounds", "list", "--limit", "0"], "--limit must be at least 1"),
     ],
 )
@@ -370,16 +373,20 @@ async def test_reset_on_a_daemon_without_delete_says_so(
     )
 
 
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(480)
 def test_a_watch_outlives_a_restart_of_the_daemon(tmp_path: Path) -> None:
     """`snapd positions --watch --json`: the daemon restarts under it (its events cannot be
-    replayed: a reset), and the watch goes on with the new process's positions."""
+    replayed: a reset), and the watch goes on with the new process's positions. The watch waits
+    for the second daemon as long as this test does (a loaded machine starts it slowly)."""
     first = Daemon(tmp_path)
     watch: subprocess.Popen[str] | None = None
     try:
         first.wait_for("/health", lambda h: h["nodes"] >= 5)
         watch = subprocess.Popen(
-            [sys.executable, "-m", "snapd.cli", "positions", "--watch", "--json", "--url", first.url],
+            [
+                *[sys.executable, "-m", "snapd.cli", "positions", "--watch", "--json", "--url", first.url],
+                *["--reconnect-for", f"{scaled(180):g}"],
+            ],
             cwd=REPO,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -390,7 +397,7 @@ def test_a_watch_outlives_a_restart_of_the_daemon(tmp_path: Path) -> None:
         kill(first.proc, signal.SIGTERM)
         second = Daemon(tmp_path, port=first.port)
         try:
-            second.wait_for("/health", lambda h: h["nodes"] >= 5)
+            second.wait_for("/health", lambda h: h["nodes"] >= 5, timeout_s=scaled(180))
             request = urllib.request.Request(
                 second.url + "/api/v1/rounds",
                 data=b'{"polls": 2}',
@@ -400,7 +407,7 @@ def test_a_watch_outlives_a_restart_of_the_daemon(tmp_path: Path) -> None:
             with urllib.request.urlopen(request, timeout=10) as resp:
                 assert resp.status == 202
             # The watch reads the new state (after the reset) and then the round's positions.
-            deadline = time.monotonic() + 120
+            deadline = time.monotonic() + scaled(120)
             stages: list[str] = []
             while "streaming" not in stages and "final" not in stages and time.monotonic() < deadline:
                 line = watch.stdout.readline()
