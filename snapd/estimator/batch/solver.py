@@ -258,6 +258,38 @@ def _curvature_blocks(
     return H11 * scale, H12 * scale, H22 * scale
 
 
+def positive_part(
+    c11: FloatArray, c12: FloatArray, c22: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Each symmetric 2x2 block ``[[c11, c12], [c12, c22]]`` with its negative eigenvalues set to 0.
+
+    A link's curvature block is indefinite: on RSS data ``hess h`` has the eigenvalues
+    ``+-a/(ln10 d²)`` (across and along the link), so the exact Newton matrix of a large network
+    is indefinite too (N = 10,000: 818 negative pivots of 20,000 at damping 1e-2), and its steps
+    overshoot and are rejected. Keeping only each block's positive part makes the Newton matrix
+    positive semi-definite (the Gauss-Newton part is) and keeps the curvature across each link,
+    which the Gauss-Newton matrix lacks (``levenberg_marquardt`` uses it once an exact Newton
+    step failed).
+    """
+    half_trace = 0.5 * (c11 + c22)
+    radius = np.hypot(0.5 * (c11 - c22), c12)
+    big, small = half_trace + radius, half_trace - radius  # eigenvalues, big >= small
+    # Where small < 0 < big: big times the projector on big's eigenvector, (C - small I) / (big - small).
+    mixed = (small < 0.0) & (big > 0.0)
+    gap = np.where(mixed, big - small, 1.0)
+    f = np.where(mixed, big / gap, 0.0)
+    p11 = np.where(mixed, f * (c11 - small), c11)
+    p12 = np.where(mixed, f * c12, c12)
+    p22 = np.where(mixed, f * (c22 - small), c22)
+    negative = big <= 0.0
+    zero = np.zeros_like(c11)
+    return (
+        np.where(negative, zero, p11),
+        np.where(negative, zero, p12),
+        np.where(negative, zero, p22),
+    )
+
+
 def _curvature(p: Problem, v: FloatArray, dcost: FloatArray) -> sp.csr_matrix:
     """``_curvature_blocks`` as a sparse (n_state, n_state) matrix."""
     c11, c12, c22 = _curvature_blocks(p, v, dcost)
@@ -354,9 +386,11 @@ class _Steps:
             data = self._assembler.gauss_newton(ev.J, w, ev.PJ, pw)
         return data, g
 
-    def curvature(self, v: FloatArray, ev: _Evaluation) -> FloatArray:
+    def curvature(self, v: FloatArray, ev: _Evaluation, *, positive: bool = False) -> FloatArray:
+        """The curvature term in the pattern; with ``positive`` its positive part (``positive_part``)."""
         p = self._p
-        return self._assembler.curvature(*_curvature_blocks(p, v, huber_weights(ev.e, p.huber_k) * ev.e))
+        blocks = _curvature_blocks(p, v, huber_weights(ev.e, p.huber_k) * ev.e)
+        return self._assembler.curvature(*(positive_part(*blocks) if positive else blocks))
 
     def solve(self, data: FloatArray, g: FloatArray) -> FloatArray:
         pattern = self.pattern
@@ -380,8 +414,14 @@ def levenberg_marquardt(
     Gauss-Newton normal equations far from the optimum; once steps only lower the cost by less
     than 1e-3 relative, the second-order term of the Hessian is added (``_curvature_blocks``),
     which turns the linear creep of Gauss-Newton on these large-residual problems into Newton
-    convergence. A Newton step that does not descend falls back to Gauss-Newton. Damping
-    ``lambda * diag`` (of the Gauss-Newton matrix) with Nielsen's update; it also regularizes the
+    convergence. The first Newton step that does not descend (the exact term is indefinite) is
+    tried again at once with each link's curvature block cut to its positive part
+    (``positive_part``), and every later Newton step of the solve uses that part: a solve whose
+    exact Newton steps all descend is the same as before, and a large network's iterations stop
+    alternating rejected Newton steps with Gauss-Newton ones (N = 10,000: 56 factorizations
+    instead of 94, docs/benchmarks.md "Issue 12 item 8"). A positive-part Newton step that does
+    not descend falls back to Gauss-Newton. Damping ``lambda * diag`` (of the Gauss-Newton
+    matrix) with Nielsen's update; it also regularizes the
     anchor-free gauge. The returned information matrix has no damping. Stops when a step lowers
     the cost by less than ``tol * cost`` (plus 1e-12). A rejected step costs one cost evaluation,
     not the normal equations; the matrices live in one fixed pattern (``normal_equations``).
@@ -394,13 +434,14 @@ def levenberg_marquardt(
     lam = 1e-4
     nu = 2.0
     newton = False
+    positive = False  # Newton steps take the curvature's positive part (after an exact one failed)
     converged = False
     it = 0
     while it < max_iterations:
         it += 1
         diag_at = steps.pattern.diagonal_at
         diag = A[diag_at]
-        H = A + steps.curvature(v, ev) if newton else A
+        H = A + steps.curvature(v, ev, positive=positive) if newton else A
         damped = H.copy()
         damped[diag_at] += lam * (diag + 1e-9 * max(float(diag.mean()), 1e-12))
         try:
@@ -410,6 +451,9 @@ def levenberg_marquardt(
             ok = False
         predicted = float(step @ g - 0.5 * step @ steps.pattern.matvec(H, step)) if ok else -1.0
         if not ok or predicted <= 0.0:
+            if newton and not positive:
+                positive = True
+                continue
             if newton:
                 newton = False
                 continue
@@ -432,6 +476,8 @@ def levenberg_marquardt(
                 break
             if actual < 1e-3 * cost:
                 newton = True
+        elif newton and not positive:
+            positive = True
         elif newton:
             newton = False
         else:

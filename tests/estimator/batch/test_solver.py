@@ -97,7 +97,39 @@ def test_sparse_and_dense_solves_reach_the_same_optimum(monkeypatch: pytest.Monk
     dense = levenberg_marquardt(p, start, max_iterations=200)
     assert sparse.iterations == dense.iterations
     assert abs(sparse.cost - dense.cost) <= 1e-9 * dense.cost
-    np.testing.assert_allclose(sparse.positions, dense.positions, atol=1e-6)
+    # The two solves' rounding differs at 1e-12 and grows along the iterations: 5e-6 m at the end
+    # here since Newton steps may take the curvature's positive part (linear, not quadratic, final
+    # convergence), against 0.7 m between this end point and the optimum the stopping rule allows.
+    np.testing.assert_allclose(sparse.positions, dense.positions, atol=1e-4)
+
+
+def test_positive_part_keeps_each_blocks_nonnegative_eigenvalues() -> None:
+    rng = np.random.default_rng(4)
+    c11, c12, c22 = (rng.normal(size=400) for _ in range(3))
+    c11[:5], c12[:5], c22[:5] = 0.0, 0.0, 0.0  # zero blocks stay zero
+    p11, p12, p22 = solver.positive_part(c11, c12, c22)
+    kinds = set()
+    for k in range(c11.shape[0]):
+        vals, vecs = np.linalg.eigh(np.array([[c11[k], c12[k]], [c12[k], c22[k]]]))
+        kinds.add(int((vals >= 0).sum()))
+        want = (vecs * np.maximum(vals, 0.0)) @ vecs.T
+        got = np.array([[p11[k], p12[k]], [p12[k], p22[k]]])
+        np.testing.assert_allclose(got, want, atol=1e-12)
+    assert kinds == {0, 1, 2}  # negative definite, indefinite and positive semi-definite blocks
+
+
+def test_positive_newton_steps_reach_a_lower_cost_in_fewer_iterations_than_exact_ones(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The network of the test above: exact Newton steps fail there (an indefinite curvature term);
+    with the positive part the solve ends lower in fewer steps (36 against 44 measured)."""
+    p, truth = _problem(350, seed=5)
+    start = truth + np.random.default_rng(1).normal(0.0, 0.5, truth.shape)
+    new = levenberg_marquardt(p, start, max_iterations=200)
+    monkeypatch.setattr(solver, "positive_part", lambda c11, c12, c22: (c11, c12, c22))
+    old = levenberg_marquardt(p, start, max_iterations=200)
+    assert new.iterations < old.iterations
+    assert new.cost < old.cost
 
 
 def _max_relative_gap(asm: NormalAssembler, p: Problem, v: np.ndarray, PJ: sp.csr_matrix) -> float:
