@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 from collections.abc import Iterable, Mapping
 
 from snapd.estimator.batch.pipeline import fit
@@ -27,9 +28,17 @@ def locate(
     ``MeasurementError`` (a ``UsageError``) naming what is wrong with the input.
     """
     opts = options if options is not None else LocateOptions()
-    meas = (
-        measurements
-        if isinstance(measurements, Measurements)
-        else Measurements.from_samples(measurements, calibration)
-    )
+    if isinstance(measurements, Measurements):
+        meas = measurements
+    else:
+        # The repeat test keeps a key tuple per sample (285,000 at 10,000 sensors), which the cyclic
+        # garbage collector would walk again and again as the set grows (1.25 -> 0.66 s there);
+        # they hold no reference cycles, so it is paused while they are built.
+        was_enabled = gc.isenabled()
+        gc.disable()
+        try:
+            meas = Measurements.from_samples(measurements, calibration)
+        finally:
+            if was_enabled:
+                gc.enable()
     return build(meas, fit(meas, calibration, anchors or {}, opts), opts)

@@ -258,12 +258,15 @@ def _nodes(
     if stds is not None:
         stds = (stds[0] / abs(per_db), stds[1] / abs(per_db), stds[2] / abs(per_db))
     nodes: list[NodePosition] = []
+    # Every active node's ellipse in one stacked call (the inactive ones get none).
+    with_ellipse = cov_method != "none"
+    major, minor, angle = uncertainty.ellipses(covs[is_active] if with_ellipse else np.zeros((0, 2, 2)))
+    at = np.cumsum(is_active) - 1  # node k's row among the active ones
     for k in range(meas.n_nodes):
         c = covs[k]
         ell = None
-        if cov_method != "none" and is_active[k]:
-            major, minor, angle = uncertainty.ellipse(c)
-            ell = Ellipse(major, minor, angle)
+        if with_ellipse and is_active[k]:
+            ell = Ellipse(float(major[at[k]]), float(minor[at[k]]), float(angle[at[k]]))
         mirror = None
         if p_mirror > uncertainty.REFLECTION_P and is_active[k]:
             # The frame's reflection is uncertain: the node's second place, across the x axis.
