@@ -28,6 +28,7 @@ import scipy.sparse as sp
 
 from snapd.domain import SampleKey, sample_key
 from snapd.errors import UsageError
+from snapd.estimator.arrays import unique_ints
 from snapd.estimator.calibration import Calibration, adc_to_dbm, dbm_to_adc
 
 FloatArray = npt.NDArray[np.float64]
@@ -138,7 +139,7 @@ class Measurements:
             raise MeasurementError(
                 f"sample {bad}: sensor {self.node_ids[self.tx[bad]]} cannot measure itself"
             )
-        if np.unique(self.node_ids).shape[0] != n:
+        if unique_ints(self.node_ids).shape[0] != n:
             raise MeasurementError("node_ids must be unique")
         if self.channel is not None and self.channel.shape != (k,):
             raise MeasurementError("channel must be a 1-D array as long as rssi")
@@ -170,7 +171,7 @@ class Measurements:
         s = np.asarray(rssi, dtype=np.float64).reshape(-1)
         if not (tx_a.shape == rx_a.shape == s.shape):
             raise MeasurementError("tx, rx and rssi must have the same length")
-        ids = np.unique(np.concatenate([tx_a, rx_a, np.asarray(list(nodes), dtype=np.int64)]))
+        ids = unique_ints(np.concatenate([tx_a, rx_a, np.asarray(list(nodes), dtype=np.int64)]))
         return cls(
             node_ids=ids,
             tx=np.searchsorted(ids, tx_a).astype(np.intp),
@@ -269,7 +270,7 @@ class Links:
         """Number of distinct neighbours of each node."""
         a = np.minimum(self.tx, self.rx)
         b = np.maximum(self.tx, self.rx)
-        pairs = np.unique(a * self.n_nodes + b)
+        pairs = unique_ints(a * self.n_nodes + b)
         deg = np.zeros(self.n_nodes, dtype=np.int64)
         np.add.at(deg, pairs // self.n_nodes, 1)
         np.add.at(deg, pairs % self.n_nodes, 1)

@@ -12,6 +12,7 @@ import numpy.typing as npt
 import scipy.sparse as sp
 from scipy.special import chdtri
 
+from snapd.estimator.arrays import unique_ints
 from snapd.estimator.model import FloatArray, IntArray, Links
 
 # A whitened link residual beyond this is an outlier link (two-sided Gaussian p ~ 5e-4).
@@ -59,7 +60,7 @@ def non_rigid_nodes(
     local[active] = np.arange(n)
     keep = (local[i] >= 0) & (local[j] >= 0)
     li, lj = local[i[keep]], local[j[keep]]
-    pair = np.unique(np.minimum(li, lj).astype(np.int64) * n + np.maximum(li, lj))
+    pair = unique_ints(np.minimum(li, lj).astype(np.int64) * n + np.maximum(li, lj))
     li, lj = (pair // n).astype(np.intp), (pair % n).astype(np.intp)
     p = positions[active]
     scale = max(float(np.ptp(p, axis=0).max()), 1.0)
@@ -161,7 +162,7 @@ def flip_ambiguous_nodes(
     far = np.concatenate([links.rx, links.tx])  # the other end of the link
     res = np.concatenate([residuals, residuals])
     gl = np.concatenate([gain, gain])
-    key = np.unique(end.astype(np.int64) * n + far)
+    key = unique_ints(end.astype(np.int64) * n + far)
     node, nb = (key // n).astype(np.intp), (key % n).astype(np.intp)
     count = np.bincount(node, minlength=n).astype(np.float64)
     has = count > 0
@@ -251,7 +252,7 @@ def asymmetry(links: Links) -> tuple[FloatArray, FloatArray]:
     delta = links.mean[has] - links.mean[order][at[has]]
     u = np.full(n, np.nan)
     std = np.full(n, np.nan)
-    involved = np.unique(np.concatenate([i, j]))
+    involved = unique_ints(np.concatenate([i, j]))
     dof = delta.shape[0] - (involved.shape[0] - 1)
     if involved.shape[0] < 3 or dof < 2:
         return u, std

@@ -18,6 +18,7 @@ import numpy.typing as npt
 import qdldl
 import scipy.sparse as sp
 
+from snapd.estimator.arrays import unique_ints
 from snapd.estimator.model import FloatArray, IntArray
 
 Int64Array = npt.NDArray[np.int64]
@@ -133,7 +134,7 @@ class NormalAssembler:
         prior = _Products(sp.csr_matrix(PJ), None)
         crow, ccol = self._curvature_entries()
         diag = np.arange(n_state, dtype=np.int64)
-        keys = np.unique(
+        keys = unique_ints(
             np.concatenate(
                 [
                     link.entry_cols * n_state + link.entry_rows,

@@ -13,6 +13,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from snapd.estimator import offsets, shadowing, starts
+from snapd.estimator.arrays import unique_ints
 from snapd.estimator.batch import selfcal, solver
 from snapd.estimator.bidirectional import links_for
 from snapd.estimator.calibration import Calibration, units_per_db
@@ -169,7 +170,7 @@ def use_offsets(opts: LocateOptions, links: Links, active: IntArray) -> bool:
     if opts.offsets == "on":
         return True
     pairs = int(
-        np.unique(np.minimum(links.tx, links.rx) * links.n_nodes + np.maximum(links.tx, links.rx)).size
+        unique_ints(np.minimum(links.tx, links.rx) * links.n_nodes + np.maximum(links.tx, links.rx)).size
     )
     return offsets.testable(links.degree()[active].tolist(), pairs)
 
