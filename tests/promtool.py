@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.timeouts import scaled
+
 PROMTOOL = shutil.which("promtool")
 
 
@@ -30,7 +32,7 @@ def check_metrics(scrape: bytes) -> subprocess.CompletedProcess[str]:
         input=scrape.decode(),
         capture_output=True,
         text=True,
-        timeout=60,
+        timeout=scaled(60),
         check=False,
     )
 
@@ -40,6 +42,6 @@ def check_rules(path: Path) -> subprocess.CompletedProcess[str]:
         [require_promtool(), "check", "rules", str(path)],
         capture_output=True,
         text=True,
-        timeout=60,
+        timeout=scaled(60),
         check=False,
     )

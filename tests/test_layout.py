@@ -178,3 +178,28 @@ def test_no_wait_uses_asyncio_wait_for() -> None:
         if "asyncio.wait_for(" in path.read_text(encoding="utf-8")
     ]
     assert users == [], f"use `async with asyncio.timeout(...)` instead of asyncio.wait_for in {users}"
+
+
+TESTS = Path(__file__).resolve().parent
+# A deadline given as a bare number: asyncio.timeout(5), wait_for(x, 5), timeout=5, timeout_s: float
+# = 5, monotonic() + 5. Each must go through tests.timeouts.scaled, so that SNAPD_TEST_TIMEOUT_SCALE
+# stretches every one of them on a busy machine.
+_BARE_DEADLINE = (
+    r"asyncio\.timeout\(\d|monotonic\(\) \+ \d|(?<![\w])timeout=\d|(?<![\w])timeout_s: float = \d|"
+    r"\bwait_(for|until|round)\(.*(?<![\w])timeout_s=\d|_round_ended\(.*(?<![\w])timeout_s=\d|"
+    r"\bwait_for\((?:[^(),\n]|\([^()\n]*\))*,\s*\d[\d_.]*\)"
+)
+
+
+def test_every_deadline_in_the_tests_scales() -> None:
+    import re
+
+    bare = re.compile(_BARE_DEADLINE)
+    found = [
+        f"{path.relative_to(TESTS)}:{number}: {line.strip()}"
+        for path in sorted(TESTS.rglob("*.py"))
+        if path.name != "test_layout.py"
+        for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1)
+        if bare.search(line) and "not a deadline" not in line
+    ]
+    assert found == [], "wrap these in tests.timeouts.scaled(...):\n" + "\n".join(found)

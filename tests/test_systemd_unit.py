@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.timeouts import scaled
+
 SYSTEMD = Path(__file__).resolve().parents[1] / "systemd"
 UNIT = SYSTEMD / "wsn-snapd.service"
 RULE = SYSTEMD / "99-snapd-relay.rules"
@@ -36,7 +38,11 @@ def _directives(text: str) -> dict[str, list[str]]:
 )
 def test_systemd_analyze_verify_reports_nothing_but_the_absent_binary(tmp_path: Path) -> None:
     done = subprocess.run(
-        ["systemd-analyze", "verify", str(UNIT)], capture_output=True, text=True, check=False, timeout=60
+        ["systemd-analyze", "verify", str(UNIT)],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=scaled(60),
     )
     messages = [line for line in (done.stdout + done.stderr).splitlines() if line.strip()]
     unexpected = [m for m in messages if not _ABSENT_BINARY.match(m)]

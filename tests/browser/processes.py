@@ -96,7 +96,7 @@ async def start(
     return Child(name, process, log)
 
 
-async def wait_healthy(child: Child, base_url: str, *, timeout_s: float = 30.0) -> None:
+async def wait_healthy(child: Child, base_url: str, *, timeout_s: float = scaled(30.0)) -> None:
     """Returns once GET /api/v1/health answers 200; raises with the child's log if it exits or never does."""
     loop = asyncio.get_running_loop()
     timeout_s = scaled(timeout_s)
@@ -115,7 +115,7 @@ async def wait_healthy(child: Child, base_url: str, *, timeout_s: float = 30.0) 
     raise AssertionError(f"{child.name} did not answer health within {timeout_s} s:\n{child.log_tail()}")
 
 
-async def read_device_path(child: Child, *, timeout_s: float = 15.0) -> str:
+async def read_device_path(child: Child, *, timeout_s: float = scaled(15.0)) -> str:
     """The first stdout line of `snapd sim --pty`: the device path it serves."""
     assert child.process.stdout is not None
     try:

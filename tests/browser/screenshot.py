@@ -19,6 +19,7 @@ from aiohttp import web
 from tests.browser import processes
 from tests.browser.canned import CannedDaemon
 from tests.browser.conftest import CHROMIUM, CHROMIUM_ARGS
+from tests.timeouts import scaled
 
 ROUND_TIMEOUT_S = 60.0
 
@@ -31,7 +32,7 @@ async def shoot(url: str, out: Path, *, truth: bool, links: str = "rssi") -> Non
         try:
             page = await browser.new_page(viewport={"width": 1280, "height": 1000})
             await page.goto(url)
-            await page.wait_for_selector("#map g.sensor", timeout=60_000)
+            await page.wait_for_selector("#map g.sensor", timeout=scaled(60_000))
             await page.check(f"input[name='links'][value='{links}']")
             if truth and await page.is_visible("#truth-toggle"):
                 await page.check("#show-truth")

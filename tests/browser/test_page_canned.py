@@ -9,6 +9,7 @@ import pytest
 
 from tests.browser.canned import TRUTH, CannedDaemon, positions_json
 from tests.browser.pages import PageOpener
+from tests.timeouts import scaled
 
 # One event loop for the module's tests, so that they share the session's browser.
 pytestmark = [pytest.mark.browser, pytest.mark.asyncio(loop_scope="session")]
@@ -165,14 +166,14 @@ async def test_link_down_and_daemon_unreachable_are_shown(
     await page.wait_for_selector("#banner[data-kind='stream']")
     assert "Live updates are interrupted" in await page.inner_text("#banner")
     await page.unroute("**/api/v1/events")
-    await page.wait_for_selector("#banner", state="hidden", timeout=40_000)
+    await page.wait_for_selector("#banner", state="hidden", timeout=scaled(40_000))
     # The health poll notices a daemon that no longer answers at all.
     await page.route("**/api/v1/**", lambda route: route.abort())
-    await page.wait_for_selector("#banner[data-kind='daemon']", timeout=40_000)
+    await page.wait_for_selector("#banner[data-kind='daemon']", timeout=scaled(40_000))
     assert await page.get_attribute("#daemon-state", "data-state") == "down"
     assert "unreachable" in await page.inner_text("#banner")
     await page.unroute("**/api/v1/**")
-    await page.wait_for_selector("#banner", state="hidden", timeout=40_000)
+    await page.wait_for_selector("#banner", state="hidden", timeout=scaled(40_000))
 
 
 async def test_truth_overlay_toggles_and_hides_without_a_simulator(

@@ -50,7 +50,7 @@ class Daemon:
         )
 
     def get(self, path: str) -> Any:
-        with urllib.request.urlopen(self.url + "/api/v1" + path, timeout=10) as resp:
+        with urllib.request.urlopen(self.url + "/api/v1" + path, timeout=scaled(10)) as resp:
             return json.loads(resp.read())
 
     def wait_for(self, path: str, check: Any, timeout_s: float = scaled(60.0)) -> Any:
@@ -104,7 +104,7 @@ def cli(*argv: str, env: dict[str, str] | None = None) -> subprocess.CompletedPr
         env={**os.environ, **(env or {})},
         capture_output=True,
         text=True,
-        timeout=60,
+        timeout=scaled(60),
         check=False,
     )
 
@@ -280,7 +280,7 @@ def test_positions_watch_on_a_terminal_redraws_a_table(daemon: Daemon) -> None:
     os.close(follower)
     seen = b""
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + scaled(60)
         while time.monotonic() < deadline:
             ready, _, _ = select.select([leader], [], [], 1.0)
             if ready:
@@ -293,7 +293,7 @@ def test_positions_watch_on_a_terminal_redraws_a_table(daemon: Daemon) -> None:
                 seen += chunk
             elif proc.poll() is not None:
                 break
-        assert proc.wait(timeout=30) == 0, proc.stderr.read() if proc.stderr else ""
+        assert proc.wait(timeout=scaled(30)) == 0, proc.stderr.read() if proc.stderr else ""
     finally:
         kill(proc)
         os.close(leader)
@@ -404,7 +404,7 @@ def test_a_watch_outlives_a_restart_of_the_daemon(tmp_path: Path) -> None:
                 headers={"Content-Type": "application/json"},
                 method="POST",
             )
-            with urllib.request.urlopen(request, timeout=10) as resp:
+            with urllib.request.urlopen(request, timeout=scaled(10)) as resp:
                 assert resp.status == 202
             # The watch reads the new state (after the reset) and then the round's positions.
             deadline = time.monotonic() + scaled(120)

@@ -16,6 +16,7 @@ import pytest
 
 from snapd.cli.progress import Progress
 from tests.e2e.proc import REPO
+from tests.timeouts import scaled
 
 
 class FakeClock:
@@ -61,7 +62,7 @@ def test_nothing_is_drawn_into_a_file_or_a_pipe() -> None:
     assert out.getvalue() == ""
 
 
-def _on_a_terminal(args: list[str], timeout_s: float = 400.0) -> tuple[int, str]:
+def _on_a_terminal(args: list[str], timeout_s: float = scaled(400.0)) -> tuple[int, str]:
     """Runs `python -m snapd.cli ARGS` with stderr on a pseudo-terminal; its exit code and what
     the terminal showed."""
     leader, follower = pty.openpty()
@@ -89,7 +90,7 @@ def _on_a_terminal(args: list[str], timeout_s: float = 400.0) -> tuple[int, str]
                 seen += chunk
             elif proc.poll() is not None:
                 break
-        code = proc.wait(timeout=60)
+        code = proc.wait(timeout=scaled(60))
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -13,6 +13,7 @@ from snapd.cli.run import with_motecom
 from snapd.config import load_settings
 from snapd.errors import ConfigError
 from tests.e2e.proc import FAST_ENV, REPO, free_port, running_daemon
+from tests.timeouts import scaled
 
 
 def test_motecom_names_the_port_only_when_nothing_else_does() -> None:
@@ -43,7 +44,7 @@ def test_snapd_run_with_a_bad_motecom_exits_78(tmp_path: Path) -> None:
         env={"PATH": "/usr/bin:/bin", "MOTECOM": "sf@nohost", **FAST_ENV},
         capture_output=True,
         text=True,
-        timeout=60,
+        timeout=scaled(60),
         check=False,
     )
     assert done.returncode == 78, done.stderr

@@ -19,6 +19,7 @@ from snapd.store.database import Store
 from snapd.wire.link import LinkState
 from tests.e2e.proc import FAST_ENV, free_port
 from tests.fakes.harness import wait_until
+from tests.timeouts import scaled
 
 SIM_URL = "sim://paper-exp1?time_scale=20&seed=5"
 
@@ -180,7 +181,7 @@ async def test_a_round_over_channels_through_the_api(tmp_path: Path) -> None:
                 body = await done()
                 return body["state"] not in ("pending", "running")
 
-            async with asyncio.timeout(90):
+            async with asyncio.timeout(scaled(90)):
                 for _ in iter(int, 1):  # polling the API as a client does, until the round ends
                     if await finished():
                         break

@@ -25,6 +25,7 @@ from snapd.wire.relay import RelayClient
 from tests.fakes.harness import wait_until
 from tests.fakes.pty import PtyRelay
 from tests.fakes.rotation import fast_rotation
+from tests.timeouts import scaled
 
 FAST = fast_rotation(max_retries=1)
 
@@ -72,7 +73,7 @@ async def rig(tmp_path: Path) -> AsyncIterator[Rig]:
 
 
 async def _ended(rig: Rig, round_id: int) -> RoundState:
-    async with asyncio.timeout(20):
+    async with asyncio.timeout(scaled(20)):
         while True:
             r = await rig.scheduler.get_round(round_id)
             if r.state.final:

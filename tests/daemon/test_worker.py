@@ -15,12 +15,13 @@ from snapd.domain import CalibrationOrigin, CalibrationSource, Sample
 from snapd.estimator import Calibration, locate
 from snapd.estimator.synthetic import random_layout, simulate
 from snapd.formats import from_estimate, positions_to_dict
+from tests.timeouts import scaled
 
 
 def _worker_env(name: str) -> str | None:
     executor = Tracker._new_executor()
     try:
-        return executor.submit(os.getenv, name).result(timeout=60)
+        return executor.submit(os.getenv, name).result(timeout=scaled(60))
     finally:
         executor.shutdown(wait=True, cancel_futures=True)
 

@@ -60,7 +60,7 @@ class Daemon:
         async with self.session.post(self.base + path, data=data, headers=JSON_HEADERS) as resp:
             return resp.status, await _body(resp)
 
-    async def wait_for(self, path: str, check: Any, timeout_s: float = 30.0, **params: Any) -> Any:
+    async def wait_for(self, path: str, check: Any, timeout_s: float = scaled(30.0), **params: Any) -> Any:
         """GET ``path`` until ``check(body)`` holds; the last body. TimeoutError names the path.
         ``timeout_s`` is stretched by SNAPD_TEST_TIMEOUT_SCALE (a bound on a hang, not a speed check)."""
         timeout_s = scaled(timeout_s)
@@ -119,7 +119,7 @@ async def running_daemon(
     *args: str,
     env: Mapping[str, str] | None = None,
     name: str = "snapd",
-    start_timeout_s: float = 30.0,
+    start_timeout_s: float = scaled(30.0),
 ) -> AsyncIterator[Daemon]:
     """A started daemon whose health answers; stopped (SIGTERM, then SIGKILL) however the test ends."""
     port = free_port()

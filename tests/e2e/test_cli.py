@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from tests.e2e.proc import REPO, running_daemon
+from tests.timeouts import scaled
 
 pytestmark = pytest.mark.slow
 
@@ -23,7 +24,7 @@ def _run(tmp_path: Path, *args: str, env: dict[str, str] | None = None) -> subpr
         env=full,
         capture_output=True,
         text=True,
-        timeout=60,
+        timeout=scaled(60),
         check=False,
     )
 
@@ -76,10 +77,12 @@ async def test_without_config_or_serial_it_runs_the_simulated_network(tmp_path: 
 
 async def test_once_the_user_has_stopped_the_demo_their_rounds_are_never_preempted(tmp_path: Path) -> None:
     async with running_daemon(tmp_path) as daemon:
-        health = await daemon.wait_for("/api/v1/health", lambda h: h.get("round") is not None, timeout_s=30)
+        health = await daemon.wait_for(
+            "/api/v1/health", lambda h: h.get("round") is not None, timeout_s=scaled(30)
+        )
         status, _ = await daemon.post(f"/api/v1/rounds/{health['round']}/stop")
         assert status == 200
-        await daemon.wait_for("/api/v1/health", lambda h: h.get("round") is None, timeout_s=30)
+        await daemon.wait_for("/api/v1/health", lambda h: h.get("round") is None, timeout_s=scaled(30))
         status, mine = await daemon.post("/api/v1/rounds", {"polls": 20})
         assert status == 202, mine
         # a second request while the user's own round runs is refused, not let to stop it
@@ -96,7 +99,7 @@ def test_python_dash_m_snapd_is_the_snapd_command() -> None:
         cwd=REPO,
         capture_output=True,
         text=True,
-        timeout=60,
+        timeout=scaled(60),
         check=False,
     )
     assert done.returncode == 0, done.stderr

@@ -27,6 +27,7 @@ import pytest
 import sseclient
 
 from tests.e2e.proc import SIM_URL, Daemon, running_daemon
+from tests.timeouts import scaled
 
 pytestmark = pytest.mark.slow
 
@@ -46,7 +47,7 @@ def _generate_client(spec: bytes, where: Path) -> Any:
         cwd=where,
         capture_output=True,
         text=True,
-        timeout=120,
+        timeout=scaled(120),
         check=False,
     )
     output = done.stdout + done.stderr
@@ -72,7 +73,7 @@ def _use_generated_client(package: Any, base: str) -> dict[str, Any]:
     client = package.AuthenticatedClient(base_url=base, token=TOKEN, raise_on_unexpected_status=True)
     out: dict[str, Any] = {}
     with client as c:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + scaled(60)
         while True:
             nodes = importlib.import_module(f"{api}.list_nodes").sync(client=c)
             if len(nodes.nodes) == 5:
@@ -176,7 +177,7 @@ async def _count_heartbeats(daemon: Daemon, stop: asyncio.Event) -> int:
     async with daemon.session.get(daemon.base + "/api/v1/events", timeout=aiohttp.ClientTimeout()) as resp:
         while not stop.is_set():
             try:
-                line = await asyncio.wait_for(resp.content.readline(), 1.0)
+                line = await asyncio.wait_for(resp.content.readline(), 1.0)  # not a deadline: a poll
             except TimeoutError:
                 continue
             beats += line == b": keepalive\n"
@@ -192,11 +193,12 @@ async def test_sse_clients_get_only_events_with_json_data(tmp_path: Path, librar
         stop = asyncio.Event()
         beats = asyncio.create_task(_count_heartbeats(daemon, stop))
         read = _httpx_events if library == "httpx-sse" else _sseclient_events
-        reading = asyncio.create_task(asyncio.to_thread(read, daemon.base, time.monotonic() + 3.0))
+        idle_until = time.monotonic() + 3.0  # not a deadline: the stream is left idle until then
+        reading = asyncio.create_task(asyncio.to_thread(read, daemon.base, idle_until))
         await asyncio.sleep(3.0)
         status, started = await daemon.post("/api/v1/rounds", {"polls": 2})
         assert status == 202, started
-        events = await asyncio.wait_for(reading, 60)
+        events = await asyncio.wait_for(reading, scaled(60))
         stop.set()
         heartbeats = await beats
     assert heartbeats >= 3, heartbeats  # the stream did go idle: heartbeats were sent

@@ -12,6 +12,7 @@ import pytest
 from snapd.formats import write_calibration_toml
 from snapd.sim import EmbeddedSimulator
 from tests.e2e.proc import SIM_URL, Daemon, kill, running_daemon
+from tests.timeouts import scaled
 
 pytestmark = pytest.mark.slow
 
@@ -44,10 +45,12 @@ async def test_the_relay_unplugged_mid_round_and_back(tmp_path: Path) -> None:
             path = f"/api/v1/rounds/{started['id']}"
             await daemon.wait_for(path, lambda r: r["progress"]["nodes_done"] >= 1)
             sim.unplug()
-            await daemon.wait_for("/api/v1/health", lambda h: h["link"] == "down", timeout_s=10)
+            await daemon.wait_for("/api/v1/health", lambda h: h["link"] == "down", timeout_s=scaled(10))
             await sim.plug()
-            await daemon.wait_for("/api/v1/health", lambda h: h["link"] == "up", timeout_s=10)
-            ended = await daemon.wait_for(path, lambda r: r["state"] in ("complete", "failed"), timeout_s=60)
+            await daemon.wait_for("/api/v1/health", lambda h: h["link"] == "up", timeout_s=scaled(10))
+            ended = await daemon.wait_for(
+                path, lambda r: r["state"] in ("complete", "failed"), timeout_s=scaled(60)
+            )
             assert ended["state"] == "complete", ended
             assert ended["progress"]["failed_nodes"] == []
             samples = await _all_samples(daemon, started["id"])
@@ -91,7 +94,7 @@ async def test_sigterm_stops_the_round_and_exits_cleanly(tmp_path: Path) -> None
         assert status == 202
         await daemon.wait_for(f"/api/v1/rounds/{started['id']}", lambda r: r["state"] == "running")
         os.kill(daemon.proc.pid, signal.SIGTERM)
-        assert daemon.proc.wait(timeout=20) == 0
+        assert daemon.proc.wait(timeout=scaled(20)) == 0
         log = daemon.log()
     assert "stopping" in log
     async with running_daemon(tmp_path, "--serial", SIM_URL, name="again") as daemon:
@@ -112,14 +115,14 @@ async def test_a_relay_that_stays_away_fails_the_round_link_lost(tmp_path: Path)
             path = f"/api/v1/rounds/{started['id']}"
             await daemon.wait_for(path, lambda r: r["progress"]["samples"] > 0)
             sim.unplug()
-            ended = await daemon.wait_for(path, lambda r: r["state"] != "running", timeout_s=20)
+            ended = await daemon.wait_for(path, lambda r: r["state"] != "running", timeout_s=scaled(20))
             assert ended["state"] == "failed"
             assert ended["reason"] == "link_lost"
             status, refused = await daemon.post("/api/v1/rounds", {"polls": 2})
             assert status == 409, refused  # no round while the link is down
             assert "link" in refused["detail"]
             await sim.plug()
-            await daemon.wait_for("/api/v1/health", lambda h: h["link"] == "up", timeout_s=10)
+            await daemon.wait_for("/api/v1/health", lambda h: h["link"] == "up", timeout_s=scaled(10))
             status, again = await daemon.post("/api/v1/rounds", {"polls": 2})
             assert status == 202, again
             assert await daemon.wait_for(f"/api/v1/rounds/{again['id']}", lambda r: r["state"] == "complete")

@@ -14,11 +14,12 @@ import pytest
 from snapd.sim import load_scenario
 from tests.e2e.geometry import aligned_errors, rmse
 from tests.e2e.proc import SIM_URL, Daemon, running_daemon
+from tests.timeouts import scaled
 
 pytestmark = pytest.mark.slow
 
 
-async def _round_ended(daemon: Daemon, round_id: int, timeout_s: float = 60.0) -> dict[str, Any]:
+async def _round_ended(daemon: Daemon, round_id: int, timeout_s: float = scaled(60.0)) -> dict[str, Any]:
     body: dict[str, Any] = await daemon.wait_for(
         f"/api/v1/rounds/{round_id}", lambda r: r["state"] in ("complete", "stopped", "failed"), timeout_s
     )
@@ -104,7 +105,7 @@ async def test_stop_mid_round(tmp_path: Path) -> None:
         await daemon.wait_for(round_path, lambda r: r["state"] == "running" and r["progress"]["samples"] > 0)
         status, stopped = await daemon.post(f"{round_path}/stop")
         assert status == 200, stopped
-        ended = await _round_ended(daemon, started["id"], timeout_s=10)
+        ended = await _round_ended(daemon, started["id"], timeout_s=scaled(10))
         assert ended["state"] == "stopped"
         assert ended["progress"]["nodes_done"] < 5
         # a new round is accepted at once: nothing of the stopped one is left running
@@ -131,7 +132,7 @@ async def test_continuous_rounds_repeat_until_stopped(tmp_path: Path) -> None:
             status, _ = await daemon.post(f"/api/v1/rounds/{health['round']}/stop")
             assert status == 200
             await asyncio.sleep(0.2)
-        await daemon.wait_for("/api/v1/health", lambda h: h.get("round") is None, timeout_s=10)
+        await daemon.wait_for("/api/v1/health", lambda h: h.get("round") is None, timeout_s=scaled(10))
         rounds = (await daemon.get("/api/v1/rounds"))[1]["rounds"]
         ids = sorted(r["id"] for r in rounds)
         assert ids == list(range(first["id"], first["id"] + len(ids)))

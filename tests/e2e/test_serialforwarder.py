@@ -17,6 +17,7 @@ from snapd.wire.messages import AmType
 from tests.e2e import tinyos_sf
 from tests.e2e.proc import REPO, SIM_URL, free_port, running_daemon
 from tests.promtool import check_metrics
+from tests.timeouts import scaled
 
 pytestmark = pytest.mark.slow
 
@@ -45,9 +46,11 @@ def _tinyos_client(
     try:
         # DISCOVER(nonce, backoff_ms) to every sensor, in the network's group (0x22).
         tinyos_sf.send_msg(source, 0xFFFF, AmType.DISCOVER, 0x22, struct.pack(">HH", NONCE, 300))
-        answered = listener.wait_for(lambda got: len(_announces(got)) == 5, 60)
+        answered = listener.wait_for(lambda got: len(_announces(got)) == 5, scaled(60))
         loop.call_soon_threadsafe(round_started.set)
-        reported = listener.wait_for(lambda got: any(am == AmType.RSSI_REPORT for am, _, _ in got), 90)
+        reported = listener.wait_for(
+            lambda got: any(am == AmType.RSSI_REPORT for am, _, _ in got), scaled(90)
+        )
         with listener.lock:
             return {"answered": answered, "reported": reported, "received": list(listener.received)}
     finally:
@@ -63,10 +66,10 @@ async def test_tinyos_moteif_watches_and_talks_through_the_forwarder(tmp_path: P
         client = asyncio.create_task(
             asyncio.to_thread(_tinyos_client, port, ready, asyncio.get_running_loop())
         )
-        await asyncio.wait_for(ready.wait(), 90)
+        await asyncio.wait_for(ready.wait(), scaled(90))
         status, started = await daemon.post("/api/v1/rounds", {"polls": 3})
         assert status == 202, started
-        got = await asyncio.wait_for(client, 120)
+        got = await asyncio.wait_for(client, scaled(120))
         _, metrics = await daemon.get("/metrics")
     assert got["answered"], f"ANNOUNCEs for our DISCOVER from {_announces(got['received'])}, not all 5"
     assert _announces(got["received"]) == {1, 2, 3, 4, 5}
@@ -100,7 +103,7 @@ async def test_a_second_snapd_runs_a_round_through_the_first_ones_forwarder(tmp_
         async with running_daemon(second_dir, "--serial", f"sf@127.0.0.1:{port}", name="second") as second:
             health = await second.wait_for("/api/v1/health", lambda body: body["link"] == "up")
             assert health["serial"] == f"sf@127.0.0.1:{port}"
-            await second.wait_for("/api/v1/nodes", lambda body: len(body["nodes"]) == 5, 60)
+            await second.wait_for("/api/v1/nodes", lambda body: len(body["nodes"]) == 5, scaled(60))
             status, started = await second.post("/api/v1/rounds", {"polls": 5})
             assert status == 202, started
             ended = await second.wait_for(

@@ -20,6 +20,7 @@ import pytest
 from snapd.formats import write_calibration_toml
 from snapd.sim import load_scenario
 from tests.e2e.proc import REPO, running_daemon
+from tests.timeouts import scaled
 
 TOLERANCE_M = 1e-6
 
@@ -28,7 +29,11 @@ pytestmark = pytest.mark.timeout(300)
 
 def _cli(*args: str) -> subprocess.CompletedProcess[str]:
     done = subprocess.run(
-        [sys.executable, "-m", "snapd.cli", *args], cwd=REPO, capture_output=True, text=True, timeout=180
+        [sys.executable, "-m", "snapd.cli", *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=scaled(180),
     )
     assert done.returncode == 0, done.stderr
     return done
@@ -69,12 +74,14 @@ async def test_a_rounds_final_positions_are_snapd_locate_on_its_export(
         tmp_path, "--serial", url, "--calibration", str(calibration), *solver
     ) as daemon:
         expected = len(load_scenario(scenario).node_ids)
-        await daemon.wait_for("/api/v1/nodes", lambda b: len(b["nodes"]) >= expected - 1, timeout_s=60)
+        await daemon.wait_for(
+            "/api/v1/nodes", lambda b: len(b["nodes"]) >= expected - 1, timeout_s=scaled(60)
+        )
         status, started = await daemon.post("/api/v1/rounds", {"polls": polls})
         assert status == 202, started
         round_path = f"/api/v1/rounds/{started['id']}"
         ended = await daemon.wait_for(
-            round_path, lambda r: r["state"] in ("complete", "stopped", "failed"), timeout_s=240
+            round_path, lambda r: r["state"] in ("complete", "stopped", "failed"), timeout_s=scaled(240)
         )
         assert ended["state"] == "complete", ended
         status, served = await daemon.get(f"{round_path}/positions")

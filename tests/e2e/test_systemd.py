@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from tests.e2e.proc import SIM_URL, running_daemon
+from tests.timeouts import scaled
 
 pytestmark = pytest.mark.slow
 
@@ -25,7 +26,7 @@ class NotifySocket:
         self.sock.setblocking(False)
         self.messages: list[str] = []
 
-    async def wait_for(self, key: str, timeout_s: float = 20.0) -> str:
+    async def wait_for(self, key: str, timeout_s: float = scaled(20.0)) -> str:
         """The next message carrying ``key`` (e.g. ``READY=1``)."""
         loop = asyncio.get_running_loop()
         async with asyncio.timeout(timeout_s):

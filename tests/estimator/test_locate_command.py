@@ -16,7 +16,7 @@ import pytest
 from snapd.cli import locate as command
 from snapd.errors import EXIT_USAGE, SnapdError
 from snapd.estimator.synthetic import random_layout, simulate
-from tests.timeouts import TIMEOUT_SCALE
+from tests.timeouts import scaled
 
 
 def _run(argv: list[str]) -> int:
@@ -149,7 +149,7 @@ def test_input_that_places_nothing_is_one_clear_line_and_exit_1(tmp_path: Path) 
         [sys.executable, "-m", "snapd.cli", "locate", str(meas), "--calibration", str(cal)],
         capture_output=True,
         text=True,
-        timeout=120 * TIMEOUT_SCALE,
+        timeout=scaled(120),
         check=False,
         env={**os.environ, "PYTHONWARNINGS": "default"},
     )

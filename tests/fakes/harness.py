@@ -55,7 +55,7 @@ class FakeOpener:
         return self.ports[-1]
 
 
-async def wait_until(condition: Callable[[], bool], timeout_s: float = 20.0) -> None:
+async def wait_until(condition: Callable[[], bool], timeout_s: float = scaled(20.0)) -> None:
     """Poll ``condition`` until it holds; TimeoutError (a failed test) after ``timeout_s``
     stretched by SNAPD_TEST_TIMEOUT_SCALE: a bound on a hang, so generous (it returns as soon as
     the condition holds)."""

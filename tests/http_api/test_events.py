@@ -15,6 +15,7 @@ from snapd.http import make_app
 from snapd.http.events import EncodedEvents, encode
 from tests.http_api.conftest import Client, ClientMaker
 from tests.http_api.fake_service import FakeService
+from tests.timeouts import scaled
 
 
 async def _line(response: ClientResponse) -> str:
@@ -113,7 +114,7 @@ async def test_shutdown_ends_open_streams(aiohttp_client: ClientMaker, service: 
     await _wait_subscribed(service)
     await client.app.shutdown()
     # The server ends the response: the body reaches EOF instead of hanging.
-    rest = await asyncio.wait_for(stream.content.read(), timeout=10)
+    rest = await asyncio.wait_for(stream.content.read(), scaled(10))
     assert rest == b""
     assert service.hub.subscribers == 0
     stream.close()

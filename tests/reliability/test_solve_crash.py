@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from benchmarks.reliability.daemon import DaemonProcess
+from tests.timeouts import scaled
 
 pytestmark = pytest.mark.slow
 
@@ -29,11 +30,11 @@ async def test_a_solve_that_crashes_fails_the_round_and_the_next_one_runs(tmp_pa
         async with daemon.session.put(daemon.base + "/api/v1/calibration", json={**cal, **HOSTILE}) as r:
             assert r.status == 200, await r.text()
         started = await daemon.start_round(3)
-        ended = await daemon.wait_round(started["id"], timeout_s=60)
+        ended = await daemon.wait_round(started["id"], timeout_s=scaled(60))
         assert (ended["state"], ended["reason"]) == ("failed", "solve_failed")
         async with daemon.session.put(daemon.base + "/api/v1/calibration", json=cal) as r:
             assert r.status == 200
         again = await daemon.start_round(3)
-        assert (await daemon.wait_round(again["id"], timeout_s=60))["state"] == "complete"
+        assert (await daemon.wait_round(again["id"], timeout_s=scaled(60)))["state"] == "complete"
     finally:
         await daemon.close()

@@ -14,13 +14,15 @@ from pathlib import Path
 
 import pytest
 
+from tests.timeouts import scaled
+
 _UNSHARE = ["unshare", "--user", "--map-root-user", "--mount"]
 
 
 def _namespaces_work() -> bool:
     if shutil.which("unshare") is None:
         return False
-    probe = subprocess.run([*_UNSHARE, "true"], capture_output=True, check=False, timeout=10)
+    probe = subprocess.run([*_UNSHARE, "true"], capture_output=True, check=False, timeout=scaled(10))
     return probe.returncode == 0
 
 
@@ -58,7 +60,7 @@ def test_a_wal_database_on_a_read_only_mount_is_a_config_error(tmp_path: Path) -
         capture_output=True,
         text=True,
         check=False,
-        timeout=60,
+        timeout=scaled(60),
     )
     assert done.returncode == 0, done.stderr
     assert "config-error: store.state_dir: " in done.stdout

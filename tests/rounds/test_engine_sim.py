@@ -15,6 +15,7 @@ from snapd.sim import EmbeddedSimulator, Scenario, load_scenario
 from snapd.wire.link import SerialLink
 from snapd.wire.relay import RelayClient
 from tests.fakes.harness import wait_until
+from tests.timeouts import scaled
 
 TIME_SCALE = 20.0
 
@@ -144,7 +145,7 @@ async def test_a_round_over_three_channels_measures_each_and_ends_at_home(sim_ri
     last = sim_rig.sim.network.motes[1].last_command
     assert last is not None
     assert last.round == 42
-    await wait_until(lambda: set(_tuned(sim_rig).values()) == {26}, timeout_s=10)
+    await wait_until(lambda: set(_tuned(sim_rig).values()) == {26}, timeout_s=scaled(10))
     assert sim_rig.sim.network.counts["home_by_quiet"] == 0  # told, not by silence
 
 
@@ -159,5 +160,5 @@ async def test_a_round_stopped_on_another_channel_still_ends_at_home(sim_rig: Si
     outcome = await sim_rig.rotation.run_round(1, RoundPlan(polls=2, give_up=2, channels=(26, 11)), Stopper())
     assert outcome.state is RoundState.STOPPED
     assert outcome.progress.channel == 11
-    await wait_until(lambda: set(_tuned(sim_rig).values()) == {26}, timeout_s=10)
+    await wait_until(lambda: set(_tuned(sim_rig).values()) == {26}, timeout_s=scaled(10))
     assert sim_rig.sim.network.counts["home_by_quiet"] == 0

@@ -11,6 +11,7 @@ import pytest
 
 from snapd.cli.main import main
 from snapd.formats import read_measurements_csv, read_positions_csv, read_positions_rows
+from tests.timeouts import scaled
 
 
 def test_list_names_every_scenario(capsys: pytest.CaptureFixture[str]) -> None:
@@ -118,7 +119,7 @@ def test_the_pty_path_is_the_first_line_of_stdout(tmp_path: Path) -> None:
             assert os.readlink(first).startswith("/dev/pts/")
         finally:
             proc.terminate()
-            proc.wait(timeout=10)
+            proc.wait(timeout=scaled(10))
     assert proc.returncode == 0
     assert not os.path.lexists(tmp_path / "snapd-sim-relay")
 
@@ -136,7 +137,7 @@ async def test_tcp_serves_like_ser2net_and_prints_its_url() -> None:
     )  # fmt: skip
     try:
         assert proc.stdout is not None
-        url = (await asyncio.wait_for(proc.stdout.readline(), 20)).decode().strip()
+        url = (await asyncio.wait_for(proc.stdout.readline(), scaled(20))).decode().strip()
         assert url.startswith("socket://127.0.0.1:")
         port = int(url.rsplit(":", 1)[1])
         reader, writer = await asyncio.open_connection("127.0.0.1", port)
@@ -145,7 +146,7 @@ async def test_tcp_serves_like_ser2net_and_prints_its_url() -> None:
         await writer.drain()
         decoder = frames.FrameDecoder()
         got: list[frames.Frame] = []
-        async with asyncio.timeout(10):
+        async with asyncio.timeout(scaled(10)):
             while not any(isinstance(f, frames.MoteFrame) for f in got):
                 got += decoder.feed(await reader.read(4096))
         assert got[0] == frames.AckFrame(seq=3)
@@ -168,7 +169,7 @@ def _serve_once(args: list[str]) -> tuple[str, str]:
             said = proc.stderr.readline() + proc.stderr.readline()
         finally:
             proc.terminate()
-            proc.wait(timeout=10)
+            proc.wait(timeout=scaled(10))
     return device, said
 
 

@@ -13,6 +13,7 @@ from snapd.sim import EmbeddedSimulator
 from snapd.sim.probe import Heard, SimHost
 from snapd.wire import frames
 from snapd.wire import messages as m
+from tests.timeouts import scaled
 
 SCALE = 50.0
 BCAST = frames.BROADCAST
@@ -106,7 +107,7 @@ async def run_sweep(
     host: SimHost, node: int, round_id: int, polls: int, give_up: int = 0, last: int = 4
 ) -> m.ActiveDone:
     await host.send(node, m.SetActive(round=round_id, polls=polls, first=1, last=last, give_up=give_up))
-    (h,) = await host.wait_for(done_of(node, round_id), timeout_s=10)
+    (h,) = await host.wait_for(done_of(node, round_id), timeout_s=scaled(10))
     assert isinstance(h.message, m.ActiveDone)
     return h.message
 
@@ -126,9 +127,9 @@ async def test_a_sensor_that_dies_mid_round(start: Rig) -> None:
     # Node 2's sweep of 3 peers x 20 polls takes 6 s of simulated time; node 4 dies 3 s in.
     sim, host = await start("")
     await host.send(2, m.SetActive(round=2, polls=20, first=1, last=4, give_up=0))
-    await host.wait_for(lambda h: isinstance(h.message, m.Ack) and h.src == 2, timeout_s=5)
+    await host.wait_for(lambda h: isinstance(h.message, m.Ack) and h.src == 2, timeout_s=scaled(5))
     sim.network.kill(4, at_s=sim.now() + 3.0)
-    (h,) = await host.wait_for(done_of(2, 2), timeout_s=10)
+    (h,) = await host.wait_for(done_of(2, 2), timeout_s=scaled(10))
     got = exchanges(host, 2, 2)
     assert {e.peer for e in got if e.peer != 4} == {1, 3}
     assert len([e for e in got if e.peer == 4]) < 20
@@ -139,7 +140,7 @@ async def test_a_sensor_that_dies_mid_round(start: Rig) -> None:
 async def test_an_active_sensor_that_dies_sends_nothing_more(start: Rig) -> None:
     sim, host = await start("")
     await host.send(3, m.SetActive(round=3, polls=30, first=1, last=4, give_up=0))
-    await host.wait_for(lambda h: isinstance(h.message, m.RssiReport) and h.src == 3, timeout_s=5)
+    await host.wait_for(lambda h: isinstance(h.message, m.RssiReport) and h.src == 3, timeout_s=scaled(5))
     sim.network.kill(3)
     # Reports that fell due before the death may still go out (a lagging loop sends them late);
     # after that, nothing: the count stands still, and no ACTIVE_DONE ever comes.
@@ -155,7 +156,7 @@ async def test_a_scheduled_death(start: Rig) -> None:
     sim, host = await start('[[faults]]\nkind = "dies"\nnode = 4\nat_s = 0.5')
     await host.quiet(1.0 / SCALE)
     await host.send(BCAST, m.Discover(nonce=2, backoff_ms=50))
-    await host.wait_for(lambda h: isinstance(h.message, m.Announce), timeout_s=5, count=3)
+    await host.wait_for(lambda h: isinstance(h.message, m.Announce), timeout_s=scaled(5), count=3)
     await host.quiet(0.2 / SCALE * 10)
     assert {h.src for h in host.of(m.Announce)} == {1, 2, 3}
     assert not sim.network.alive(3)
@@ -187,7 +188,7 @@ async def test_line_noise_garbage_and_corrupted_frames_reach_the_host(start: Rig
     for _ in range(10):
         # A corrupted ACTIVE_DONE is lost: the identical SET_ACTIVE gets it again (docs/protocol.md 6).
         try:
-            await host.wait_for(done_of(2, 6), timeout_s=20 / SCALE * 3)
+            await host.wait_for(done_of(2, 6), timeout_s=scaled(20 / SCALE * 3))
             break
         except TimeoutError:
             await host.send(2, cmd)
@@ -215,7 +216,9 @@ async def test_corruption_from_the_host_costs_resends(start: Rig) -> None:
 async def test_duplicate_frames(start: Rig) -> None:
     _, host = await start('[[faults]]\nkind = "duplicates"\nprob = 1.0')
     await host.send(3, m.SetPassive(0))
-    heard = await host.wait_for(lambda h: isinstance(h.message, m.Ack) and h.src == 3, timeout_s=5, count=2)
+    heard = await host.wait_for(
+        lambda h: isinstance(h.message, m.Ack) and h.src == 3, timeout_s=scaled(5), count=2
+    )
     assert heard[0] == heard[1]
 
 
@@ -225,7 +228,7 @@ async def test_unplug_and_plug_back_like_udev(start: Rig) -> None:
     sim.unplug()
     assert not sim.plugged
     assert link_target(sim.device_path) is None
-    await asyncio.wait_for(host.eof_event.wait(), 5)
+    await asyncio.wait_for(host.eof_event.wait(), scaled(5))
     host.close()
     await sim.plug()
     # A new pty (the kernel may hand out the same number again; a by-id link would not care).
@@ -236,7 +239,7 @@ async def test_unplug_and_plug_back_like_udev(start: Rig) -> None:
     again = await SimHost(sim.device_path).open()
     try:
         await again.send(2, m.SetPassive(0))
-        await again.wait_for(lambda h: isinstance(h.message, m.Ack) and h.src == 2, timeout_s=5)
+        await again.wait_for(lambda h: isinstance(h.message, m.Ack) and h.src == 2, timeout_s=scaled(5))
     finally:
         again.close()
     assert sim.counters()["unplugs"] == 1
@@ -244,15 +247,15 @@ async def test_unplug_and_plug_back_like_udev(start: Rig) -> None:
 
 async def test_a_scheduled_unplug_comes_back(start: Rig) -> None:
     sim, host = await start('[[faults]]\nkind = "unplug"\nat_s = 0.5\nfor_s = 1.0')
-    await asyncio.wait_for(host.eof_event.wait(), 5)
+    await asyncio.wait_for(host.eof_event.wait(), scaled(5))
     host.close()
-    async with asyncio.timeout(5):
+    async with asyncio.timeout(scaled(5)):
         while not sim.plugged:  # noqa: ASYNC110 - the simulator's own timer plugs it back
             await asyncio.sleep(0.005)
     again = await SimHost(sim.device_path).open()
     try:
         await again.send(4, m.SetPassive(0))
-        await again.wait_for(lambda h: isinstance(h.message, m.Ack) and h.src == 4, timeout_s=5)
+        await again.wait_for(lambda h: isinstance(h.message, m.Ack) and h.src == 4, timeout_s=scaled(5))
     finally:
         again.close()
 
@@ -290,7 +293,7 @@ async def test_unplugging_while_the_host_reads_nothing_frees_the_writer(tmp_path
         host = await SimHost(sim.device_path).open()
         try:
             await host.send(3, m.SetPassive(0))
-            await host.wait_for(lambda h: isinstance(h.message, m.Ack) and h.src == 3, timeout_s=5)
+            await host.wait_for(lambda h: isinstance(h.message, m.Ack) and h.src == 3, timeout_s=scaled(5))
         finally:
             host.close()
     finally:

@@ -13,6 +13,7 @@ from snapd.sim.network import SimNetwork
 from snapd.sim.timing import SimClock, airtime_s
 from snapd.wire import frames
 from snapd.wire import messages as m
+from tests.timeouts import scaled
 
 SCALE = 200.0
 
@@ -26,7 +27,7 @@ class Recorder:
         self.got.append((t, m.from_packet(packet), packet.src))
         self.event.set()
 
-    async def wait(self, count: int, timeout_s: float = 5.0) -> None:
+    async def wait(self, count: int, timeout_s: float = scaled(5.0)) -> None:
         async with asyncio.timeout(timeout_s):
             while len(self.got) < count:
                 self.event.clear()

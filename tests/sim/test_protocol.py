@@ -10,6 +10,7 @@ from snapd.sim import EmbeddedSimulator
 from snapd.sim.probe import Heard, SimHost
 from snapd.wire import frames
 from snapd.wire import messages as m
+from tests.timeouts import scaled
 
 SCALE = 50.0
 BCAST = frames.BROADCAST
@@ -54,7 +55,7 @@ async def sweep(host: SimHost, node: int, cmd: m.SetActive) -> m.ActiveDone:
     match = is_done(node, cmd.round)
     before = len([h for h in host.heard if match(h)])
     await host.send(node, cmd)
-    heard = await host.wait_for(match, timeout_s=10, count=before + 1)
+    heard = await host.wait_for(match, timeout_s=scaled(10), count=before + 1)
     done = heard[-1].message
     assert isinstance(done, m.ActiveDone)
     return done
@@ -63,7 +64,7 @@ async def sweep(host: SimHost, node: int, cmd: m.SetActive) -> m.ActiveDone:
 async def test_discover_gets_one_announce_per_sensor(rig: tuple[EmbeddedSimulator, SimHost]) -> None:
     sim, host = rig
     await host.send(BCAST, m.Discover(nonce=0xBEEF, backoff_ms=300))
-    heard = await host.wait_for(lambda h: isinstance(h.message, m.Announce), timeout_s=5, count=5)
+    heard = await host.wait_for(lambda h: isinstance(h.message, m.Announce), timeout_s=scaled(5), count=5)
     by_src = {h.src: h.message for h in heard}
     assert set(by_src) == {1, 2, 3, 4, 5}
     for src, a in by_src.items():
@@ -76,7 +77,7 @@ async def test_discover_gets_one_announce_per_sensor(rig: tuple[EmbeddedSimulato
 async def test_a_unicast_discover_and_a_short_one(rig: tuple[EmbeddedSimulator, SimHost]) -> None:
     _, host = rig
     await host.send(3, m.Discover(nonce=1, backoff_ms=50))
-    await host.wait_for(lambda h: isinstance(h.message, m.Announce), timeout_s=5)
+    await host.wait_for(lambda h: isinstance(h.message, m.Announce), timeout_s=scaled(5))
     # A short DISCOVER is ignored (but ACKed on the serial line like any good frame).
     host.seq += 1
     short = frames.AmPacket(
@@ -84,14 +85,14 @@ async def test_a_unicast_discover_and_a_short_one(rig: tuple[EmbeddedSimulator, 
     )
     assert await host.send_frame(frames.HostFrame(seq=host.seq, packet=short)) == 1
     await host.send(2, m.SetPassive(0))
-    await host.wait_for(lambda h: isinstance(h.message, m.Ack) and h.src == 2, timeout_s=5)
+    await host.wait_for(lambda h: isinstance(h.message, m.Ack) and h.src == 2, timeout_s=scaled(5))
     assert [h.src for h in host.of(m.Announce)] == [3]
 
 
 async def test_configure_acks_and_its_bad_arguments(rig: tuple[EmbeddedSimulator, SimHost]) -> None:
     _, host = rig
     await host.send(BCAST, m.Configure(tx_power=0x80, channel=0, poll_interval_ms=100, reply_timeout_ms=50))
-    await host.wait_for(lambda h: isinstance(h.message, m.Ack), timeout_s=5, count=5)
+    await host.wait_for(lambda h: isinstance(h.message, m.Ack), timeout_s=scaled(5), count=5)
     got = acks(host, m.AmType.CONFIGURE)
     assert [(a.round, a.status) for a in got] == [(0, 0)] * 5
     for bad in (
@@ -100,7 +101,7 @@ async def test_configure_acks_and_its_bad_arguments(rig: tuple[EmbeddedSimulator
     ):
         await host.send(2, bad)
     await host.send(2, m.Configure(tx_power=0x80, channel=1, poll_interval_ms=100, reply_timeout_ms=50))
-    await host.wait_for(lambda h: isinstance(h.message, m.Ack) and h.src == 2, timeout_s=5, count=4)
+    await host.wait_for(lambda h: isinstance(h.message, m.Ack) and h.src == 2, timeout_s=scaled(5), count=4)
     assert [a.status for a in acks(host, m.AmType.CONFIGURE, 2)] == [0, 2, 2, 0]
 
 
@@ -110,7 +111,9 @@ async def test_short_payloads_of_acked_commands_get_status_2(rig: tuple[Embedded
         host.seq += 1
         pkt = frames.AmPacket(dest=4, src=0, group=frames.DEFAULT_GROUP, am_type=am_type, payload=b"\x00")
         await host.send_frame(frames.HostFrame(seq=host.seq, packet=pkt))
-    heard = await host.wait_for(lambda h: isinstance(h.message, m.Ack) and h.src == 4, timeout_s=5, count=3)
+    heard = await host.wait_for(
+        lambda h: isinstance(h.message, m.Ack) and h.src == 4, timeout_s=scaled(5), count=3
+    )
     acks = [h.message for h in heard if isinstance(h.message, m.Ack)]
     assert [(a.acked_type, a.status) for a in acks] == [
         (m.AmType.CONFIGURE, 2),
@@ -158,7 +161,7 @@ async def test_set_active_bad_arguments(rig: tuple[EmbeddedSimulator, SimHost]) 
         m.SetActive(round=4, polls=5, first=5, last=1, give_up=0),
     ):
         await host.send(3, cmd)
-    await host.wait_for(lambda h: isinstance(h.message, m.Ack) and h.src == 3, timeout_s=5, count=3)
+    await host.wait_for(lambda h: isinstance(h.message, m.Ack) and h.src == 3, timeout_s=scaled(5), count=3)
     assert [a.status for a in acks(host, m.AmType.SET_ACTIVE, 3)] == [2, 2, 2]
 
 
@@ -168,13 +171,13 @@ async def test_resend_while_running_busy_and_after_done(rig: tuple[EmbeddedSimul
     await host.send(4, cmd)
     await host.send(4, cmd)  # a resend: ACK 0, the sweep goes on
     await host.send(4, m.SetActive(round=21, polls=10, first=1, last=5, give_up=0))  # busy
-    (first_done,) = await host.wait_for(is_done(4, 20), timeout_s=10)
+    (first_done,) = await host.wait_for(is_done(4, 20), timeout_s=scaled(10))
     assert [a.status for a in acks(host, m.AmType.SET_ACTIVE, 4)] == [0, 0, 1]
     got = reports(host, 4, 20)
     assert [r.report_seq for r in got] == list(range(len(got)))
     # After the sweep: the identical command is a lost ACTIVE_DONE's resend.
     await host.send(4, cmd)
-    again = await host.wait_for(is_done(4, 20), timeout_s=10, count=2)
+    again = await host.wait_for(is_done(4, 20), timeout_s=scaled(10), count=2)
     assert again[1].message == first_done.message
     assert len(reports(host, 4, 20)) == len(got)
     # Any other command starts a new sweep.
@@ -186,10 +189,10 @@ async def test_set_passive_aborts_at_once_and_names_rounds(rig: tuple[EmbeddedSi
     sim, host = rig
     await host.send(5, m.SetPassive(0))  # idle: already passive
     await host.send(5, m.SetActive(round=30, polls=200, first=1, last=5, give_up=0))
-    await host.wait_for(lambda h: isinstance(h.message, m.RssiReport) and h.src == 5, timeout_s=5)
+    await host.wait_for(lambda h: isinstance(h.message, m.RssiReport) and h.src == 5, timeout_s=scaled(5))
     await host.send(5, m.SetPassive(31))  # not the round running
     await host.send(5, m.SetPassive(30))
-    await host.wait_for(lambda h: isinstance(h.message, m.Ack) and h.src == 5, timeout_s=5, count=4)
+    await host.wait_for(lambda h: isinstance(h.message, m.Ack) and h.src == 5, timeout_s=scaled(5), count=4)
     statuses = [a.status for a in acks(host, m.AmType.SET_PASSIVE, 5)]
     assert statuses == [0, 3, 0]
     count = len(reports(host, 5, 30))
@@ -228,7 +231,7 @@ async def test_a_repeated_frame_is_acked_again_but_not_acted_on(
     assert await host.send_frame(frame) == 1  # ACKed again
     # The same bytes under another seq are a new frame.
     assert await host.send_frame(frames.HostFrame(seq=0x78, packet=pkt)) == 1
-    await host.wait_for(lambda h: isinstance(h.message, m.Ack) and h.src == 3, timeout_s=5, count=2)
+    await host.wait_for(lambda h: isinstance(h.message, m.Ack) and h.src == 3, timeout_s=scaled(5), count=2)
     await host.quiet(0.2)
     assert len(acks(host, m.AmType.SET_PASSIVE, 3)) == 2
     assert sim.counters()["repeats"] == 1
@@ -245,7 +248,7 @@ async def test_frames_of_another_group_and_bad_crcs(rig: tuple[EmbeddedSimulator
     host.write_raw(bytes(wire))
     host.write_raw(b"\x01\x02garbage\x7e\x7e")
     await host.send(2, m.SetPassive(0))
-    await host.wait_for(lambda h: isinstance(h.message, m.Ack), timeout_s=5)
+    await host.wait_for(lambda h: isinstance(h.message, m.Ack), timeout_s=scaled(5))
     await host.quiet(0.2)
     assert [h.src for h in host.of(m.Ack)] == [2]
     counters = sim.counters()
@@ -274,13 +277,13 @@ async def test_tcp_like_ser2net() -> None:
         await writer.drain()
         decoder = frames.FrameDecoder()
         got: list[frames.Frame] = []
-        async with asyncio.timeout(5):
+        async with asyncio.timeout(scaled(5)):
             while sum(isinstance(f, frames.MoteFrame) for f in got) < 5:
                 got += decoder.feed(await reader.read(4096))
         assert got[0] == frames.AckFrame(seq=9)
         # A second client is refused while the first is connected.
         r2, w2 = await asyncio.open_connection("127.0.0.1", tcp.port)
-        async with asyncio.timeout(5):
+        async with asyncio.timeout(scaled(5)):
             assert await r2.read(100) == b""
         w2.close()
         writer.close()

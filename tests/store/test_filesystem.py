@@ -13,13 +13,15 @@ from pathlib import Path
 
 import pytest
 
+from tests.timeouts import scaled
+
 _UNSHARE = ["unshare", "--user", "--map-root-user", "--mount"]
 
 
 def _namespaces_work() -> bool:
     if shutil.which("unshare") is None:
         return False
-    probe = subprocess.run([*_UNSHARE, "true"], capture_output=True, check=False, timeout=10)
+    probe = subprocess.run([*_UNSHARE, "true"], capture_output=True, check=False, timeout=scaled(10))
     return probe.returncode == 0
 
 
@@ -36,7 +38,7 @@ def _in_tmpfs(directory: Path, size: str, code: str) -> str:
         capture_output=True,
         text=True,
         check=False,
-        timeout=60,
+        timeout=scaled(60),
     )
     assert done.returncode == 0, done.stderr
     return done.stdout

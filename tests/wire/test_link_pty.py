@@ -19,6 +19,7 @@ from snapd.wire.relay import RelayClient
 from snapd.wire.transport import PortBusy, PortUnavailable
 from tests.fakes.harness import wait_until
 from tests.fakes.pty import PtyRelay
+from tests.timeouts import scaled
 
 
 @pytest.fixture
@@ -82,7 +83,7 @@ async def test_unplug_mid_traffic_then_a_new_pty_behind_the_same_path(pty_relay:
         await asyncio.gather(pending, return_exceptions=True)
         before = list(got)
         pty_relay.plug()
-        await wait_until(lambda: link.state is LinkState.UP, timeout_s=10)
+        await wait_until(lambda: link.state is LinkState.UP, timeout_s=scaled(10))
         for r in range(100, 121):
             pty_relay.relay.emit(3, m.ActiveDone(r, 0, 0, 0))
         await link.send(m.to_packet(m.SetPassive(7), dest=9, src=0))

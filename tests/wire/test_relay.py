@@ -17,6 +17,7 @@ from snapd.wire.relay import AnswerTimeout, RelayClient
 from tests.fakes.harness import FakeOpener, wait_until
 from tests.fakes.relay import FakeRelay
 from tests.fakes.transport import MATRIX, WireProfile
+from tests.timeouts import scaled
 
 OK = m.AckStatus.OK
 
@@ -295,7 +296,7 @@ async def test_commands_do_not_hang_when_the_link_up_task_is_cancelled() -> None
     await client.stop()  # cancels the SET_PASSIVE(0) task before it ever ran
     try:
         # Not listening any more, so no answer comes; but the command is written, not held back.
-        async with asyncio.timeout(5):
+        async with asyncio.timeout(scaled(5)):
             with pytest.raises(AnswerTimeout):
                 await client.set_passive(0, dest=1, timeout_s=0.05)
         assert opener.current.relay.acted == [(1, m.SetPassive(0))]

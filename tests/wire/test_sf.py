@@ -16,6 +16,7 @@ import pytest
 from snapd.wire import frames, sf
 from snapd.wire.link import LinkState, SerialLink
 from snapd.wire.transport import PortUnavailable, open_forwarder
+from tests.timeouts import scaled
 
 PACKET = frames.AmPacket(dest=0, src=3, group=0x22, am_type=0x61, payload=b"\xbe\xef\x01\x01\x0b\xb8\x00\x00")
 # dispatch 00, dest 0000, src 0003, length 08, group 22, type 61, payload
@@ -84,7 +85,7 @@ async def forwarder(greeting: bytes = b"U ") -> AsyncIterator[Forwarder]:
         await server.wait_closed()
 
 
-async def _until(check: object, timeout_s: float = 10.0) -> None:
+async def _until(check: object, timeout_s: float = scaled(10.0)) -> None:
     deadline = asyncio.get_running_loop().time() + timeout_s
     while not check():  # type: ignore[operator]
         if asyncio.get_running_loop().time() > deadline:
@@ -101,7 +102,7 @@ async def test_the_link_speaks_the_serialforwarder_protocol() -> None:
         await link.start(fail_fast=True)
         try:
             await link.wait_up(10)
-            writer = await asyncio.wait_for(fake.clients.get(), 10)
+            writer = await asyncio.wait_for(fake.clients.get(), scaled(10))
             assert fake.hello == b"U "  # the client's half of the version exchange
             # Up: the forwarder's packets reach subscribers, split however TCP splits them.
             writer.write(WIRE[:5])
@@ -114,7 +115,7 @@ async def test_the_link_speaks_the_serialforwarder_protocol() -> None:
             command = frames.AmPacket(
                 dest=0xFFFF, src=0, group=0x22, am_type=0x60, payload=b"\x12\x34\x00\x64"
             )
-            await asyncio.wait_for(link.send(command), 5)
+            await asyncio.wait_for(link.send(command), scaled(5))
             await _until(lambda: len(fake.received) == 1)
             assert fake.received == [sf.encode_packet(command)[1:]]
             counts = link.counters()
@@ -124,7 +125,7 @@ async def test_the_link_speaks_the_serialforwarder_protocol() -> None:
             # The forwarder goes away: the link goes down and comes back when it accepts again.
             writer.close()
             await _until(lambda: link.state is LinkState.DOWN)
-            await asyncio.wait_for(fake.clients.get(), 10)
+            await asyncio.wait_for(fake.clients.get(), scaled(10))
             await link.wait_up(10)
             assert link.counters()["reconnects"] == 1
         finally:

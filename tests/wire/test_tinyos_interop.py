@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 from tinyos3 import tos
 
 from snapd.wire import frames
+from tests.timeouts import scaled
 
 u8 = st.integers(0, 0xFF)
 u16 = st.integers(0, 0xFFFF)
@@ -125,7 +126,7 @@ async def test_tinyos_serial_on_a_real_pty_talks_to_the_fake_relay() -> None:
         got = b""
         decoder = frames.FrameDecoder()
         decoded: list[frames.Frame] = []
-        async with asyncio.timeout(5):
+        async with asyncio.timeout(scaled(5)):
             while not decoded:
                 got = await asyncio.to_thread(os.read, master, 256)
                 decoded = decoder.feed(got)

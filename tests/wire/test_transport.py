@@ -20,6 +20,7 @@ from snapd.wire.transport import (
     open_serial,
     parse_serial_url,
 )
+from tests.timeouts import scaled
 
 
 @pytest.mark.parametrize(
@@ -106,7 +107,7 @@ async def test_pty_round_trip(pty_pair: tuple[int, str]) -> None:
         await conn.write(b"\x7e\x7d\x5e\x7e")
         await asyncio.sleep(0)
         got = b""
-        async with asyncio.timeout(5):
+        async with asyncio.timeout(scaled(5)):
             while len(got) < 4:
                 await asyncio.sleep(0.005)
                 with contextlib.suppress(BlockingIOError):
@@ -172,13 +173,13 @@ async def test_socket_url_round_trip_and_end_of_stream() -> None:
         conn = await open_serial(f"socket://127.0.0.1:{port}")
         try:
             await conn.write(b"abc")
-            assert await asyncio.wait_for(received.get(), 5) == b"abc"
+            assert await asyncio.wait_for(received.get(), scaled(5)) == b"abc"
             got = b""
-            async with asyncio.timeout(5):
+            async with asyncio.timeout(scaled(5)):
                 while len(got) < 6:
                     got += await conn.read()
             assert got == b"\x7e\x43\x11\x8f\x5a\x7e"
-            async with asyncio.timeout(5):
+            async with asyncio.timeout(scaled(5)):
                 with pytest.raises(OSError, match="socket disconnected"):
                     await _read_to_the_end(conn)
         finally:
@@ -210,7 +211,7 @@ async def test_a_cancelled_open_releases_the_port(pty_pair: tuple[int, str]) -> 
     with pytest.raises(asyncio.CancelledError):
         await opening
     # The thread finishes the open after the cancel; the port must be closed again, not leaked.
-    async with asyncio.timeout(5):
+    async with asyncio.timeout(scaled(5)):
         while True:
             try:
                 conn = await open_serial(name)
