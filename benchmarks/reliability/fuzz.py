@@ -7,7 +7,9 @@ inserted and deleted runs, duplicated runs, splices of two inputs, inserted toke
 random bytes now and then. A target passes when
 
 - no exception escapes other than the user-facing error it documents (``allowed``),
-- no input takes longer than ``hang_s`` (an interval timer interrupts it: that is a hang),
+- no input takes longer than ``hang_s`` of CPU time (a profiling interval timer interrupts it:
+  that is a hang; CPU time, so that a busy machine's wait for a core is not counted), nor
+  ``WALL_FACTOR`` times that in wall time (a backstop for an input that blocks),
 - memory stays bounded: memory after the run is within ``memory_slack`` bytes of what it was
   after the first tenth: traced Python memory (tracemalloc) when ``trace_memory``, else the
   process's resident set (cheaper, for the long runs).
@@ -54,6 +56,11 @@ TOKENS = (
 
 class Hang(Exception):
     """An input ran past the per-input time limit."""
+
+
+WALL_FACTOR = 30.0
+"""The wall-time backstop, in multiples of ``hang_s``: a parser spinning burns CPU and trips the
+CPU timer; one blocked (waiting for ever) burns none, and this catches it."""
 
 
 @dataclass
@@ -305,6 +312,7 @@ def fuzz(
     pool = list(target.seeds)
     first = [*target.seeds, *target.once]
     previous = signal.signal(signal.SIGALRM, _on_alarm)
+    previous_prof = signal.signal(signal.SIGPROF, _on_alarm)
     started_tracing = trace_memory and not tracemalloc.is_tracing()
     if started_tracing:
         tracemalloc.start(1)
@@ -329,7 +337,8 @@ def fuzz(
                     # measured, so that it does not count as growth.
                     pool.append(data)
             start = time.monotonic()
-            signal.setitimer(signal.ITIMER_REAL, hang_s)
+            signal.setitimer(signal.ITIMER_PROF, hang_s)
+            signal.setitimer(signal.ITIMER_REAL, hang_s * WALL_FACTOR)
             try:
                 target.run(data)
             except Hang:
@@ -345,13 +354,16 @@ def fuzz(
                         f"{data[:200]!r}: " + "".join(traceback.format_exception_only(type(err), err)).strip()
                     )
             finally:
+                signal.setitimer(signal.ITIMER_PROF, 0)
                 signal.setitimer(signal.ITIMER_REAL, 0)
             result.slowest_s = max(result.slowest_s, time.monotonic() - start)
             result.inputs += 1
         result.traced_end = memory()
     finally:
+        signal.setitimer(signal.ITIMER_PROF, 0)
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, previous)
+        signal.signal(signal.SIGPROF, previous_prof)
         if started_tracing:
             tracemalloc.stop()
     result.wall_s = time.monotonic() - t0

@@ -3,6 +3,7 @@ the documented user-facing error escapes, no input hangs, memory stays bounded."
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Iterator
 
 import pytest
@@ -61,3 +62,22 @@ def test_an_escaping_exception_is_counted() -> None:
     assert result.escapes >= 1
     assert "KeyError" in result.first_escape
     assert result.problems(MEMORY_SLACK)
+
+
+def test_a_spinning_or_blocked_input_is_counted_as_a_hang(monkeypatch: pytest.MonkeyPatch) -> None:
+    # One input spins (the CPU timer stops it), one blocks without using the CPU (the wall-time
+    # backstop does); the others return at once.
+    monkeypatch.setattr(fuzz, "WALL_FACTOR", 2.0)
+
+    def stuck(data: bytes) -> object:
+        if data == b"spin":
+            while True:
+                pass
+        if data == b"block":
+            threading.Event().wait()
+        return None
+
+    target = fuzz.Target("stuck", stuck, (), [b"spin", b"block", b"fine"])
+    result = fuzz.fuzz(target, 3, seed=1, hang_s=0.2, trace_memory=False)
+    assert result.hangs == 2
+    assert result.problems(MEMORY_SLACK) == ["2 inputs hung"]
