@@ -34,7 +34,17 @@ from pydantic import (
 )
 
 from snapd.errors import ConfigError
-from snapd.estimator import Bidirectional, Calibrate, Frame, LocateOptions, Offsets, Shadowing, Solver, Start
+from snapd.estimator import (
+    Bidirectional,
+    Calibrate,
+    ExcessLossMode,
+    Frame,
+    LocateOptions,
+    Offsets,
+    Shadowing,
+    Solver,
+    Start,
+)
 
 ENV_PREFIX = "SNAPD_"
 ENV_SEPARATOR = "__"
@@ -208,6 +218,7 @@ LOCATE_SETTINGS = (
     "offsets",
     "shadowing",
     "calibrate",
+    "excess_loss",
     "huber_k",
     "offset_sigma_db",
     "anchor_sigma_m",
@@ -300,6 +311,7 @@ class EstimatorSettings(_Section):
     offsets: Offsets = LOCATE_DEFAULTS.offsets
     shadowing: Shadowing = LOCATE_DEFAULTS.shadowing
     calibrate: Calibrate = LOCATE_DEFAULTS.calibrate
+    excess_loss: ExcessLossMode = LOCATE_DEFAULTS.excess_loss
     huber_k: HuberK = _spelled_huber_k(LOCATE_DEFAULTS.huber_k)
     offset_sigma_db: PositiveStd = LOCATE_DEFAULTS.offset_sigma_db
     anchor_sigma_m: PositiveStd = LOCATE_DEFAULTS.anchor_sigma_m
@@ -316,6 +328,7 @@ class EstimatorSettings(_Section):
             offsets=self.offsets,
             shadowing=self.shadowing,
             calibrate=self.calibrate,
+            excess_loss=self.excess_loss,
             huber_k=None if self.huber_k == "none" else self.huber_k,
             offset_sigma_db=self.offset_sigma_db,
             anchor_sigma_m=self.anchor_sigma_m,

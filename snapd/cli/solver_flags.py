@@ -25,6 +25,8 @@ HELP = {
     "of the fitted distance or of the received power), auto (distance when it explains the data)",
     "calibrate": "self-calibration of the calibration's a and c with the positions (the handed "
     "calibration as a prior): on, off, or auto (when the data determine them; c only with anchors)",
+    "excess_loss": "the excess-loss mixture for links blocked by walls (they only lose power): on, "
+    "off, or auto (when a likelihood-ratio test says it explains the residuals)",
     "huber_k": 'the Huber threshold on whitened residuals, or "none" for plain least squares',
     "offset_sigma_db": "std (dB) of the robust zero-mean prior on each sensor's offset",
     "anchor_sigma_m": "std (m) of the anchors' position priors",

@@ -25,6 +25,7 @@ from snapd.estimator.model import MeasurementError, Measurements, SampleLike
 from snapd.estimator.options import (
     BIDIRECTIONAL_CHOICES,
     CALIBRATE_CHOICES,
+    EXCESS_LOSS_CHOICES,
     FRAME_CHOICES,
     OFFSET_CHOICES,
     SHADOWING_CHOICES,
@@ -32,6 +33,7 @@ from snapd.estimator.options import (
     START_CHOICES,
     Bidirectional,
     Calibrate,
+    ExcessLossMode,
     Frame,
     LocateOptions,
     Offsets,
@@ -46,6 +48,7 @@ from snapd.estimator.robust import HUBER_K
 __all__ = [
     "BIDIRECTIONAL_CHOICES",
     "CALIBRATE_CHOICES",
+    "EXCESS_LOSS_CHOICES",
     "FRAME_CHOICES",
     "HUBER_K",
     "OFFSET_CHOICES",
@@ -59,6 +62,7 @@ __all__ = [
     "CalibrationFit",
     "ChannelCalibration",
     "Ellipse",
+    "ExcessLossMode",
     "Frame",
     "LocateOptions",
     "MeasurementError",

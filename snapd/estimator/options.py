@@ -16,6 +16,7 @@ Frame = Literal["auto", "relative", "absolute"]
 Offsets = Literal["auto", "on", "off"]
 Shadowing = Literal["auto", "uniform", "distance", "power"]
 Calibrate = Literal["auto", "on", "off"]
+ExcessLossMode = Literal["auto", "on", "off"]
 
 START_CHOICES: tuple[Start, ...] = ("auto", "trilateration", "mds", "mds-map", "smacof", "multi")
 SOLVER_CHOICES: tuple[Solver, ...] = ("ml", "ranges", "gauss-newton")
@@ -24,6 +25,7 @@ FRAME_CHOICES: tuple[Frame, ...] = ("auto", "relative", "absolute")
 OFFSET_CHOICES: tuple[Offsets, ...] = ("auto", "on", "off")
 SHADOWING_CHOICES: tuple[Shadowing, ...] = ("auto", "uniform", "distance", "power")
 CALIBRATE_CHOICES: tuple[Calibrate, ...] = ("auto", "on", "off")
+EXCESS_LOSS_CHOICES: tuple[ExcessLossMode, ...] = ("auto", "on", "off")
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,6 +59,11 @@ class LocateOptions:
         only a), "off" (the default: the handed calibration as it is; its check still warns in
         ``info["warnings"]`` when the data contradict it). "off" by default because "auto" lost
         where the handed calibration was right (docs/benchmarks.md, "Self-calibration")
+    excess_loss : the excess-loss mixture for links blocked by walls (solver "ml";
+        ``snapd.estimator.excess``): each link line of sight (Huber) or blocked (an exponential
+        excess loss on top), the share of blocked links and the excess's scale estimated from the
+        residuals; "auto" (when a likelihood-ratio test says the mixture explains the residuals,
+        else Huber's loss alone), "on" (always estimated and used), "off" (Huber's loss alone)
     huber_k : Huber threshold on whitened residuals; None for plain least squares
     anchor_sigma_m : std of the anchor priors (anchors are priors in the solve, not a transform)
     first_readings : use the mean of only the first k readings of each link for the start (the
@@ -73,6 +80,7 @@ class LocateOptions:
     offsets: Offsets = "auto"
     shadowing: Shadowing = "auto"
     calibrate: Calibrate = "off"
+    excess_loss: ExcessLossMode = "auto"
     offset_sigma_db: float = OFFSET_SIGMA_DB
     huber_k: float | None = HUBER_K
     anchor_sigma_m: float = 0.01
@@ -90,6 +98,7 @@ class LocateOptions:
             ("offsets", self.offsets, OFFSET_CHOICES),
             ("shadowing", self.shadowing, SHADOWING_CHOICES),
             ("calibrate", self.calibrate, CALIBRATE_CHOICES),
+            ("excess_loss", self.excess_loss, EXCESS_LOSS_CHOICES),
         ]
         for name, value, choices in checks:
             if value not in choices:

@@ -14,7 +14,7 @@ import numpy as np
 
 from snapd.estimator import offsets, shadowing, starts
 from snapd.estimator.arrays import unique_ints
-from snapd.estimator.batch import selfcal, solver
+from snapd.estimator.batch import selfcal, solver, walls
 from snapd.estimator.bidirectional import links_for
 from snapd.estimator.calibration import Calibration, units_per_db
 from snapd.estimator.coordinates import procrustes
@@ -204,6 +204,12 @@ def fit(
     )
     best, tried, layouts = _solve_starts(meas, links, problem, calibration, opts, anchor_idx, anchor_xy)
     result = best[1]
+    # Walls: the excess-loss mixture when the residuals call for it (``walls``), a loss lowering
+    # the reading in dBm and raising it in ADC counts.
+    sign = 1.0 if units_per_db(calibration.unit) > 0 else -1.0
+    problem, result, _ = walls.fit(
+        problem, result, layouts, mode=opts.excess_loss, sign=sign, max_iterations=opts.max_iterations
+    )
     # Self-calibration before the offsets' test (a wrong c would otherwise pass for a common
     # offset) and once more on the final model (offsets and shadowing slope settled).
     a0 = calibration.a

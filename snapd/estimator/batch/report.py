@@ -317,6 +317,9 @@ def _solve_info(
         "offsets_diagnostic": fit.diagnostic is not None,
         "shadowing_slope": fit.shadowing_slope,
         "huber_k": p.huber_k,
+        # The excess-loss mixture (walls) when kept: the share of blocked links and the mean
+        # excess loss in units of each link's std (``snapd.estimator.excess``); None: Huber alone.
+        "excess_loss": None if p.excess is None else {"weight": p.excess.weight, "scale": p.excess.scale},
         "cost": res.cost,
         "iterations": res.iterations,
         "converged": res.converged,

@@ -21,6 +21,7 @@ import numpy.typing as npt
 import scipy.sparse as sp
 
 from snapd.estimator.batch.normal_equations import LinearSolver, NormalAssembler, PatternGrew, UpperMatrix
+from snapd.estimator.excess import ExcessLoss, link_cost, link_psi, link_weights
 from snapd.estimator.limits import DENSE_LIMIT
 from snapd.estimator.model import (
     CHANNEL_SHARED,
@@ -52,6 +53,8 @@ class Problem:
     domain : "rss" (maximum likelihood in dB) or "range" (distances, std ``range_sigma``)
     range_sigma : (m,) std of each link's range, m (domain "range" only)
     huber_k : Huber threshold on whitened residuals, None for plain least squares
+    excess : the excess-loss mixture on the links' residuals (``snapd.estimator.excess``: walls
+        that only take power), None for Huber's loss alone
     offsets : estimate per-node transmit and receive offsets (domain "rss" only)
     offset_sigma_db : std of the zero-mean prior on each offset
     offset_huber : robust (Huber) prior on offsets: a few strongly biased sensors, most unbiased
@@ -71,6 +74,7 @@ class Problem:
     domain: Domain = "rss"
     range_sigma: FloatArray | None = None
     huber_k: float | None = HUBER_K
+    excess: ExcessLoss | None = None
     offsets: bool = False
     offset_sigma_db: float = OFFSET_SIGMA_DB
     offset_huber: bool = True
@@ -224,7 +228,7 @@ def total_cost(p: Problem, v: FloatArray) -> float:
     e, _ = link_residuals(p, v)
     pe, _, robust = prior_rows(p, v)
     prior = huber_cost(pe[robust > 0], p.offset_huber_k) + huber_cost(pe[robust == 0], None)
-    return huber_cost(e, p.huber_k) + prior
+    return link_cost(e, p.huber_k, p.excess) + prior
 
 
 def _curvature_blocks(
@@ -324,7 +328,7 @@ def _evaluate(p: Problem, v: FloatArray) -> _Evaluation:
     e, J = link_residuals(p, v)
     pe, PJ, robust = prior_rows(p, v)
     cost = (
-        huber_cost(e, p.huber_k)
+        link_cost(e, p.huber_k, p.excess)
         + huber_cost(pe[robust > 0], p.offset_huber_k)
         + huber_cost(pe[robust == 0], None)
     )
@@ -333,9 +337,9 @@ def _evaluate(p: Problem, v: FloatArray) -> _Evaluation:
 
 def _irls(p: Problem, ev: _Evaluation) -> tuple[FloatArray, FloatArray, FloatArray]:
     """IRLS weights of the links and of the prior rows, and the gradient side ``J' W e``."""
-    w = huber_weights(ev.e, p.huber_k)
+    w = link_weights(ev.e, p.huber_k, p.excess)
     pw = np.where(ev.robust > 0, huber_weights(ev.pe, p.offset_huber_k), 1.0)
-    g = ev.J.T @ (w * ev.e) + ev.PJ.T @ (pw * ev.pe)
+    g = ev.J.T @ link_psi(ev.e, p.huber_k, p.excess) + ev.PJ.T @ (pw * ev.pe)
     return w, pw, np.asarray(g, dtype=np.float64)
 
 
@@ -352,7 +356,7 @@ def _normal(
     ev = _evaluate(p, v)
     A, g = _assemble(p, ev)
     if second_order:
-        A = sp.csr_matrix(A + _curvature(p, v, huber_weights(ev.e, p.huber_k) * ev.e))
+        A = sp.csr_matrix(A + _curvature(p, v, link_psi(ev.e, p.huber_k, p.excess)))
     return A, g, ev.e, ev.cost
 
 
@@ -389,7 +393,7 @@ class _Steps:
     def curvature(self, v: FloatArray, ev: _Evaluation, *, positive: bool = False) -> FloatArray:
         """The curvature term in the pattern; with ``positive`` its positive part (``positive_part``)."""
         p = self._p
-        blocks = _curvature_blocks(p, v, huber_weights(ev.e, p.huber_k) * ev.e)
+        blocks = _curvature_blocks(p, v, link_psi(ev.e, p.huber_k, p.excess))
         return self._assembler.curvature(*(positive_part(*blocks) if positive else blocks))
 
     def solve(self, data: FloatArray, g: FloatArray) -> FloatArray:
