@@ -18,6 +18,7 @@ from snapd.estimator.batch import selfcal, solver, walls
 from snapd.estimator.bidirectional import links_for
 from snapd.estimator.calibration import Calibration, units_per_db
 from snapd.estimator.coordinates import procrustes
+from snapd.estimator.excess import link_weights
 from snapd.estimator.limits import MULTI_START_LIMIT
 from snapd.estimator.model import (
     MIN_DISTANCE_M,
@@ -31,7 +32,6 @@ from snapd.estimator.model import (
     link_channel,
 )
 from snapd.estimator.options import LocateOptions
-from snapd.estimator.robust import huber_weights
 
 # The shadowing slope and the solve are alternated at most this often, until the slope moves by
 # less than SLOPE_TOLERANCE (a few rounds on real data: docs/benchmarks.md).
@@ -336,7 +336,7 @@ def _slope_at(problem: solver.Problem, result: solver.BatchResult, z: FloatArray
     v = _state(problem, result)
     _, J = solver.link_residuals(problem, v)
     _, PJ, _ = solver.prior_rows(problem, v)
-    w = np.sqrt(huber_weights(result.residuals, problem.huber_k))
+    w = np.sqrt(link_weights(result.residuals, problem.huber_k, problem.excess))
     rows_links = J.toarray() * w[:, None]
     rows_prior = PJ.toarray()
     if not problem.offsets:

@@ -32,6 +32,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from snapd.estimator.batch import solver
+from snapd.estimator.excess import link_psi, link_weights
 from snapd.estimator.model import MIN_DISTANCE_M, Channel, FloatArray, distances
 from snapd.estimator.options import Calibrate
 from snapd.estimator.robust import huber_weights
@@ -140,7 +141,8 @@ def _system(p: solver.Problem, result: solver.BatchResult) -> _System:
     v = _state(p, result)
     e, J = solver.link_residuals(p, v)
     pe, PJ, robust = solver.prior_rows(p, v)
-    w = huber_weights(e, p.huber_k)
+    w = link_weights(e, p.huber_k, p.excess)
+    psi = link_psi(e, p.huber_k, p.excess)
     pw = np.where(robust > 0, huber_weights(pe, p.offset_huber_k), 1.0)
     d = np.maximum(distances(result.positions, p.links.tx, p.links.rx), MIN_DISTANCE_M)
     Jt = np.stack([np.log10(d), np.ones_like(d)], axis=1) / p.sigma[:, None]
@@ -150,8 +152,8 @@ def _system(p: solver.Problem, result: solver.BatchResult) -> _System:
     Fst = np.asarray(WJ.T @ Jt)
     Ftt = Jt.T @ (w[:, None] * Jt)
     F = np.block([[Fss, Fst], [Fst.T, Ftt]])
-    gs = np.asarray(J.T @ (w * e) + PJ.T @ (pw * pe)).ravel()
-    g = np.concatenate([gs, Jt.T @ (w * e)])
+    gs = np.asarray(J.T @ psi + PJ.T @ (pw * pe)).ravel()
+    g = np.concatenate([gs, Jt.T @ psi])
     return _System(F, g, p.n_state)
 
 
