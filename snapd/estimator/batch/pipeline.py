@@ -14,7 +14,7 @@ import numpy as np
 
 from snapd.estimator import offsets, shadowing, starts
 from snapd.estimator.arrays import unique_ints
-from snapd.estimator.batch import selfcal, solver, walls
+from snapd.estimator.batch import search, selfcal, solver, walls
 from snapd.estimator.bidirectional import links_for
 from snapd.estimator.calibration import Calibration, units_per_db
 from snapd.estimator.coordinates import procrustes
@@ -237,6 +237,11 @@ def fit(
     enough = links.size >= SLOPE_MIN_LINKS_PER_NODE * active.shape[0] or opts.shadowing != "auto"
     if opts.solver == "ml" and opts.shadowing != "uniform" and enough:
         problem, result, slope = _fit_shadowing_slope(problem, result, calibration, opts)
+        if slope != 0.0 and searches(opts):
+            # The slope reweighs the links: a fold the uniform model kept can now be worth undoing.
+            result = search.relocate(
+                problem, result, active=active, max_iterations=opts.max_iterations
+            ).result
     if cal.refined:
         problem, result, cal = selfcal.refine(problem, result, a0=a0, c0=c0, again=cal, **refine)  # type: ignore[arg-type]
     diagnostic = None
@@ -287,7 +292,20 @@ def _solve_starts(
         if best is None or (math.isfinite(res.cost) and res.cost < best[1].cost):
             best = (name, res)
     assert best is not None
+    if searches(opts):
+        moved = search.relocate(
+            problem, best[1], active=np.flatnonzero(links.degree() > 0), max_iterations=opts.max_iterations
+        )
+        if moved.kept:
+            tried.append((f"{best[0]} + {moved.kept} local moves", moved.result.cost))
+            best = (best[0], moved.result)
     return best, tried, layouts
+
+
+def searches(opts: LocateOptions) -> bool:
+    """Whether the solve adds ``search.relocate``'s local moves: with the multi-start's own starts
+    and Levenberg-Marquardt (a named start or the paper's Gauss-Newton is solved as asked)."""
+    return opts.start in ("auto", "multi") and opts.solver != "gauss-newton"
 
 
 def offsets_diagnostic(
@@ -412,6 +430,9 @@ def _keep_significant_offsets(
         other = solver.levenberg_marquardt(plain, x0, max_iterations=opts.max_iterations)
         if math.isfinite(other.cost) and other.cost < without.cost:
             without = other
+    if searches(opts):
+        active = np.flatnonzero(plain.links.degree() > 0)
+        without = search.relocate(plain, without, active=active, max_iterations=opts.max_iterations).result
     k = offsets.identifiable(problem.n_nodes, bool(problem.links.symmetric.all()))
     if offsets.significant(result.cost, without.cost, k):
         return problem, result
