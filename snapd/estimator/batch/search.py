@@ -24,7 +24,10 @@ from snapd.estimator.batch import solver
 from snapd.estimator.model import MIN_DISTANCE_M, FloatArray, IntArray
 
 # Networks up to this many active nodes get the local moves (docs/benchmarks.md, "Served positions").
-SEARCH_LIMIT = 60
+# At 30 sensors (the suite's simulated channels) they found lower costs that were farther from the
+# truth where the channel departs from the model (antenna #2 1.33 -> 1.62 m anchor-free, heavy
+# tails #2 0.75 -> 0.96 m anchored), so they stop well below that.
+SEARCH_LIMIT = 16
 # Grid points per side over the layout's bounding box (padded by PAD of its size).
 GRID = 41
 PAD = 0.25
