@@ -19,7 +19,11 @@ Scenarios run as the daemon would (``offline`` ones, measurements only, are list
 ``mobile``'s sensors move during a round, which a static score does not describe: skipped).
 
     python -m benchmarks.served [--scenarios office hall ...] [--seeds 1 2 3] [--polls 10]
-        [--time-scale X] [--hall-time-scale X]
+        [--time-scale X] [--hall-time-scale X] [--save-samples DIR]
+
+``--save-samples DIR`` writes each round's samples as ``DIR/SCENARIO-SEED.csv`` (a measurements
+CSV, what ``snapd export`` writes): rounds differ from run to run (the daemon's timing), so a row
+can be studied offline with ``snapd locate`` on its own samples.
 """
 
 from __future__ import annotations
@@ -52,6 +56,7 @@ from snapd.config import EstimatorSettings
 from snapd.estimator import Calibration, Measurements, locate
 from snapd.estimator.coordinates import aligned_rmse
 from snapd.estimator.uncertainty import fisher_information, relative_bound
+from snapd.formats import write_measurements_csv
 from snapd.sim import load_scenario
 from snapd.sim.scenario import builtin_scenarios
 from snapd.store import Store
@@ -150,10 +155,13 @@ def daemon_round(
     return served, calibration, samples, wall
 
 
-def score(scenario: str, seed: int, polls: int, time_scale: float) -> Row:
+def score(scenario: str, seed: int, polls: int, time_scale: float, save: Path | None = None) -> Row:
     sc = load_scenario(scenario)
     with tempfile.TemporaryDirectory(prefix=f"served-{scenario}-") as tmp:
         served, cal, samples, wall = daemon_round(scenario, seed, polls, time_scale, Path(tmp))
+    if save is not None:
+        save.mkdir(parents=True, exist_ok=True)
+        write_measurements_csv(save / f"{scenario}-{seed}.csv", samples)
     truth = sc.truth()
     ids = [int(n["id"]) for n in served["nodes"] if int(n["id"]) in truth]
     index = {k: i for i, k in enumerate(ids)}
@@ -201,6 +209,9 @@ def main(argv: list[str]) -> int:
     parser.add_argument(
         "--hall-time-scale", type=float, default=400.0, help="the hall's (100 sensors; default 400)"
     )
+    parser.add_argument(
+        "--save-samples", type=Path, help="write each round's samples to DIR/SCENARIO-SEED.csv"
+    )
     args = parser.parse_args(argv)
     names = args.scenarios or builtin_scenarios()
     unknown = sorted(set(names) - set(builtin_scenarios()))
@@ -224,7 +235,7 @@ def main(argv: list[str]) -> int:
             continue
         scale = args.hall_time_scale if len(sc.nodes) > 50 else args.time_scale
         for seed in args.seeds:
-            row = score(name, seed, args.polls, scale)
+            row = score(name, seed, args.polls, scale, args.save_samples)
             rows.append(row)
             ratio = row.served_m / row.bound_m
             print(
