@@ -61,8 +61,9 @@ def _node_links(p: solver.Problem, node: int) -> tuple[IntArray, IntArray]:
 
 
 def node_costs(p: solver.Problem, result: solver.BatchResult, node: int, places: FloatArray) -> FloatArray:
-    """The robust cost of ``node``'s own links with the node at each of ``places`` (k, 2) and
-    everything else (positions, offsets) as in ``result``."""
+    """The cost of ``node``'s own links (the solve's loss: Huber, least squares or the excess-loss
+    mixture) with the node at each of ``places`` (k, 2) and everything else (positions, offsets)
+    as in ``result``."""
     sel, other = _node_links(p, node)
     if sel.shape[0] == 0:
         return np.zeros(places.shape[0])
@@ -79,6 +80,8 @@ def node_costs(p: solver.Problem, result: solver.BatchResult, node: int, places:
     d = np.hypot(places[:, None, 0] - far[None, :, 0], places[:, None, 1] - far[None, :, 1])
     pred = c[None, :] + a[None, :] * np.log10(np.maximum(d, MIN_DISTANCE_M))
     e = (links.mean[sel][None, :] - pred) / p.sigma[sel][None, :]
+    if p.excess is not None:  # the walls' excess-loss mixture, when the solve uses it
+        return np.asarray(p.excess.costs(e.ravel()).reshape(e.shape).sum(axis=1), dtype=np.float64)
     k = p.huber_k
     if k is None:
         return np.asarray(0.5 * (e * e).sum(axis=1), dtype=np.float64)

@@ -4,6 +4,7 @@ node cost they rank places by, and where they do not apply."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -11,6 +12,7 @@ from snapd.estimator import Calibration, LocateOptions, locate, starts
 from snapd.estimator.batch import pipeline, search, solver
 from snapd.estimator.bidirectional import links_for
 from snapd.estimator.coordinates import aligned_rmse
+from snapd.estimator.excess import ExcessLoss
 from snapd.estimator.model import Measurements, link_channel
 from snapd.estimator.synthetic import random_layout, simulate
 
@@ -71,8 +73,14 @@ def test_local_moves_unfold_a_network_the_multi_start_leaves_folded() -> None:
 def test_node_costs_are_the_total_cost_change_of_moving_one_node() -> None:
     rng = np.random.default_rng(3)
     _, meas = _folded()
-    for huber_k, offsets in ((1.345, False), (None, False), (1.345, True)):
-        p = _problem(meas, huber_k=huber_k, offsets=offsets)
+    mixture = ExcessLoss(weight=0.2, scale=2.0, k=1.345)
+    for huber_k, offsets, excess in (
+        (1.345, False, None),
+        (None, False, None),
+        (1.345, True, None),
+        (1.345, False, mixture),
+    ):
+        p = replace(_problem(meas, huber_k=huber_k, offsets=offsets), excess=excess)
         res = solver.levenberg_marquardt(p, rng.uniform(0.0, 10.0, (p.n_nodes, 2)), max_iterations=50)
         node = 4
         places = rng.uniform(-2.0, 12.0, (5, 2))
