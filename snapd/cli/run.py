@@ -60,6 +60,11 @@ def overrides(args: argparse.Namespace) -> dict[str, object]:
     given = {
         dotted: getattr(args, name) for name, dotted in mapping.items() if getattr(args, name) is not None
     }
+    for name, value in [("config", args.config), *((n, getattr(args, n)) for n in mapping)]:
+        if isinstance(value, str) and not value.strip():
+            # `--serial "$PTY"` with PTY unset must not quietly become the demo network.
+            flag = "--" + name.replace("_", "-")
+            raise ConfigError(f"{flag}: an empty value; name it or leave the option out")
     return given | solver_flags.overrides(args)
 
 

@@ -31,6 +31,23 @@ def test_a_bad_motecom_is_a_config_error_naming_it() -> None:
         with_motecom(load_settings(None, env={}), {}, None, {"MOTECOM": "network@relay"})
 
 
+@pytest.mark.parametrize("option", ["--serial", "--config", "--state-dir", "--calibration", "--listen"])
+def test_an_empty_option_value_exits_78_naming_it(tmp_path: Path, option: str) -> None:
+    # `snapd run --serial "$PTY"` with PTY unset: an error, not the embedded demo network.
+    done = subprocess.run(
+        [sys.executable, "-m", "snapd.cli", "run", option, ""],
+        cwd=REPO,
+        env={"PATH": "/usr/bin:/bin", **FAST_ENV},
+        capture_output=True,
+        text=True,
+        timeout=scaled(60),
+        check=False,
+    )
+    assert done.returncode == 78, done.stderr
+    assert f"{option}: an empty value; name it or leave the option out" in done.stderr
+    assert "Traceback" not in done.stderr
+
+
 def test_sf_listen_is_refused_off_loopback() -> None:
     with pytest.raises(ConfigError, match=r"serial\.sf_listen: .*0\.0\.0\.0 is not a loopback address"):
         load_settings(None, env={}, overrides={"serial.sf_listen": "0.0.0.0:9002"})
