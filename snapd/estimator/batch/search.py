@@ -161,13 +161,6 @@ def candidates(p: solver.Problem, result: solver.BatchResult, node: int) -> list
     return out
 
 
-def _state(p: solver.Problem, result: solver.BatchResult, positions: FloatArray) -> FloatArray:
-    parts = [positions.reshape(-1)]
-    if p.offsets:
-        parts += [result.tx_offset, result.rx_offset]
-    return np.concatenate(parts)
-
-
 def relocate(
     p: solver.Problem,
     result: solver.BatchResult,
@@ -198,7 +191,7 @@ def relocate(
                 x0[node] = place
                 solves += 1
                 trial = solver.levenberg_marquardt(
-                    p, x0, max_iterations=max_iterations, state=_state(p, best, x0)
+                    p, x0, max_iterations=max_iterations, state=solver.result_state(p, best, x0)
                 )
                 if math.isfinite(trial.cost) and trial.cost < best.cost - MIN_GAIN * max(best.cost, 1.0):
                     best = trial

@@ -367,6 +367,15 @@ def initial_state(p: Problem, positions: FloatArray) -> FloatArray:
     return v
 
 
+def result_state(p: Problem, result: BatchResult, positions: FloatArray | None = None) -> FloatArray:
+    """State vector of a solve's result (a warm start): its offsets when the problem has them,
+    with its own positions or the ``positions`` given."""
+    parts = [(result.positions if positions is None else positions).reshape(-1)]
+    if p.offsets:
+        parts += [result.tx_offset, result.rx_offset]
+    return np.concatenate(parts)
+
+
 class _Steps:
     """The damped normal equations of one problem in a fixed pattern, and their solve."""
 

@@ -27,13 +27,6 @@ WEIGHT_TOLERANCE = 0.01
 SCALE_TOLERANCE = 0.05
 
 
-def _state(problem: solver.Problem, result: solver.BatchResult) -> FloatArray:
-    parts = [result.positions.reshape(-1)]
-    if problem.offsets:
-        parts += [result.tx_offset, result.rx_offset]
-    return np.concatenate(parts)
-
-
 def fit(
     problem: solver.Problem,
     result: solver.BatchResult,
@@ -56,7 +49,7 @@ def fit(
     candidates = [*layouts, _ranges_layout(problem, layouts)]
     p = replace(problem, excess=est.loss)
     best = solver.levenberg_marquardt(
-        p, result.positions, max_iterations=max_iterations, state=_state(p, result)
+        p, result.positions, max_iterations=max_iterations, state=solver.result_state(p, result)
     )
     for x0 in candidates:
         other = solver.levenberg_marquardt(p, x0, max_iterations=max_iterations)
@@ -73,7 +66,7 @@ def fit(
         est = again
         p = replace(problem, excess=est.loss)
         best = solver.levenberg_marquardt(
-            p, best.positions, max_iterations=max_iterations, state=_state(p, best)
+            p, best.positions, max_iterations=max_iterations, state=solver.result_state(p, best)
         )
         if settled:
             break
