@@ -17,7 +17,9 @@ GTSAM's answer, and three diagnostics:
 - the estimator's own bias: the same scale factor for ``--boot`` parametric bootstrap replicates
   (RSSI drawn from snapd's fitted model at its answer, each link's fitted std, seeded),
   re-solved from the answer. A replicate scale near 1 while the truth's is not says the data depart
-  from the model; a bootstrap bias correction cannot remove that.
+  from the model; a bootstrap bias correction cannot remove that;
+- ``debias``: the RMSE of ``locate`` with ``LocateOptions(debias="scale")`` (``batch.debias``:
+  the layout shrunk by its own replicates' scale, 16 replicates seeded by the options' seed).
 
 Data sets: the suite's (``benchmarks.suite``: patwari44, utah-rti28, the simulated departures
 from the model, ``--seeds`` each) against GTSAM LM (range factors, sigma proportional to d, from
@@ -160,6 +162,11 @@ def diagnose(case: Case, anchored: bool, replicates: int) -> dict[str, float | s
         "scale_g": s_g,
         "sim_g": sim_g,
         "boot": bootstrap_scale(fit, scored, replicates, BOOT_SEED) if replicates else math.nan,
+        "debias": rmse(
+            pipeline.fit(
+                meas, case.calibration, anchors, LocateOptions(covariance=False, debias="scale")
+            ).result.positions
+        ),
     }
 
 
@@ -178,9 +185,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(
         f"{'data set':18s} {'frame':5s} | {'snapd':>5s} {'cost':>7s} {'GTSAM':>5s} | {'from GTSAM':>10s} {'cost':>7s}"
         f" {'from truth':>10s} {'cost':>7s} {'verdict':>7s} | {'scale':>5s} {'sim':>5s} {'GTSAM':>5s} {'sim':>5s}"
-        f" | {'boot':>5s}"
+        f" | {'boot':>5s} {'debias':>6s}"
     )
     counts: dict[str, int] = {}
+    sums: dict[str, list[float]] = {}
     for case in cases(args.seeds, args.lab_seeds):
         if args.only and not any(case.name.startswith(o) for o in args.only):
             continue
@@ -189,6 +197,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             frame = "anch" if anchored else "free"
             key = f"{frame} {r['verdict']}"
             counts[key] = counts.get(key, 0) + 1
+            group = f"{frame} {case.name.split(' #')[0]}"
+            for column in ("snapd", "gtsam", "debias"):
+                sums.setdefault(f"{group}|{column}", []).append(float(r[column]))
             print(
                 f"{case.name:18s} {frame:5s} | {r['snapd']:5.2f} {r['cost']:7.2f} {r['gtsam']:5.2f} |"
                 f" {r['from_g']:10.2f} {r['cost_g']:7.2f} {r['from_t']:10.2f} {r['cost_t']:7.2f} {r['verdict']:>7s} |"
@@ -196,6 +207,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                 flush=True,
             )
     print("verdicts: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
+    for group in sorted({k.split("|")[0] for k in sums}):
+        mine, peer, debiased = (np.array(sums[f"{group}|{c}"]) for c in ("snapd", "gtsam", "debias"))
+        print(
+            f"mean {group:22s} snapd {mine.mean():.3f} GTSAM {peer.mean():.3f} debias {debiased.mean():.3f}"
+            f" (better {int((debiased < mine - 1e-3).sum())}, worse {int((debiased > mine + 1e-3).sum())}"
+            f" of {mine.size})"
+        )
     return 0
 
 

@@ -17,6 +17,7 @@ Offsets = Literal["auto", "on", "off"]
 Shadowing = Literal["auto", "uniform", "distance", "power"]
 Calibrate = Literal["auto", "on", "off"]
 ExcessLossMode = Literal["auto", "on", "off"]
+Debias = Literal["scale", "off"]
 
 START_CHOICES: tuple[Start, ...] = ("auto", "trilateration", "mds", "mds-map", "smacof", "multi")
 SOLVER_CHOICES: tuple[Solver, ...] = ("ml", "ranges", "gauss-newton")
@@ -26,6 +27,7 @@ OFFSET_CHOICES: tuple[Offsets, ...] = ("auto", "on", "off")
 SHADOWING_CHOICES: tuple[Shadowing, ...] = ("auto", "uniform", "distance", "power")
 CALIBRATE_CHOICES: tuple[Calibrate, ...] = ("auto", "on", "off")
 EXCESS_LOSS_CHOICES: tuple[ExcessLossMode, ...] = ("auto", "on", "off")
+DEBIAS_CHOICES: tuple[Debias, ...] = ("scale", "off")
 
 
 @dataclass(frozen=True, slots=True)
@@ -81,6 +83,7 @@ class LocateOptions:
     shadowing: Shadowing = "auto"
     calibrate: Calibrate = "off"
     excess_loss: ExcessLossMode = "auto"
+    debias: Debias = "off"
     offset_sigma_db: float = OFFSET_SIGMA_DB
     huber_k: float | None = HUBER_K
     anchor_sigma_m: float = 0.01
@@ -99,6 +102,7 @@ class LocateOptions:
             ("shadowing", self.shadowing, SHADOWING_CHOICES),
             ("calibrate", self.calibrate, CALIBRATE_CHOICES),
             ("excess_loss", self.excess_loss, EXCESS_LOSS_CHOICES),
+            ("debias", self.debias, DEBIAS_CHOICES),
         ]
         for name, value, choices in checks:
             if value not in choices:

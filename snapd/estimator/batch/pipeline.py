@@ -14,7 +14,7 @@ import numpy as np
 
 from snapd.estimator import offsets, shadowing, starts
 from snapd.estimator.arrays import unique_ints
-from snapd.estimator.batch import search, selfcal, solver, walls
+from snapd.estimator.batch import debias, search, selfcal, solver, walls
 from snapd.estimator.bidirectional import links_for
 from snapd.estimator.calibration import Calibration, units_per_db
 from snapd.estimator.coordinates import procrustes
@@ -68,6 +68,10 @@ class Fit:
     calibration: selfcal.Refinement | None = None  # self-calibration (``selfcal``), None: not tried
     # The offsets model solved for the ``biased`` flag only (``DIAGNOSTIC_LIMIT``), or None.
     diagnostic: tuple[solver.Problem, solver.BatchResult] | None = None
+    # ``debias``: the factor the layout's size was corrected by (1.0: left alone) and the
+    # replicates' scale it came from (None: not measured).
+    size_factor: float = 1.0
+    replicate_scale: float | None = None
 
 
 def validate(
@@ -244,11 +248,30 @@ def fit(
             ).result
     if cal.refined:
         problem, result, cal = selfcal.refine(problem, result, a0=a0, c0=c0, again=cal, **refine)  # type: ignore[arg-type]
+    size = debias.Correction(result, 1.0, None)
+    if opts.debias == "scale" and opts.solver == "ml":
+        size = debias.correct(
+            problem, result, active, anchor_idx, seed=opts.seed, max_iterations=opts.max_iterations
+        )
+        result = size.result
     diagnostic = None
     if opts.offsets == "auto" and opts.solver == "ml" and not problem.offsets:
         shift = (cal.da, cal.dc) if cal.refined else (0.0, 0.0)
         diagnostic = offsets_diagnostic(meas, calibration, opts, anchor_idx, anchor_xy, result, active, shift)
-    return Fit(problem, result, best[0], tuple(tried), active, anchor_idx, absolute, slope, cal, diagnostic)
+    return Fit(
+        problem,
+        result,
+        best[0],
+        tuple(tried),
+        active,
+        anchor_idx,
+        absolute,
+        slope,
+        cal,
+        diagnostic,
+        size.factor,
+        size.replicate_scale,
+    )
 
 
 def _solve_starts(

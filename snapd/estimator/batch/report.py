@@ -320,6 +320,10 @@ def _solve_info(
         # The excess-loss mixture (walls) when kept: the share of blocked links and the mean
         # excess loss in units of each link's std (``snapd.estimator.excess``); None: Huber alone.
         "excess_loss": None if p.excess is None else {"weight": p.excess.weight, "scale": p.excess.scale},
+        # ``batch.debias``: the factor the layout's size was shrunk by (1.0: left alone) and the
+        # bootstrap replicates' mean scale it came from (None: not measured).
+        "size_factor": fit.size_factor,
+        "replicate_scale": fit.replicate_scale,
         "cost": res.cost,
         "iterations": res.iterations,
         "converged": res.converged,

@@ -526,6 +526,12 @@ def gauss_newton(p: Problem, positions: FloatArray, *, iterations: int = 20) -> 
     return _result(p, v, cost, it, bool(np.isfinite(cost)))
 
 
+def result_at(p: Problem, v: FloatArray, *, iterations: int, converged: bool) -> BatchResult:
+    """The outcome at the state ``v`` (not necessarily an optimum): its cost, residuals and
+    information, as a solve ending there reports them."""
+    return _result(p, v, total_cost(p, v), iterations, converged)
+
+
 def _result(p: Problem, v: FloatArray, cost: float, iterations: int, converged: bool) -> BatchResult:
     e, J = link_residuals(p, v)
     _, PJ, _ = prior_rows(p, v)
