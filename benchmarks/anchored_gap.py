@@ -203,7 +203,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(
                 f"{case.name:18s} {frame:5s} | {r['snapd']:5.2f} {r['cost']:7.2f} {r['gtsam']:5.2f} |"
                 f" {r['from_g']:10.2f} {r['cost_g']:7.2f} {r['from_t']:10.2f} {r['cost_t']:7.2f} {r['verdict']:>7s} |"
-                f" {r['scale']:5.3f} {r['sim']:5.2f} {r['scale_g']:5.3f} {r['sim_g']:5.2f} | {r['boot']:5.3f}",
+                f" {r['scale']:5.3f} {r['sim']:5.2f} {r['scale_g']:5.3f} {r['sim_g']:5.2f} | {r['boot']:5.3f} {r['debias']:6.2f}",
                 flush=True,
             )
     print("verdicts: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
