@@ -37,6 +37,7 @@ from snapd.errors import ConfigError
 from snapd.estimator import (
     Bidirectional,
     Calibrate,
+    Debias,
     ExcessLossMode,
     Frame,
     LocateOptions,
@@ -219,6 +220,7 @@ LOCATE_SETTINGS = (
     "shadowing",
     "calibrate",
     "excess_loss",
+    "debias",
     "huber_k",
     "offset_sigma_db",
     "anchor_sigma_m",
@@ -312,6 +314,7 @@ class EstimatorSettings(_Section):
     shadowing: Shadowing = LOCATE_DEFAULTS.shadowing
     calibrate: Calibrate = LOCATE_DEFAULTS.calibrate
     excess_loss: ExcessLossMode = LOCATE_DEFAULTS.excess_loss
+    debias: Debias = LOCATE_DEFAULTS.debias
     huber_k: HuberK = _spelled_huber_k(LOCATE_DEFAULTS.huber_k)
     offset_sigma_db: PositiveStd = LOCATE_DEFAULTS.offset_sigma_db
     anchor_sigma_m: PositiveStd = LOCATE_DEFAULTS.anchor_sigma_m
@@ -329,6 +332,7 @@ class EstimatorSettings(_Section):
             shadowing=self.shadowing,
             calibrate=self.calibrate,
             excess_loss=self.excess_loss,
+            debias=self.debias,
             huber_k=None if self.huber_k == "none" else self.huber_k,
             offset_sigma_db=self.offset_sigma_db,
             anchor_sigma_m=self.anchor_sigma_m,

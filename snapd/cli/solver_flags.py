@@ -27,6 +27,8 @@ HELP = {
     "calibration as a prior): on, off, or auto (when the data determine them; c only with anchors)",
     "excess_loss": "the excess-loss mixture for links blocked by walls (they only lose power): on, "
     "off, or auto (when a likelihood-ratio test says it explains the residuals)",
+    "debias": "the layout's size corrected for the likelihood's own spread by a parametric bootstrap "
+    "of the fit (it only shrinks; up to 100 sensors): scale, or off",
     "huber_k": 'the Huber threshold on whitened residuals, or "none" for plain least squares',
     "offset_sigma_db": "std (dB) of the robust zero-mean prior on each sensor's offset",
     "anchor_sigma_m": "std (m) of the anchors' position priors",

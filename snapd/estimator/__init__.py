@@ -25,6 +25,7 @@ from snapd.estimator.model import MeasurementError, Measurements, SampleLike
 from snapd.estimator.options import (
     BIDIRECTIONAL_CHOICES,
     CALIBRATE_CHOICES,
+    DEBIAS_CHOICES,
     EXCESS_LOSS_CHOICES,
     FRAME_CHOICES,
     OFFSET_CHOICES,
@@ -33,6 +34,7 @@ from snapd.estimator.options import (
     START_CHOICES,
     Bidirectional,
     Calibrate,
+    Debias,
     ExcessLossMode,
     Frame,
     LocateOptions,
@@ -48,6 +50,7 @@ from snapd.estimator.robust import HUBER_K
 __all__ = [
     "BIDIRECTIONAL_CHOICES",
     "CALIBRATE_CHOICES",
+    "DEBIAS_CHOICES",
     "EXCESS_LOSS_CHOICES",
     "FRAME_CHOICES",
     "HUBER_K",
@@ -61,6 +64,7 @@ __all__ = [
     "CalibrationError",
     "CalibrationFit",
     "ChannelCalibration",
+    "Debias",
     "Ellipse",
     "ExcessLossMode",
     "Frame",
