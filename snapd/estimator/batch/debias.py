@@ -62,13 +62,6 @@ def similarity_scale(estimate: FloatArray, reference: FloatArray) -> float:
     return float(singular.sum() / norm)
 
 
-def _state(problem: solver.Problem, result: solver.BatchResult, positions: FloatArray) -> FloatArray:
-    parts = [positions.reshape(-1)]
-    if problem.offsets:
-        parts += [result.tx_offset, result.rx_offset]
-    return np.concatenate(parts)
-
-
 def replicate_scale(
     problem: solver.Problem,
     result: solver.BatchResult,
@@ -83,7 +76,7 @@ def replicate_scale(
     offsets = (result.tx_offset, result.rx_offset) if problem.offsets else (None, None)
     predicted = predict_rssi(result.positions, problem.links, problem.channel, *offsets)
     rng = np.random.default_rng(seed)
-    state = _state(problem, result, result.positions)
+    state = solver.result_state(problem, result)
     scales = []
     for _ in range(replicates):
         drawn = predicted + rng.normal(0.0, 1.0, predicted.shape) * problem.sigma
@@ -119,6 +112,6 @@ def correct(
     positions = result.positions.copy()
     centre = positions[moved].mean(axis=0)
     positions[moved] = centre + factor * (positions[moved] - centre)
-    v = _state(problem, result, positions)
+    v = solver.result_state(problem, result, positions)
     out = solver.result_at(problem, v, iterations=result.iterations, converged=result.converged)
     return Correction(out, factor, scale)
