@@ -26,6 +26,35 @@ from snapd.estimator.model import FloatArray, IntArray
 # Up to this many coordinates the down-dates are folded without BLAS (see ``LowRankCovariance``).
 SMALL_FOLD = 256
 
+# LAPACK called directly for the per-report systems (m <= 6): ``numpy.linalg``'s wrappers (type
+# checks, an errstate context) cost 5-6 us a call against about 1 us for the routine, and the
+# recursive update makes about five such calls per report (docs/benchmarks.md, issue 12 item 8).
+_gesv, _potrf, _trtri = sla.lapack.get_lapack_funcs(("gesv", "potrf", "trtri"), (np.zeros((1, 1)),))
+
+
+def _solve_small(S: FloatArray, b: FloatArray) -> FloatArray:
+    """``S^-1 b`` by LU with partial pivoting (LAPACK ``dgesv``, as ``numpy.linalg.solve``)."""
+    _, _, x, info = _gesv(S, b)
+    if info != 0:
+        raise np.linalg.LinAlgError("Singular matrix")
+    return np.asarray(x, dtype=np.float64)
+
+
+def _inv_small(A: FloatArray) -> FloatArray:
+    """``A^-1`` (LAPACK ``dgesv`` against the identity, as ``numpy.linalg.inv``)."""
+    return _solve_small(A, np.eye(A.shape[0]))
+
+
+def _inv_cholesky(S: FloatArray) -> FloatArray:
+    """``L^-1`` for ``S = L L'`` (LAPACK ``dpotrf`` and ``dtrtri``), lower triangular."""
+    L, info = _potrf(S, lower=1, clean=1)
+    if info != 0:
+        raise np.linalg.LinAlgError("Matrix is not positive definite")
+    Linv, info = _trtri(L, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError("Singular matrix")
+    return np.asarray(Linv, dtype=np.float64)
+
 
 def gain(PHt: FloatArray, S: FloatArray) -> FloatArray:
     """Eq. 12, ``K = P H' S^-1``, from ``P H'`` (n, m) and ``S`` (m, m) symmetric positive definite.
@@ -85,9 +114,9 @@ def _iterate(
     the smallest prior std among the touched coordinates. ``H`` and ``S`` are those at the last
     iterate (the model evaluated for the line search is reused as the next linearization).
     """
-    Rinv = np.linalg.inv(R)
+    Rinv = _inv_small(R)
     if rel_tol > 0.0:
-        d = np.diag(Pcc)
+        d = Pcc.diagonal()
         positive = d[d > 0.0]
         if positive.size:
             tol = max(tol, rel_tol * float(np.sqrt(positive.min())))
@@ -104,7 +133,7 @@ def _iterate(
         # (13) S = H P H' + R at the current linearization point
         S = H @ Pcc @ H.T + R
         # (11)-(12) K (z - h(x_i) - H (x - x_i)), with K = P H' S^-1 written as P H' u
-        u = np.linalg.solve(S, z - hx - H @ (x0c - xi))
+        u = _solve_small(S, z - hx - H @ (x0c - xi))
         direction = H.T @ u - w
         if iterations <= 1:
             w = w + direction
@@ -118,7 +147,7 @@ def _iterate(
             if value <= current or t <= 1e-3:
                 break
             t *= 0.5
-        step = float(np.max(np.abs(x_trial - xi))) if w.size else 0.0
+        step = float(np.abs(x_trial - xi).max()) if w.size else 0.0
         w, xi, hx, H, current = trial, x_trial, h_trial, H_trial, value
         if step < tol or it == iterations - 1:
             S = H @ Pcc @ H.T + R
@@ -280,6 +309,6 @@ def update_columns(
     w, Hc, S = _iterate(Pc[cols], x[cols], z, R, model, iterations, tol, rel_tol)
     PHt = Pc @ Hc.T
     # (12) and (14): P - K (P H')' = P - P H' S^-1 (P H')' = P - W W' with W = P H' L^-T, S = L L'
-    P.downdate(PHt @ np.linalg.inv(np.linalg.cholesky(S)).T)
+    P.downdate(PHt @ _inv_cholesky(S).T)
     # (11) x = x + K (z - h(x)) at the last linearization, kept as x + P H' u
     return np.asarray(x + Pc @ w, dtype=np.float64)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import snapd.estimator.recursive.update as U
 from snapd.estimator.recursive.update import (
     SMALL_FOLD,
     LowRankCovariance,
@@ -139,3 +140,59 @@ def test_growing_the_low_rank_covariance_keeps_pending_downdates() -> None:
     grown[n, n], grown[n + 1, n + 1] = 9.0, 4.0
     np.testing.assert_allclose(lazy.dense(), grown, atol=1e-12)
     np.testing.assert_allclose(lazy.columns(np.array([n, 2], dtype=np.intp)), grown[:, [n, 2]], atol=1e-12)
+
+
+def test_the_small_lapack_helpers_equal_numpy_linalg_and_refuse_bad_matrices() -> None:
+    rng = np.random.default_rng(21)
+    for m in range(1, 7):  # one report: up to six link measurements
+        S = _spd(m, rng)
+        b = rng.normal(size=m)
+        np.testing.assert_allclose(U._solve_small(S, b), np.linalg.solve(S, b), rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(U._inv_small(S), np.linalg.inv(S), rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(
+            U._inv_cholesky(S), np.linalg.inv(np.linalg.cholesky(S)), rtol=1e-12, atol=1e-14
+        )
+        assert np.array_equal(np.triu(U._inv_cholesky(S), 1), np.zeros((m, m)))
+    with pytest.raises(np.linalg.LinAlgError):
+        U._solve_small(np.ones((3, 3)), np.ones(3))
+    with pytest.raises(np.linalg.LinAlgError):
+        U._inv_cholesky(np.diag([1.0, -1.0, 2.0]))
+
+
+def test_a_streamed_network_is_unchanged_by_the_direct_lapack_calls(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The whole recursive stream (iterated updates, folds by BLAS) against the numpy.linalg path."""
+    from benchmarks.synthetic import make_network, reports
+    from snapd.estimator import RecursiveEstimator, RecursiveOptions
+
+    net = make_network(160, degree=10.0, seed=4)  # state 320 > SMALL_FOLD: folded by dsyrk
+    rng = np.random.default_rng(4)
+    start = {i: (x + float(rng.normal()), y + float(rng.normal())) for i, (x, y) in net.positions.items()}
+    stream = list(reports(net))[:150]
+
+    def run() -> tuple[np.ndarray, np.ndarray]:
+        opts = RecursiveOptions(relinearize_every=0, max_rank=12)
+        est = RecursiveEstimator.from_start(net.calibration, start, sigma_m=2.0, options=opts)
+        for report in stream:
+            est.update(report)
+        assert est.P is not None
+        return est.x.copy(), est.P.dense()
+
+    x_new, P_new = run()
+    calls = {"solve": 0, "cholesky": 0}
+
+    def solve(S: np.ndarray, b: np.ndarray) -> np.ndarray:
+        calls["solve"] += 1
+        return np.asarray(np.linalg.solve(S, b))
+
+    def inv_cholesky(S: np.ndarray) -> np.ndarray:
+        calls["cholesky"] += 1
+        return np.asarray(np.linalg.inv(np.linalg.cholesky(S)))
+
+    monkeypatch.setattr(U, "_solve_small", solve)
+    monkeypatch.setattr(U, "_inv_small", np.linalg.inv)
+    monkeypatch.setattr(U, "_inv_cholesky", inv_cholesky)
+    x_old, P_old = run()
+    assert calls["cholesky"] >= len(stream) - 10  # the old path ran once per applied report
+    assert calls["solve"] >= calls["cholesky"]
+    np.testing.assert_allclose(x_new, x_old, rtol=0.0, atol=1e-9)
+    np.testing.assert_allclose(P_new, P_old, rtol=0.0, atol=1e-9)
