@@ -27,6 +27,7 @@ from typing import TypeAlias
 
 import numpy as np
 import numpy.typing as npt
+import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
@@ -45,6 +46,8 @@ START_PRIOR_INFLATION = 1e4
 # Gauss-Newton stops when a step gains less than this share of the cost (IRLS converges linearly:
 # 1e-12 ran restarts to their iteration limit for changes far below a millimetre).
 GN_RELATIVE_TOL = 1e-8
+
+_potrf, _potri = sla.lapack.get_lapack_funcs(("potrf", "potri"), (np.zeros((1, 1)),))
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,8 +81,8 @@ class Relinearized:
     Attributes
     ----------
     x : (2n,) positions in state order
-    P : (2n, 2n) their covariance (offsets integrated out; zero rows for fixed coordinates), or
-        None when not asked for
+    P : (2n, 2n) their covariance (offsets integrated out; zero rows for fixed coordinates), F-ordered
+        and written in its lower triangle only (``_spd_inverse``), or None when not asked for
     cost : the robust objective at ``x`` (the batch solve's convention, ``offsets``: ``sum e^2 / 2``
         for least squares), for comparing starts and the likelihood-ratio test on offsets
     tx_offset, rx_offset : (n,) offsets in state order (zero without offsets; equal to each other,
@@ -369,16 +372,22 @@ def _position_covariance(A: Matrix, n2: int, fixed: npt.NDArray[np.bool_]) -> Fl
 
 
 def _spd_inverse(A: FloatArray) -> FloatArray:
-    """Inverse of the (symmetric positive definite) information; pseudo-inverse if singular.
+    """Inverse of the (symmetric positive definite) information, lower triangle only, F-ordered.
 
-    numpy's LU inverse: scipy's LAPACK potri pays its BLAS threads' start-up on small matrices and
-    is slower than numpy's inverse on large ones whenever the machine is loaded (docs/benchmarks.md). Returned F-ordered (the
-    transpose of the symmetric C-ordered inverse, no copy) for ``LowRankCovariance``, which reads
-    its lower triangle only: no symmetrizing pass is needed.
+    By Cholesky (LAPACK ``dpotrf`` and ``dpotri``): about n³ flops against the LU inverse's 2n³, and
+    3x faster with one BLAS thread at n = 2000 (0.29-0.34 s against 0.86-0.91 s, docs/benchmarks.md,
+    issue 12 item 8). Only the lower triangle is written (the upper one holds ``A``'s):
+    ``LowRankCovariance`` reads no other. An information that is not positive definite in floating
+    point falls back to numpy's LU inverse, and a singular one to the pseudo-inverse.
     """
+    L, info = _potrf(A, lower=1, clean=0, overwrite_a=0)
+    if info == 0:
+        inv, info = _potri(L, lower=1, overwrite_c=1)
+        if info == 0:
+            return np.asarray(inv, dtype=np.float64)
     try:
-        inv = np.linalg.inv(A)
+        full = np.linalg.inv(A)
     except np.linalg.LinAlgError:
-        inv = np.linalg.pinv(A)
-        inv = 0.5 * (inv + inv.T)
-    return np.asarray(inv.T, dtype=np.float64)
+        full = np.linalg.pinv(A)
+        full = 0.5 * (full + full.T)
+    return np.asarray(full.T, dtype=np.float64)
