@@ -443,18 +443,29 @@ def rss_links(
     ``a``, ``c`` (m,) and, when given, the offsets' sum ``o`` (m,) on each link.
 
     The one RSS model: the batch solve, the paper's Gauss-Newton, the recursive update and its
-    relinearization all evaluate their residuals and Jacobians here.
+    relinearization all evaluate their residuals and Jacobians here (the recursive update through
+    ``rss_terms``, its arithmetic with the per-link constants worked out once per report).
     """
-    diff = p_tx - p_rx
+    h, d_tx = rss_terms(p_tx - p_rx, 0.5 * a, a / LN10, c)
+    if offset is not None:
+        h = h + offset
+    return RssLinks(np.asarray(h, dtype=np.float64), np.asarray(d_tx, dtype=np.float64))
+
+
+def rss_terms(
+    diff: FloatArray, half_a: FloatArray, a_ln10: FloatArray, c: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """``rss_links`` without offsets from ``diff = p_tx - p_rx`` (m, 2) and the constants ``0.5 a``
+    and ``a / ln 10``: ``(h, d_tx)``, the same operations in the same order (the same bits), for a
+    caller that evaluates the same few links many times (the recursive update, about four times per
+    report, where each numpy call costs more than its arithmetic)."""
     d2 = np.einsum("ij,ij->i", diff, diff)
     clipped = d2 < MIN_DISTANCE_M**2
     d2c = np.where(clipped, MIN_DISTANCE_M**2, d2)
     # log10 d = log10(d²) / 2: no square root per link.
-    h = c + 0.5 * a * np.log10(d2c)
-    if offset is not None:
-        h = h + offset
-    d_tx = diff * np.where(clipped, 0.0, a / LN10 / d2c)[:, None]
-    return RssLinks(np.asarray(h, dtype=np.float64), np.asarray(d_tx, dtype=np.float64))
+    h: FloatArray = c + half_a * np.log10(d2c)
+    d_tx: FloatArray = diff * np.where(clipped, 0.0, a_ln10 / d2c)[:, None]
+    return h, d_tx
 
 
 def link_model(

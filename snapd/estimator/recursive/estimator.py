@@ -49,7 +49,7 @@ from snapd.estimator import offsets
 from snapd.estimator.calibration import Calibration, units_per_db
 from snapd.estimator.coordinates import procrustes, relative_frame
 from snapd.estimator.limits import MULTI_START_LIMIT
-from snapd.estimator.model import FloatArray, MeasurementError, SampleLike, rss_links
+from snapd.estimator.model import LN10, FloatArray, MeasurementError, SampleLike, rss_terms
 from snapd.estimator.offsets import OFFSET_SIGMA_DB
 from snapd.estimator.recursive.links import (
     LinkBook,
@@ -78,6 +78,8 @@ ITERATION_TOL_M = 1e-4
 # ... or once it moves none by more than this fraction of the tightest touched coordinate's prior std
 # (a twentieth of the uncertainty: further iterations change nothing the covariance could tell).
 ITERATION_REL_TOL = 0.05
+# The signs of a link's gradient at its transmitter and its receiver (``_link_model``).
+_TX_RX_SIGN = np.array([1.0, -1.0]).reshape(2, 1, 1)
 # Below this flatness (smallest / largest spread) a start or a set of peers counts as collinear.
 FLAT_LIMIT = 0.05
 Relinearize = Literal["never", "ekf", "iterated"]
@@ -324,19 +326,23 @@ class RecursiveEstimator:
         lv = np.array([local[self.index[key[1]]] for key in keys], dtype=np.intp)
         ch = np.array([self.channel(key) for key in keys], dtype=np.float64).reshape(-1, 2)
         a, c = ch[:, 0], ch[:, 1]
+        half_a, a_ln10 = 0.5 * a, a / LN10  # rss_links' per-link constants, once per report
         m, width = len(keys), 2 * len(nodes)
-        # Where each link's four derivatives (x and y of its ends) go in the flattened (m, width)
-        # Jacobian, worked out once: the iterated update evaluates the model about four times.
-        row = np.arange(m) * width
-        at = np.concatenate([row + 2 * lu, row + 2 * lu + 1, row + 2 * lv, row + 2 * lv + 1])
+        # The x and y columns of each link's ends, and where their four derivatives go in the
+        # flattened (m, width) Jacobian, worked out once: the iterated update evaluates the model
+        # about four times. ``at[0]`` (m, 2) are the transmitter's, ``at[1]`` the receiver's.
+        xy = np.arange(2)
+        tx_cols, rx_cols = 2 * lu[:, None] + xy, 2 * lv[:, None] + xy
+        at = np.empty((2, m, 2), dtype=np.intp)
+        at[0] = tx_cols
+        at[1] = rx_cols
+        at += (np.arange(m) * width)[:, None]
 
         def model(xc: FloatArray) -> tuple[FloatArray, FloatArray]:
-            pos = xc.reshape(-1, 2)
-            ev = rss_links(pos[lu], pos[lv], a, c)
-            g = ev.d_tx.T  # (2, m): d/dx, d/dy at the transmitter; the receiver's are negated
-            H = np.zeros(m * width)
-            H[at] = np.concatenate([g.reshape(-1), -g.reshape(-1)])
-            return ev.predicted, H.reshape(m, width)
+            h, d_tx = rss_terms(xc[tx_cols] - xc[rx_cols], half_a, a_ln10, c)
+            H = np.zeros((m, width))
+            H.reshape(-1)[at] = d_tx * _TX_RX_SIGN  # (2, m, 2): the receiver's are negated
+            return h, H
 
         return model
 
@@ -358,7 +364,7 @@ class RecursiveEstimator:
             return
         keys = [r[0] for r in rows]
         z = np.array([r[1] for r in rows])
-        R = np.diag([r[2] for r in rows])
+        R = np.array([r[2] for r in rows])  # the diagonal of R: independent links
         nodes = sorted({self.index[i] for key in keys for i in key})
         cols = np.array([2 * k + a for k in nodes for a in (0, 1)], dtype=np.intp)
         mode = self.options.relinearize

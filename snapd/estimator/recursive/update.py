@@ -30,6 +30,7 @@ SMALL_FOLD = 256
 # checks, an errstate context) cost 5-6 us a call against about 1 us for the routine, and the
 # recursive update makes about five such calls per report (docs/benchmarks.md, issue 12 item 8).
 _gesv, _potrf, _trtri = sla.lapack.get_lapack_funcs(("gesv", "potrf", "trtri"), (np.zeros((1, 1)),))
+(_gemm,) = sla.blas.get_blas_funcs(("gemm",), (np.zeros((1, 1)),))
 
 
 def _solve_small(S: FloatArray, b: FloatArray) -> FloatArray:
@@ -112,45 +113,59 @@ def _iterate(
     (a damped iterated EKF: plain Gauss-Newton oscillates on a range far from the prior). The loop
     stops once a step moves no coordinate by more than ``tol``, or by more than ``rel_tol`` times
     the smallest prior std among the touched coordinates. ``H`` and ``S`` are those at the last
-    iterate (the model evaluated for the line search is reused as the next linearization).
+    iterate (the model evaluated for the line search is reused as the next linearization). ``R``
+    is the (m, m) measurement covariance or, for independent measurements, its diagonal (m,).
     """
-    Rinv = _inv_small(R)
+    diagonal = R.ndim == 1
+    Rinv = 1.0 / R if diagonal else _inv_small(R)
     if rel_tol > 0.0:
         d = Pcc.diagonal()
         positive = d[d > 0.0]
         if positive.size:
-            tol = max(tol, rel_tol * float(np.sqrt(positive.min())))
+            tol = max(tol, rel_tol * float(np.sqrt(np.minimum.reduce(positive))))
 
-    def cost(wv: FloatArray, h: FloatArray) -> float:
+    # ``ndarray.dot`` rather than ``@`` throughout: on these tiny operands the matmul ufunc's
+    # dispatch costs about twice the product (docs/benchmarks.md, issue 12 item 8).
+    def cost(wv: FloatArray, Pw: FloatArray, h: FloatArray) -> float:
+        """The MAP cost at ``x + P w`` given ``Pw = P[cols, cols] w`` (computed for the iterate)."""
         r = z - h
-        return float(wv @ Pcc @ wv + r @ Rinv @ r)
+        return float(wv.dot(Pw) + ((r * Rinv).dot(r) if diagonal else r.dot(Rinv).dot(r)))
+
+    def innovation_cov(H: FloatArray) -> FloatArray:
+        """(13) ``S = H P H' + R``."""
+        S: FloatArray = H.dot(Pcc).dot(H.T)
+        if diagonal:
+            S.ravel()[:: S.shape[0] + 1] += R
+            return S
+        return np.asarray(S + R, dtype=np.float64)
 
     w = np.zeros(x0c.shape[0])
     xi = x0c
     hx, H = model(xi)
-    current = cost(w, hx)
+    current = cost(w, w, hx)
     for it in range(max(iterations, 1)):
         # (13) S = H P H' + R at the current linearization point
-        S = H @ Pcc @ H.T + R
+        S = innovation_cov(H)
         # (11)-(12) K (z - h(x_i) - H (x - x_i)), with K = P H' S^-1 written as P H' u
-        u = _solve_small(S, z - hx - H @ (x0c - xi))
-        direction = H.T @ u - w
+        u = _solve_small(S, z - hx - H.dot(x0c - xi))
+        direction = u.dot(H) - w
         if iterations <= 1:
             w = w + direction
             break
         t = 1.0
         while True:
             trial = w + t * direction
-            x_trial = x0c + Pcc @ trial
+            Pw = Pcc.dot(trial)
+            x_trial = x0c + Pw
             h_trial, H_trial = model(x_trial)
-            value = cost(trial, h_trial)
+            value = cost(trial, Pw, h_trial)
             if value <= current or t <= 1e-3:
                 break
             t *= 0.5
-        step = float(np.abs(x_trial - xi).max()) if w.size else 0.0
+        step = float(np.maximum.reduce(np.abs(x_trial - xi))) if w.size else 0.0
         w, xi, hx, H, current = trial, x_trial, h_trial, H_trial, value
         if step < tol or it == iterations - 1:
-            S = H @ Pcc @ H.T + R
+            S = innovation_cov(H)
             break
     return w, H, S
 
@@ -204,19 +219,57 @@ class LowRankCovariance:
         return int(self.base.shape[0])
 
     def _base_columns(self, idx: IntArray) -> FloatArray:
-        """``base[:, idx]`` read from the lower triangle (rows above ``j`` come from row ``j``)."""
-        out = np.empty((self.size, idx.shape[0]))
-        for c, j in enumerate(idx.tolist()):
-            out[j:, c] = self.base[j:, j]
-            out[:j, c] = self.base[j, :j]
+        """``base[:, idx]`` read from the lower triangle (rows above ``j`` come from row ``j``), F-ordered.
+
+        A sensor's two coordinates (``2k``, ``2k + 1`` side by side in ``idx``, as the recursive
+        estimator asks for them) are read together: their rows above the diagonal share every
+        cache line, so the strided half of the read touches each line once instead of twice.
+        """
+        base = self.base
+        out = np.empty((self.size, idx.shape[0]), order="F")
+        cols = idx.tolist()
+        c, last = 0, len(cols) - 1
+        while c <= last:
+            j = cols[c]
+            if c < last and cols[c + 1] == j + 1 and j % 2 == 0:
+                out[j:, c : c + 2] = base[j:, j : j + 2]
+                out[:j, c : c + 2] = base[j : j + 2, :j].T
+                out[j, c + 1] = base[j + 1, j]  # base[j, j + 1] is above the diagonal (stale)
+                c += 2
+                continue
+            out[j:, c] = base[j:, j]
+            out[:j, c] = base[j, :j]
+            c += 1
         return out
 
     def columns(self, idx: IntArray) -> FloatArray:
+        """``P[:, idx]`` (F-ordered): the lower triangle's columns less the pending factor's part,
+        which one BLAS ``dgemm`` subtracts in place (no temporary of the (n, k) product)."""
         cols = self._base_columns(idx)
         if self._rank:
             W = self._W[:, : self._rank]
-            cols -= W @ W[idx].T
-        return cols
+            cols = _gemm(-1.0, W, W[idx], beta=1.0, c=cols, trans_b=1, overwrite_c=1)
+        return np.asarray(cols, dtype=np.float64)
+
+    def column_parts(self, idx: IntArray) -> tuple[FloatArray, FloatArray]:
+        """``base[:, idx]`` and the pending factor's rows ``W[idx]``: ``P[:, idx] = base[:, idx] -
+        W W[idx]'``, for ``block_of`` and ``columns_dot``, which never form ``P[:, idx]``."""
+        return self._base_columns(idx), self._W[idx, : self._rank]
+
+    def block_of(self, idx: IntArray, parts: tuple[FloatArray, FloatArray]) -> FloatArray:
+        """``P[idx][:, idx]`` from ``column_parts(idx)``."""
+        base_cols, W_idx = parts
+        return np.asarray(base_cols[idx] - W_idx.dot(W_idx.T), dtype=np.float64)
+
+    def columns_dot(self, parts: tuple[FloatArray, FloatArray], B: FloatArray) -> FloatArray:
+        """``P[:, idx] B`` from ``column_parts(idx)``: ``base[:, idx] B - W (W[idx]' B)``, whose
+        product with the factor has B's few columns (one per measurement, and the step) instead of
+        ``idx``'s eight (half the flops and no (n, k) temporary)."""
+        base_cols, W_idx = parts
+        out: FloatArray = base_cols.dot(B)
+        if self._rank:
+            out -= self._W[:, : self._rank].dot(W_idx.T.dot(B))
+        return out
 
     def block(self, idx: IntArray) -> FloatArray:
         """``P[idx][:, idx]``."""
@@ -303,12 +356,18 @@ def update_columns(
     ``model(x_cols)`` takes the state restricted to ``cols`` and returns ``(h, H_cols)`` with
     ``H_cols`` of shape (m, len(cols)). Returns the new ``x``. With ``iterations=1`` this is
     exactly ``update`` (eq. 11-14) at the current state; ``tol`` and ``rel_tol`` as in
-    ``iterated_update``'s loop (an absolute step, and a fraction of the smallest prior std).
+    ``iterated_update``'s loop (an absolute step, and a fraction of the smallest prior std). ``R``
+    is (m, m), or its diagonal (m,) for independent measurements (the recursive estimator's links).
     """
-    Pc = P.columns(cols)  # P[:, cols], (n, k)
-    w, Hc, S = _iterate(Pc[cols], x[cols], z, R, model, iterations, tol, rel_tol)
-    PHt = Pc @ Hc.T
-    # (12) and (14): P - K (P H')' = P - P H' S^-1 (P H')' = P - W W' with W = P H' L^-T, S = L L'
-    P.downdate(PHt @ _inv_cholesky(S).T)
-    # (11) x = x + K (z - h(x)) at the last linearization, kept as x + P H' u
-    return np.asarray(x + Pc @ w, dtype=np.float64)
+    parts = P.column_parts(cols)  # P[:, cols] = base[:, cols] - W W[cols]', not formed
+    w, Hc, S = _iterate(P.block_of(cols, parts), x[cols], z, R, model, iterations, tol, rel_tol)
+    m = Hc.shape[0]
+    # (12) and (14): P - K (P H')' = P - P H' S^-1 (P H')' = P - W W' with W = P H' L^-T, S = L L';
+    # (11) x = x + K (z - h(x)) at the last linearization, kept as x + P H' u = x + P[:, cols] w.
+    # Both from one product with P[:, cols]: W = P[:, cols] (H' L^-T) and the step P[:, cols] w.
+    B = np.empty((cols.shape[0], m + 1))
+    B[:, :m] = Hc.T.dot(_inv_cholesky(S).T)
+    B[:, m] = w
+    PB = P.columns_dot(parts, B)
+    P.downdate(PB[:, :m])
+    return np.asarray(x + PB[:, m], dtype=np.float64)

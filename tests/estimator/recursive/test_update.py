@@ -196,3 +196,72 @@ def test_a_streamed_network_is_unchanged_by_the_direct_lapack_calls(monkeypatch:
     assert calls["solve"] >= calls["cholesky"]
     np.testing.assert_allclose(x_new, x_old, rtol=0.0, atol=1e-9)
     np.testing.assert_allclose(P_new, P_old, rtol=0.0, atol=1e-9)
+
+
+def test_a_streamed_network_equals_the_path_before_the_speed_work(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The faster per-report path (pairs of columns read together, one product for the down-date
+    and the step, ``dot`` on the small systems, a diagonal ``R``, the link model's Jacobian in one
+    scatter) against the code before it (``reference``) on one stream, within 1e-9; then the
+    covariance rebuilt by Cholesky against the LU inverse from the same state.
+
+    (A relinearization's mean is not compared across the two paths: its Gauss-Newton stopping rule
+    turns differences of 1e-14 in its input into about 1e-7 m.)"""
+    import copy
+
+    import snapd.estimator.recursive.estimator as E
+    import snapd.estimator.recursive.relinearize as RL
+    from benchmarks.synthetic import make_network, reports
+    from snapd.estimator import RecursiveEstimator, RecursiveOptions
+    from tests.estimator.recursive import reference
+
+    net = make_network(160, degree=10.0, seed=5)  # state 320 > SMALL_FOLD: folded by dsyrk
+    rng = np.random.default_rng(5)
+    start = {i: (x + float(rng.normal()), y + float(rng.normal())) for i, (x, y) in net.positions.items()}
+    stream = list(reports(net))[:300]
+
+    def run() -> RecursiveEstimator:
+        opts = RecursiveOptions(relinearize_every=0, max_rank=12)
+        est = RecursiveEstimator.from_start(net.calibration, start, sigma_m=2.0, options=opts)
+        for report in stream:
+            est.update(report)
+        return est
+
+    new = run()
+    with monkeypatch.context() as patch:
+        patch.setattr(E, "LowRankCovariance", reference.LowRankCovariance)
+        patch.setattr(E, "update_columns", reference.update_columns)
+        patch.setattr(E.RecursiveEstimator, "_link_model", reference.link_model)
+        old = run()
+    assert new.P is not None
+    assert old.P is not None
+    assert type(old.P).__module__ == reference.__name__  # the old class ran
+    np.testing.assert_allclose(new.x, old.x, rtol=0.0, atol=1e-9)
+    np.testing.assert_allclose(new.P.dense(), old.P.dense(), rtol=0.0, atol=1e-9)
+    np.testing.assert_allclose(new.P.node_blocks(), old.P.node_blocks(), rtol=0.0, atol=1e-9)
+
+    lu = copy.deepcopy(new)
+    new.relinearize(restart=False, covariance=True)
+    monkeypatch.setattr(RL, "_spd_inverse", reference._spd_inverse)
+    lu.relinearize(restart=False, covariance=True)
+    assert new.P is not None
+    assert lu.P is not None
+    assert np.array_equal(new.x, lu.x)
+    # Two inverses of an ill-conditioned information (the start priors weakened 10^4 times: entries
+    # up to about 530 m^2) agree to the rounding of either: about 4e-12 of the largest entry.
+    scale = float(np.abs(lu.P.dense()).max())
+    np.testing.assert_allclose(new.P.dense(), lu.P.dense(), rtol=0.0, atol=1e-10 * scale)
+    np.testing.assert_allclose(new.P.node_blocks(), lu.P.node_blocks(), rtol=0.0, atol=1e-10 * scale)
+
+
+def test_the_paired_column_read_equals_the_lower_triangle() -> None:
+    """``_base_columns`` reads a sensor's two columns together: the same numbers as one at a time,
+    for pairs, lone columns and odd starts, from a base whose upper triangle is garbage."""
+    rng = np.random.default_rng(8)
+    n = 40
+    S = _spd(n, rng)
+    base = np.tril(S) + np.triu(rng.normal(size=(n, n)), 1)  # the upper triangle stale
+    lazy = LowRankCovariance(S)
+    lazy.base = np.asfortranarray(base)
+    for idx in ([0, 1, 6, 7, 38, 39], [3, 4], [5, 12, 13, 20], [39], [0, 2, 3, 30, 31]):
+        cols = np.array(idx, dtype=np.intp)
+        np.testing.assert_array_equal(lazy._base_columns(cols), S[:, cols])
