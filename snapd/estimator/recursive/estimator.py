@@ -321,22 +321,24 @@ class RecursiveEstimator:
     ) -> Callable[[FloatArray], tuple[FloatArray, FloatArray]]:
         """Eq. 1 and its Jacobian for these links (``model.rss_links``), as a function of the state
         restricted to the columns of ``nodes`` (state indices, two columns each), dense."""
-        local = {k: i for i, k in enumerate(nodes)}
-        lu = np.array([local[self.index[key[0]]] for key in keys], dtype=np.intp)
-        lv = np.array([local[self.index[key[1]]] for key in keys], dtype=np.intp)
+        local = {k: 2 * i for i, k in enumerate(nodes)}
+        m, width = len(keys), 2 * len(nodes)
+        # The x and y columns of each link's ends in the restricted state (``ends[0]`` (m, 2) the
+        # transmitter's, ``ends[1]`` the receiver's), and where their four derivatives go in the
+        # flattened (m, width) Jacobian, worked out once (a handful of ints, built as lists: the
+        # iterated update evaluates the model about four times, each numpy call costs ~1 us).
+        ends_list = [
+            [[local[self.index[key[e]]], local[self.index[key[e]]] + 1] for key in keys] for e in (0, 1)
+        ]
+        ends = np.array(ends_list, dtype=np.intp)
+        at = np.array(
+            [[[r * width + u, r * width + u + 1] for r, (u, _) in enumerate(side)] for side in ends_list],
+            dtype=np.intp,
+        )
+        tx_cols, rx_cols = ends[0], ends[1]
         ch = np.array([self.channel(key) for key in keys], dtype=np.float64).reshape(-1, 2)
         a, c = ch[:, 0], ch[:, 1]
         half_a, a_ln10 = 0.5 * a, a / LN10  # rss_links' per-link constants, once per report
-        m, width = len(keys), 2 * len(nodes)
-        # The x and y columns of each link's ends, and where their four derivatives go in the
-        # flattened (m, width) Jacobian, worked out once: the iterated update evaluates the model
-        # about four times. ``at[0]`` (m, 2) are the transmitter's, ``at[1]`` the receiver's.
-        xy = np.arange(2)
-        tx_cols, rx_cols = 2 * lu[:, None] + xy, 2 * lv[:, None] + xy
-        at = np.empty((2, m, 2), dtype=np.intp)
-        at[0] = tx_cols
-        at[1] = rx_cols
-        at += (np.arange(m) * width)[:, None]
 
         def model(xc: FloatArray) -> tuple[FloatArray, FloatArray]:
             h, d_tx = rss_terms(xc[tx_cols] - xc[rx_cols], half_a, a_ln10, c)

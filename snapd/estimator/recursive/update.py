@@ -146,15 +146,16 @@ def _iterate(
     for it in range(max(iterations, 1)):
         # (13) S = H P H' + R at the current linearization point
         S = innovation_cov(H)
-        # (11)-(12) K (z - h(x_i) - H (x - x_i)), with K = P H' S^-1 written as P H' u
-        u = _solve_small(S, z - hx - H.dot(x0c - xi))
-        direction = u.dot(H) - w
+        # (11)-(12) K (z - h(x_i) - H (x - x_i)), with K = P H' S^-1 written as P H' u; at the
+        # first iterate x_i = x and w = 0, so those terms are left out (the same numbers)
+        u = _solve_small(S, z - hx if it == 0 else z - hx - H.dot(x0c - xi))
+        direction = u.dot(H) if it == 0 else u.dot(H) - w
         if iterations <= 1:
-            w = w + direction
+            w = direction
             break
         t = 1.0
         while True:
-            trial = w + t * direction
+            trial = direction if it == 0 and t == 1.0 else w + t * direction
             Pw = Pcc.dot(trial)
             x_trial = x0c + Pw
             h_trial, H_trial = model(x_trial)
