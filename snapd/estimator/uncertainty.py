@@ -15,6 +15,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy import special
 
 from snapd.estimator.calibration import Calibration
 from snapd.estimator.model import LN10, MIN_DISTANCE_M, FloatArray, IntArray
@@ -342,3 +343,26 @@ def covariance_scale(residuals: FloatArray, huber_k: float | None, *, unknowns: 
         inside = float((np.abs(residuals) <= huber_k).mean())
         factor = float((psi**2).sum() / dof) / max(inside, 0.1) ** 2
     return max(1.0, factor)
+
+
+def region_factor(dof: float) -> float:
+    """``2 F(2, dof; 0.95) / chi2_2(0.95)``: the 95 % region of a position when the covariance's scale is
+    estimated from ``dof`` degrees of freedom (Seber and Wild 1989, 5.2) instead of known.
+
+    The reported covariance is the model's times factors estimated from the data (the residual
+    variance factor from ``m - p`` residuals; in the batch report also the bootstrap's inflation
+    from its replicates): the chi-square ellipse of an estimated covariance holds less than 95 %,
+    the F quantile's holds 95 % (the t interval's argument in two dimensions). 10 sensors, 45
+    links, 17 unknowns: 1.12; a few hundred residuals: 1.01; ``dof <= 0`` or infinite: 1.
+    """
+    if not (dof > 0.0) or math.isinf(dof):
+        return 1.0
+    return float(2.0 * special.fdtri(2.0, dof, 0.95) / special.chdtri(2.0, 0.05))
+
+
+def combined_dof(*dofs: float) -> float:
+    """Degrees of freedom of a product of independently estimated variance factors (Satterthwaite
+    1946): their relative variances ``2 / dof`` add, so ``1 / dof = sum 1 / dof_i``. A factor with
+    no degrees of freedom (``dof_i <= 0``: not estimated) or infinitely many counts as known."""
+    inverse = sum(1.0 / d for d in dofs if d > 0.0 and not math.isinf(d))
+    return math.inf if inverse == 0.0 else 1.0 / inverse

@@ -3,17 +3,21 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from snapd.estimator import Calibration, LocateOptions, Measurements, locate
+from snapd.estimator.batch import report, resampling
+from snapd.estimator.batch.pipeline import Fit, fit
 from snapd.estimator.bidirectional import links_for
-from snapd.estimator.coordinates import relative_frame
+from snapd.estimator.coordinates import RigidMap, relative_frame
 from snapd.estimator.synthetic import random_layout, simulate
 from snapd.estimator.trust import non_rigid_nodes
 from snapd.estimator.uncertainty import (
     CHI2_2_95,
+    combined_dof,
     covers,
     ellipse,
     fisher_information,
@@ -21,6 +25,7 @@ from snapd.estimator.uncertainty import (
     mirror_place,
     predict_bound,
     reflection_probability,
+    region_factor,
     relative_bound,
 )
 
@@ -125,6 +130,72 @@ def test_bootstrap_inflation_is_at_least_one_and_grows_with_noise() -> None:
     assert factors[0] >= 1.0
     assert factors[0] < 1.3  # nearly linear at 0.2 dB
     assert factors[1] > factors[0]
+
+
+def test_region_factor_is_the_f_quantile_of_the_combined_degrees_of_freedom() -> None:
+    assert region_factor(28) == pytest.approx(2.0 * 3.340386 / 5.991465, rel=1e-5)
+    assert region_factor(0) == region_factor(math.inf) == 1.0
+    # Satterthwaite: the relative variances 2 / dof of independent factors add.
+    assert combined_dof(28.0, 48.0) == pytest.approx(1.0 / (1.0 / 28.0 + 1.0 / 48.0))
+    assert combined_dof(400.0, 0.0) == 400.0  # a factor not estimated adds nothing
+    assert math.isinf(combined_dof(0.0, math.inf))
+    assert region_factor(combined_dof(28.0, 48.0)) > region_factor(28.0) > region_factor(400.0) > 1.0
+
+
+def _anchored_fit(seed: int, n: int = 10) -> tuple[Fit, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    truth = random_layout(n, 9.5, rng)
+    meas = simulate(truth, a=CAL.a, c=CAL.c, sigma_db=CAL.sigma_db, rng=rng)
+    anchors = {i + 1: (float(truth[i, 0]), float(truth[i, 1])) for i in (0, 3, 6, 9)}
+    return fit(meas, CAL, anchors, LocateOptions(offsets="off")), truth
+
+
+def test_bootstrap_draws_are_never_weaker_than_the_models_noise() -> None:
+    # Residuals shrunk to a half and to a quarter of the fit's (the data moved to keep the same
+    # prediction): both are below the model's noise, so the draws are brought up to it and the
+    # replicates, hence the factors, are the same.
+    f, _ = _anchored_fit(7)
+    p, res = f.problem, f.result
+    identity = RigidMap(R=np.eye(2), t=np.zeros(2))
+    covs, _ = report._covariances(f, identity, None, f.active)
+    predicted = p.links.mean - res.residuals * p.sigma
+    out = []
+    for shrink in (0.5, 0.25):
+        r = res.residuals * shrink
+        links = replace(p.links, mean=predicted + r * p.sigma)
+        out.append(
+            resampling.inflation(
+                replace(p, links=links),
+                replace(res, residuals=r),
+                covs,
+                identity,
+                None,
+                f.active,
+                unknowns=report._unknowns(f, f.active),
+                seed=3,
+            )
+        )
+    np.testing.assert_allclose(out[0].factors, out[1].factors, rtol=1e-9)
+    assert out[0].factors.min() >= 1.0
+    free = np.setdiff1d(f.active, f.anchor_idx)
+    assert set(out[0].dof[free].tolist()) == {2.0 * resampling.REPLICATES}
+
+
+def test_reported_covariances_hold_the_region_factor_of_the_estimated_factors() -> None:
+    # 10 nodes (bootstrapped): the residual factor's m - p and the replicates' degrees of freedom
+    # combined (replicates times rank: the fewest for sensor 2, whose covariance in the paper's
+    # frame has rank 1), folded into the reported covariance.
+    rng = np.random.default_rng(11)
+    truth = random_layout(10, 9.5, rng)
+    meas = simulate(truth, a=CAL.a, c=CAL.c, sigma_db=CAL.sigma_db, rng=rng)
+    p = locate(meas, CAL, options=LocateOptions(offsets="off"))
+    m, unknowns = p.info["links"], 2 * 10 - 3
+    expected = region_factor(combined_dof(m - unknowns, 1.0 * resampling.REPLICATES))
+    assert p.info["region_factor_max"] == pytest.approx(expected, rel=1e-9)
+    assert expected > region_factor(combined_dof(m - unknowns, 2.0 * resampling.REPLICATES))
+    assert region_factor(combined_dof(m - unknowns, 2.0 * resampling.REPLICATES)) > region_factor(
+        m - unknowns
+    )
 
 
 def test_repeated_samples_do_not_make_covariances_shrink_without_limit() -> None:

@@ -156,14 +156,23 @@ def _reported_covariances(
     scale = uncertainty.covariance_scale(res.residuals, p.huber_k, unknowns=unknowns)
     covs *= scale
     info["covariance_scale"] = scale
+    # Degrees of freedom of the estimated factors, per node: the residual variance factor's, and
+    # the bootstrap's where it runs.
+    dof = np.full(n, float(res.residuals.shape[0] - unknowns))
     if active.shape[0] <= resampling.BOOTSTRAP_LIMIT:
-        factors = resampling.inflation(p, res, covs, rigid, trio, active, unknowns=unknowns, seed=opts.seed)
-        covs *= factors[:, None, None]
-        info["bootstrap_inflation_max"] = float(factors.max())
+        inflated = resampling.inflation(p, res, covs, rigid, trio, active, unknowns=unknowns, seed=opts.seed)
+        covs *= inflated.factors[:, None, None]
+        info["bootstrap_inflation_max"] = float(inflated.factors.max())
+        dof = np.array([uncertainty.combined_dof(d, b) for d, b in zip(dof, inflated.dof, strict=True)])
     if trio is not None and trio[2] is not None:
         third = trio[2]
         p_mirror = uncertainty.reflection_probability(float(out_pos[third, 1]), float(covs[third, 1, 1]))
         info["reflection_p"] = p_mirror
+    # The factors are estimates: the 95 % region of an estimated covariance is the F quantile's,
+    # folded into the reported covariance so that its chi²_2 ellipse is that region.
+    region = np.array([uncertainty.region_factor(d) for d in dof])
+    covs *= region[:, None, None]
+    info["region_factor_max"] = float(region[active].max())
     if p.offsets:
         diag = res.information.diagonal()[2 * n :]
         # Conditional std of each offset (positions held): a lower bound, fine for a z-test.

@@ -10,14 +10,22 @@ are smaller than the noise). Each replicate is solved from the estimate with the
 and brought into the reported frame by the same rule, except that the reflection stays the
 estimate's (a wrong reflection is handled on its own, ``uncertainty.cover_mirror``).
 
+The draws are never weaker than the model's noise: when the fit's residuals come out smaller than
+the calibration's sigma (mean square below 1 after the ``m / (m - p)`` correction, as about half
+of all fits do by chance), they are scaled up to it. The reported covariance assumes at least
+that noise (``uncertainty.covariance_scale`` is never below 1), and the curvature the bootstrap
+measures grows with the noise: replicates at the fit's lower level would under-measure it.
+
 ``inflation`` returns, per node, the mean squared Mahalanobis distance of the replicates from
 the estimate under the linearized covariance, divided by its expectation (the covariance's
-rank); the report multiplies the covariance by it where it exceeds 1.
+rank); the report multiplies the covariance by it where it exceeds 1. It also returns that
+mean's degrees of freedom (replicates times rank): the factor is an estimate, and the report's
+95 % region accounts for it (``uncertainty.region_factor``).
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -33,6 +41,15 @@ REPLICATES = 24
 # Iterations per replicate: it starts at the estimate, next to its own optimum, but at high noise
 # 10 were too few (10 nodes, sigma/n_p 1.7, absolute frame: coverage 0.872 against 0.894 with 30).
 REPLICATE_ITERATIONS = 30
+
+
+@dataclass(frozen=True, slots=True)
+class Inflation:
+    """Per node: the factor (>= 1) on its covariance and the degrees of freedom it was estimated
+    with (replicates times the covariance's rank; 0 where no replicate measured it)."""
+
+    factors: FloatArray
+    dof: FloatArray
 
 
 def _frame_like(positions: FloatArray, first: int, second: int, reflect: bool) -> RigidMap:
@@ -57,10 +74,10 @@ def inflation(
     unknowns: int,
     seed: int = 0,
     replicates: int | None = None,
-) -> FloatArray:
-    """(n,) factors >= 1 on each node's covariance ``covs`` (reported frame) from the bootstrap."""
+) -> Inflation:
+    """Per-node factors >= 1 on each node's covariance ``covs`` (reported frame) from the bootstrap."""
     n = problem.n_nodes
-    out = np.ones(n)
+    out = Inflation(factors=np.ones(n), dof=np.zeros(n))
     if problem.domain != "rss":
         return out
     m = result.residuals.shape[0]
@@ -68,6 +85,9 @@ def inflation(
     if dof <= 0:
         return out
     e = result.residuals * np.sqrt(m / dof)
+    power = float(np.mean(e * e))
+    if 0.0 < power < 1.0:
+        e = e / np.sqrt(power)  # never weaker than the model's noise (module docstring)
     predicted = problem.links.mean - result.residuals * problem.sigma
     state = np.concatenate([result.positions.reshape(-1), result.tx_offset, result.rx_offset])
     state = state[: problem.n_state]
@@ -101,5 +121,7 @@ def inflation(
     has = rank > 0
     ratio = np.ones(n)
     ratio[has] = total[has] / done / rank[has]
-    out[active] = np.maximum(1.0, ratio[active])
-    return out
+    factors, dofs = np.ones(n), np.zeros(n)
+    factors[active] = np.maximum(1.0, ratio[active])
+    dofs[active] = done * rank[active]
+    return Inflation(factors=factors, dof=dofs)

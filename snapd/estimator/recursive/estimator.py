@@ -43,7 +43,6 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from scipy import special
 
 from snapd.estimator import offsets
 from snapd.estimator.calibration import Calibration, units_per_db
@@ -65,7 +64,7 @@ from snapd.estimator.recursive.update import LowRankCovariance, update_columns
 from snapd.estimator.results import Positions
 from snapd.estimator.robust import HUBER_K
 from snapd.estimator.starts import PairRanges, mds_map, smacof
-from snapd.estimator.uncertainty import covariance_scale
+from snapd.estimator.uncertainty import covariance_scale, region_factor
 
 LinkMode = Literal["merge", "separate"]
 # A start is computed from the very links the filter then applies: a prior as tight as the start's
@@ -92,19 +91,6 @@ COVARIANCE_REBUILD_DIVISOR = 125
 GROWTH_RELINEARIZE = 1.25
 # Gauss-Newton iterations from a fresh layout (a restart): far from the optimum on large networks.
 RESTART_ITERATIONS = 50
-
-
-def region_factor(dof: int) -> float:
-    """``2 F(2, dof; 0.95) / chi2_2(0.95)``: the 95 % region of a position when the variance factor is
-    estimated from ``dof`` residual degrees of freedom (Seber and Wild 1989, 5.2) instead of known.
-
-    The calibration's sigma is itself an estimate, and the residual factor above it is estimated
-    from the very links that place the sensors: for small networks (10 sensors: 45 links, 17
-    unknowns, factor 1.12) the chi-square ellipse is too small; for large ones the factor is 1.
-    """
-    if dof <= 0:
-        return 1.0
-    return float(2.0 * special.fdtri(2, dof, 0.95) / special.chdtri(2, 0.05))
 
 
 @dataclass(frozen=True, slots=True)

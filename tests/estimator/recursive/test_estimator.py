@@ -21,9 +21,9 @@ from snapd.estimator import (
 )
 from snapd.estimator.coordinates import aligned_rmse, relative_frame
 from snapd.estimator.model import Links, link_channel, predict_rssi, rssi_jacobian
-from snapd.estimator.recursive.estimator import region_factor
 from snapd.estimator.recursive.links import LinkBook, report_values
 from snapd.estimator.recursive.update import update
+from snapd.estimator.uncertainty import region_factor
 
 FIXED = ((1, 0), (1, 1), (2, 1))  # the relative frame: sensor 1 at the origin, sensor 2 on +x
 
