@@ -45,6 +45,7 @@ from typing import Literal
 import numpy as np
 
 from snapd.estimator import offsets
+from snapd.estimator.batch import resampling
 from snapd.estimator.calibration import Calibration, units_per_db
 from snapd.estimator.coordinates import procrustes, relative_frame
 from snapd.estimator.limits import MULTI_START_LIMIT
@@ -58,13 +59,13 @@ from snapd.estimator.recursive.links import (
     multilaterate,
     report_samples,
 )
-from snapd.estimator.recursive.relinearize import FilterState, Relinearized, solve
+from snapd.estimator.recursive.relinearize import FilterState, Relinearized, bootstrap_inflation, solve
 from snapd.estimator.recursive.report import streaming_positions
 from snapd.estimator.recursive.update import LowRankCovariance, update_columns
 from snapd.estimator.results import Positions
 from snapd.estimator.robust import HUBER_K
 from snapd.estimator.starts import PairRanges, mds_map, smacof
-from snapd.estimator.uncertainty import covariance_scale, region_factor
+from snapd.estimator.uncertainty import combined_dof, covariance_scale, region_factor
 
 LinkMode = Literal["merge", "separate"]
 # A start is computed from the very links the filter then applies: a prior as tight as the start's
@@ -121,6 +122,9 @@ class RecursiveOptions:
     min_bootstrap : sensors in the first group before the filter starts (a noisy triangle can be
         laid out flat, and a flat start is a saddle the solve cannot leave)
     max_rank : down-dates buffered before they are folded into the covariance
+    bootstrap : up to ``batch.resampling.BOOTSTRAP_LIMIT`` sensors (none moving), the batch report's
+        residual bootstrap at every covariance rebuild: each sensor's block times the factor by
+        which its replicates spread wider than the linearization says (``relinearize.bootstrap_inflation``)
     """
 
     link_mode: LinkMode = "merge"
@@ -138,6 +142,7 @@ class RecursiveOptions:
     min_links: int = 3
     min_bootstrap: int = 4
     max_rank: int = 48
+    bootstrap: bool = True
 
     def __post_init__(self) -> None:
         if self.link_mode not in ("merge", "separate"):
@@ -194,8 +199,15 @@ class RecursiveEstimator:
         self.tx_offset = np.zeros(0)
         self.rx_offset = np.zeros(0)
         self.use_offsets = self.options.offsets == "on"
-        # Factor on the reported covariances (the residual variance factor, never below 1).
+        # Factor on the reported covariances (the residual variance factor, never below 1, times the
+        # F region's factor of its degrees of freedom).
         self.covariance_scale = 1.0
+        self._residual_scale = 1.0
+        self._residual_dof = 0.0
+        # The bootstrap's factor per sensor (state order) and its degrees of freedom, from the last
+        # covariance rebuild (sensors admitted since: 1 and 0).
+        self._inflation = np.ones(0)
+        self._inflation_dof = np.zeros(0)
         self.frame_ids: tuple[int, ...] = ()
         self.reports = 0
         self.relinearizations = 0
@@ -545,9 +557,45 @@ class RecursiveEstimator:
             self.P.replace(final.P)
             self.book.set_weights(final.keys, final.weights)
             self._since_rebuild = 0
+            self._resample(final, moving_idx)
         self.relinearizations += 1
         self._since_relin = 0
         self._relin_size = len(self.ids)
+
+    def _resample(self, final: Relinearized, moving_idx: list[int]) -> None:
+        """The bootstrap's per-sensor factors at this covariance rebuild (``options.bootstrap``)."""
+        n = len(self.ids)
+        self._inflation, self._inflation_dof = np.ones(n), np.zeros(n)
+        if not self.options.bootstrap or moving_idx or n > resampling.BOOTSTRAP_LIMIT or final.P is None:
+            return
+        P = final.P
+        # Its 2x2 blocks from the lower triangle (the rebuilt covariance holds no other).
+        xx, yy, xy = P[0::2, 0::2].diagonal(), P[1::2, 1::2].diagonal(), P[1::2, 0::2].diagonal()
+        blocks = (
+            np.stack([np.stack([xx, xy], axis=1), np.stack([xy, yy], axis=1)], axis=1) * self._residual_scale
+        )
+        self._inflation, self._inflation_dof = bootstrap_inflation(
+            self.book,
+            self._filter_state(),
+            final,
+            blocks,
+            offsets=self.use_offsets,
+            offset_sigma_db=self.options.offset_sigma_db * abs(units_per_db(self.calibration.unit)),
+            huber_k=self.options.huber_k,
+            replicates=resampling.REPLICATES,
+            iterations=resampling.REPLICATE_ITERATIONS,
+        )
+
+    def node_scales(self) -> FloatArray:
+        """Per sensor (state order) the factor on its 2x2 block of ``covariance()`` in the report:
+        the residual variance factor, the bootstrap's inflation (where it ran) and the F region's
+        factor of their combined degrees of freedom (``covariance_scale`` where it did not run)."""
+        n = len(self.ids)
+        k = min(n, self._inflation.shape[0])
+        inflation, dof = np.ones(n), np.zeros(n)
+        inflation[:k], dof[:k] = self._inflation[:k], self._inflation_dof[:k]
+        region = np.array([region_factor(combined_dof(self._residual_dof, d)) for d in dof])
+        return np.asarray(self._residual_scale * inflation * region, dtype=np.float64)
 
     def _solve(
         self,
@@ -634,7 +682,9 @@ class RecursiveEstimator:
         self.x = result.x
         self.tx_offset, self.rx_offset = result.tx_offset, result.rx_offset
         scale = covariance_scale(result.residuals, self.options.huber_k, unknowns=result.unknowns)
-        self.covariance_scale = scale * region_factor(result.residuals.shape[0] - result.unknowns)
+        self._residual_scale = scale
+        self._residual_dof = float(result.residuals.shape[0] - result.unknowns)
+        self.covariance_scale = scale * region_factor(self._residual_dof)
 
     def _rebuild_every(self) -> int:
         if self.options.covariance_every is not None:
@@ -659,8 +709,9 @@ class RecursiveEstimator:
         # Only the 2x2 blocks: a full copy of P per report would cost O(n^2) memory traffic each time.
         blocks = self.P.node_blocks() if self.P is not None else np.zeros((0, 2, 2))
         # The residual variance factor of the last relinearization (never below 1): heavier residuals
-        # than the calibration's sigma widen the ellipses, as in the batch report.
-        blocks = blocks * self.covariance_scale
+        # than the calibration's sigma widen the ellipses, as in the batch report; and the bootstrap's
+        # inflation and the F region's factor (``node_scales``).
+        blocks = blocks * self.node_scales()[: blocks.shape[0], None, None]
         info = {
             "method": "recursive",
             "reports": self.reports,

@@ -391,3 +391,77 @@ def _spd_inverse(A: FloatArray) -> FloatArray:
         full = np.linalg.pinv(A)
         full = 0.5 * (full + full.T)
     return np.asarray(full.T, dtype=np.float64)
+
+
+def bootstrap_inflation(
+    book: LinkBook,
+    state: FilterState,
+    result: Relinearized,
+    blocks: FloatArray,
+    *,
+    offsets: bool,
+    offset_sigma_db: float,
+    huber_k: float | None,
+    replicates: int,
+    iterations: int,
+    seed: int = 0,
+) -> tuple[FloatArray, FloatArray]:
+    """The batch report's residual bootstrap (``batch.resampling``) on a relinearized solve.
+
+    The links' fitted means plus the solve's whitened residuals, resampled with random signs,
+    scaled by ``sqrt(m / (m - p))`` and never weaker than the model's noise, are solved again from
+    ``result`` (the relative frame's fixed coordinates stay put, so every replicate is in the frame).
+    Returns per sensor (state order) the mean squared Mahalanobis distance of its replicates from
+    the estimate under its 2x2 block of ``blocks``, over the block's rank, as a factor >= 1, and
+    that mean's degrees of freedom (replicates times rank). Sensors declared moving are not
+    resampled: callers pass none.
+    """
+    system = _LinkSystem(
+        book,
+        state,
+        None,
+        [],
+        offsets=offsets,
+        offset_sigma_db=offset_sigma_db,
+        huber_k=huber_k,
+        mark=False,
+    )
+    n = state.x.shape[0] // 2
+    factors, dofs = np.ones(n), np.zeros(n)
+    m = result.residuals.shape[0]
+    dof = m - result.unknowns
+    if dof <= 0 or replicates <= 0 or len(system.keys) != m or blocks.shape[0] != n:
+        return factors, dofs
+    e = result.residuals * np.sqrt(m / dof)
+    power = float(np.mean(e * e))
+    if 0.0 < power < 1.0:
+        e = e / np.sqrt(power)
+    predicted = system.zbar - result.residuals * system.sd
+    if not system.n_off:
+        off = np.zeros(0)
+    elif book.symmetric:
+        off = result.tx_offset
+    else:
+        off = np.concatenate([result.tx_offset, result.rx_offset])
+    s_hat = np.concatenate([result.x, off])
+    scale = np.maximum(np.trace(blocks, axis1=1, axis2=2), 1e-300)
+    rank = np.linalg.matrix_rank(blocks, tol=1e-12 * scale, hermitian=True)
+    pinv = np.linalg.pinv(blocks, rcond=1e-9, hermitian=True)
+    rng = np.random.default_rng(seed)
+    total = np.zeros(n)
+    done = 0
+    for _ in range(replicates):
+        draw = rng.choice(e, size=m, replace=True) * rng.choice((-1.0, 1.0), size=m)
+        system.zbar = predicted + draw * system.sd
+        s, _cost = _gauss_newton(system, s_hat, iterations)
+        if not np.all(np.isfinite(s)):
+            continue
+        d = (s[: 2 * n] - s_hat[: 2 * n]).reshape(n, 2)
+        total += np.einsum("ni,nij,nj->n", d, pinv, d)
+        done += 1
+    if done == 0:
+        return factors, dofs
+    has = rank > 0
+    factors[has] = np.maximum(1.0, total[has] / done / rank[has])
+    dofs[has] = done * rank[has]
+    return factors, dofs

@@ -374,12 +374,14 @@ def test_the_covariance_is_rebuilt_on_its_own_cadence_and_scaled_in_the_report()
     est.update(net.samples[:6])  # new samples: the covariance moves on by the filter's updates
     est.relinearize(restart=False, covariance=True)
     assert not np.array_equal(est.covariance(), P_before)
-    # The reported 2x2 blocks are the filter's times the variance factor (at least the F region's).
+    # The reported 2x2 blocks are the filter's times the variance factor (at least the F region's)
+    # and the bootstrap's inflation with the F region of both factors' degrees of freedom.
     assert est.covariance_scale >= region_factor(45) > 1.0
     nodes = est.positions().by_id()
     k = est.index[5]
+    assert est.node_scales()[k] >= est.covariance_scale
     np.testing.assert_allclose(
-        np.array(nodes[5].cov), est.covariance()[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] * est.covariance_scale
+        np.array(nodes[5].cov), est.covariance()[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] * est.node_scales()[k]
     )
     # Large networks: the dense rebuild (O(n^3)) spaces out as n^2 / 125 reports.
     assert est._rebuild_every() == 10_000  # as asked
@@ -387,6 +389,34 @@ def test_the_covariance_is_rebuilt_on_its_own_cadence_and_scaled_in_the_report()
     for n, every in ((10, 20), (100, 200), (250, 500), (1000, 8000)):
         default.ids = list(range(n))
         assert default._rebuild_every() == every
+
+
+def test_streamed_covariances_get_the_batch_reports_bootstrap_inflation() -> None:
+    # 10 sensors, seeded: at every covariance rebuild the relinearized solve is resampled (the batch
+    # report's residual bootstrap); each sensor's block gets its factor (>= 1) and the F region of
+    # the residual factor's and the replicates' degrees of freedom. Without it: the plain factor.
+    net = make_network(10, sigma_db=2.0, sigma_fast_db=1.0, polls=2, seed=103)
+    on = RecursiveEstimator(net.calibration, options=RecursiveOptions(sigma_fast_db=1.0))
+    off = RecursiveEstimator(net.calibration, options=RecursiveOptions(sigma_fast_db=1.0, bootstrap=False))
+    for est in (on, off):
+        for report in reports(net):
+            est.update(report)
+    np.testing.assert_allclose(off.node_scales(), off.covariance_scale)
+    scales = on.node_scales()
+    moved = ~on.fixed.reshape(-1, 2).all(axis=1)  # sensor 1 sits at the origin: nothing to resample
+    assert np.all(scales[moved] > on.covariance_scale)  # the F region of fewer degrees of freedom
+    assert on._inflation.max() > 1.2  # 2 dB over 3-10 m links: the curvature shows
+    assert set(on._inflation_dof[moved].tolist()) <= {24.0, 48.0}  # replicates x rank (sensor 2: 1)
+    nodes = on.positions().by_id()
+    for node_id, k in on.index.items():
+        block = on.covariance()[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] * scales[k]
+        np.testing.assert_allclose(np.diag(np.array(nodes[node_id].cov)), np.diag(block))
+    # Ellipses at least as wide as without the bootstrap, wider for the sensors that were resampled.
+    plain = off.positions().by_id()
+    wider = [
+        np.trace(np.array(nodes[i].cov)) > np.trace(np.array(plain[i].cov)) for i in nodes if i in on.index
+    ]
+    assert sum(wider) >= 7
 
 
 def test_region_factor_is_the_f_quantile_and_tends_to_one() -> None:
