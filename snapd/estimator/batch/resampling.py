@@ -8,7 +8,7 @@ repeated on data drawn around the fit: the fitted prediction plus the fit's own 
 residuals, resampled with random signs and scaled up by ``sqrt(m / (m - p))`` (a fit's residuals
 are smaller than the noise). Each replicate is solved from the estimate with the same problem
 and brought into the reported frame by the same rule, except that the reflection stays the
-estimate's (a wrong reflection is handled on its own, ``uncertainty.cover_mirror``).
+estimate's (a wrong reflection is handled on its own, ``uncertainty.mirror_place``).
 
 The draws are never weaker than the model's noise: when the fit's residuals come out smaller than
 the calibration's sigma (mean square below 1 after the ``m / (m - p)`` correction, as about half

@@ -24,7 +24,9 @@ samples): Gauss-Newton with Huber's loss (IRLS weights per link, kept for the up
 follow) and per-node offsets when the likelihood-ratio test keeps them (held between
 relinearizations). The covariance is rebuilt there, as the inverse information at the new point,
 every ``max(relinearize_every, 2n, n^2 / 125)`` reports (a dense O(n^3) inverse). The reported
-covariances are scaled by the residual variance factor and the F quantile (``region_factor``).
+covariances are scaled by the residual variance factor and the F quantile (``region_factor``);
+up to 40 sensors also by the batch report's residual bootstrap, run at every covariance rebuild
+(``node_scales``).
 
 **Nodes mid-stream.** A sensor is admitted once it has links to ``min_links`` localized sensors
 (three in 2-D: two leave a flip); it starts at the multilaterated position with a broad prior,
