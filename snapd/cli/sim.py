@@ -3,6 +3,7 @@
 snapd sim [SCENARIO] (--pty | --tcp HOST:PORT) [--truth FILE] [--calibration-out FILE] [--seed N]
 snapd sim SCENARIO --measurements OUT.csv [--truth FILE] [--channels 26,11,...]   # offline
 snapd sim SCENARIO --calibration-session DIR                   # the paper's calibration phase
+snapd sim SCENARIO --calibration-out FILE [--truth FILE]      # only those files
 snapd sim --list
 """
 
@@ -47,7 +48,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--calibration-out",
         metavar="FILE",
-        help="write the scenario's calibration TOML here (for snapd run or locate --calibration)",
+        help="write the scenario's calibration TOML here (for snapd run or locate --calibration);"
+        " without --pty or --tcp, only that (and --truth)",
     )
     parser.add_argument("--seed", type=int, help="random seed (default: the scenario's)")
     parser.add_argument(
@@ -87,9 +89,11 @@ def _channels(text: str | None) -> tuple[int, ...]:
 
 def execute(args: argparse.Namespace) -> int:
     if args.list:
-        for name in builtin_scenarios():
+        names = builtin_scenarios()
+        width = max(len(name) for name in names)
+        for name in names:
             sc = load_scenario(name)
-            print(f"{name:12s} {len(sc.nodes):5d} sensors  {sc.description}")
+            print(f"{name:{width}s} {len(sc.nodes):5d} sensors  {sc.description}")
         return 0
     if args.time_scale is not None and not 0.0 < args.time_scale <= 1e6:
         raise UsageError(f"--time-scale must be in (0, 1e6], not {args.time_scale}")
@@ -130,7 +134,11 @@ def execute(args: argparse.Namespace) -> int:
         print(out / "positions.csv")
         return 0
     if not (args.pty or args.tcp):
-        raise UsageError("say where to serve: --pty or --tcp HOST:PORT (or --measurements, --list)")
+        if args.truth or args.calibration_out:
+            return 0  # only the files asked for: nothing to serve
+        raise UsageError(
+            "say where to serve: --pty or --tcp HOST:PORT (or --measurements, --calibration-out, --list)"
+        )
     return asyncio.run(_serve(args, scenario))
 
 

@@ -17,8 +17,13 @@ from tests.timeouts import scaled
 def test_list_names_every_scenario(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["sim", "--list"]) == 0
     out = capsys.readouterr().out
-    for name in ("paper-exp1", "paper-exp2", "office", "hall", "mobile", "field"):
+    names = ("paper-exp1", "paper-exp2", "office", "hall", "mobile", "field", "lab-2g4", "mica2-channels")
+    for name in names:
         assert name in out
+    # One column each: the sensor counts line up, also after the longest name.
+    lines = out.splitlines()
+    assert len(lines) == len(names)
+    assert len({line.index(" sensors") for line in lines}) == 1
 
 
 def test_measurements_and_truth_of_a_round(tmp_path: Path) -> None:
@@ -203,5 +208,10 @@ def test_calibration_out_with_measurements_and_a_bad_path(
         == 0
     )
     assert read_calibration_toml(out) == load_scenario("paper-exp1").calibration
+    # Without a place to serve, only the files asked for are written.
+    alone, truth = tmp_path / "alone.toml", tmp_path / "truth.csv"
+    assert main(["sim", "office", "--calibration-out", str(alone), "--truth", str(truth)]) == 0
+    assert read_calibration_toml(alone) == load_scenario("office").calibration
+    assert set(read_positions_csv(truth)) == set(range(1, 13))
     assert main(["sim", "paper-exp1", "--pty", "--calibration-out", str(tmp_path / "no" / "cal.toml")]) == 2
     assert "--calibration-out" in capsys.readouterr().err
