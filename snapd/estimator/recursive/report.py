@@ -4,6 +4,13 @@ Localized sensors: their state and 2x2 covariance block, in the relative frame (
 third frame sensor has drifted to y < 0) or the anchors' absolute frame. Sensors seen but not yet
 localized: at the centroid of their localized neighbours with a covariance the size of the network,
 ``localizable: false`` and ``too_few_links``. Sensors declared moving carry the flag ``moving``.
+
+A localized sensor whose variance exceeds (100 x the extent of the bulk of the network)² is one the
+links do not fix (as in the batch report: ``not_rigid``, not localizable): a sensor admitted with
+three links that disagree (walls) has a log-flat cost under Huber's loss, and a relinearization,
+which weakens the made-up start priors 10⁴ times, lets it run off by a kilometre (``snapd sim
+hall``, docs/benchmarks.md). The extent is the 5-95 % range of the positions, so that the runaway
+itself does not stretch it.
 """
 
 from __future__ import annotations
@@ -18,6 +25,19 @@ from snapd.estimator.model import FloatArray
 from snapd.estimator.recursive.links import LinkBook
 from snapd.estimator.results import Ellipse, NodePosition, Positions
 from snapd.estimator.uncertainty import REFLECTION_P, ellipse, mirror_place, reflection_probability
+
+# A localized sensor's covariance trace beyond this times the bulk's extent² is a position the links
+# do not fix (the batch report's rule, ``batch.report``).
+UNFIXED_VARIANCE_RATIO = 1e4
+
+
+def bulk_extent(pos: FloatArray) -> float:
+    """The larger side of the 5-95 % range of the positions (m, at least 1): the network's extent
+    without a few sensors far outside it."""
+    if pos.shape[0] < 2:
+        return 1.0
+    lo, hi = np.percentile(pos, [5.0, 95.0], axis=0)
+    return max(float((hi - lo).max()), 1.0)
 
 
 def streaming_positions(
@@ -51,6 +71,7 @@ def streaming_positions(
     if third is not None:
         p_mirror = reflection_probability(float(pos[third, 1]), float(blocks[third, 1, 1]))
     mirror = p_mirror > REFLECTION_P
+    unfixed = UNFIXED_VARIANCE_RATIO * bulk_extent(pos) ** 2
     for node_id in sorted(book.nodes):
         links = len(book.neighbours(node_id))
         if node_id in index:
@@ -61,9 +82,12 @@ def streaming_positions(
             xy = (float(pos[k, 0]), float(pos[k, 1] * flip))
             second = mirror_place(xy[0], xy[1], cov, p_mirror) if mirror else None
             flags: tuple[NodeFlag, ...] = (NodeFlag.MOVING,) if node_id in moving else ()
-            if second is not None:
+            if not np.all(np.isfinite(cov)) or float(np.trace(cov)) > unfixed:
+                flags += (NodeFlag.NOT_RIGID,)
+                second = None
+            elif second is not None:
                 flags += (NodeFlag.FLIP_AMBIGUOUS,)
-            localizable = True
+            localizable = NodeFlag.NOT_RIGID not in flags  # flip_ambiguous stays localizable
         else:
             peers = [p for p in book.neighbours(node_id) if p in index]
             centre = pos[[index[p] for p in peers]].mean(axis=0) if peers else np.zeros(2)
