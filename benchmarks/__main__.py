@@ -30,6 +30,7 @@ BENCHMARKS: dict[str, list[str]] = {
     "channels_bound": ["benchmarks.channels_bound", "--seeds", "30"],
     "recursive_speed": ["benchmarks.recursive_speed"],
     "recursive_coverage": ["benchmarks.recursive_coverage"],
+    "recursive_relinearize": ["benchmarks.recursive_relinearize", "start", "4"],
     "speed": ["benchmarks.speed", "1000", "2000", "10000"],
     "page_draw": ["benchmarks.page_draw"],
 }

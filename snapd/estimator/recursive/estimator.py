@@ -231,7 +231,14 @@ class RecursiveEstimator:
         fixed: Iterable[tuple[int, int]] = (),
         options: RecursiveOptions | None = None,
     ) -> RecursiveEstimator:
-        """A filter already holding ``start`` with prior std ``sigma_m``; ``fixed`` lists (id, axis) held."""
+        """A filter already holding ``start`` with prior std ``sigma_m``; ``fixed`` lists (id, axis) held.
+
+        The start's prior counts in full in the updates but, like every start prior, 10⁻⁴ of it in
+        a relinearization (``relinearize.START_PRIOR_INFLATION``): from a start near the truth a
+        relinearization gives what the links alone say (the N = 160 stream of
+        tests/estimator/recursive/test_update.py: 1.2 m streamed, 5.5-8.9 m relinearized, as the
+        batch solve on the same samples; docs/benchmarks.md).
+        """
         est = cls(calibration, options=options)
         est._set_state(list(start), np.array([start[i] for i in start], dtype=np.float64), sigma_m)
         for node_id, axis in fixed:
