@@ -354,13 +354,6 @@ def offsets_diagnostic(
     return (problem, out) if math.isfinite(out.cost) else None
 
 
-def _state(problem: solver.Problem, result: solver.BatchResult) -> FloatArray:
-    parts = [result.positions.reshape(-1)]
-    if problem.offsets:
-        parts += [result.tx_offset, result.rx_offset]
-    return np.concatenate(parts)
-
-
 def _slope_at(problem: solver.Problem, result: solver.BatchResult, z: FloatArray) -> shadowing.SlopeFit:
     """The slope's estimate from the residuals of a solve, with the solve's absorption undone.
 
@@ -374,7 +367,7 @@ def _slope_at(problem: solver.Problem, result: solver.BatchResult, z: FloatArray
         e = shadowing.without_node_means(e, links)
     if problem.n_state + extra > LEVERAGE_LIMIT:
         return shadowing.estimate_slope(e, z)
-    v = _state(problem, result)
+    v = solver.result_state(problem, result)
     _, J = solver.link_residuals(problem, v)
     _, PJ, _ = solver.prior_rows(problem, v)
     w = np.sqrt(link_weights(result.residuals, problem.huber_k, problem.excess))
@@ -424,7 +417,9 @@ def _fit_shadowing_slope(
         scale = shadowing.static_scale(z, beta)
         sigma = solver.rss_sigma(links, calibration.sigma_db, separate_pairs=separate, static_scale=scale)
         p = replace(p, sigma=sigma)
-        r = solver.levenberg_marquardt(p, r.positions, max_iterations=opts.max_iterations, state=_state(p, r))
+        r = solver.levenberg_marquardt(
+            p, r.positions, max_iterations=opts.max_iterations, state=solver.result_state(p, r)
+        )
     if beta == 0.0:
         return problem, result, 0.0
     return p, r, beta

@@ -138,7 +138,7 @@ class _System:
 
 def _system(p: solver.Problem, result: solver.BatchResult) -> _System:
     """``F = [J_s J_a J_c]' W [J_s J_a J_c]`` (+ the state's priors), ``g = J' W e``."""
-    v = _state(p, result)
+    v = solver.result_state(p, result)
     e, J = solver.link_residuals(p, v)
     pe, PJ, robust = solver.prior_rows(p, v)
     w = link_weights(e, p.huber_k, p.excess)
@@ -155,13 +155,6 @@ def _system(p: solver.Problem, result: solver.BatchResult) -> _System:
     gs = np.asarray(J.T @ psi + PJ.T @ (pw * pe)).ravel()
     g = np.concatenate([gs, Jt.T @ psi])
     return _System(F, g, p.n_state)
-
-
-def _state(p: solver.Problem, result: solver.BatchResult) -> FloatArray:
-    parts = [result.positions.reshape(-1)]
-    if p.offsets:
-        parts += [result.tx_offset, result.rx_offset]
-    return np.concatenate(parts)
 
 
 def _pinv(M: FloatArray) -> FloatArray:
@@ -319,7 +312,7 @@ def _iterate(
         dc += float(delta[1])
         cur_p = replace(p, channel=shifted(base, da, dc))
         cur_r = solver.levenberg_marquardt(
-            cur_p, cur_r.positions, max_iterations=max_iterations, state=_state(cur_p, cur_r)
+            cur_p, cur_r.positions, max_iterations=max_iterations, state=solver.result_state(cur_p, cur_r)
         )
         if abs(delta[0]) < TOL_A_REL * abs(a0) and abs(delta[1]) < TOL_C_DB * per_db:
             break
