@@ -53,6 +53,15 @@ def _settings(args: argparse.Namespace) -> EstimatorSettings:
     """The [estimator] settings as the daemon would read them (file, SNAPD_ESTIMATOR__*), with
     this command line's flags on top."""
     given = solver_flags.overrides(args)
+    for flag, value in (
+        ("--calibration", args.calibration),
+        ("--anchors", args.anchors),
+        ("--config", args.config),
+        ("--output", args.output),
+    ):
+        if value is not None and not value.strip():
+            # `--calibration "$CAL"` with CAL unset must not quietly become the default model.
+            raise UsageError(f"{flag}: an empty value; name the file or leave the option out")
     if args.calibration:
         given["estimator.calibration"] = args.calibration
     if args.anchors:

@@ -13,6 +13,9 @@ from snapd.errors import InputFileError
 
 
 def read_text(path: str | Path) -> str:
+    if not str(path).strip():
+        # Path("") is the current directory: "is a directory" would not say what went wrong.
+        raise InputFileError("''", "an empty file name (a variable that was not set?)")
     p = Path(path)
     try:
         return p.read_text(encoding="utf-8")

@@ -138,6 +138,16 @@ def test_bad_calibration_and_anchors_are_clear_errors(tmp_path: Path) -> None:
         _run([str(meas), "--first-readings", "0"])
 
 
+@pytest.mark.parametrize("option", ["--calibration", "--anchors", "--config", "--output"])
+def test_an_empty_file_option_is_refused_naming_it(tmp_path: Path, option: str) -> None:
+    # `--calibration "$CAL"` with CAL unset: an error, not the default model and a warning.
+    meas = tmp_path / "m.csv"
+    _write_measurements(meas)
+    with pytest.raises(SnapdError, match=f"{option}: an empty value") as info:
+        _run([str(meas), option, ""])
+    assert info.value.exit_code == EXIT_USAGE
+
+
 def test_input_that_places_nothing_is_one_clear_line_and_exit_1(tmp_path: Path) -> None:
     # One link between two sensors: nothing can be placed. It used to print numpy's
     # "RuntimeWarning: invalid value encountered in subtract" and exit 0 with converged false.

@@ -105,3 +105,9 @@ def test_the_active_column_round_trips(tmp_path: Path) -> None:
     path = tmp_path / "m.csv"
     write_measurements_csv(path, samples)
     assert read_measurements_csv(path) == samples
+
+
+@pytest.mark.parametrize("name", ["", "  "])
+def test_an_empty_file_name_is_named_as_such(name: str) -> None:
+    with pytest.raises(InputFileError, match=r"an empty file name"):
+        read_measurements_csv(name)
