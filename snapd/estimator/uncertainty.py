@@ -146,14 +146,8 @@ def pinv_node_covariances(info: sp.spmatrix) -> FloatArray:
 
 def ellipse(cov: FloatArray, chi2: float = CHI2_2_95) -> tuple[float, float, float]:
     """Semi-axes (major, minor) in metres and the major axis's angle in degrees of a 2x2 covariance."""
-    w, V = np.linalg.eigh(0.5 * (cov + cov.T))
-    w = np.maximum(w, 0.0)
-    major = V[:, 1]
-    return (
-        float(math.sqrt(chi2 * w[1])),
-        float(math.sqrt(chi2 * w[0])),
-        float(math.degrees(math.atan2(major[1], major[0]))),
-    )
+    major, minor, angle = ellipses(cov, chi2)
+    return float(major[0]), float(minor[0]), float(angle[0])
 
 
 def ellipses(covs: FloatArray, chi2: float = CHI2_2_95) -> tuple[FloatArray, FloatArray, FloatArray]:

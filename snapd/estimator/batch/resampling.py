@@ -52,6 +52,26 @@ class Inflation:
     dof: FloatArray
 
 
+def scaled_residuals(residuals: FloatArray, unknowns: int) -> FloatArray | None:
+    """The whitened residuals the replicates resample: scaled by ``sqrt(m / (m - p))`` and never
+    weaker than the model's noise (module docstring); None without degrees of freedom."""
+    m = residuals.shape[0]
+    dof = m - unknowns
+    if dof <= 0:
+        return None
+    e = residuals * np.sqrt(m / dof)
+    power = float(np.mean(e * e))
+    if 0.0 < power < 1.0:
+        e = e / np.sqrt(power)
+    return np.asarray(e, dtype=np.float64)
+
+
+def resampled(rng: np.random.Generator, e: FloatArray) -> FloatArray:
+    """One replicate's whitened noise: ``e`` drawn with replacement, each with a random sign."""
+    m = e.shape[0]
+    return np.asarray(rng.choice(e, size=m, replace=True) * rng.choice((-1.0, 1.0), size=m), dtype=np.float64)
+
+
 def _frame_like(positions: FloatArray, first: int, second: int, reflect: bool) -> RigidMap:
     """``first`` at the origin, ``second`` on +x, mirrored across x when ``reflect``."""
     v = positions[second] - positions[first]
@@ -80,17 +100,11 @@ def inflation(
     out = Inflation(factors=np.ones(n), dof=np.zeros(n))
     if problem.domain != "rss":
         return out
-    m = result.residuals.shape[0]
-    dof = m - unknowns
-    if dof <= 0:
+    e = scaled_residuals(result.residuals, unknowns)
+    if e is None:
         return out
-    e = result.residuals * np.sqrt(m / dof)
-    power = float(np.mean(e * e))
-    if 0.0 < power < 1.0:
-        e = e / np.sqrt(power)  # never weaker than the model's noise (module docstring)
     predicted = problem.links.mean - result.residuals * problem.sigma
-    state = np.concatenate([result.positions.reshape(-1), result.tx_offset, result.rx_offset])
-    state = state[: problem.n_state]
+    state = solver.result_state(problem, result)
     reported = frame.apply(result.positions)
     reflect = bool(np.linalg.det(frame.R) < 0.0)
     pinv = np.stack([np.linalg.pinv(c, rcond=1e-9, hermitian=True) for c in covs])
@@ -99,8 +113,7 @@ def inflation(
     total = np.zeros(n)
     done = 0
     for _ in range(REPLICATES if replicates is None else replicates):
-        draw = rng.choice(e, size=m, replace=True) * rng.choice((-1.0, 1.0), size=m)
-        links = replace(problem.links, mean=predicted + draw * problem.sigma)
+        links = replace(problem.links, mean=predicted + resampled(rng, e) * problem.sigma)
         rep = solver.levenberg_marquardt(
             replace(problem, links=links),
             result.positions,

@@ -575,14 +575,10 @@ class RecursiveEstimator:
         """The bootstrap's per-sensor factors at this covariance rebuild (``options.bootstrap``)."""
         n = len(self.ids)
         self._inflation, self._inflation_dof = np.ones(n), np.zeros(n)
-        if not self.options.bootstrap or moving_idx or n > resampling.BOOTSTRAP_LIMIT or final.P is None:
+        if not self.options.bootstrap or moving_idx or n > resampling.BOOTSTRAP_LIMIT or self.P is None:
             return
-        P = final.P
-        # Its 2x2 blocks from the lower triangle (the rebuilt covariance holds no other).
-        xx, yy, xy = P[0::2, 0::2].diagonal(), P[1::2, 1::2].diagonal(), P[1::2, 0::2].diagonal()
-        blocks = (
-            np.stack([np.stack([xx, xy], axis=1), np.stack([xy, yy], axis=1)], axis=1) * self._residual_scale
-        )
+        # The rebuilt covariance's 2x2 blocks (``self.P`` holds ``final.P`` and no down-dates yet).
+        blocks = self.P.node_blocks() * self._residual_scale
         self._inflation, self._inflation_dof = bootstrap_inflation(
             self.book,
             self._filter_state(),

@@ -31,6 +31,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from snapd.estimator.batch import resampling
 from snapd.estimator.limits import DENSE_LIMIT
 from snapd.estimator.model import FloatArray, IntArray, RssLinks, rss_links
 from snapd.estimator.offsets import OFFSET_HUBER_K, OFFSET_SIGMA_DB
@@ -429,13 +430,9 @@ def bootstrap_inflation(
     n = state.x.shape[0] // 2
     factors, dofs = np.ones(n), np.zeros(n)
     m = result.residuals.shape[0]
-    dof = m - result.unknowns
-    if dof <= 0 or replicates <= 0 or len(system.keys) != m or blocks.shape[0] != n:
+    e = resampling.scaled_residuals(result.residuals, result.unknowns)
+    if e is None or replicates <= 0 or len(system.keys) != m or blocks.shape[0] != n:
         return factors, dofs
-    e = result.residuals * np.sqrt(m / dof)
-    power = float(np.mean(e * e))
-    if 0.0 < power < 1.0:
-        e = e / np.sqrt(power)
     predicted = system.zbar - result.residuals * system.sd
     if not system.n_off:
         off = np.zeros(0)
@@ -451,8 +448,7 @@ def bootstrap_inflation(
     total = np.zeros(n)
     done = 0
     for _ in range(replicates):
-        draw = rng.choice(e, size=m, replace=True) * rng.choice((-1.0, 1.0), size=m)
-        system.zbar = predicted + draw * system.sd
+        system.zbar = predicted + resampling.resampled(rng, e) * system.sd
         s, _cost = _gauss_newton(system, s_hat, iterations)
         if not np.all(np.isfinite(s)):
             continue
