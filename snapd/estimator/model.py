@@ -459,9 +459,12 @@ def rss_terms(
     and ``a / ln 10``: ``(h, d_tx)``, the same operations in the same order (the same bits), for a
     caller that evaluates the same few links many times (the recursive update, about four times per
     report, where each numpy call costs more than its arithmetic)."""
-    d2 = np.einsum("ij,ij->i", diff, diff)
+    # ``(diff * diff).sum(1)`` and ``maximum`` give the bits of ``einsum("ij,ij->i")`` and
+    # ``where(clipped, MIN², d2)`` in fewer microseconds (a handful of links: the call is the cost).
+    sq = diff * diff
+    d2 = sq.sum(axis=1)
     clipped = d2 < MIN_DISTANCE_M**2
-    d2c = np.where(clipped, MIN_DISTANCE_M**2, d2)
+    d2c = np.maximum(d2, MIN_DISTANCE_M**2)
     # log10 d = log10(d²) / 2: no square root per link.
     h: FloatArray = c + half_a * np.log10(d2c)
     d_tx: FloatArray = diff * np.where(clipped, 0.0, a_ln10 / d2c)[:, None]

@@ -80,8 +80,6 @@ ITERATION_TOL_M = 1e-4
 # ... or once it moves none by more than this fraction of the tightest touched coordinate's prior std
 # (a twentieth of the uncertainty: further iterations change nothing the covariance could tell).
 ITERATION_REL_TOL = 0.05
-# The signs of a link's gradient at its transmitter and its receiver (``_link_model``).
-_TX_RX_SIGN = np.array([1.0, -1.0]).reshape(2, 1, 1)
 # Below this flatness (smallest / largest spread) a start or a set of peers counts as collinear.
 FLAT_LIMIT = 0.05
 Relinearize = Literal["never", "ekf", "iterated"]
@@ -332,17 +330,12 @@ class RecursiveEstimator:
         m, width = len(keys), 2 * len(nodes)
         # The x and y columns of each link's ends in the restricted state (``ends[0]`` (m, 2) the
         # transmitter's, ``ends[1]`` the receiver's), and where their four derivatives go in the
-        # flattened (m, width) Jacobian, worked out once (a handful of ints, built as lists: the
-        # iterated update evaluates the model about four times, each numpy call costs ~1 us).
-        ends_list = [
-            [[local[self.index[key[e]]], local[self.index[key[e]]] + 1] for key in keys] for e in (0, 1)
-        ]
-        ends = np.array(ends_list, dtype=np.intp)
-        at = np.array(
-            [[[r * width + u, r * width + u + 1] for r, (u, _) in enumerate(side)] for side in ends_list],
-            dtype=np.intp,
-        )
-        tx_cols, rx_cols = ends[0], ends[1]
+        # flattened (m, width) Jacobian (row r's start at r * width), worked out once per report:
+        # the iterated update evaluates the model about four times, and each numpy call costs ~1 us.
+        firsts = [[local[self.index[key[e]]] for key in keys] for e in (0, 1)]
+        ends = np.array(firsts, dtype=np.intp)[:, :, None] + np.arange(2, dtype=np.intp)
+        at = ends + (width * np.arange(m, dtype=np.intp))[:, None]
+        tx_cols, rx_cols, tx_at, rx_at = ends[0], ends[1], at[0], at[1]
         ch = np.array([self.channel(key) for key in keys], dtype=np.float64).reshape(-1, 2)
         a, c = ch[:, 0], ch[:, 1]
         half_a, a_ln10 = 0.5 * a, a / LN10  # rss_links' per-link constants, once per report
@@ -350,7 +343,9 @@ class RecursiveEstimator:
         def model(xc: FloatArray) -> tuple[FloatArray, FloatArray]:
             h, d_tx = rss_terms(xc[tx_cols] - xc[rx_cols], half_a, a_ln10, c)
             H = np.zeros((m, width))
-            H.reshape(-1)[at] = d_tx * _TX_RX_SIGN  # (2, m, 2): the receiver's are negated
+            flat = H.reshape(-1)
+            flat[tx_at] = d_tx
+            flat[rx_at] = -d_tx  # the receiver's are negated
             return h, H
 
         return model

@@ -116,7 +116,9 @@ class LinkBook:
         """One sample into its link's running mean (``channel`` 0: none recorded). A link whose
         samples carry channel labels keeps a mean per channel and their power average."""
         self.see(tx, rx)
-        stat = self._stats.setdefault(key, LinkStat())
+        stat = self._stats.get(key)
+        if stat is None:  # not ``setdefault``: a LinkStat (and its dict) per sample otherwise
+            stat = self._stats[key] = LinkStat()
         stat.count += 1
         stat.latest = value
         if channel <= 0 and not stat.by_channel:

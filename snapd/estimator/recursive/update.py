@@ -16,6 +16,7 @@ The stateful ``RecursiveEstimator`` (the daemon's, fed after every RSSI_REPORT) 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -119,10 +120,11 @@ def _iterate(
     diagonal = R.ndim == 1
     Rinv = 1.0 / R if diagonal else _inv_small(R)
     if rel_tol > 0.0:
-        d = Pcc.diagonal()
-        positive = d[d > 0.0]
-        if positive.size:
-            tol = max(tol, rel_tol * float(np.sqrt(np.minimum.reduce(positive))))
+        # The tightest touched prior std from the few diagonal entries as Python floats (the same
+        # value as numpy's minimum and square root, in fewer calls).
+        positive = [v for v in Pcc.diagonal().tolist() if v > 0.0]
+        if positive:
+            tol = max(tol, rel_tol * math.sqrt(min(positive)))
 
     # ``ndarray.dot`` rather than ``@`` throughout: on these tiny operands the matmul ufunc's
     # dispatch costs about twice the product (docs/benchmarks.md, issue 12 item 8).
@@ -139,23 +141,28 @@ def _iterate(
             return S
         return np.asarray(S + R, dtype=np.float64)
 
-    w = np.zeros(x0c.shape[0])
+    # At the first iterate ``w = 0`` and ``x_i = x``: its cost is the measurement term alone, its
+    # right-hand side ``z - h(x)`` and a halved step ``t * direction`` (``0 + t d``, the same numbers).
     xi = x0c
     hx, H = model(xi)
-    current = cost(w, w, hx)
+    r0 = z - hx
+    current = float((r0 * Rinv).dot(r0) if diagonal else r0.dot(Rinv).dot(r0))
+    w = r0  # replaced at the first iterate (it is never read before)
     for it in range(max(iterations, 1)):
         # (13) S = H P H' + R at the current linearization point
         S = innovation_cov(H)
-        # (11)-(12) K (z - h(x_i) - H (x - x_i)), with K = P H' S^-1 written as P H' u; at the
-        # first iterate x_i = x and w = 0, so those terms are left out (the same numbers)
-        u = _solve_small(S, z - hx if it == 0 else z - hx - H.dot(x0c - xi))
+        # (11)-(12) K (z - h(x_i) - H (x - x_i)), with K = P H' S^-1 written as P H' u
+        u = _solve_small(S, r0 if it == 0 else z - hx - H.dot(x0c - xi))
         direction = u.dot(H) if it == 0 else u.dot(H) - w
         if iterations <= 1:
             w = direction
             break
         t = 1.0
         while True:
-            trial = direction if it == 0 and t == 1.0 else w + t * direction
+            if t == 1.0:
+                trial = direction if it == 0 else w + direction
+            else:
+                trial = t * direction if it == 0 else w + t * direction
             Pw = Pcc.dot(trial)
             x_trial = x0c + Pw
             h_trial, H_trial = model(x_trial)
@@ -163,7 +170,7 @@ def _iterate(
             if value <= current or t <= 1e-3:
                 break
             t *= 0.5
-        step = float(np.maximum.reduce(np.abs(x_trial - xi))) if w.size else 0.0
+        step = float(np.maximum.reduce(np.abs(x_trial - xi))) if x0c.shape[0] else 0.0
         w, xi, hx, H, current = trial, x_trial, h_trial, H_trial, value
         if step < tol or it == iterations - 1:
             S = innovation_cov(H)
