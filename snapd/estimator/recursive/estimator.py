@@ -53,6 +53,7 @@ from snapd.estimator.coordinates import procrustes, relative_frame
 from snapd.estimator.limits import MULTI_START_LIMIT
 from snapd.estimator.model import LN10, FloatArray, MeasurementError, SampleLike, rss_terms
 from snapd.estimator.offsets import OFFSET_SIGMA_DB
+from snapd.estimator.recursive.admission import fixed_groups, place_group
 from snapd.estimator.recursive.links import (
     LinkBook,
     LinkKey,
@@ -118,7 +119,10 @@ class RecursiveOptions:
     process_noise_m2_per_s : random-walk variance growth of moving sensors, m^2/s per axis
     start_sigma_m : std of the prior on a start position (default: ten median ranges, at least 10 m)
     anchor_sigma_m : std of the anchor priors
-    min_links : links to localized sensors before a sensor is admitted
+    min_links : links to localized sensors before a sensor is admitted alone (and into the
+        localized sensors and its group before one is admitted with a group)
+    groups : sensors that no localized ones fix alone but a rigid group of them does are admitted
+        together (``recursive.admission``); False: the paper's trilateration order only
     min_bootstrap : sensors in the first group before the filter starts (a noisy triangle can be
         laid out flat, and a flat start is a saddle the solve cannot leave)
     max_rank : down-dates buffered before they are folded into the covariance
@@ -143,6 +147,7 @@ class RecursiveOptions:
     min_bootstrap: int = 4
     max_rank: int = 48
     bootstrap: bool = True
+    groups: bool = True
 
     def __post_init__(self) -> None:
         if self.link_mode not in ("merge", "separate"):
@@ -216,6 +221,8 @@ class RecursiveEstimator:
         self._t_last: float | None = None
         self._mds_size = 0  # links known at the last MDS restart (repeated when 25 % more)
         self._relin_size = 0  # sensors in the state at the last relinearization
+        # (sensors in the state, links of the waiting sensors) when groups were last looked for.
+        self._groups_tried: tuple[int, int] = (0, 0)
 
     # -- construction from a known start (tests, warm restarts) ---------------------------------
 
@@ -473,7 +480,13 @@ class RecursiveEstimator:
         self.prior_var[self.fixed] = 0.0
 
     def _admit_pending(self) -> int:
-        """Admit every sensor with enough links into the state; returns the measurements applied."""
+        """Admit every sensor with enough links into the state; returns the measurements applied.
+
+        Alone (``min_links`` links to localized sensors that are not collinear: multilateration),
+        or, once no sensor can be admitted alone, in a group the localized sensors hold rigidly
+        (``admission.fixed_groups``). The links are the book's, whenever they arrived: a link to a
+        sensor not yet localized waits there and is applied when both ends are in the state.
+        """
         applied = 0
         progress = len(self.book.nodes) > len(self.index)  # else nobody waits (the common case)
         while progress:
@@ -487,15 +500,79 @@ class RecursiveEstimator:
                     continue  # collinear peers leave a mirror ambiguity: wait for another
                 applied += self._admit(node_id, peers)
                 progress = True
+            if not progress and self.options.groups:
+                admitted = self._admit_groups()
+                applied += admitted
+                progress = admitted > 0
+        return applied
+
+    def _admit_groups(self) -> int:
+        """Admit the groups of waiting sensors the state fixes together; the measurements applied.
+
+        A group already found not fixed is not tried again until its sensors have more links.
+        """
+        waiting = self.book.nodes - set(self.index) - self.moving
+        linked = [u for u in waiting if any(p in self.index for p in self.book.neighbours(u))]
+        if not linked:
+            return 0
+        signature = (len(self.index), sum(len(self.book.neighbours(u)) for u in waiting))
+        if signature == self._groups_tried:
+            return 0
+        self._groups_tried = signature
+        groups = fixed_groups(waiting, self.index, self.book.neighbours, min_links=self.options.min_links)
+        applied = 0
+        if not groups:
+            return 0
+        ranges = self.book.ranges()
+        for group in groups:
+            members = set(group)
+            ring = sorted({p for u in group for p in self.book.neighbours(u) if p in self.index})
+            xy = self.x.reshape(-1, 2)
+            if flatness(xy[[self.index[p] for p in ring]]) < FLAT_LIMIT:
+                continue  # a collinear ring leaves the whole group a mirror image
+            gains = {
+                pair: abs(self.book.channel(pair)[0]) / self.calibration.sigma_db
+                for pair in ranges
+                if pair[0] in members or pair[1] in members
+            }
+            known = {p: xy[self.index[p]].copy() for p in ring}
+            placed = place_group(group, known, ranges, gains)
+            d = [r for pair, r in ranges.items() if pair[0] in members or pair[1] in members]
+            sigma = self.options.start_sigma_m or START_SIGMA_RANGES * max(1.0, float(np.median(d)))
+            for node_id, guess in zip(group, placed, strict=True):
+                self._grow(node_id, guess, sigma)
+            rows = []
+            for u in group:
+                for p in self.book.neighbours(u):
+                    if p in self.index and (p not in members or p > u):
+                        for k in self.book.keys_of_pair(self.book.pair(u, p)):
+                            inc = self.book.increment(k)
+                            if inc is not None:
+                                rows.append((k, *inc))
+            self._apply(rows)
+            applied += len(rows)
         return applied
 
     def _admit(self, node_id: int, peers: list[int]) -> int:
-        assert self.P is not None
         ranges = self.book.ranges()
         pts = np.array([self.x[2 * self.index[p] : 2 * self.index[p] + 2] for p in peers])
         d = np.array([ranges[self.book.pair(node_id, p)] for p in peers])
         guess = multilaterate(pts, d)
         sigma = self.options.start_sigma_m or START_SIGMA_RANGES * max(1.0, float(np.median(d)))
+        self._grow(node_id, guess, sigma)
+        rows = []
+        for p in peers:
+            key = self.book.pair(node_id, p)
+            for k in self.book.keys_of_pair(key):
+                inc = self.book.increment(k)
+                if inc is not None:
+                    rows.append((k, *inc))
+        self._apply(rows)
+        return len(rows)
+
+    def _grow(self, node_id: int, guess: FloatArray, sigma: float) -> None:
+        """One more sensor in the state at ``guess`` with prior std ``sigma`` (an anchor's own)."""
+        assert self.P is not None
         self.P.grow(np.full(2, sigma**2))
         self.ids.append(node_id)
         self.index[node_id] = len(self.ids) - 1
@@ -514,15 +591,6 @@ class RecursiveEstimator:
                 np.full(2, self.options.anchor_sigma_m**2 - sigma**2),
             )
             self.x[-2:] = self.anchors[node_id]
-        rows = []
-        for p in peers:
-            key = self.book.pair(node_id, p)
-            for k in self.book.keys_of_pair(key):
-                inc = self.book.increment(k)
-                if inc is not None:
-                    rows.append((k, *inc))
-        self._apply(rows)
-        return len(rows)
 
     def relinearize(self, *, restart: bool = True, covariance: bool | None = None) -> None:
         """Robust Gauss-Newton from the link means and the priors (``relinearize.solve``); the

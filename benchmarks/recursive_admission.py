@@ -1,0 +1,71 @@
+"""Sensors localized live by the end of a round, against the batch solve and the truth.
+
+    python -m benchmarks.recursive_admission [N ...] [--seeds 4,5] [--before]
+
+A daemon-like stream (``benchmarks.synthetic.make_network(N, degree=10, seed)``, three exchanges to
+a report, one sensor active at a time polling all its neighbours, in round order) fed to
+``RecursiveEstimator(calibration)`` with the default options (``--before``: ``groups=False``, the
+paper's trilateration order only). At the end of the round it prints how many sensors the stream
+serves as localizable and how many the batch ``locate`` on the same samples does, the aligned RMSE
+(best rigid fit to the truth, reflection allowed) of each over its own localizable sensors and of
+the stream over the sensors both localize, and the stream's per-report time (mean, the slowest
+report, the total).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+from benchmarks.recursive_relinearize import aligned_rmse
+from benchmarks.synthetic import make_network, reports
+from snapd.estimator import RecursiveEstimator, RecursiveOptions, locate
+
+
+def run(n: int, seed: int, *, groups: bool) -> str:
+    net = make_network(n, degree=10.0, seed=seed)
+    stream = list(reports(net))
+    est = RecursiveEstimator(net.calibration, options=RecursiveOptions(groups=groups))
+    times = []
+    for batch in stream:
+        t0 = time.perf_counter()
+        est.update(batch)
+        times.append(time.perf_counter() - t0)
+    live = {p.id: (p.x, p.y) for p in est.positions().nodes if p.localizable}
+    samples = [s for b in stream for s in b]
+    batch_p = locate(samples, net.calibration)
+    bat = {p.id: (p.x, p.y) for p in batch_p.nodes if p.localizable}
+    both = {i: live[i] for i in live if i in bat}
+    t = np.array(times) * 1e3
+    return (
+        f"N {n:4d} seed {seed}: {len(stream)} reports; live {len(live):4d} localizable, RMSE "
+        f"{aligned_rmse(live, net.positions):6.2f} m; batch {len(bat):4d}, RMSE "
+        f"{aligned_rmse(bat, net.positions):6.2f} m; live over the {len(both)} both localize "
+        f"{aligned_rmse(both, net.positions):6.2f} m (batch {aligned_rmse({i: bat[i] for i in both}, net.positions):6.2f} m); "
+        f"per report {t.mean():.2f} ms mean, {t.max():.0f} ms slowest, {t.sum() / 1e3:.1f} s total"
+    )
+
+
+def main(argv: list[str]) -> int:
+    groups = "--before" not in argv
+    seeds = [4, 5]
+    sizes: list[int] = []
+    args = [a for a in argv if a != "--before"]
+    k = 0
+    while k < len(args):
+        if args[k] == "--seeds":
+            seeds = [int(s) for s in args[k + 1].split(",")]
+            k += 2
+            continue
+        sizes.append(int(args[k]))
+        k += 1
+    for n in sizes or [40, 100, 160]:
+        for seed in seeds:
+            print(("before " if not groups else "") + run(n, seed, groups=groups), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
