@@ -39,6 +39,10 @@ FIXED_TOL = 1e-6
 RANK_TOL = 1e-9
 # The least-squares placement's iterations (function evaluations) per start.
 PLACE_EVALUATIONS = 200
+# At most this many candidates go into one rigidity matrix (a dense SVD, O(links x sensors²)): a
+# larger connected part is cut to the candidates nearest the localized sensors (by links), and the
+# rest wait for the next search. What the cut part fixes, the whole would fix too.
+GROUP_LIMIT = 200
 
 
 def _prune(cand: set[int], body: Collection[int], neighbours: Callable[[int], set[int]], k: int) -> None:
@@ -73,6 +77,25 @@ def _components(cand: set[int], neighbours: Callable[[int], set[int]]) -> list[l
                     stack.append(p)
         parts.append(sorted(part))
     return parts
+
+
+def _nearest(
+    part: list[int], body: Collection[int], neighbours: Callable[[int], set[int]], limit: int
+) -> list[int]:
+    """At most ``limit`` sensors of ``part``: breadth first from those with the most links into ``body``."""
+    inside = set(part)
+    grip = {u: sum(1 for p in neighbours(u) if p in body) for u in part}
+    queue = sorted((u for u in part if grip[u]), key=lambda u: (-grip[u], u))
+    chosen = dict.fromkeys(queue[:limit])
+    at = 0
+    order = list(chosen)
+    while len(chosen) < limit and at < len(order):
+        for p in sorted(neighbours(order[at])):
+            if p in inside and p not in chosen and len(chosen) < limit:
+                chosen[p] = None
+                order.append(p)
+        at += 1
+    return sorted(chosen)
 
 
 def fixed_nodes(
@@ -116,19 +139,23 @@ def fixed_groups(
     *,
     min_links: int = 3,
     min_ring: int = 3,
+    limit: int = GROUP_LIMIT,
     seed: int = 0,
 ) -> list[list[int]]:
     """Groups of ``pending`` sensors that ``body`` (the localized sensors, a rigid body) fixes: each
     sensor with ``min_links`` links into ``body`` and its group, rigidly held (``fixed_nodes``), and
-    the group linked to at least ``min_ring`` body sensors. Groups in order of lowest id."""
+    the group linked to at least ``min_ring`` body sensors. Groups in order of lowest id; at most
+    ``limit`` candidates of each connected part are looked at (``GROUP_LIMIT``)."""
     cand = set(pending)
     while True:
         _prune(cand, body, neighbours, min_links)
         groups: list[list[int]] = []
         shrunk = False
-        for part in _components(cand, neighbours):
+        for whole in _components(cand, neighbours):
+            part = whole if len(whole) <= limit else _nearest(whole, body, neighbours, limit)
+            cand.difference_update(set(whole) - set(part))
             fixed = fixed_nodes(part, body, neighbours, seed=seed)
-            if len(fixed) < len(part):
+            if len(fixed) < len(whole):
                 cand.difference_update(set(part) - set(fixed))
                 shrunk = True
             groups.append(fixed)

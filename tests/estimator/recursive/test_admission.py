@@ -104,6 +104,8 @@ def test_rigidity_not_a_count_decides_a_group() -> None:
     assert fixed_nodes(square, body, neighbours) == square
     assert fixed_groups(square, body, neighbours) == [square]
     assert fixed_groups(square, body, neighbours, min_ring=4) == []
+    # Cut to three candidates (those nearest the body): the triangle they make is held already.
+    assert fixed_groups(square, body, neighbours, limit=3) == [[21, 22, 23]]
 
 
 @pytest.mark.timeout(scaled(120))
