@@ -22,6 +22,7 @@ least-squares solve of the group's positions against its links with the localize
 from __future__ import annotations
 
 from collections.abc import Callable, Collection, Iterable, Mapping
+from typing import TypeAlias
 
 import numpy as np
 import scipy.sparse as sp
@@ -33,6 +34,8 @@ from snapd.estimator.recursive.links import LinkKey
 from snapd.estimator.robust import HUBER_K
 from snapd.estimator.starts import PairRanges, mds_map, smacof
 
+# ``fixed_nodes``'s answers by (candidates, links among them and into the body).
+RigidityCache: TypeAlias = dict[tuple[tuple[int, ...], int], list[int]]
 # A candidate's share of the rigidity matrix's null space below this: no motion moves it.
 FIXED_TOL = 1e-6
 # The rigidity matrix's singular values below this share of the largest count as zero.
@@ -99,10 +102,18 @@ def _nearest(
 
 
 def fixed_nodes(
-    group: list[int], body: Collection[int], neighbours: Callable[[int], set[int]], *, seed: int = 0
+    group: list[int],
+    body: Collection[int],
+    neighbours: Callable[[int], set[int]],
+    *,
+    seed: int = 0,
+    cache: RigidityCache | None = None,
 ) -> list[int]:
     """The sensors of ``group`` that no infinitesimal motion moves with ``body`` pinned, at a
-    generic (seeded random) realization of the group and of the body sensors it touches."""
+    generic (seeded random) realization of the group and of the body sensors it touches.
+
+    ``cache`` keeps the answer by (group, number of its links into itself and ``body``): the body
+    and the links only grow, so the same count is the same rigidity matrix."""
     local = {u: k for k, u in enumerate(group)}
     ring: dict[int, int] = {}
     rows: list[tuple[int, int]] = []  # (local u, local v >= 0 a candidate, or -1 - ring index)
@@ -115,6 +126,9 @@ def fixed_nodes(
                 rows.append((local[u], -1 - ring.setdefault(p, len(ring))))
     if not rows:
         return []
+    key = (tuple(group), len(rows))
+    if cache is not None and key in cache:
+        return cache[key]
     rng = np.random.default_rng(seed)
     pos = rng.uniform(0.0, 1.0, size=(len(group), 2))
     pinned = rng.uniform(0.0, 1.0, size=(max(len(ring), 1), 2))
@@ -129,7 +143,10 @@ def fixed_nodes(
     rank = int((s > RANK_TOL * max(float(s[0]), 1e-300)).sum())
     null = Vt[rank:].reshape(-1, len(group), 2)
     moves = np.sqrt((null**2).sum(axis=(0, 2))) if null.size else np.zeros(len(group))
-    return [u for u in group if moves[local[u]] < FIXED_TOL]
+    fixed = [u for u in group if moves[local[u]] < FIXED_TOL]
+    if cache is not None:
+        cache[key] = fixed
+    return fixed
 
 
 def fixed_groups(
@@ -141,12 +158,16 @@ def fixed_groups(
     min_ring: int = 3,
     limit: int = GROUP_LIMIT,
     seed: int = 0,
+    cache: RigidityCache | None = None,
 ) -> list[list[int]]:
     """Groups of ``pending`` sensors that ``body`` (the localized sensors, a rigid body) fixes: each
     sensor with ``min_links`` links into ``body`` and its group, rigidly held (``fixed_nodes``), and
     the group linked to at least ``min_ring`` body sensors. Groups in order of lowest id; at most
-    ``limit`` candidates of each connected part are looked at (``GROUP_LIMIT``)."""
+    ``limit`` candidates of each connected part are looked at (``GROUP_LIMIT``). ``cache``: the
+    answers of ``fixed_nodes``; only those this search asked for are kept in it."""
     cand = set(pending)
+    store: RigidityCache = cache if cache is not None else {}
+    asked: set[tuple[int, ...]] = set()
     while True:
         _prune(cand, body, neighbours, min_links)
         groups: list[list[int]] = []
@@ -154,13 +175,16 @@ def fixed_groups(
         for whole in _components(cand, neighbours):
             part = whole if len(whole) <= limit else _nearest(whole, body, neighbours, limit)
             cand.difference_update(set(whole) - set(part))
-            fixed = fixed_nodes(part, body, neighbours, seed=seed)
+            asked.add(tuple(part))
+            fixed = fixed_nodes(part, body, neighbours, seed=seed, cache=store)
             if len(fixed) < len(whole):
                 cand.difference_update(set(part) - set(fixed))
                 shrunk = True
             groups.append(fixed)
         if not shrunk:
             break
+    for stale in [key for key in store if key[0] not in asked]:
+        del store[stale]
     return [g for g in groups if len({p for u in g for p in neighbours(u) if p in body}) >= min_ring]
 
 

@@ -53,7 +53,7 @@ from snapd.estimator.coordinates import procrustes, relative_frame
 from snapd.estimator.limits import MULTI_START_LIMIT
 from snapd.estimator.model import LN10, FloatArray, MeasurementError, SampleLike, rss_terms
 from snapd.estimator.offsets import OFFSET_SIGMA_DB
-from snapd.estimator.recursive.admission import fixed_groups, place_group
+from snapd.estimator.recursive.admission import RigidityCache, fixed_groups, place_group
 from snapd.estimator.recursive.links import (
     LinkBook,
     LinkKey,
@@ -223,6 +223,7 @@ class RecursiveEstimator:
         self._relin_size = 0  # sensors in the state at the last relinearization
         # (sensors in the state, links of the waiting sensors) when groups were last looked for.
         self._groups_tried: tuple[int, int] = (0, 0)
+        self._rigidity_cache: RigidityCache = {}
 
     # -- construction from a known start (tests, warm restarts) ---------------------------------
 
@@ -519,17 +520,23 @@ class RecursiveEstimator:
         if signature == self._groups_tried:
             return 0
         self._groups_tried = signature
-        groups = fixed_groups(waiting, self.index, self.book.neighbours, min_links=self.options.min_links)
+        groups = fixed_groups(
+            waiting,
+            self.index,
+            self.book.neighbours,
+            min_links=self.options.min_links,
+            cache=self._rigidity_cache,
+        )
         applied = 0
-        if not groups:
-            return 0
-        ranges = self.book.ranges()
         for group in groups:
             members = set(group)
             ring = sorted({p for u in group for p in self.book.neighbours(u) if p in self.index})
             xy = self.x.reshape(-1, 2)
             if flatness(xy[[self.index[p] for p in ring]]) < FLAT_LIMIT:
                 continue  # a collinear ring leaves the whole group a mirror image
+            near = members | set(ring)
+            pairs = {self.book.pair(u, p) for u in near for p in self.book.neighbours(u) if p in near}
+            ranges = {pair: self.book.pair_range(*pair) for pair in pairs}
             gains = {
                 pair: abs(self.book.channel(pair)[0]) / self.calibration.sigma_db
                 for pair in ranges
@@ -537,7 +544,7 @@ class RecursiveEstimator:
             }
             known = {p: xy[self.index[p]].copy() for p in ring}
             placed = place_group(group, known, ranges, gains)
-            d = [r for pair, r in ranges.items() if pair[0] in members or pair[1] in members]
+            d = [ranges[pair] for pair in gains]
             sigma = self.options.start_sigma_m or START_SIGMA_RANGES * max(1.0, float(np.median(d)))
             for node_id, guess in zip(group, placed, strict=True):
                 self._grow(node_id, guess, sigma)

@@ -209,6 +209,15 @@ class LinkBook:
         self._channels[key] = value
         return value
 
+    def pair_range(self, u: int, v: int) -> float:
+        """``ranges()[pair(u, v)]`` for one pair (an admission needs a handful, not all of them)."""
+        logs = []
+        for key in self.keys_of_pair(self.pair(u, v)):
+            stat = self._stats[key]
+            a, c = self.channel(key)
+            logs.append(((stat.mean if stat.count else stat.latest) - c) / a)
+        return float(10.0 ** (sum(logs) / len(logs)))
+
     def ranges(self) -> dict[LinkKey, float]:
         """One distance per unordered pair: eq. 1 inverted, both directions averaged in log10 d."""
         acc: dict[LinkKey, list[float]] = {}
