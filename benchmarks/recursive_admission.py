@@ -7,21 +7,40 @@ a report, one sensor active at a time polling all its neighbours, in round order
 ``RecursiveEstimator(calibration)`` with the default options (``--before``: ``groups=False``, the
 paper's trilateration order only). At the end of the round it prints how many sensors the stream
 serves as localizable and how many the batch ``locate`` on the same samples does, the aligned RMSE
-(best rigid fit to the truth, reflection allowed) of each over its own localizable sensors and of
-the stream over the sensors both localize, and the stream's per-report time (mean, the slowest
-report, the total).
+(best rigid fit to the truth, reflection allowed) and the largest error of each over its own
+localizable sensors and of both over the sensors both localize, and the stream's per-report time
+(wall clock: mean, the slowest report, the total).
 """
 
 from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Mapping
 
 import numpy as np
 
-from benchmarks.recursive_relinearize import aligned_rmse
 from benchmarks.synthetic import make_network, reports
 from snapd.estimator import RecursiveEstimator, RecursiveOptions, locate
+from snapd.estimator.coordinates import procrustes
+
+Truth = Mapping[int, tuple[float, float]]
+
+
+def errors(xy: Mapping[int, tuple[float, float]], truth: Truth) -> tuple[float, float]:
+    """Aligned RMSE (best rigid fit to the truth, reflection allowed) and the largest error, m."""
+    ids = sorted(xy)
+    if len(ids) < 3:
+        return float("nan"), float("nan")
+    a = np.array([xy[i] for i in ids], dtype=np.float64)
+    b = np.array([truth[i] for i in ids], dtype=np.float64)
+    e = np.hypot(*(procrustes(a, b).apply(a) - b).T)
+    return float(np.sqrt(np.mean(e**2))), float(e.max())
+
+
+def _fmt(xy: Mapping[int, tuple[float, float]], truth: Truth) -> str:
+    rmse, worst = errors(xy, truth)
+    return f"RMSE {rmse:6.2f} m (worst {worst:6.1f})"
 
 
 def run(n: int, seed: int, *, groups: bool) -> str:
@@ -39,11 +58,11 @@ def run(n: int, seed: int, *, groups: bool) -> str:
     bat = {p.id: (p.x, p.y) for p in batch_p.nodes if p.localizable}
     both = {i: live[i] for i in live if i in bat}
     t = np.array(times) * 1e3
+    truth = net.positions
     return (
-        f"N {n:4d} seed {seed}: {len(stream)} reports; live {len(live):4d} localizable, RMSE "
-        f"{aligned_rmse(live, net.positions):6.2f} m; batch {len(bat):4d}, RMSE "
-        f"{aligned_rmse(bat, net.positions):6.2f} m; live over the {len(both)} both localize "
-        f"{aligned_rmse(both, net.positions):6.2f} m (batch {aligned_rmse({i: bat[i] for i in both}, net.positions):6.2f} m); "
+        f"N {n:4d} seed {seed}: {len(stream)} reports; live {len(live):4d} localizable, {_fmt(live, truth)}; "
+        f"batch {len(bat):4d}, {_fmt(bat, truth)}; over the {len(both)} both localize: live "
+        f"{_fmt(both, truth)}, batch {_fmt({i: bat[i] for i in both}, truth)}; "
         f"per report {t.mean():.2f} ms mean, {t.max():.0f} ms slowest, {t.sum() / 1e3:.1f} s total"
     )
 
