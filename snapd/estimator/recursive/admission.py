@@ -42,6 +42,8 @@ FIXED_TOL = 1e-6
 RANK_TOL = 1e-9
 # The least-squares placement's iterations (function evaluations) per start.
 PLACE_EVALUATIONS = 200
+# Groups up to this many sensors are solved with a dense Jacobian (exact trust-region steps).
+DENSE_GROUP = 100
 # At most this many candidates go into one rigidity matrix (a dense SVD, O(links x sensors²)): a
 # larger connected part is cut to the candidates nearest the localized sensors (by links), and the
 # rest wait for the next search. What the cut part fixes, the whole would fix too.
@@ -228,12 +230,18 @@ def place_group(
         d = np.maximum(np.hypot(*(pos[gi] - pos[gj]).T), 1e-6)
         return np.asarray(w * (np.log10(d) - log_d), dtype=np.float64)
 
-    def jacobian(z: FloatArray) -> sp.csr_matrix:
+    dense = k <= DENSE_GROUP
+
+    def jacobian(z: FloatArray) -> sp.csr_matrix | FloatArray:
         pos = np.vstack([z.reshape(k, 2), fixed])
         diff = pos[gi] - pos[gj]
         d2 = np.maximum((diff**2).sum(axis=1), 1e-12)
         g = (w / (LN10 * d2))[:, None] * diff  # d r / d p_i; d r / d p_j is its negative
         vals = np.concatenate([g[free_i].reshape(-1), -g[free_j].reshape(-1)])
+        if dense:
+            J = np.zeros((m, 2 * k))
+            np.add.at(J, (rows, cols), vals)
+            return J
         return sp.csr_matrix((vals, (rows, cols)), shape=(m, 2 * k))
 
     base = mds_map(layout_ranges)
@@ -248,7 +256,7 @@ def place_group(
             loss="huber",
             f_scale=HUBER_K,
             max_nfev=PLACE_EVALUATIONS,
-            tr_solver="lsmr",
+            tr_solver="exact" if dense else "lsmr",
         )
         cost = float(sol.cost)
         if np.all(np.isfinite(sol.x)) and (best is None or cost < best[0]):

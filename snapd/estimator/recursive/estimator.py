@@ -29,9 +29,16 @@ up to 40 sensors also by the batch report's residual bootstrap, run at every cov
 (``node_scales``).
 
 **Nodes mid-stream.** A sensor is admitted once it has links to ``min_links`` localized sensors
-(three in 2-D: two leave a flip); it starts at the multilaterated position with a broad prior,
-and its links are then applied as measurements (never used twice). Until then it is reported at
-its neighbours' centroid, ``localizable: false`` with the flag ``too_few_links``.
+(three in 2-D: two leave a flip) that are not collinear; it starts at the multilaterated position
+with a broad prior, and its links are then applied as measurements (never used twice). Once no
+sensor can be admitted so, the waiting sensors that the localized ones fix only together are
+admitted as a group (``recursive.admission``: rigid with the localized sensors pinned, each with
+``min_links`` links into them and its group, the group linked to three localized sensors not in a
+line), laid out by MDS-MAP / SMACOF fitted onto those and a robust local solve. Links reaching a
+sensor before it is admitted wait in the link book and are applied when both ends are in the state.
+Until then a sensor is reported at its neighbours' centroid, ``localizable: false`` with the flag
+``too_few_links``. (Sequential admission alone, the paper's trilateration order, stalls on sparse
+networks: 43 of 160 sensors by the end of a round where the batch solve fixes 151.)
 
 **Bootstrap.** Samples are kept until some group of sensors can be laid out: a triangle grown by
 sensors with three links into it. The start is the core estimator's MDS-MAP, put into the frame,
