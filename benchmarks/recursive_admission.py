@@ -9,7 +9,7 @@ paper's trilateration order only). At the end of the round it prints how many se
 serves as localizable and how many the batch ``locate`` on the same samples does, the aligned RMSE
 (best rigid fit to the truth, reflection allowed) and the largest error of each over its own
 localizable sensors and of both over the sensors both localize, and the stream's per-report time
-(wall clock: mean, the slowest report, the total).
+(CPU clock: mean, the slowest report, the total).
 """
 
 from __future__ import annotations
@@ -49,9 +49,9 @@ def run(n: int, seed: int, *, groups: bool) -> str:
     est = RecursiveEstimator(net.calibration, options=RecursiveOptions(groups=groups))
     times = []
     for batch in stream:
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         est.update(batch)
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     live = {p.id: (p.x, p.y) for p in est.positions().nodes if p.localizable}
     samples = [s for b in stream for s in b]
     batch_p = locate(samples, net.calibration)
