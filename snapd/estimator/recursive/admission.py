@@ -41,9 +41,10 @@ FIXED_TOL = 1e-6
 # The rigidity matrix's singular values below this share of the largest count as zero.
 RANK_TOL = 1e-9
 # The least-squares placement's iterations (function evaluations) per start.
-PLACE_EVALUATIONS = 200
-# Groups up to this many sensors are solved with a dense Jacobian (exact trust-region steps).
-DENSE_GROUP = 100
+PLACE_EVALUATIONS = 50
+# Groups up to this many sensors are solved with a dense Jacobian (exact trust-region steps: an SVD
+# each, 2 s for a group of 80 at a late bootstrap; beyond, LSMR on the sparse one).
+DENSE_GROUP = 30
 # At most this many candidates go into one rigidity matrix (a dense SVD, O(links x sensors²)): a
 # larger connected part is cut to the candidates nearest the localized sensors (by links), and the
 # rest wait for the next search. What the cut part fixes, the whole would fix too.
