@@ -81,6 +81,69 @@ def dedupe(samples: Iterable[Sample]) -> tuple[list[Sample], int]:
     return kept, dropped
 
 
+@dataclass(frozen=True, slots=True)
+class SampleColumns:
+    """Samples as columns: entry k of every field is sample k's (``Sample``'s fields, None where
+    unknown), in their order. What the measurements CSV reader hands the batch solve
+    (``Measurements.from_columns``) without one ``Sample`` object per row: a file of 10,000
+    sensors has some 285,000."""
+
+    tx: Sequence[int]
+    rx: Sequence[int]
+    rssi: Sequence[float]
+    kind: Sequence[str]
+    round: Sequence[int | None]
+    seq: Sequence[int | None]
+    t: Sequence[float | None]
+    battery_mv: Sequence[int | None]
+    tx_power: Sequence[int | None]
+    channel: Sequence[int | None]
+    active: Sequence[int | None]
+
+    def __len__(self) -> int:
+        return len(self.rssi)
+
+    def sample(self, k: int) -> Sample:
+        """Sample k (from 0) as an object."""
+        return Sample(
+            self.tx[k],
+            self.rx[k],
+            self.rssi[k],
+            self.kind[k],
+            self.round[k],
+            self.seq[k],
+            self.t[k],
+            self.battery_mv[k],
+            self.tx_power[k],
+            self.channel[k],
+            self.active[k],
+        )
+
+    def samples(self) -> list[Sample]:
+        return [self.sample(k) for k in range(len(self))]
+
+    def sensors(self) -> set[int]:
+        """The ids of every sensor with a sample (as tx or rx)."""
+        return {*self.tx, *self.rx}
+
+    @classmethod
+    def from_samples(cls, samples: Iterable[Sample]) -> SampleColumns:
+        rows = samples if isinstance(samples, Sequence) else list(samples)
+        return cls(
+            [s.tx for s in rows],
+            [s.rx for s in rows],
+            [s.rssi for s in rows],
+            [s.kind for s in rows],
+            [s.round for s in rows],
+            [s.seq for s in rows],
+            [s.t for s in rows],
+            [s.battery_mv for s in rows],
+            [s.tx_power for s in rows],
+            [s.channel for s in rows],
+            [s.active for s in rows],
+        )
+
+
 ROUNDS_PAGE_DEFAULT = 100
 """Rounds per page of ``GET /api/v1/rounds`` when the client names no ``limit``."""
 ROUNDS_PAGE_MAX = 1000

@@ -20,7 +20,7 @@ from snapd.formats import (
     positions_to_dict,
     read_anchors_csv,
     read_calibration_toml,
-    read_measurements_csv,
+    read_measurement_columns,
 )
 from snapd.logs import numeric_warnings_logged
 
@@ -104,28 +104,30 @@ def execute(args: argparse.Namespace) -> int:
     settings = _settings(args)
     options = _options(settings, args)
     calibration = read_calibration_toml(settings.calibration) if settings.calibration else Calibration()
-    samples = read_measurements_csv(args.measurements)
+    # The samples as columns: no Sample object per row (a 10,000-sensor file has 285,000 rows).
+    columns = read_measurement_columns(args.measurements)
     anchors = read_anchors_csv(settings.anchors) if settings.anchors else None
     if options.frame == "absolute" and not anchors:
         raise UsageError("--frame absolute needs --anchors (3 or more sensors at known positions)")
+    measured = columns.sensors()
     if anchors:
-        measured = {s.tx for s in samples} | {s.rx for s in samples}
         for node_id in anchors:
             if node_id not in measured:
                 raise InputFileError(settings.anchors, f"sensor {node_id} has no measurements", field="id")
     if not settings.calibration:
         hint = "pass --calibration FILE (snapd calibrate fits one; snapd sim SCENARIO --calibration-out FILE writes a scenario's)"
         sys.stderr.write(f"snapd locate: {default_model_note(hint)}\n")
-    sensors = len({s.tx for s in samples} | {s.rx for s in samples})
+    sensors = len(measured)
     # A large network takes seconds to minutes: say what runs, on a terminal only.
     progress = Progress("snapd locate", enabled=None if sensors > PROGRESS_ABOVE else False)
     try:
         with (
-            progress.timed(f"solving {sensors:,} sensors from {len(samples):,} samples"),
+            progress.timed(f"solving {sensors:,} sensors from {len(columns):,} samples"),
             numeric_warnings_logged(log),
         ):
-            # Exactly the daemon's call (snapd.daemon.worker): the samples as read, in their order.
-            positions = locate(samples, calibration, anchors=anchors, options=options)
+            # The daemon's call (snapd.daemon.worker) on the samples as read, in their order, as
+            # columns: the same measurements as their Sample objects give (estimator.columns).
+            positions = locate(columns, calibration, anchors=anchors, options=options)
     except MeasurementError as err:
         raise InputFileError(args.measurements, str(err)) from None
     if not any(n.localizable for n in positions.nodes):

@@ -5,16 +5,18 @@ from __future__ import annotations
 import gc
 from collections.abc import Iterable, Mapping
 
+from snapd.domain import SampleColumns
 from snapd.estimator.batch.pipeline import fit
 from snapd.estimator.batch.report import build
 from snapd.estimator.calibration import Calibration
+from snapd.estimator.columns import measurements_from_columns
 from snapd.estimator.model import Measurements, SampleLike
 from snapd.estimator.options import LocateOptions
 from snapd.estimator.results import Positions
 
 
 def locate(
-    measurements: Measurements | Iterable[SampleLike],
+    measurements: Measurements | SampleColumns | Iterable[SampleLike],
     calibration: Calibration,
     *,
     anchors: Mapping[int, tuple[float, float]] | None = None,
@@ -22,9 +24,10 @@ def locate(
 ) -> Positions:
     """Positions of every sensor in ``measurements`` (batch solve).
 
-    ``measurements`` is a ``Measurements`` or any iterable of sample objects (converted to the
-    calibration's unit). ``anchors`` maps sensor ids to known positions (metres); with three or
-    more, the frame is absolute and the anchors are priors in the solve. Raises
+    ``measurements`` is a ``Measurements``, samples as columns (``snapd.domain.SampleColumns``,
+    what ``snapd locate`` reads; the same measurements as their samples give) or any iterable of
+    sample objects (converted to the calibration's unit). ``anchors`` maps sensor ids to known
+    positions (metres); with three or more, the frame is absolute and the anchors are priors in the solve. Raises
     ``MeasurementError`` (a ``UsageError``) naming what is wrong with the input.
     """
     opts = options if options is not None else LocateOptions()
@@ -37,7 +40,10 @@ def locate(
         was_enabled = gc.isenabled()
         gc.disable()
         try:
-            meas = Measurements.from_samples(measurements, calibration)
+            if isinstance(measurements, SampleColumns):
+                meas = measurements_from_columns(measurements, calibration)
+            else:
+                meas = Measurements.from_samples(measurements, calibration)
         finally:
             if was_enabled:
                 gc.enable()

@@ -21,6 +21,7 @@ from snapd.formats.calibration import (
     write_calibration_toml,
 )
 from snapd.formats.estimate import Stage, flag_reason, from_estimate
+from snapd.formats.measurement_columns import read_measurement_columns
 from snapd.formats.measurements import (
     MEASUREMENT_COLUMNS,
     RSSI_KINDS,
@@ -73,6 +74,7 @@ __all__ = [
     "positions_to_json",
     "read_anchors_csv",
     "read_calibration_toml",
+    "read_measurement_columns",
     "read_measurements_csv",
     "read_positions_csv",
     "read_positions_rows",
