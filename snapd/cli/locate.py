@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import sys
@@ -81,18 +82,20 @@ def positions_text(doc: dict[str, Any]) -> str:
     ``indent`` Python's encoder takes over, 0.4 s at N = 2000)."""
     nodes = doc.get("nodes", [])
     head = {k: v for k, v in doc.items() if k != "nodes"}
+    # json.dumps(value, allow_nan=False) with one encoder for all (dumps builds one per call).
+    encode = json.JSONEncoder(allow_nan=False).encode
     lines = ["{"]
     for key, value in head.items():
         if key == "info":
             continue
-        lines.append(f"  {json.dumps(key)}: {json.dumps(value, allow_nan=False)},")
+        lines.append(f"  {json.dumps(key)}: {encode(value)},")
     lines.append('  "nodes": [')
-    lines.extend(f"    {json.dumps(node, allow_nan=False)}," for node in nodes)
+    lines.extend(f"    {encode(node)}," for node in nodes)
     if nodes:
         lines[-1] = lines[-1][:-1]
     lines.append("  ]" + ("," if "info" in head else ""))
     if "info" in head:
-        lines.append(f'  "info": {json.dumps(head["info"], allow_nan=False)}')
+        lines.append(f'  "info": {encode(head["info"])}')
     lines.append("}")
     return "\n".join(lines) + "\n"
 
@@ -101,6 +104,17 @@ PROGRESS_ABOVE = 1000  # sensors: a smaller network is located in about a second
 
 
 def execute(args: argparse.Namespace) -> int:
+    # What is in memory by now (the imported modules, some 200,000 objects) is never garbage: set
+    # aside, the collector's full passes do not walk it again each time (N = 10,000: 0.46 -> 0.28 s
+    # of collection, measured under load 3.5).
+    gc.freeze()
+    try:
+        return _execute(args)
+    finally:
+        gc.unfreeze()
+
+
+def _execute(args: argparse.Namespace) -> int:
     settings = _settings(args)
     options = _options(settings, args)
     calibration = read_calibration_toml(settings.calibration) if settings.calibration else Calibration()

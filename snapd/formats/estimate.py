@@ -130,6 +130,8 @@ def _mirror(m: EstMirror | None) -> MirrorPlace | None:
 
 
 def _with_reasons(node: NodePosition) -> NodePosition:
+    if not node.flags:
+        return node  # no reasons to give (most sensors of a large network: no copy each)
     return replace(node, reasons=tuple((flag, flag_reason(flag, node)) for flag in node.flags))
 
 

@@ -23,6 +23,7 @@ from snapd.formats.cells import read_text
 from snapd.formats.measurements import ACTIVE_COLUMN, CHANNEL_COLUMN, RSSI_KINDS, read_measurements_csv
 
 T = TypeVar("T", int, float)
+SPACES = " \t\v\f\x1c\x1d\x1e\x1f"  # what str.strip strips in ASCII text, but the line ends
 
 
 class _NotPlain(Exception):
@@ -59,10 +60,14 @@ def _plain_columns(text: str) -> SampleColumns:
         raise _NotPlain
     flat = ",".join(body).split(",")
     n = len(body)
+    # Cells are stripped as the row reader strips them, unless the text has no space to strip.
+    padded = not text.isascii() or any(c in text for c in SPACES)
 
     def cells(name: str) -> list[str] | None:
         k = column.get(name)
-        return None if k is None else list(map(str.strip, flat[k::width]))
+        if k is None:
+            return None
+        return list(map(str.strip, flat[k::width])) if padded else flat[k::width]
 
     tx = _whole(cells("tx"))
     rx = _whole(cells("rx"))
