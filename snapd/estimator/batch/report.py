@@ -270,40 +270,51 @@ def _nodes(
     # Every active node's ellipse in one stacked call (the inactive ones get none).
     with_ellipse = cov_method != "none"
     major, minor, angle = uncertainty.ellipses(covs[is_active] if with_ellipse else np.zeros((0, 2, 2)))
-    at = np.cumsum(is_active) - 1  # node k's row among the active ones
+    at = (np.cumsum(is_active) - 1).tolist()  # node k's row among the active ones
+    # Python floats from the arrays once (the same values; indexing numpy scalars per node costs
+    # more than the rest of the loop at 10,000 sensors).
+    ids, degrees, pos_l, cov_l = meas.node_ids.tolist(), degree.tolist(), out_pos.tolist(), covs.tolist()
+    active_l, major_l, minor_l, angle_l = is_active.tolist(), major.tolist(), minor.tolist(), angle.tolist()
+    ss_l, kcount_l = ss.tolist(), kcount.tolist()
+    bounds_l = bounds.tolist() if bounds is not None else None
+    t_l, r_l = t_db.tolist(), r_db.tolist()
+    std_l = (
+        [[v if math.isfinite(v) else None for v in a.tolist()] for a in stds] if stds is not None else None
+    )
     for k in range(meas.n_nodes):
-        c = covs[k]
         ell = None
-        if with_ellipse and is_active[k]:
-            ell = Ellipse(float(major[at[k]]), float(minor[at[k]]), float(angle[at[k]]))
+        if with_ellipse and active_l[k]:
+            ell = Ellipse(major_l[at[k]], minor_l[at[k]], angle_l[at[k]])
         mirror = None
-        if p_mirror > uncertainty.REFLECTION_P and is_active[k]:
+        if p_mirror > uncertainty.REFLECTION_P and active_l[k]:
             # The frame's reflection is uncertain: the node's second place, across the x axis.
             mirror = uncertainty.mirror_place(
-                out_pos[k, 0], out_pos[k, 1], c, p_mirror, with_ellipse=ell is not None
+                out_pos[k, 0], out_pos[k, 1], covs[k], p_mirror, with_ellipse=ell is not None
             )
         localizable = all(f.localizable for f in flags[k])
         if mirror is not None and NodeFlag.FLIP_AMBIGUOUS not in flags[k]:
             # Two places, each fixed by the data: localizable still.
             flags[k].append(NodeFlag.FLIP_AMBIGUOUS)
+        (c00, c01), (c10, c11) = cov_l[k]
+        bound = bounds_l[k] if bounds_l is not None else math.nan
         nodes.append(
             NodePosition(
-                id=int(meas.node_ids[k]),
-                x=float(out_pos[k, 0]),
-                y=float(out_pos[k, 1]),
-                cov=((float(c[0, 0]), float(c[0, 1])), (float(c[1, 0]), float(c[1, 1]))),
+                id=ids[k],
+                x=pos_l[k][0],
+                y=pos_l[k][1],
+                cov=((c00, c01), (c10, c11)),
                 localizable=localizable,
                 flags=tuple(flags[k]),
                 ellipse=ell,
-                crb_m=float(bounds[k]) if bounds is not None and math.isfinite(bounds[k]) else None,
-                offset_db=float(t_db[k] + r_db[k]) if source is not None else None,
-                tx_offset_db=float(t_db[k]) if separate else None,
-                rx_offset_db=float(r_db[k]) if separate else None,
-                residual_rms=float(math.sqrt(ss[k] / kcount[k])) if kcount[k] else None,
-                links=int(degree[k]),
-                offset_std_db=_std(stds[2], k) if stds is not None else None,
-                tx_offset_std_db=_std(stds[0], k) if stds is not None and separate else None,
-                rx_offset_std_db=_std(stds[1], k) if stds is not None and separate else None,
+                crb_m=bound if math.isfinite(bound) else None,
+                offset_db=t_l[k] + r_l[k] if source is not None else None,
+                tx_offset_db=t_l[k] if separate else None,
+                rx_offset_db=r_l[k] if separate else None,
+                residual_rms=math.sqrt(ss_l[k] / kcount_l[k]) if kcount_l[k] else None,
+                links=degrees[k],
+                offset_std_db=std_l[2][k] if std_l is not None else None,
+                tx_offset_std_db=std_l[0][k] if std_l is not None and separate else None,
+                rx_offset_std_db=std_l[1][k] if std_l is not None and separate else None,
                 mirror=mirror,
             )
         )
@@ -382,11 +393,6 @@ def _offset_stds(information: sp.spmatrix, n: int) -> tuple[FloatArray, FloatArr
         var_r = np.where(det > 0, d_t / det, np.inf)
         var_total = np.where(det > 0, (d_t + d_r - 2.0 * c) / det, np.inf)
     return np.sqrt(var_t), np.sqrt(var_r), np.sqrt(np.maximum(var_total, 0.0))
-
-
-def _std(values: FloatArray, k: int) -> float | None:
-    value = float(values[k])
-    return value if math.isfinite(value) else None
 
 
 def _unknowns(fit: Fit, active: IntArray) -> int:
