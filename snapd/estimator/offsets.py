@@ -9,7 +9,9 @@ distances. So, in both estimators:
   strongly biased, most not);
 - "auto" tries offsets only where they can be told from geometry (``testable``);
 - they are kept when a likelihood-ratio test says they explain the data (``significant``), over
-  the offsets the data can see (``identifiable``).
+  the offsets the data can see (``identifiable``);
+- in the batch solve, where the pairs' two directions measure the sensors' spread of offsets
+  (``measured_sigma``), that spread is the prior's std when it is the smaller one.
 
 Costs are in one convention everywhere: ``sum rho(e)`` over whitened residuals plus the priors'
 ``rho`` (half the chi-square for least squares), so twice a cost difference is the test statistic.
@@ -19,7 +21,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 from scipy.special import chdtri
+
+from snapd.estimator.model import FloatArray
 
 # The prior on each of t_i and r_i: zero-mean, this std (``LocateOptions.offset_sigma_db`` and
 # ``RecursiveOptions.offset_sigma_db``), Huber beyond OFFSET_HUBER_K of it.
@@ -51,3 +56,32 @@ def significant(cost_with: float, cost_without: float, k: int) -> bool:
     with ``k`` degrees of freedom at ``TEST_LEVEL`` (costs in this module's convention)."""
     # chdtri(k, p) is the (1 - p) chi-square quantile (scipy.stats costs 0.4 s to import).
     return 2.0 * (cost_without - cost_with) > float(chdtri(k, TEST_LEVEL))
+
+
+def measured_sigma(asymmetry: FloatArray, std: FloatArray) -> float | None:
+    """The std of each of ``t_i`` and ``r_i`` that the two directions of the pairs measure, or None
+    when they do not measure it.
+
+    ``asymmetry`` is ``t_i - r_i`` from each pair's two directions alone (``trust.asymmetry``: no
+    layout, no wall, no shadowing the directions share enters it; nan where unmeasured), ``std``
+    its std. With transmit and receive offsets drawn alike and independently (a radio's output
+    power and its receiver's gain), ``t_i - r_i`` has twice the variance of each, and so has
+    ``t_i + r_i``, the part the positions see: the spread the geometry-free half of the data shows
+    is the spread the offsets may have. Robust (the median absolute deviation: a few biased sensors,
+    most not), net of the estimates' own noise. None unless the differences show offsets at all
+    (chi-square of ``asymmetry / std`` beyond the ``TEST_LEVEL`` quantile) and their spread is
+    resolved (above the median std of an estimate): one hot sensor among clean ones, or radios
+    whose two sides move together, leave the prior as it was.
+    """
+    ok = np.isfinite(asymmetry) & np.isfinite(std) & (std > 0.0)
+    if int(ok.sum()) < 3:
+        return None
+    u, s = asymmetry[ok], std[ok]
+    if float(np.sum((u / s) ** 2)) <= float(chdtri(u.shape[0] - 1, TEST_LEVEL)):
+        return None
+    mad = 1.4826 * float(np.median(np.abs(u - np.median(u))))
+    noise2 = float(np.median(s**2))
+    spread2 = mad * mad - noise2
+    if spread2 <= noise2:
+        return None
+    return float(np.sqrt(spread2 / 2.0))

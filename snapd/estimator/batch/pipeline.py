@@ -12,7 +12,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from snapd.estimator import offsets, shadowing, starts
+from snapd.estimator import offsets, shadowing, starts, trust
 from snapd.estimator.arrays import unique_ints
 from snapd.estimator.batch import debias, search, selfcal, solver, walls
 from snapd.estimator.bidirectional import links_for
@@ -135,7 +135,10 @@ def make_problem(
     anchor_idx: IntArray,
     anchor_xy: FloatArray,
     offsets: bool,
+    offset_sigma: float | None = None,
 ) -> solver.Problem:
+    """The solve's problem; ``offset_sigma`` (in the readings' unit) replaces the offsets' prior
+    std of the options (``offset_sigma_db``, in dB) when given."""
     sigma = solver.rss_sigma(links, calibration.sigma_db, separate_pairs=opts.bidirectional == "separate")
     common = {
         "anchor_idx": anchor_idx,
@@ -150,7 +153,9 @@ def make_problem(
             huber_k=opts.huber_k,
             offsets=offsets,
             # The option is in dB; the readings (and so the offsets) are in the calibration's unit.
-            offset_sigma_db=opts.offset_sigma_db * abs(units_per_db(calibration.unit)),
+            offset_sigma_db=(
+                opts.offset_sigma_db * abs(units_per_db(calibration.unit)) if offset_sigma is None else offset_sigma
+            ),
             **common,  # type: ignore[arg-type]
         )
     proportional = opts.solver == "ranges"
@@ -179,6 +184,21 @@ def use_offsets(opts: LocateOptions, links: Links, active: IntArray) -> bool:
     return offsets.testable(links.degree()[active].tolist(), pairs)
 
 
+def offset_prior(meas: Measurements, calibration: Calibration, opts: LocateOptions) -> float | None:
+    """The offsets' prior std (readings' unit) that "auto" takes from the data, or None for the
+    option's: the spread the pairs' two directions measure (``offsets.measured_sigma``) when it is
+    below the option's. Walls, a fold and the layout bias both directions of a pair alike, so the
+    spread of ``t_i + r_i`` the positions can see is judged by the half of the data that none of
+    them enters (issue 12, the hall: offsets of +-10 to 50 dB that absorbed walls against a
+    measured 1 dB; docs/benchmarks.md)."""
+    if opts.offsets != "auto":
+        return None
+    u, std = trust.asymmetry(links_for(meas, "separate"))
+    measured = offsets.measured_sigma(u, std)
+    option = opts.offset_sigma_db * abs(units_per_db(calibration.unit))
+    return measured if measured is not None and measured < option else None
+
+
 def fit(
     meas: Measurements,
     calibration: Calibration,
@@ -203,9 +223,9 @@ def fit(
     else:
         anchor_idx = np.zeros(0, dtype=np.intp)
         anchor_xy = np.zeros((0, 2))
-    problem = make_problem(
-        links, channel, calibration, opts, anchor_idx, anchor_xy, use_offsets(opts, links, active)
-    )
+    with_offsets = use_offsets(opts, links, active)
+    prior = offset_prior(meas, calibration, opts) if with_offsets else None
+    problem = make_problem(links, channel, calibration, opts, anchor_idx, anchor_xy, with_offsets, prior)
     best, tried, layouts = _solve_starts(meas, links, problem, calibration, opts, anchor_idx, anchor_xy)
     result = best[1]
     # Walls: the excess-loss mixture when the residuals call for it (``walls``), a loss lowering
