@@ -11,7 +11,8 @@ distances. So, in both estimators:
 - they are kept when a likelihood-ratio test says they explain the data (``significant``), over
   the offsets the data can see (``identifiable``);
 - in the batch solve, where the pairs' two directions measure the sensors' spread of offsets
-  (``measured_sigma``), that spread is the prior's std when it is the smaller one.
+  (``measured_sigma``), that spread is the prior's std when it is the smaller one, and the offsets
+  the positions' fit finds must be consistent with it (``consistent``).
 
 Costs are in one convention everywhere: ``sum rho(e)`` over whitened residuals plus the priors'
 ``rho`` (half the chi-square for least squares), so twice a cost difference is the test statistic.
@@ -85,3 +86,19 @@ def measured_sigma(asymmetry: FloatArray, std: FloatArray) -> float | None:
     if spread2 <= noise2:
         return None
     return float(np.sqrt(spread2 / 2.0))
+
+
+def consistent(total: FloatArray, sigma: float) -> bool:
+    """The fitted ``t_i + r_i`` (``total``, what the positions see) hold the spread that the
+    directions measured (``measured_sigma``: ``sigma`` for each side, ``2 sigma²`` for the sum).
+
+    Fitted offsets are shrunk towards their prior, so their spread is at most the prior's when
+    the offsets are the radios'; a bulk of them far wider is something else the offsets absorbed
+    (walls or a fold of the layout, which bias both directions of a pair alike). Robust, as the
+    prior (a few biased sensors, most not): ``n MAD² / (2 sigma²)`` against the chi-square
+    quantile with n degrees of freedom at ``TEST_LEVEL``."""
+    n = int(total.shape[0])
+    if n < 3 or not sigma > 0.0:
+        return True
+    mad = 1.4826 * float(np.median(np.abs(total - np.median(total))))
+    return n * mad * mad / (2.0 * sigma * sigma) <= float(chdtri(n, TEST_LEVEL))

@@ -256,7 +256,7 @@ def fit(
             best, result = again, again[1]
             problem, result, cal = selfcal.refine(problem, result, a0=a0, c0=c0, again=cal, **refine)  # type: ignore[arg-type]
     if problem.offsets and opts.offsets == "auto":
-        problem, result = _keep_significant_offsets(problem, result, opts, layouts)
+        problem, result = _keep_significant_offsets(problem, result, opts, layouts, prior)
     slope = 0.0
     enough = links.size >= SLOPE_MIN_LINKS_PER_NODE * active.shape[0] or opts.shadowing != "auto"
     if opts.solver == "ml" and opts.shadowing != "uniform" and enough:
@@ -450,8 +450,11 @@ def _keep_significant_offsets(
     result: solver.BatchResult,
     opts: LocateOptions,
     layouts: Sequence[FloatArray] = (),
+    measured: float | None = None,
 ) -> tuple[solver.Problem, solver.BatchResult]:
-    """Keep the offsets only when they explain the data significantly better (likelihood ratio).
+    """Keep the offsets only when they explain the data significantly better (likelihood ratio)
+    and, with a prior std the pairs' directions ``measured`` (``offset_prior``), when the active
+    nodes' fitted ``t_i + r_i`` are consistent with it (``offsets.consistent``).
 
     Without offsets the model has k fewer unknowns (``offsets.identifiable``); the test is
     ``offsets.significant``. Unbiased networks then keep the efficiency of the smaller model; a real
@@ -472,9 +475,17 @@ def _keep_significant_offsets(
         active = np.flatnonzero(plain.links.degree() > 0)
         without = search.relocate(plain, without, active=active, max_iterations=opts.max_iterations).result
     k = offsets.identifiable(problem.n_nodes, bool(problem.links.symmetric.all()))
-    if offsets.significant(result.cost, without.cost, k):
+    if offsets.significant(result.cost, without.cost, k) and (
+        measured is None or offsets.consistent(_active_totals(problem, result), measured)
+    ):
         return problem, result
     return plain, without
+
+
+def _active_totals(problem: solver.Problem, result: solver.BatchResult) -> FloatArray:
+    """``t_i + r_i`` of the nodes with links."""
+    active = problem.links.degree() > 0
+    return np.asarray((result.tx_offset + result.rx_offset)[active], dtype=np.float64)
 
 
 def with_start(opts: LocateOptions, start: str) -> LocateOptions:
