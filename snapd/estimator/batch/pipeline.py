@@ -154,7 +154,9 @@ def make_problem(
             offsets=offsets,
             # The option is in dB; the readings (and so the offsets) are in the calibration's unit.
             offset_sigma_db=(
-                opts.offset_sigma_db * abs(units_per_db(calibration.unit)) if offset_sigma is None else offset_sigma
+                opts.offset_sigma_db * abs(units_per_db(calibration.unit))
+                if offset_sigma is None
+                else offset_sigma
             ),
             **common,  # type: ignore[arg-type]
         )
@@ -257,6 +259,9 @@ def fit(
             problem, result, cal = selfcal.refine(problem, result, a0=a0, c0=c0, again=cal, **refine)  # type: ignore[arg-type]
     if problem.offsets and opts.offsets == "auto":
         problem, result = _keep_significant_offsets(problem, result, opts, layouts, prior)
+        if not problem.offsets:
+            # The walls were tested on the offsets' residuals, whose offsets can absorb them.
+            problem, result = _walls_again(problem, result, layouts, opts, sign)
     slope = 0.0
     enough = links.size >= SLOPE_MIN_LINKS_PER_NODE * active.shape[0] or opts.shadowing != "auto"
     if opts.solver == "ml" and opts.shadowing != "uniform" and enough:
@@ -443,6 +448,30 @@ def _fit_shadowing_slope(
     if beta == 0.0:
         return problem, result, 0.0
     return p, r, beta
+
+
+def _walls_again(
+    problem: solver.Problem,
+    result: solver.BatchResult,
+    layouts: Sequence[FloatArray],
+    opts: LocateOptions,
+    sign: float,
+) -> tuple[solver.Problem, solver.BatchResult]:
+    """The walls' stage (``walls.fit``) again, on the model the offsets' test left without them.
+
+    The excess-loss mixture was tested and fitted on the residuals of the model with offsets,
+    which absorb the walls where a sensor's links are blocked alike (a sensor behind walls looks
+    deaf): its test is made again on the Huber fit of the model kept, from the solution kept
+    (issue 12, the hall: seed 1's mixture is found only there; docs/benchmarks.md). Unchanged when
+    that fit has no mixture and the test keeps none."""
+    huber = replace(problem, excess=None)
+    start = result
+    if problem.excess is not None:
+        start = solver.levenberg_marquardt(huber, result.positions, max_iterations=opts.max_iterations)
+    p, r, _ = walls.fit(
+        huber, start, layouts, mode=opts.excess_loss, sign=sign, max_iterations=opts.max_iterations
+    )
+    return p, r
 
 
 def _keep_significant_offsets(
