@@ -48,7 +48,9 @@ class LocateOptions:
     frame : "auto" (absolute with >= 3 anchors, else relative), "relative", "absolute"
     offsets : per-node transmit/receive offsets: "auto" (when the network is redundant enough),
         "on", "off"
-    offset_sigma_db : std of the (robust) zero-mean prior on each offset
+    offset_sigma_db : std of the (robust) zero-mean prior on each offset; with offsets "auto"
+        the batch solve takes the smaller spread that the pairs' two directions measure, when they
+        measure one (``offsets.measured_sigma``)
     shadowing : the static shadowing std per link (solver "ml"; ``snapd.estimator.shadowing``):
         "uniform" (the paper's: one std for every link), "distance" (a power law of the link's
         fitted distance, slope estimated from the residuals), "auto" ("distance" when a
