@@ -104,14 +104,16 @@ PROGRESS_ABOVE = 1000  # sensors: a smaller network is located in about a second
 
 
 def execute(args: argparse.Namespace) -> int:
-    # What is in memory by now (the imported modules, some 200,000 objects) is never garbage: set
-    # aside, the collector's full passes do not walk it again each time (N = 10,000: 0.46 -> 0.28 s
-    # of collection, measured under load 3.5).
-    gc.freeze()
+    # One computation, then exit: the cyclic collector's passes find nothing to free here (peak
+    # memory at N = 10,000 the same without them, 334-336 MiB against 329-339 MiB) and cost 0.2 s
+    # (0.46 s with the imported modules walked at every full pass; 0.19 s with them set aside).
+    was_enabled = gc.isenabled()
+    gc.disable()
     try:
         return _execute(args)
     finally:
-        gc.unfreeze()
+        if was_enabled:
+            gc.enable()
 
 
 def _execute(args: argparse.Namespace) -> int:
