@@ -19,6 +19,7 @@ RANK = {
     "snapd": 0,
     "errors": 0,
     "logs": 1,
+    "collector": 1,
     "domain": 1,
     "estimator": 2,
     "config": 3,

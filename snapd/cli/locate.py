@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import logging
 import sys
 from typing import Any
 
+from snapd import collector
 from snapd.cli import solver_flags
 from snapd.cli.progress import Progress
 from snapd.config import EstimatorSettings, load_settings
@@ -107,13 +107,8 @@ def execute(args: argparse.Namespace) -> int:
     # One computation, then exit: the cyclic collector's passes find nothing to free here (peak
     # memory at N = 10,000 the same without them, 334-336 MiB against 329-339 MiB) and cost 0.2 s
     # (0.46 s with the imported modules walked at every full pass; 0.19 s with them set aside).
-    was_enabled = gc.isenabled()
-    gc.disable()
-    try:
+    with collector.paused():
         return _execute(args)
-    finally:
-        if was_enabled:
-            gc.enable()
 
 
 def _execute(args: argparse.Namespace) -> int:

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import gc
 from collections.abc import Iterable, Mapping
 
+from snapd import collector
 from snapd.domain import SampleColumns
 from snapd.estimator.batch.pipeline import fit
 from snapd.estimator.batch.report import build
@@ -37,14 +37,9 @@ def locate(
         # The repeat test keeps a key tuple per sample (285,000 at 10,000 sensors), which the cyclic
         # garbage collector would walk again and again as the set grows (1.25 -> 0.66 s there);
         # they hold no reference cycles, so it is paused while they are built.
-        was_enabled = gc.isenabled()
-        gc.disable()
-        try:
+        with collector.paused():
             if isinstance(measurements, SampleColumns):
                 meas = measurements_from_columns(measurements, calibration)
             else:
                 meas = Measurements.from_samples(measurements, calibration)
-        finally:
-            if was_enabled:
-                gc.enable()
     return build(meas, fit(meas, calibration, anchors or {}, opts), opts)

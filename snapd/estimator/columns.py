@@ -75,10 +75,14 @@ def _optional_floats(values: Sequence[float | None]) -> tuple[npt.NDArray[np.flo
 
 
 def _repeats(
-    columns: SampleColumns, tx: npt.NDArray[np.int64], rx: npt.NDArray[np.int64]
+    columns: SampleColumns,
+    tx: npt.NDArray[np.int64],
+    rx: npt.NDArray[np.int64],
+    channel: npt.NDArray[np.int64],
 ) -> npt.NDArray[np.bool_]:
     """Where a sample repeats an earlier one by ``repeat_key``: (round, channel or None, active if
-    known else t, tx, rx, seq), samples without seq never repeats."""
+    known else t, tx, rx, seq), samples without seq never repeats. ``channel``: the labels, 0 where
+    none (None and 0 alike: no channel)."""
     n = tx.shape[0]
     seq, has_seq = _optional_ints(columns.seq)
     repeat = np.zeros(n, dtype=np.bool_)
@@ -88,7 +92,6 @@ def _repeats(
     small = int(tx.max()) < 2**26 and int(rx.max()) < 2**26  # (tx, rx) as one int64
     pair = [tx[at] * 2**26 + rx[at]] if small else [tx[at], rx[at]]
     rnd, has_round = _optional_ints(columns.round)
-    channel, _ = _optional_ints(columns.channel)  # None and 0 alike: no channel
     active, has_active = _optional_ints(columns.active)
     t, has_t = _optional_floats(columns.t)
     # The sweep: active when known, else t; an int and a float of the same value are one key.
@@ -132,7 +135,8 @@ def _from_columns(
         raise _Unusual from None
     if rssi.shape != (n,):
         raise _Unusual
-    repeat = _repeats(columns, tx, rx)
+    labels, _ = _optional_ints(columns.channel)
+    repeat = _repeats(columns, tx, rx, labels)
     # Samples that from_samples would take one by one: another unit, a non-finite reading.
     named = {k: (k or "dbm").lower() for k in set(columns.kind)}
     in_unit = {k for k, v in named.items() if v == unit}
@@ -151,7 +155,6 @@ def _from_columns(
     if first_self < n:
         sample = columns.sample(first_self)
         raise MeasurementError(f"{_where(first_self, sample)}: a sensor cannot measure itself")
-    labels, _ = _optional_ints(columns.channel)
     keep = ~repeat
     values, labels = values[keep], labels[keep]
     for label, offset in channel_offsets(calibration).items():

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import csv
-import gc
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import IO
 
+from snapd import collector
 from snapd.domain import Sample
 from snapd.errors import InputFileError
 from snapd.formats.cells import cell_rows, float_cell, format_cell, int_cell, whole_cell, write_to
@@ -29,13 +29,8 @@ def read_measurements_csv(path: str | Path) -> list[Sample]:
     rows); a field that does not parse goes through ``_int`` / ``_float`` for the error."""
     # The rows and samples hold no reference cycles: the cyclic collector, which would walk the
     # growing lists again and again (0.7 s of 1.8 s at 285,000 rows), is paused while they are built.
-    was_enabled = gc.isenabled()
-    gc.disable()
-    try:
+    with collector.paused():
         return _measurements(path)
-    finally:
-        if was_enabled:
-            gc.enable()
 
 
 def _measurements(path: str | Path) -> list[Sample]:

@@ -153,11 +153,7 @@ def make_problem(
             huber_k=opts.huber_k,
             offsets=offsets,
             # The option is in dB; the readings (and so the offsets) are in the calibration's unit.
-            offset_sigma_db=(
-                opts.offset_sigma_db * abs(units_per_db(calibration.unit))
-                if offset_sigma is None
-                else offset_sigma
-            ),
+            offset_sigma_db=option_offset_sigma(opts, calibration) if offset_sigma is None else offset_sigma,
             **common,  # type: ignore[arg-type]
         )
     proportional = opts.solver == "ranges"
@@ -197,8 +193,12 @@ def offset_prior(meas: Measurements, calibration: Calibration, opts: LocateOptio
         return None
     u, std = trust.asymmetry(links_for(meas, "separate"))
     measured = offsets.measured_sigma(u, std)
-    option = opts.offset_sigma_db * abs(units_per_db(calibration.unit))
-    return measured if measured is not None and measured < option else None
+    return measured if measured is not None and measured < option_offset_sigma(opts, calibration) else None
+
+
+def option_offset_sigma(opts: LocateOptions, calibration: Calibration) -> float:
+    """The options' prior std on each offset (``offset_sigma_db``) in the readings' unit."""
+    return opts.offset_sigma_db * abs(units_per_db(calibration.unit))
 
 
 def fit(

@@ -555,34 +555,35 @@ class RecursiveEstimator:
             sigma = self.options.start_sigma_m or START_SIGMA_RANGES * max(1.0, float(np.median(d)))
             for node_id, guess in zip(group, placed, strict=True):
                 self._grow(node_id, guess, sigma)
-            rows = []
-            for u in group:
-                for p in self.book.neighbours(u):
-                    if p in self.index and (p not in members or p > u):
-                        for k in self.book.keys_of_pair(self.book.pair(u, p)):
-                            inc = self.book.increment(k)
-                            if inc is not None:
-                                rows.append((k, *inc))
+            rows = [
+                row
+                for u in group
+                for p in self.book.neighbours(u)
+                if p in self.index and (p not in members or p > u)
+                for row in self._pending_rows(u, p)
+            ]
             self._apply(rows)
             applied += len(rows)
         return applied
 
     def _admit(self, node_id: int, peers: list[int]) -> int:
-        ranges = self.book.ranges()
         pts = np.array([self.x[2 * self.index[p] : 2 * self.index[p] + 2] for p in peers])
-        d = np.array([ranges[self.book.pair(node_id, p)] for p in peers])
+        d = np.array([self.book.pair_range(node_id, p) for p in peers])
         guess = multilaterate(pts, d)
         sigma = self.options.start_sigma_m or START_SIGMA_RANGES * max(1.0, float(np.median(d)))
         self._grow(node_id, guess, sigma)
-        rows = []
-        for p in peers:
-            key = self.book.pair(node_id, p)
-            for k in self.book.keys_of_pair(key):
-                inc = self.book.increment(k)
-                if inc is not None:
-                    rows.append((k, *inc))
+        rows = [row for p in peers for row in self._pending_rows(node_id, p)]
         self._apply(rows)
         return len(rows)
+
+    def _pending_rows(self, u: int, v: int) -> list[tuple[LinkKey, float, float]]:
+        """The measurements of the pair (u, v) not yet applied, as ``_apply`` takes them."""
+        rows = []
+        for k in self.book.keys_of_pair(self.book.pair(u, v)):
+            inc = self.book.increment(k)
+            if inc is not None:
+                rows.append((k, *inc))
+        return rows
 
     def _grow(self, node_id: int, guess: FloatArray, sigma: float) -> None:
         """One more sensor in the state at ``guess`` with prior std ``sigma`` (an anchor's own)."""
@@ -662,11 +663,15 @@ class RecursiveEstimator:
             final,
             blocks,
             offsets=self.use_offsets,
-            offset_sigma_db=self.options.offset_sigma_db * abs(units_per_db(self.calibration.unit)),
+            offset_sigma_db=self._offset_sigma(),
             huber_k=self.options.huber_k,
             replicates=resampling.REPLICATES,
             iterations=resampling.REPLICATE_ITERATIONS,
         )
+
+    def _offset_sigma(self) -> float:
+        """The offsets' prior std (``options.offset_sigma_db``) in the readings' unit."""
+        return self.options.offset_sigma_db * abs(units_per_db(self.calibration.unit))
 
     def node_scales(self) -> FloatArray:
         """Per sensor (state order) the factor on its 2x2 block of ``covariance()`` in the report:
@@ -699,7 +704,7 @@ class RecursiveEstimator:
             start=start,
             offsets=offsets,
             huber_k=self.options.huber_k,
-            offset_sigma_db=self.options.offset_sigma_db * abs(units_per_db(self.calibration.unit)),
+            offset_sigma_db=self._offset_sigma(),
             covariance=covariance,
             iterations=iterations,
         )

@@ -210,7 +210,7 @@ class LinkBook:
         return value
 
     def pair_range(self, u: int, v: int) -> float:
-        """``ranges()[pair(u, v)]`` for one pair (an admission needs a handful, not all of them)."""
+        """The distance of one unordered pair: eq. 1 inverted, both directions averaged in log10 d."""
         logs = []
         for key in self.keys_of_pair(self.pair(u, v)):
             stat = self._stats[key]
@@ -219,13 +219,9 @@ class LinkBook:
         return float(10.0 ** (sum(logs) / len(logs)))
 
     def ranges(self) -> dict[LinkKey, float]:
-        """One distance per unordered pair: eq. 1 inverted, both directions averaged in log10 d."""
-        acc: dict[LinkKey, list[float]] = {}
-        for key, stat in self._stats.items():
-            value = stat.mean if stat.count else stat.latest
-            a, c = self.channel(key)
-            acc.setdefault(self.pair(*key), []).append((value - c) / a)
-        return {pair: float(10.0 ** np.mean(v)) for pair, v in acc.items()}
+        """One distance per unordered pair (``pair_range``)."""
+        pairs = dict.fromkeys(self.pair(*key) for key in self._stats)
+        return {pair: self.pair_range(*pair) for pair in pairs}
 
 
 def report_values(samples: Sequence[SampleLike], unit: str) -> list[tuple[int, int, float]]:

@@ -279,10 +279,6 @@ class LowRankCovariance:
             out -= self._W[:, : self._rank].dot(W_idx.T.dot(B))
         return out
 
-    def block(self, idx: IntArray) -> FloatArray:
-        """``P[idx][:, idx]``."""
-        return self.columns(idx)[idx]
-
     def node_blocks(self) -> FloatArray:
         """The (n/2, 2, 2) diagonal blocks of ``P`` (per-sensor covariances) in O(n r), no fold."""
         k = np.arange(self.size // 2)
