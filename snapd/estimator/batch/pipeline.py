@@ -258,7 +258,8 @@ def fit(
             best, result = again, again[1]
             problem, result, cal = selfcal.refine(problem, result, a0=a0, c0=c0, again=cal, **refine)  # type: ignore[arg-type]
     if problem.offsets and opts.offsets == "auto":
-        problem, result = _keep_significant_offsets(problem, result, opts, layouts, prior)
+        option_sigma = option_offset_sigma(opts, calibration)
+        problem, result = _keep_significant_offsets(problem, result, opts, layouts, prior, option_sigma)
         if not problem.offsets:
             # The walls were tested on the offsets' residuals, whose offsets can absorb them.
             problem, result = _walls_again(problem, result, layouts, opts, sign)
@@ -480,23 +481,52 @@ def _keep_significant_offsets(
     opts: LocateOptions,
     layouts: Sequence[FloatArray] = (),
     measured: float | None = None,
+    option_sigma: float | None = None,
 ) -> tuple[solver.Problem, solver.BatchResult]:
-    """Keep the offsets only when they explain the data significantly better (likelihood ratio)
-    and, with a prior std the pairs' directions ``measured`` (``offset_prior``), when the active
-    nodes' fitted ``t_i + r_i`` are consistent with it (``offsets.consistent``).
+    """Keep the offsets only when they explain the data significantly better (likelihood ratio);
+    with a prior std the pairs' directions ``measured`` (``offset_prior``: ``problem`` and
+    ``result`` are solved under it), only when the active nodes' fitted ``t_i + r_i`` are
+    consistent with it (``offsets.consistent``), and then under the option's prior
+    (``option_sigma``, the readings' unit) again.
 
     Without offsets the model has k fewer unknowns (``offsets.identifiable``); the test is
     ``offsets.significant``. Unbiased networks then keep the efficiency of the smaller model; a real
     office keeps its offsets (docs/benchmarks.md).
 
-    The model without offsets is solved from the offsets' solution and from every start in
+    The consistency is a veto, not the prior: offsets that absorb walls or a fold pull out of the
+    narrow prior the directions measure (the walled hall: ``n MAD² / (2 sigma²)`` 588-1309
+    against 136), while the radios' own offsets stay in it, also a gain that moves ``t_i`` and
+    ``r_i`` alike and so is not in the directions' spread (an antenna's: 5-25 against 51 in
+    ``benchmarks.reciprocal_gains``). Such a gain is shrunk away by that prior (it is left out of
+    the positions, 16-46 % worse there: docs/benchmarks.md), so offsets the directions do not
+    contradict are solved again under the option's prior (from that solution and from every start
+    in ``layouts``, the lowest cost), and tested.
+
+    The model without offsets is solved from the offsets' solutions and from every start in
     ``layouts``, and its lowest cost is both the test's and the result: started only from the
     offsets' solution it can stay in that solution's basin (the 28-node ring of utah-rti28:
     3.53 m aligned RMSE there, 1.48 m at a lower cost from the multi-start's own starts).
     """
     plain = replace(problem, offsets=False)
-    without = solver.levenberg_marquardt(plain, result.positions, max_iterations=opts.max_iterations)
-    for x0 in layouts:
+    froms = [result.positions, *layouts]
+    vetoed = measured is not None and not offsets.consistent(_active_totals(problem, result), measured)
+    if measured is not None and option_sigma is not None and not vetoed:
+        wide = replace(problem, offset_sigma_db=option_sigma)
+        again = solver.levenberg_marquardt(
+            wide,
+            result.positions,
+            max_iterations=opts.max_iterations,
+            state=solver.result_state(wide, result),
+        )
+        for x0 in layouts:
+            other = solver.levenberg_marquardt(wide, x0, max_iterations=opts.max_iterations)
+            if math.isfinite(other.cost) and other.cost < again.cost:
+                again = other
+        if math.isfinite(again.cost):
+            froms.insert(1, again.positions)
+            problem, result = wide, again
+    without = solver.levenberg_marquardt(plain, froms[0], max_iterations=opts.max_iterations)
+    for x0 in froms[1:]:
         other = solver.levenberg_marquardt(plain, x0, max_iterations=opts.max_iterations)
         if math.isfinite(other.cost) and other.cost < without.cost:
             without = other
@@ -504,9 +534,7 @@ def _keep_significant_offsets(
         active = np.flatnonzero(plain.links.degree() > 0)
         without = search.relocate(plain, without, active=active, max_iterations=opts.max_iterations).result
     k = offsets.identifiable(problem.n_nodes, bool(problem.links.symmetric.all()))
-    if offsets.significant(result.cost, without.cost, k) and (
-        measured is None or offsets.consistent(_active_totals(problem, result), measured)
-    ):
+    if not vetoed and offsets.significant(result.cost, without.cost, k):
         return problem, result
     return plain, without
 
