@@ -9,6 +9,7 @@ import time
 import numpy as np
 import pytest
 
+from benchmarks import reciprocal_gains
 from snapd.estimator import LocateOptions, Measurements, trust
 from snapd.estimator.batch import pipeline
 from snapd.estimator.bidirectional import links_for
@@ -86,3 +87,24 @@ def test_the_hall_leaves_the_wall_absorbing_offsets_out() -> None:
     assert not fit.problem.offsets
     assert fit.problem.excess is not None
     assert aligned_rmse(fit.result.positions, xy) < 4.0
+
+
+def test_a_reciprocal_gain_keeps_its_offsets() -> None:
+    # 30 sensors whose offsets share a gain (t_i = g_i + e_i, r_i = g_i + f_i; g of 3 dB std, e and f
+    # of 0.7 dB): the directions measure only e - f (0.5 dB per side) and, as the prior, shrank the
+    # offsets away (3.70 m on this draw, 1.43 m with the option's prior). The fit's offsets are
+    # consistent with the directions, so they are solved again under offset_sigma_db and kept.
+    case = reciprocal_gains.draw(3.0, 0.7, 4)
+    u, std = trust.asymmetry(links_for(case.measurements, "separate"))
+    measured = measured_sigma(u, std)
+    assert measured is not None
+    assert measured < 1.0
+    t0 = time.monotonic()
+    fit = pipeline.fit(case.measurements, case.calibration, {}, LocateOptions(covariance=False))
+    assert time.monotonic() - t0 < scaled(30.0)
+    assert fit.problem.offsets
+    assert fit.problem.offset_sigma_db == pytest.approx(LocateOptions().offset_sigma_db)
+    on = pipeline.fit(case.measurements, case.calibration, {}, LocateOptions(covariance=False, offsets="on"))
+    got = aligned_rmse(fit.result.positions, case.truth)
+    assert got < 1.1 * aligned_rmse(on.result.positions, case.truth)
+    assert got < 2.0

@@ -502,10 +502,11 @@ def _keep_significant_offsets(
     contradict are solved again under the option's prior (from that solution and from every start
     in ``layouts``, the lowest cost), and tested.
 
-    The model without offsets is solved from the offsets' solutions and from every start in
-    ``layouts``, and its lowest cost is both the test's and the result: started only from the
-    offsets' solution it can stay in that solution's basin (the 28-node ring of utah-rti28:
-    3.53 m aligned RMSE there, 1.48 m at a lower cost from the multi-start's own starts).
+    The model without offsets is solved from the offsets' solution (under the directions' prior
+    when they measured one) and from every start in ``layouts``, and its lowest cost is both the
+    test's and the result: started only from the offsets' solution it can stay in that solution's
+    basin (the 28-node ring of utah-rti28: 3.53 m aligned RMSE there, 1.48 m at a lower cost from
+    the multi-start's own starts).
     """
     plain = replace(problem, offsets=False)
     froms = [result.positions, *layouts]
@@ -523,7 +524,6 @@ def _keep_significant_offsets(
             if math.isfinite(other.cost) and other.cost < again.cost:
                 again = other
         if math.isfinite(again.cost):
-            froms.insert(1, again.positions)
             problem, result = wide, again
     without = solver.levenberg_marquardt(plain, froms[0], max_iterations=opts.max_iterations)
     for x0 in froms[1:]:
