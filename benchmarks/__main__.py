@@ -24,6 +24,7 @@ BENCHMARKS: dict[str, list[str]] = {
     "estimator_real": ["benchmarks.estimator_accuracy", "real"],
     "estimator_paper": ["benchmarks.estimator_accuracy", "paper", "--trials", "8"],
     "biased_sensor": ["benchmarks.biased_sensor"],
+    "reciprocal_gains": ["benchmarks.reciprocal_gains"],
     "estimator_coverage": ["benchmarks.estimator_accuracy", "coverage", "--trials", "8"],
     "peers": ["benchmarks.peers"],
     "channels_locate": ["benchmarks.channels_locate", "--seeds", "20"],

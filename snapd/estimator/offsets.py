@@ -11,8 +11,10 @@ distances. So, in both estimators:
 - they are kept when a likelihood-ratio test says they explain the data (``significant``), over
   the offsets the data can see (``identifiable``);
 - in the batch solve, where the pairs' two directions measure the sensors' spread of offsets
-  (``measured_sigma``), that spread is the prior's std when it is the smaller one, and the offsets
-  the positions' fit finds must be consistent with it (``consistent``).
+  (``measured_sigma``) and it is the smaller one, the offsets the positions' fit finds under that
+  spread as their prior must be consistent with it (``consistent``): a veto on offsets that absorb
+  walls or a fold; those that pass are solved and tested again under the option's prior (a gain
+  moving ``t_i`` and ``r_i`` alike is not in that spread).
 
 Costs are in one convention everywhere: ``sum rho(e)`` over whitened residuals plus the priors'
 ``rho`` (half the chi-square for least squares), so twice a cost difference is the test statistic.

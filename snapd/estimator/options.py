@@ -49,8 +49,8 @@ class LocateOptions:
     offsets : per-node transmit/receive offsets: "auto" (when the network is redundant enough),
         "on", "off"
     offset_sigma_db : std of the (robust) zero-mean prior on each offset; with offsets "auto"
-        the batch solve takes the smaller spread that the pairs' two directions measure, when they
-        measure one (``offsets.measured_sigma``)
+        the batch solve first judges the offsets under the smaller spread that the pairs' two
+        directions measure, when they measure one (``offsets.measured_sigma``, ``offsets.consistent``)
     shadowing : the static shadowing std per link (solver "ml"; ``snapd.estimator.shadowing``):
         "uniform" (the paper's: one std for every link), "distance" (a power law of the link's
         fitted distance, slope estimated from the residuals), "auto" ("distance" when a

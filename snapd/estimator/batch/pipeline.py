@@ -183,12 +183,13 @@ def use_offsets(opts: LocateOptions, links: Links, active: IntArray) -> bool:
 
 
 def offset_prior(meas: Measurements, calibration: Calibration, opts: LocateOptions) -> float | None:
-    """The offsets' prior std (readings' unit) that "auto" takes from the data, or None for the
-    option's: the spread the pairs' two directions measure (``offsets.measured_sigma``) when it is
-    below the option's. Walls, a fold and the layout bias both directions of a pair alike, so the
-    spread of ``t_i + r_i`` the positions can see is judged by the half of the data that none of
-    them enters (issue 12, the hall: offsets of +-10 to 50 dB that absorbed walls against a
-    measured 1 dB; docs/benchmarks.md)."""
+    """The offsets' prior std (readings' unit) that "auto" first solves and judges them under, or
+    None for the option's: the spread the pairs' two directions measure
+    (``offsets.measured_sigma``) when it is below the option's. Walls, a fold and the layout bias
+    both directions of a pair alike, so the spread of ``t_i + r_i`` the positions can see is judged
+    by the half of the data that none of them enters (issue 12, the hall: offsets of +-10 to 50 dB
+    that absorbed walls against a measured 1 dB; docs/benchmarks.md); offsets that pass are
+    solved again under the option's prior (``_keep_significant_offsets``)."""
     if opts.offsets != "auto":
         return None
     u, std = trust.asymmetry(links_for(meas, "separate"))
