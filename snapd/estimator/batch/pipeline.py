@@ -498,8 +498,8 @@ def _keep_significant_offsets(
     narrow prior the directions measure (the walled hall: ``n MAD² / (2 sigma²)`` 588-1309
     against 136), while the radios' own offsets stay in it, also a gain that moves ``t_i`` and
     ``r_i`` alike and so is not in the directions' spread (an antenna's: 5-25 against 51 in
-    ``benchmarks.reciprocal_gains``). Such a gain is shrunk away by that prior (it is left out of
-    the positions, 16-46 % worse there: docs/benchmarks.md), so offsets the directions do not
+    ``benchmarks.reciprocal_gains``). Such a gain is shrunk away by that prior (13-37 % worse
+    there: docs/benchmarks.md, "The consistency as a veto"), so offsets the directions do not
     contradict are solved again under the option's prior (from that solution and from every start
     in ``layouts``, the lowest cost), and tested.
 
@@ -510,6 +510,8 @@ def _keep_significant_offsets(
     the multi-start's own starts).
     """
     plain = replace(problem, offsets=False)
+    # The plain model's starts: the first offsets solution (not the one under the option's prior:
+    # utah-rti28 anchored 1.49 m from there against 1.48 m) and the multi-start's layouts.
     froms = [result.positions, *layouts]
     vetoed = measured is not None and not offsets.consistent(_active_totals(problem, result), measured)
     if measured is not None and option_sigma is not None and not vetoed:
