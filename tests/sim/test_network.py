@@ -46,7 +46,8 @@ def host(message: m.Message, dest: int = frames.BROADCAST) -> frames.AmPacket:
 async def test_announces_spread_over_the_backoff_and_never_overlap_on_the_air() -> None:
     net, rec = await network()
     t0 = net.clock.now()
-    net.from_host(host(m.Discover(nonce=9, backoff_ms=2000)))
+    with net.timeline.as_of(t0):  # the host's frame at t0 however late this line runs
+        net.from_host(host(m.Discover(nonce=9, backoff_ms=2000)))
     await rec.wait(5)
     times = sorted(t - t0 for t, _, _ in rec.got)
     assert all(0.0 <= t <= 2.0 + 5 * airtime_s(8) + 0.1 for t in times)
@@ -61,7 +62,10 @@ async def test_announces_spread_over_the_backoff_and_never_overlap_on_the_air() 
 async def test_broadcast_acks_come_within_20_ms_plus_the_air_they_queue_for() -> None:
     net, rec = await network()
     t0 = net.clock.now()
-    net.from_host(host(m.SetPassive(0)))
+    # At 200x, a process descheduled for 1 ms between two lines would move the frame 0.2 s later
+    # in simulated time: the frame is handed over as an event of t0.
+    with net.timeline.as_of(t0):
+        net.from_host(host(m.SetPassive(0)))
     await rec.wait(5)
     times = sorted(t - t0 for t, _, _ in rec.got)
     assert all(isinstance(msg, m.Ack) for _, msg, _ in rec.got)
