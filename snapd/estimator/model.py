@@ -462,7 +462,7 @@ def rss_terms(
     # ``(diff * diff).sum(1)`` and ``maximum`` give the bits of ``einsum("ij,ij->i")`` and
     # ``where(clipped, MIN², d2)`` in fewer microseconds (a handful of links: the call is the cost).
     sq = diff * diff
-    d2 = sq.sum(axis=1)
+    d2 = np.add.reduce(sq, axis=1)  # ``sq.sum(1)`` without its Python wrapper (the same reduction)
     clipped = d2 < MIN_DISTANCE_M**2
     d2c = np.maximum(d2, MIN_DISTANCE_M**2)
     # log10 d = log10(d²) / 2: no square root per link.

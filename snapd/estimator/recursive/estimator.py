@@ -343,25 +343,27 @@ class RecursiveEstimator:
         restricted to the columns of ``nodes`` (state indices, two columns each), dense."""
         local = {k: 2 * i for i, k in enumerate(nodes)}
         m, width = len(keys), 2 * len(nodes)
-        # The x and y columns of each link's ends in the restricted state (``ends[0]`` (m, 2) the
-        # transmitter's, ``ends[1]`` the receiver's), and where their four derivatives go in the
-        # flattened (m, width) Jacobian (row r's start at r * width), worked out once per report:
+        # ``ends`` (2m, width): row 2r + e is +1 at the transmitter's coordinate e and -1 at the
+        # receiver's, so ``ends.dot(xc)`` is ``p_tx - p_rx`` of every link (bit for bit: one
+        # non-zero product minus another, the rest zeros) in one call instead of two gathers and a
+        # subtraction, and ``(d_tx[:, :, None] * ends3).sum(1)`` is the Jacobian (each entry one
+        # derivative, or its negation, plus zeros) without a scatter. Worked out once per report:
         # the iterated update evaluates the model about four times, and each numpy call costs ~1 us.
-        firsts = [[local[self.index[key[e]]] for key in keys] for e in (0, 1)]
-        ends = np.array(firsts, dtype=np.intp)[:, :, None] + np.arange(2, dtype=np.intp)
-        at = ends + (width * np.arange(m, dtype=np.intp))[:, None]
-        tx_cols, rx_cols, tx_at, rx_at = ends[0], ends[1], at[0], at[1]
-        ch = np.array([self.channel(key) for key in keys], dtype=np.float64).reshape(-1, 2)
-        a, c = ch[:, 0], ch[:, 1]
-        half_a, a_ln10 = 0.5 * a, a / LN10  # rss_links' per-link constants, once per report
+        ends = np.zeros((2 * m, width))
+        for r, key in enumerate(keys):
+            t, v = local[self.index[key[0]]], local[self.index[key[1]]]
+            ends[2 * r, t] = ends[2 * r + 1, t + 1] = 1.0
+            ends[2 * r, v] = ends[2 * r + 1, v + 1] = -1.0
+        ends3 = ends.reshape(m, 2, width)
+        # rss_links' per-link constants (0.5 a, a / ln 10 and c), once per report, in Python floats
+        # (the same IEEE products and quotients as numpy's) and one array.
+        consts = np.array([(0.5 * a, a / LN10, c) for a, c in (self.channel(key) for key in keys)])
+        half_a, a_ln10, c = consts[:, 0], consts[:, 1], consts[:, 2]
+        add = np.add.reduce
 
         def model(xc: FloatArray) -> tuple[FloatArray, FloatArray]:
-            h, d_tx = rss_terms(xc[tx_cols] - xc[rx_cols], half_a, a_ln10, c)
-            H = np.zeros((m, width))
-            flat = H.reshape(-1)
-            flat[tx_at] = d_tx
-            flat[rx_at] = -d_tx  # the receiver's are negated
-            return h, H
+            h, d_tx = rss_terms(ends.dot(xc).reshape(m, 2), half_a, a_ln10, c)
+            return h, add(d_tx[:, :, None] * ends3, axis=1)
 
         return model
 

@@ -115,10 +115,10 @@ class LinkBook:
     def add(self, key: LinkKey, value: float, tx: int, rx: int, channel: int = 0) -> None:
         """One sample into its link's running mean (``channel`` 0: none recorded). A link whose
         samples carry channel labels keeps a mean per channel and their power average."""
-        self.see(tx, rx)
         stat = self._stats.get(key)
         if stat is None:  # not ``setdefault``: a LinkStat (and its dict) per sample otherwise
             stat = self._stats[key] = LinkStat()
+            self.see(tx, rx)  # a known link's ends are seen already (``latest`` follows a ``see``)
         stat.count += 1
         stat.latest = value
         if channel <= 0 and not stat.by_channel:
@@ -242,16 +242,21 @@ def report_samples(
     seen: set[RepeatKey] = set()
     for k, sample in enumerate(samples):
         tx, rx = int(sample.tx), int(sample.rx)
-        where = f"sample {k + 1} ({tx}->{rx})"
         if tx == rx:
-            raise MeasurementError(f"{where}: a sensor cannot measure itself")
+            raise MeasurementError(f"sample {k + 1} ({tx}->{rx}): a sensor cannot measure itself")
         key = repeat_key(sample)
         if key is not None:
             if key in seen:
                 continue
             seen.add(key)
         label = int(getattr(sample, "channel", None) or 0)
-        out.append((tx, rx, _to_unit(sample, unit, where) - shift.get(label, 0.0), label))
+        # ``_to_unit``'s common case inline (a finite reading already in the unit); anything else,
+        # errors included, through it (the message's place only built then).
+        value = float(sample.rssi)
+        kind = sample.kind
+        if not (math.isfinite(value) and (kind == unit or (not kind and unit == "dbm"))):
+            value = _to_unit(sample, unit, f"sample {k + 1} ({tx}->{rx})")
+        out.append((tx, rx, value - shift.get(label, 0.0), label))
     return out
 
 

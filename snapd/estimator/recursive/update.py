@@ -170,7 +170,8 @@ def _iterate(
             if value <= current or t <= 1e-3:
                 break
             t *= 0.5
-        step = float(np.maximum.reduce(np.abs(x_trial - xi))) if x0c.shape[0] else 0.0
+        # The largest move as Python floats (abs and max are exact: numpy's reduction's value).
+        step = max(map(abs, (x_trial - xi).tolist()), default=0.0)
         w, xi, hx, H, current = trial, x_trial, h_trial, H_trial, value
         if step < tol or it == iterations - 1:
             S = innovation_cov(H)
