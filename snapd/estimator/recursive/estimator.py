@@ -683,7 +683,11 @@ class RecursiveEstimator:
         k = min(n, self._inflation.shape[0])
         inflation, dof = np.ones(n), np.zeros(n)
         inflation[:k], dof[:k] = self._inflation[:k], self._inflation_dof[:k]
-        region = np.array([region_factor(combined_dof(self._residual_dof, d)) for d in dof])
+        # One F quantile per distinct degrees of freedom (a few values: 0 and the bootstrap's), not
+        # one per sensor (1000 sensors: 1.2 ms of every ``positions()``).
+        distinct, where = np.unique(dof, return_inverse=True)
+        region = np.array([region_factor(combined_dof(self._residual_dof, d)) for d in distinct.tolist()])
+        region = region[where.reshape(-1)] if n else np.ones(0)
         return np.asarray(self._residual_scale * inflation * region, dtype=np.float64)
 
     def _solve(

@@ -24,7 +24,7 @@ from snapd.domain import NodeFlag
 from snapd.estimator.model import FloatArray
 from snapd.estimator.recursive.links import LinkBook
 from snapd.estimator.results import Ellipse, NodePosition, Positions
-from snapd.estimator.uncertainty import REFLECTION_P, ellipse, mirror_place, reflection_probability
+from snapd.estimator.uncertainty import REFLECTION_P, ellipses, mirror_place, reflection_probability
 
 # A localized sensor's covariance trace beyond this times the bulk's extent² is a position the links
 # do not fix (the batch report's rule, ``batch.report``).
@@ -72,39 +72,56 @@ def streaming_positions(
         p_mirror = reflection_probability(float(pos[third, 1]), float(blocks[third, 1, 1]))
     mirror = p_mirror > REFLECTION_P
     unfixed = UNFIXED_VARIANCE_RATIO * bulk_extent(pos) ** 2
-    for node_id in sorted(book.nodes):
+    # Every sensor's reported covariance first, then their ellipses in one stacked ``eigh``
+    # (``uncertainty.ellipses``: the same numbers as ``ellipse`` per node) and the rigidity test
+    # on the whole stack: one numpy call per sensor costs more than the arithmetic (1000 sensors:
+    # 10 ms a call per node, docs/benchmarks.md, issue 12 item 8 session 8).
+    ids = sorted(book.nodes)
+    covs = np.empty((len(ids), 2, 2))
+    centres: dict[int, FloatArray] = {}
+    for row, node_id in enumerate(ids):
+        if node_id in index:
+            covs[row] = blocks[index[node_id]]
+        else:
+            peers = [p for p in book.neighbours(node_id) if p in index]
+            centres[node_id] = pos[[index[p] for p in peers]].mean(axis=0) if peers else np.zeros(2)
+            covs[row] = np.eye(2) * max(span, 1.0) ** 2
+    located = np.array([node_id in index for node_id in ids], dtype=bool)
+    covs[located, 0, 1] *= flip
+    covs[located, 1, 0] *= flip
+    # np.trace of a 2x2 block is its two diagonal entries' sum; all four entries finite.
+    rigid = (np.isfinite(covs).all(axis=(1, 2)) & ~(covs[:, 0, 0] + covs[:, 1, 1] > unfixed)).tolist()
+    majors, minors, angles = (a.tolist() for a in ellipses(covs))
+    cov_values = covs.tolist()
+    for row, node_id in enumerate(ids):
         links = len(book.neighbours(node_id))
+        cov = covs[row]
         if node_id in index:
             k = index[node_id]
-            cov = blocks[k].copy()
-            cov[0, 1] *= flip
-            cov[1, 0] *= flip
             xy = (float(pos[k, 0]), float(pos[k, 1] * flip))
             second = mirror_place(xy[0], xy[1], cov, p_mirror) if mirror else None
             flags: tuple[NodeFlag, ...] = (NodeFlag.MOVING,) if node_id in moving else ()
-            if not np.all(np.isfinite(cov)) or float(np.trace(cov)) > unfixed:
+            if not rigid[row]:
                 flags += (NodeFlag.NOT_RIGID,)
                 second = None
             elif second is not None:
                 flags += (NodeFlag.FLIP_AMBIGUOUS,)
             localizable = NodeFlag.NOT_RIGID not in flags  # flip_ambiguous stays localizable
         else:
-            peers = [p for p in book.neighbours(node_id) if p in index]
-            centre = pos[[index[p] for p in peers]].mean(axis=0) if peers else np.zeros(2)
+            centre = centres[node_id]
             xy = (float(centre[0]), float(centre[1] * flip))
-            cov = np.eye(2) * max(span, 1.0) ** 2
             flags, localizable = (NodeFlag.TOO_FEW_LINKS,), False
             second = None
-        major, minor, angle = ellipse(cov)
+        (c00, c01), (c10, c11) = cov_values[row]
         nodes.append(
             NodePosition(
                 id=node_id,
                 x=xy[0],
                 y=xy[1],
-                cov=((float(cov[0, 0]), float(cov[0, 1])), (float(cov[1, 0]), float(cov[1, 1]))),
+                cov=((c00, c01), (c10, c11)),
                 localizable=localizable,
                 flags=flags,
-                ellipse=Ellipse(major, minor, angle),
+                ellipse=Ellipse(majors[row], minors[row], angles[row]),
                 links=links,
                 mirror=second,
             )
