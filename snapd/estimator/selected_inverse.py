@@ -14,10 +14,13 @@ the columns. The factorization is QDLDL's (AMD ordering, no pivoting).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import numpy.typing as npt
 import qdldl
 import scipy.sparse as sp
+from scipy.linalg.lapack import dtrtri
 
 from snapd.estimator.model import FloatArray, IntArray
 
@@ -79,46 +82,81 @@ def _takahashi(
     keys: npt.NDArray[np.int64],
     n: int,
 ) -> FloatArray:
-    """Z on the pattern of L (same layout as ``ldata``), from the last column back.
+    """Z on the pattern of L (same layout as ``ldata``), one supernode at a time from the last back.
 
-    Most columns continue a chain (a supernode): ``S_j = {j + 1} + S_{j+1}``. Their ``Z[S, S]`` is
-    the previous column's ``Z[S, S]`` bordered by the column just computed, so only the columns
-    that start a chain look their entries up in the pattern.
+    A supernode is a run of columns ``J = j0..j1`` whose structures nest (column j's rows below
+    the diagonal are ``j + 1..j1`` and the rows ``S`` of column j1): ``L[J + S, J]`` is a dense
+    trapezoid, unit lower triangular ``L_JJ`` over ``L_SJ``. With ``M = L_SJ L_JJ^-1`` the
+    column recurrence of all of J at once reads (the same equations, in dense blocks):
+
+        Z[S, J] = -Z[S, S] M        Z[J, J] = L_JJ^-T D_J^-1 L_JJ^-1 - M' Z[S, J]
+
+    ``Z[S, S]`` lies in the pattern of later columns and is looked up there. N = 10,000's factor
+    (20,000 columns, 1.3 M entries) has 4,800 supernodes.
     """
     z = np.zeros(ldata.shape[0])
-    prev_s: npt.NDArray[np.int64] | None = None
-    prev_zss = np.zeros((0, 0))
-    for j in range(n - 1, -1, -1):
-        lo, hi = int(indptr[j]), int(indptr[j + 1])
-        if hi - lo == 1:
-            z[lo] = 1.0 / d[j]
-            prev_s, prev_zss = None, np.zeros((0, 0))
-            continue
-        s = rows[lo + 1 : hi]
-        lcol = ldata[lo + 1 : hi]
+    counts = np.diff(indptr)
+    first_below = np.where(counts > 1, rows[np.minimum(indptr[:-1] + 1, rows.shape[0] - 1)], -1)
+    # Column j continues the supernode of column j + 1's predecessor when its structure is {j + 1}
+    # and column j + 1's: the parent is j + 1 and the counts differ by one (the structure of a
+    # column less its parent lies in the parent's).
+    continues = np.zeros(n, dtype=bool)
+    continues[1:] = (first_below[:-1] == np.arange(1, n)) & (counts[:-1] == counts[1:] + 1)
+    starts = np.flatnonzero(~continues)
+    ends = np.append(starts[1:], n) - 1
+    # Each entry's place in its supernode's dense trapezoid: row r (J first, then S), column c.
+    column = np.repeat(np.arange(n, dtype=np.int64), counts)
+    start_of = np.repeat(starts, ends - starts + 1)
+    c_all = column - start_of[column]
+    r_all = np.arange(ldata.shape[0], dtype=np.int64) - indptr[column] + c_all
+    for j0, j1 in zip(starts[::-1].tolist(), ends[::-1].tolist(), strict=True):
+        lo, hi = int(indptr[j0]), int(indptr[j1 + 1])
+        s = rows[int(indptr[j1]) + 1 : int(indptr[j1 + 1])]
         k = s.shape[0]
-        if (
-            prev_s is not None
-            and s[0] == j + 1
-            and k == prev_s.shape[0] + 1
-            and np.array_equal(s[1:], prev_s)
-        ):
-            nlo, nhi = int(indptr[j + 1]), int(indptr[j + 2])
-            zss = np.empty((k, k))
-            zss[0, 0] = z[nlo]
-            zss[1:, 0] = zss[0, 1:] = z[nlo + 1 : nhi]
-            zss[1:, 1:] = prev_zss
-        else:
-            # Z[S, S] from the lower triangle: entry (r, c) with r >= c sits in column c, row r.
-            hi_rc = np.maximum(s[:, None], s[None, :])
-            lo_rc = np.minimum(s[:, None], s[None, :])
-            want = (lo_rc * n + hi_rc).ravel()
-            idx = np.searchsorted(keys, want)
-            if np.any(keys[np.minimum(idx, keys.shape[0] - 1)] != want):
-                raise NotFactorizable("the factor's pattern is not closed under elimination")
-            zss = z[idx].reshape(k, k)
-        zs = -(zss @ lcol)
-        z[lo + 1 : hi] = zs
-        z[lo] = 1.0 / d[j] - float(lcol @ zs)
-        prev_s, prev_zss = s, zss
+        w = j1 - j0 + 1
+        if w == 1:
+            if k == 0:
+                z[lo] = 1.0 / d[j0]
+                continue
+            lcol = ldata[lo + 1 : hi]
+            zs = -(_lookup(z, keys, s, n) @ lcol)
+            z[lo + 1 : hi] = zs
+            z[lo] = 1.0 / d[j0] - float(lcol @ zs)
+            continue
+        r, c = r_all[lo:hi], c_all[lo:hi]
+        trapezoid = np.zeros((w + k, w))
+        trapezoid[r, c] = ldata[lo:hi]
+        ljj = trapezoid[:w]
+        inverse, info = dtrtri(ljj, lower=1, unitdiag=1)
+        if info != 0:
+            raise NotFactorizable("a singular diagonal block in the factor")
+        out = np.empty((w + k, w))
+        block = inverse.T @ (inverse / d[j0 : j1 + 1, None])
+        if k:
+            m = trapezoid[w:] @ inverse  # L_SJ L_JJ^-1
+            zsj = -(_lookup(z, keys, s, n) @ m)
+            out[w:] = zsj
+            block -= m.T @ zsj
+        out[:w] = block
+        z[lo:hi] = out[r, c]
     return z
+
+
+def _lookup(z: FloatArray, keys: npt.NDArray[np.int64], s: npt.NDArray[np.int64], n: int) -> FloatArray:
+    """Z[S, S] (S sorted) from the lower triangle: entry (r, c) with r >= c sits in column c, row
+    r; each entry above the diagonal is looked up once and mirrored."""
+    k = s.shape[0]
+    a, b = _upper_indices(k)
+    want = s[a] * n + s[b]
+    idx = np.searchsorted(keys, want)
+    if np.any(keys[np.minimum(idx, keys.shape[0] - 1)] != want):
+        raise NotFactorizable("the factor's pattern is not closed under elimination")
+    out = np.empty((k, k))
+    out[a, b] = out[b, a] = z[idx]
+    return out
+
+
+@functools.lru_cache(maxsize=512)
+def _upper_indices(k: int) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]:
+    a, b = np.triu_indices(k)
+    return a, b
