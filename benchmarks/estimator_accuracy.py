@@ -2,7 +2,7 @@
 experiments re-created, honest covariances, speed.
 
     python -m benchmarks.estimator_accuracy [real|sim|paper|coverage|speed|all] [--trials K] [--quick]
-        [--sizes N ...] [--misses]
+        [--sizes N ...] [--misses] [--seed-base BASE]
 
 - real: Patwari's 44-node office (read from ../shared/data/patwari44, skipped when absent):
   anchor-free RMSE after best rigid alignment (with reflection), every start and solver, and with
@@ -269,7 +269,7 @@ def coverage(args: argparse.Namespace) -> None:
                 mirrored = 0
                 trials = max(3, args.trials if n <= 30 else args.trials // 4)
                 for t in range(trials):
-                    truth, meas, cal, _ = _sim_case(n, ratio, 5000 + 1000 * n + t)
+                    truth, meas, cal, _ = _sim_case(n, ratio, args.seed_base + 1000 * n + t)
                     if frame == "absolute":
                         k = [0, n // 3, 2 * n // 3, n - 1]
                         anchors = {i + 1: (float(truth[i, 0]), float(truth[i, 1])) for i in k}
@@ -369,6 +369,12 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=20)
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--sizes", type=int, nargs="+", help="network sizes for sim and coverage")
+    parser.add_argument(
+        "--seed-base",
+        type=int,
+        default=5000,
+        help="coverage: trial t at N nodes draws seed BASE + 1000 N + t",
+    )
     parser.add_argument("--misses", action="store_true", help="coverage: print each missing trial's misses")
     args = parser.parse_args()
     for name, fn in PARTS.items():

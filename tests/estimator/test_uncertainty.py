@@ -121,15 +121,20 @@ def test_reflection_probability_and_mirror_place() -> None:
 def test_bootstrap_inflation_is_at_least_one_and_grows_with_noise() -> None:
     rng = np.random.default_rng(4)
     truth = random_layout(8, 8.0, rng)
-    factors = []
+    factors, tails = [], []
     for sigma in (0.2, 4.6):
         meas = simulate(truth, a=CAL.a, c=CAL.c, sigma_db=sigma, rng=np.random.default_rng(5))
         cal = Calibration(a=CAL.a, c=CAL.c, sigma_db=sigma)
         p = locate(meas, cal, options=LocateOptions(offsets="off"))
         factors.append(p.info["bootstrap_inflation_max"])
+        tails.append(p.info["bootstrap_tail"])
     assert factors[0] >= 1.0
-    assert factors[0] < 1.3  # nearly linear at 0.2 dB
+    # Nearly linear at 0.2 dB: the replicates' scale near 1 and their tail chi²_2's (to the
+    # sampling error of a 95 % quantile from 6 nodes' 24 replicates).
+    assert factors[0] / tails[0] < 1.3
+    assert 0.8 < tails[0] < 1.25
     assert factors[1] > factors[0]
+    assert tails[1] > tails[0]  # curvature at 4.6 dB: a tail heavier than chi²_2
 
 
 def test_region_factor_is_the_f_quantile_of_the_combined_degrees_of_freedom() -> None:

@@ -163,6 +163,8 @@ def _reported_covariances(
         inflated = resampling.inflation(p, res, covs, rigid, trio, active, unknowns=unknowns, seed=opts.seed)
         covs *= inflated.factors[:, None, None]
         info["bootstrap_inflation_max"] = float(inflated.factors.max())
+        # The replicates' tail over chi²_2's at the 95 % quantile (``resampling.calibrated``).
+        info["bootstrap_tail"] = inflated.tail
         dof = np.array([uncertainty.combined_dof(d, b) for d, b in zip(dof, inflated.dof, strict=True)])
     if trio is not None and trio[2] is not None:
         third = trio[2]

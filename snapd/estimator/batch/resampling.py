@@ -16,11 +16,16 @@ of all fits do by chance), they are scaled up to it. The reported covariance ass
 that noise (``uncertainty.covariance_scale`` is never below 1), and the curvature the bootstrap
 measures grows with the noise: replicates at the fit's lower level would under-measure it.
 
-``inflation`` returns, per node, the mean squared Mahalanobis distance of the replicates from
-the estimate under the linearized covariance, divided by its expectation (the covariance's
-rank); the report multiplies the covariance by it where it exceeds 1. It also returns that
-mean's degrees of freedom (replicates times rank): the factor is an estimate, and the report's
-95 % region accounts for it (``uncertainty.region_factor``).
+``inflation`` returns, per node, the factor on the linearized covariance whose chi²_2(0.95)
+ellipse holds 95 % of the replicates' own distances (bootstrap calibration of the region, Beran
+1987; ``calibrated``): the node's scale from the mean squared Mahalanobis distance of its
+replicates from the estimate over its expectation (the covariance's rank), the tail's shape from
+the 95 % quantile of every node's distances over its own mean, pooled (one node's 24 replicates
+fix a mean but not a 95 % quantile). Where the estimate's spread is Gaussian the shape's factor is
+1 and this is the mean's factor; where its tail is heavier than chi²_2 (frame motions and folds
+at high noise) the region grows with it. The factor is never below 1. It also returns the mean's
+degrees of freedom (replicates times rank): the factor is an estimate, and the report's 95 %
+region accounts for it (``uncertainty.region_factor``).
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ import numpy as np
 from snapd.estimator.batch import solver
 from snapd.estimator.coordinates import RigidMap
 from snapd.estimator.model import FloatArray, IntArray
+from snapd.estimator.uncertainty import CHI2_2_95
 
 # Networks up to this many active nodes are resampled. Above, the replicates cost several times
 # the solve, although the relative frame would still gain (docs/benchmarks.md "Estimator
@@ -46,10 +52,39 @@ REPLICATE_ITERATIONS = 30
 @dataclass(frozen=True, slots=True)
 class Inflation:
     """Per node: the factor (>= 1) on its covariance and the degrees of freedom it was estimated
-    with (replicates times the covariance's rank; 0 where no replicate measured it)."""
+    with (replicates times the covariance's rank; 0 where no replicate measured it); and the
+    tail's factor shared by all nodes (``calibrated``; 1: Gaussian, or not measured)."""
 
     factors: FloatArray
     dof: FloatArray
+    tail: float = 1.0
+
+
+def calibrated(distances: FloatArray, rank: IntArray) -> tuple[FloatArray, float]:
+    """Per node the factor on its covariance whose 95 % ellipse holds 95 % of its replicates, and
+    the tail's factor (module docstring).
+
+    ``distances`` is (replicates, nodes): each replicate's squared Mahalanobis distance from the
+    estimate under the covariance being calibrated; ``rank`` that covariance's rank per node.
+    Node ``k``'s scale is ``s_k = mean_r d_rk / rank_k`` (its distances over chi²'s mean); the
+    tail's factor ``tau`` is the 95 % quantile of the pooled ``d_rk / s_k`` of the rank-2 nodes
+    over ``chi²_2(0.95)`` (1 when chi²_2 holds, whatever each node's scale), and the factor is
+    ``max(1, s_k tau)``: node k's ellipse then holds its replicates' 95 % quantile as the pool's
+    shape puts it. ``tau`` is 1 with fewer than 20 pooled distances (no 95 % quantile from them).
+    """
+    R, n = distances.shape
+    factors = np.ones(n)
+    if R == 0:
+        return factors, 1.0
+    has = rank > 0
+    scale = np.zeros(n)
+    scale[has] = distances[:, has].mean(axis=0) / rank[has]
+    pool = (rank == 2) & (scale > 0.0)
+    tau = 1.0
+    if R * int(pool.sum()) >= 20:
+        tau = float(np.quantile(distances[:, pool] / scale[pool], 0.95)) / CHI2_2_95
+    factors[has] = np.maximum(1.0, scale[has] * tau)
+    return factors, tau
 
 
 def scaled_residuals(residuals: FloatArray, unknowns: int) -> FloatArray | None:
@@ -110,8 +145,7 @@ def inflation(
     pinv = np.stack([np.linalg.pinv(c, rcond=1e-9, hermitian=True) for c in covs])
     rank = np.array([np.linalg.matrix_rank(c, tol=1e-12 * max(float(np.trace(c)), 1e-300)) for c in covs])
     rng = np.random.default_rng(seed)
-    total = np.zeros(n)
-    done = 0
+    distances: list[FloatArray] = []
     for _ in range(REPLICATES if replicates is None else replicates):
         links = replace(problem.links, mean=predicted + resampled(rng, e) * problem.sigma)
         rep = solver.levenberg_marquardt(
@@ -127,14 +161,14 @@ def inflation(
         else:
             xy = frame.apply(rep.positions)
         d = xy - reported
-        total += np.einsum("ni,nij,nj->n", d, pinv, d)
-        done += 1
-    if done == 0:
+        distances.append(np.einsum("ni,nij,nj->n", d, pinv, d))
+    if not distances:
         return out
-    has = rank > 0
-    ratio = np.ones(n)
-    ratio[has] = total[has] / done / rank[has]
+    in_active = np.zeros(n, dtype=bool)
+    in_active[active] = True
+    ranked = np.where(in_active, rank, 0)
+    calibration, tail = calibrated(np.stack(distances), ranked)
     factors, dofs = np.ones(n), np.zeros(n)
-    factors[active] = np.maximum(1.0, ratio[active])
-    dofs[active] = done * rank[active]
-    return Inflation(factors=factors, dof=dofs)
+    factors[active] = calibration[active]
+    dofs[active] = len(distances) * rank[active]
+    return Inflation(factors=factors, dof=dofs, tail=tail)

@@ -412,9 +412,10 @@ def bootstrap_inflation(
     The links' fitted means plus the solve's whitened residuals, resampled with random signs,
     scaled by ``sqrt(m / (m - p))`` and never weaker than the model's noise, are solved again from
     ``result`` (the relative frame's fixed coordinates stay put, so every replicate is in the frame).
-    Returns per sensor (state order) the mean squared Mahalanobis distance of its replicates from
-    the estimate under its 2x2 block of ``blocks``, over the block's rank, as a factor >= 1, and
-    that mean's degrees of freedom (replicates times rank). Sensors declared moving are not
+    Returns per sensor (state order) the factor >= 1 on its 2x2 block of ``blocks`` whose 95 %
+    ellipse holds its replicates' 95 % quantile (``resampling.calibrated``: the sensor's mean
+    squared Mahalanobis distance over the block's rank times the pooled tail's factor), and the
+    mean's degrees of freedom (replicates times rank). Sensors declared moving are not
     resampled: callers pass none.
     """
     system = _LinkSystem(
@@ -445,19 +446,17 @@ def bootstrap_inflation(
     rank = np.linalg.matrix_rank(blocks, tol=1e-12 * scale, hermitian=True)
     pinv = np.linalg.pinv(blocks, rcond=1e-9, hermitian=True)
     rng = np.random.default_rng(seed)
-    total = np.zeros(n)
-    done = 0
+    distances: list[FloatArray] = []
     for _ in range(replicates):
         system.zbar = predicted + resampling.resampled(rng, e) * system.sd
         s, _cost = _gauss_newton(system, s_hat, iterations)
         if not np.all(np.isfinite(s)):
             continue
         d = (s[: 2 * n] - s_hat[: 2 * n]).reshape(n, 2)
-        total += np.einsum("ni,nij,nj->n", d, pinv, d)
-        done += 1
-    if done == 0:
+        distances.append(np.einsum("ni,nij,nj->n", d, pinv, d))
+    if not distances:
         return factors, dofs
+    factors, _tail = resampling.calibrated(np.stack(distances), rank)
     has = rank > 0
-    factors[has] = np.maximum(1.0, total[has] / done / rank[has])
-    dofs[has] = done * rank[has]
+    dofs[has] = len(distances) * rank[has]
     return factors, dofs
