@@ -30,6 +30,7 @@ BENCHMARKS: dict[str, list[str]] = {
     "channels_locate": ["benchmarks.channels_locate", "--seeds", "20"],
     "channels_bound": ["benchmarks.channels_bound", "--seeds", "30"],
     "recursive_speed": ["benchmarks.recursive_speed"],
+    "stream_follow": ["benchmarks.stream_follow"],
     "recursive_coverage": ["benchmarks.recursive_coverage"],
     "recursive_relinearize": ["benchmarks.recursive_relinearize", "start", "4"],
     "speed": ["benchmarks.speed", "1000", "2000", "10000"],

@@ -260,6 +260,12 @@ class DaemonCollector:
                 "estimator_failures", "Estimator updates or solves that failed (logged).", p.tracker.failures
             )
             yield _counter(
+                "estimator_reports_batched",
+                "Streamed reports that arrived while an update ran and went to the estimator together"
+                " (positions computed once for them).",
+                p.tracker.reports_batched,
+            )
+            yield _counter(
                 "estimator_worker_restarts",
                 "Times the estimator's worker process was started again.",
                 p.tracker.worker_restarts,

@@ -5,6 +5,13 @@ the GIL against the event loop while a round streams). Every call runs there in 
 made, so the recursive estimator sees the samples in storage order; its state lives in the
 worker. Results come back as ``service.Positions`` (the daemon's domain type). A worker that
 dies is replaced at the next call; the stream then restarts from that call's samples.
+
+When reports come faster than the worker applies them (a large network at the line's rate:
+``positions()`` and shipping its result cost more than an update), the reports that arrive while
+an update is running wait in one backlog and go to the worker together: it applies each of them
+in order, as it would one by one, and computes the positions once for the lot. The estimate is
+the same; only the intermediate positions nobody could have been shown in time are skipped, and
+the queue cannot grow without bound.
 """
 
 from __future__ import annotations
@@ -68,30 +75,41 @@ class _Result:
     positions: est.Positions | None
     seconds: float
     error: str | None = None
+    report_errors: tuple[str, ...] = ()
+    """Streaming: why each report that the estimator refused was refused (the others applied)."""
 
 
 def _update_in_worker(
     round_id: int,
-    samples: list[Sample],
+    reports: list[list[Sample]],
     calibration: Calibration,
     anchors: dict[int, tuple[float, float]],
     options: RecursiveOptions,
 ) -> _Result:
-    """One report into the round's recursive estimator (a fresh one for a new round)."""
+    """Reports, in order, into the round's recursive estimator (a fresh one for a new round),
+    then its positions once."""
     global _stream
     started = time.perf_counter()
+    refused: list[str] = []
     try:
         if _stream is None or _stream[0] != round_id:
             _stream = (round_id, RecursiveEstimator(calibration, anchors=anchors, options=options))
         estimator = _stream[1]
         with numeric_warnings_logged(log):
-            estimator.update(samples, t=samples[-1].t)
+            for samples in reports:
+                try:
+                    estimator.update(samples, t=samples[-1].t)
+                except SnapdError as err:
+                    refused.append(str(err))
+            if len(refused) == len(reports):  # nothing new to show
+                return _Result(None, time.perf_counter() - started, report_errors=tuple(refused))
             result = estimator.positions()
     except SnapdError as err:
-        return _Result(None, time.perf_counter() - started, str(err))
+        return _Result(None, time.perf_counter() - started, str(err), tuple(refused))
     # Until the stream has laid out a triangle, its positions say nothing: the last ones stand.
     placed = sum(1 for n in result.nodes if n.localizable)
-    return _Result(result if placed >= MIN_PLACED else None, time.perf_counter() - started)
+    positions = result if placed >= MIN_PLACED else None
+    return _Result(positions, time.perf_counter() - started, report_errors=tuple(refused))
 
 
 def _solve_in_worker(
@@ -140,6 +158,16 @@ SOLVE_BUCKETS_S = (0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0,
 """Upper bounds of the batch solve's histogram: 5 sensors take tens of ms, 3000 tens of seconds."""
 UPDATE_BUCKETS_S = (0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0)
 """Upper bounds of the streaming update's histogram."""
+
+
+@dataclass(slots=True)
+class _Backlog:
+    """Reports of one round that arrived while an update was running, for the next update."""
+
+    round_id: int
+    reports: list[list[Sample]]
+    on_positions: Callable[[Positions], None]
+    used: tuple[Calibration, CalibrationOrigin]
 
 
 @dataclass(slots=True)
@@ -192,6 +220,10 @@ class Tracker:
         self.failures = 0
         self.worker_restarts = 0
         self._pending: set[asyncio.Future[_Result]] = set()
+        self._backlog: _Backlog | None = None
+        self.reports_fed = 0
+        self.reports_batched = 0
+        """Reports that waited in a backlog and went to the worker with others (see the module)."""
 
     def warm_up(self) -> None:
         """Start the worker now (it imports the estimator), rather than at the first report."""
@@ -234,17 +266,38 @@ class Tracker:
         """
         if not self.settings.streaming or not samples:
             return
+        self.reports_fed += 1
+        if not self._pending:
+            self._send_updates(_Backlog(round_id, [list(samples)], on_positions, self._used()))
+            return
+        # An update is running: this report waits for it, with any others that come meanwhile.
+        backlog = self._backlog
+        if backlog is not None and backlog.round_id != round_id:
+            self._flush_backlog()  # the old round's reports keep their place before the new one's
+            backlog = None
+        if backlog is None:
+            self._backlog = _Backlog(round_id, [list(samples)], on_positions, self._used())
+        else:
+            backlog.reports.append(list(samples))
+
+    def _flush_backlog(self) -> None:
+        if self._backlog is not None:
+            backlog, self._backlog = self._backlog, None
+            self.reports_batched += len(backlog.reports)
+            self._send_updates(backlog)
+
+    def _send_updates(self, batch: _Backlog) -> None:
         job = partial(
             _update_in_worker,
-            round_id,
-            list(samples),
+            batch.round_id,
+            batch.reports,
             self.calibration,
             dict(self.anchors),
             recursive_options(self.settings),
         )
         future = self._submit(job)
         self._pending.add(future)
-        future.add_done_callback(partial(self._updated, round_id, on_positions, self._used()))
+        future.add_done_callback(partial(self._updated, batch.round_id, batch.on_positions, batch.used))
 
     def _used(self) -> tuple[Calibration, CalibrationOrigin]:
         """The calibration a job is sent with, and its origin: what its positions say they used."""
@@ -260,6 +313,8 @@ class Tracker:
         self._pending.discard(future)
         if future.cancelled():
             return
+        if not self._pending:
+            self._flush_backlog()  # before these positions go out: the worker is busy again at once
         err = future.exception()
         if err is not None:
             self.failures += 1
@@ -267,6 +322,9 @@ class Tracker:
             return
         result = future.result()
         self.update_timing.add(result.seconds)
+        for reason in result.report_errors:
+            self.failures += 1
+            log.warning("round %d: streaming update failed: %s", round_id, reason)
         if result.error is not None:
             self.failures += 1
             log.warning("round %d: streaming update failed: %s", round_id, result.error)
@@ -278,6 +336,7 @@ class Tracker:
 
         Raises SolveFailed with the estimator's reason.
         """
+        self._flush_backlog()  # the stream's last reports go before the solve, whose result follows them
         used = self._used()
         job = partial(
             _solve_in_worker,
@@ -319,6 +378,7 @@ class Tracker:
 
     async def close(self) -> None:
         """Drop queued streaming updates, let the running call finish, stop the worker."""
+        self._backlog = None
         for future in list(self._pending):
             future.cancel()
         loop = asyncio.get_running_loop()

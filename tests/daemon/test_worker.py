@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from snapd.config import EstimatorSettings
-from snapd.daemon.worker import WORKER_BLAS_THREADS, Tracker
-from snapd.domain import CalibrationOrigin, CalibrationSource, Sample
-from snapd.estimator import Calibration, locate
+from snapd.daemon.worker import WORKER_BLAS_THREADS, Tracker, recursive_options
+from snapd.domain import CalibrationOrigin, CalibrationSource, Positions, Sample
+from snapd.estimator import Calibration, RecursiveEstimator, locate
 from snapd.estimator.synthetic import random_layout, simulate
 from snapd.formats import from_estimate, positions_to_dict
 from tests.timeouts import scaled
@@ -89,3 +89,55 @@ async def test_a_round_s_solve_is_served_with_its_calibration_and_says_when_the_
         assert served.calibration["a"] == -25.0
     finally:
         await tracker.close()
+
+
+async def test_reports_that_come_while_an_update_runs_go_to_the_worker_together_with_the_same_estimate() -> (
+    None
+):
+    samples = _samples(5)
+    reports = [samples[k : k + 3] for k in range(0, len(samples), 3)]
+    calibration = Calibration(a=-25.0, c=-40.0, sigma_db=2.0)
+    settings = EstimatorSettings()
+    tracker = Tracker(calibration, {}, settings)
+    served: list[Positions] = []
+    try:
+        for report in reports:  # all at once, as a line faster than the worker delivers them
+            tracker.feed(1, report, served.append)
+        await tracker.solve(1, samples)  # after every update fed before it
+    finally:
+        await tracker.close()
+    # The first report went alone; the others waited for it and went in one job (the solve
+    # sends what still waits before itself), so the positions were computed twice, not 30 times.
+    assert tracker.reports_fed == len(reports)
+    assert tracker.reports_batched == len(reports) - 1
+    assert 1 <= len(served) <= 2
+    assert served[-1].stage == "streaming"
+    # The estimate is the one of every report applied one by one.
+    one_by_one = RecursiveEstimator(calibration, options=recursive_options(settings))
+    for report in reports:
+        one_by_one.update(report, t=report[-1].t)
+    expected = one_by_one.positions().xy()
+    got = {n.id: (n.x, n.y) for n in served[-1].nodes}
+    assert set(got) == set(expected)
+    for node, xy in expected.items():
+        assert got[node] == pytest.approx(xy, abs=1e-9)
+
+
+async def test_a_report_the_estimator_refuses_is_counted_and_logged_and_the_others_still_apply(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    samples = _samples(6)
+    reports = [samples[k : k + 3] for k in range(0, len(samples), 3)]
+    bad = [Sample(tx=1, rx=1, rssi=-50.0, round=1, seq=10_000, t=999.0)]  # a sensor hearing itself
+    tracker = Tracker(Calibration(a=-25.0, c=-40.0, sigma_db=2.0), {}, EstimatorSettings())
+    served: list[Positions] = []
+    try:
+        for report in [*reports[:5], bad, *reports[5:]]:
+            tracker.feed(1, report, served.append)
+        await tracker.solve(1, samples)
+    finally:
+        await tracker.close()
+    assert tracker.failures == 1
+    assert "streaming update failed" in caplog.text
+    assert served
+    assert len(served[-1].nodes) == 6
