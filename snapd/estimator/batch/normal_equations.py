@@ -11,10 +11,6 @@ solve as ``L D L'`` (QDLDL) with one symbolic analysis for all of them.
 
 from __future__ import annotations
 
-import os
-from collections.abc import Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -223,158 +219,32 @@ class PatternGrew(Exception):
     """A Jacobian entry outside the assembler's pattern (the caller builds a new assembler)."""
 
 
-# From this many unknowns on, while a processor is idle, ``LinearSolver`` factorizes on two
-# threads: the matrix asked for and those that one and two rejected steps would ask for next (N =
-# 10,000: 20,000 unknowns, 70-150 ms a factorization, 25 of 62 of them for rejected steps). Below,
-# a factorization takes a few milliseconds and the threads' hand-over is not worth it.
-LOOK_AHEAD_MIN_UNKNOWNS = 4000
-# Factorization objects kept at most (about 28 MB each at N = 10,000): the one solved with, two
-# ahead and one still finishing a look-ahead that was not needed.
-MAX_FACTORIZATIONS = 4
-
-
-def _processors() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
-
-
-def idle_processor() -> bool:
-    """Whether a processor is idle now: the kernel's count of runnable tasks (``/proc/loadavg``'s
-    fourth field, this process's running thread included) is below the processors this process
-    may use. False where the count cannot be read. A look-ahead on a busy machine takes processor
-    time from the factorization waited for (the scheduler shares it per process group): measured
-    1.7x slower at load 3.5-6.8, docs/benchmarks.md "Issue 12 item 8, session 8"."""
-    try:
-        with open("/proc/loadavg", encoding="ascii") as f:
-            running = int(f.read().split()[3].split("/")[0])
-    except (OSError, ValueError, IndexError):
-        return False
-    return running < _processors()
-
-
-class _Factorization:
-    """One QDLDL ``L D L'`` of a fixed pattern: analysed at its first matrix, then refactorized."""
-
-    def __init__(self) -> None:
-        self._factor: Any = None
-        self._pattern: UpperMatrix | None = None
-
-    def factorize(self, upper: UpperMatrix, data: FloatArray) -> None:
-        """Raises ``RuntimeError`` on a zero pivot at the first matrix of a pattern (QDLDL's)."""
-        matrix = upper.csc(data)
-        if self._factor is not None and self._pattern is upper:
-            self._factor.update(matrix, upper=True)
-            return
-        self._factor = None
-        self._pattern = None
-        self._factor = qdldl.Solver(matrix, upper=True)
-        self._pattern = upper
-
-    def solve(self, g: FloatArray) -> FloatArray:
-        return np.asarray(self._factor.solve(g), dtype=np.float64)
-
-
-@dataclass(frozen=True, slots=True)
-class _Job:
-    """One factorization on the threads: its future, the object it fills and the data it took."""
-
-    future: Future[None]
-    factorization: _Factorization
-    data: FloatArray
-
-
 class LinearSolver:
     """``L D L'`` solves (QDLDL, AMD ordering) of symmetric matrices given as ``UpperMatrix`` data.
 
     The ordering and symbolic analysis are done at the first matrix and reused while the pattern
     stays the same (``update`` refactorizes numerically). Measured at N = 2000 (4000 unknowns):
     4.6 ms per step against 13 ms for SuperLU (symmetric mode, MMD ordering, diagonal pivots).
-
-    ``solve`` may be handed the matrices the caller is likely to ask for next (``ahead``, most
-    likely first: those a rejected Levenberg-Marquardt step leads to). They are factorized on two
-    threads (QDLDL releases the GIL while it factorizes), the matrix asked for first, each in a
-    factorization object of its own, and a later ``solve`` of those very data (the same array)
-    only waits for it and solves. Each object factorizes exactly as a single one would, so a solve
-    returns the same bits with or without a look-ahead. ``close`` ends the threads.
     """
 
     def __init__(self) -> None:
-        self._current = _Factorization()
-        self._processors = _processors()
-        self._pool: ThreadPoolExecutor | None = None
-        self._jobs: list[_Job] = []
-        self._retired: list[_Job] = []
-        self._free: list[_Factorization] = []
-        self._count = 1
+        self._factor: Any = None
+        self._pattern: UpperMatrix | None = None
 
-    def looks_ahead(self, upper: UpperMatrix) -> bool:
-        """Whether ``ahead`` is worth handing over now: a large pattern and an idle processor."""
-        return upper.n >= LOOK_AHEAD_MIN_UNKNOWNS and self._processors >= 2 and idle_processor()
-
-    def solve(
-        self, upper: UpperMatrix, data: FloatArray, g: FloatArray, ahead: Sequence[FloatArray] = ()
-    ) -> FloatArray:
-        """``M x = g`` for the matrix of ``data``; ``ahead`` (arrays not to be changed afterwards)
-        are factorized meanwhile for later solves. Raises ``np.linalg.LinAlgError`` on a zero pivot."""
-        wanted = [data, *ahead]
-        keep = [job for job in self._jobs if any(job.data is w for w in wanted)]
-        for job in self._jobs:
-            if job not in keep:
-                self._retire(job)
-        self._jobs = keep
-        if not ahead and not any(job.data is data for job in self._jobs):
-            try:
-                self._current.factorize(upper, data)
-            except RuntimeError as err:  # a zero pivot: no L D L' without pivoting
-                raise np.linalg.LinAlgError(str(err)) from None
-            return self._current.solve(g)
-        for w in wanted:
-            if not any(j.data is w for j in self._jobs):
-                self._jobs.append(self._submit(upper, w))
-        job = next(job for job in self._jobs if job.data is data)
-        self._jobs.remove(job)
+    def solve(self, upper: UpperMatrix, data: FloatArray, g: FloatArray) -> FloatArray:
+        """Raises ``np.linalg.LinAlgError`` on a zero pivot."""
+        matrix = upper.csc(data)
         try:
-            job.future.result()
-        except RuntimeError as err:  # a zero pivot at a pattern's first matrix
-            self._free.append(job.factorization)
+            if self._factor is not None and self._pattern is upper:
+                self._factor.update(matrix, upper=True)
+            else:
+                self._factor = qdldl.Solver(matrix, upper=True)
+                self._pattern = upper
+        except RuntimeError as err:  # a zero pivot: no L D L' without pivoting
+            self._factor = None
+            self._pattern = None
             raise np.linalg.LinAlgError(str(err)) from None
-        x = job.factorization.solve(g)
-        self._free.append(job.factorization)
-        return x
-
-    def close(self) -> None:
-        """Drop the factorizations ahead and end the threads (a later solve starts them again)."""
-        for job in self._jobs:
-            self._retire(job)
-        self._jobs = []
-        if self._pool is not None:
-            self._pool.shutdown(wait=True)
-            self._pool = None
-        self._free += [job.factorization for job in self._retired]
-        self._retired = []
-
-    def _retire(self, job: _Job) -> None:
-        if job.future.cancel():
-            self._free.append(job.factorization)
-        else:
-            self._retired.append(job)  # running: its object is free once it is done
-
-    def _submit(self, upper: UpperMatrix, data: FloatArray) -> _Job:
-        if not self._free and self._retired and self._count >= MAX_FACTORIZATIONS:
-            self._retired[0].future.exception()  # wait for the oldest look-ahead not needed
-        done = [job for job in self._retired if job.future.done()]
-        self._retired = [job for job in self._retired if not job.future.done()]
-        self._free += [job.factorization for job in done]
-        if self._free:
-            factorization = self._free.pop()
-        else:
-            factorization = _Factorization()
-            self._count += 1
-        if self._pool is None:
-            self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="snapd-ldl")
-        return _Job(self._pool.submit(factorization.factorize, upper, data), factorization, data)
+        return np.asarray(self._factor.solve(g), dtype=np.float64)
 
 
 def upper_of(A: sp.spmatrix) -> tuple[UpperMatrix, FloatArray]:

@@ -13,8 +13,7 @@ The solver minimizes ``sum rho(e_l) + priors`` where ``e_l`` are whitened residu
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -406,61 +405,13 @@ class _Steps:
         blocks = _curvature_blocks(p, v, link_psi(ev.e, p.huber_k, p.excess))
         return self._assembler.curvature(*(positive_part(*blocks) if positive else blocks))
 
-    def looks_ahead(self) -> bool:
-        """Whether ``solve`` factorizes the matrices ``ahead`` meanwhile (``LinearSolver``)."""
-        return self.pattern.n > DENSE_LIMIT and self._solver.looks_ahead(self.pattern)
-
-    def solve(self, data: FloatArray, g: FloatArray, ahead: Sequence[FloatArray] = ()) -> FloatArray:
+    def solve(self, data: FloatArray, g: FloatArray) -> FloatArray:
         pattern = self.pattern
         if pattern.n <= DENSE_LIMIT:
             U = pattern.csc(data).toarray()
             M = U + U.T - np.diag(np.diag(U))
             return np.asarray(np.linalg.solve(M, g), dtype=np.float64)
-        return self._solver.solve(pattern, data, g, ahead)
-
-    def close(self) -> None:
-        self._solver.close()
-
-
-@dataclass(frozen=True, slots=True)
-class _Damping:
-    """Which matrix a Levenberg-Marquardt iteration solves with: Newton or Gauss-Newton, the
-    curvature's positive part or all of it, the damping and its growth factor."""
-
-    newton: bool
-    positive: bool
-    lam: float
-    nu: float
-
-    def rejected(self) -> _Damping:
-        """The next iteration's after a rejected step (or one that does not descend)."""
-        if self.newton and not self.positive:
-            return replace(self, positive=True)
-        if self.newton:
-            return replace(self, newton=False)
-        return replace(self, lam=self.lam * self.nu, nu=self.nu * 2.0)
-
-
-class _Matrices:
-    """The (undamped, damped) matrices of the damping states at one point, each built once, so
-    that an iteration after a rejected step solves the very array factorized ahead for it."""
-
-    def __init__(self, steps: _Steps, v: FloatArray, ev: _Evaluation, A: FloatArray) -> None:
-        self._steps, self._v, self._ev, self._A = steps, v, ev, A
-        self._built: dict[_Damping, tuple[FloatArray, FloatArray]] = {}
-
-    def of(self, state: _Damping) -> tuple[FloatArray, FloatArray]:
-        key = replace(state, nu=0.0)  # nu does not change the matrix
-        built = self._built.get(key)
-        if built is None:
-            A = self._A
-            diag_at = self._steps.pattern.diagonal_at
-            diag = A[diag_at]
-            H = A + self._steps.curvature(self._v, self._ev, positive=state.positive) if state.newton else A
-            damped = H.copy()
-            damped[diag_at] += state.lam * (diag + 1e-9 * max(float(diag.mean()), 1e-12))
-            built = self._built[key] = (H, damped)
-        return built
+        return self._solver.solve(pattern, data, g)
 
 
 def levenberg_marquardt(
@@ -491,42 +442,36 @@ def levenberg_marquardt(
     v = initial_state(p, positions) if state is None else state.copy()
     ev = _evaluate(p, v)
     steps = _Steps(p, ev)
-    try:
-        v, cost, it, converged = _iterate(p, steps, v, ev, max_iterations, tol)
-    finally:
-        steps.close()
-    return _result(p, v, cost, it, converged)
-
-
-def _iterate(
-    p: Problem, steps: _Steps, v: FloatArray, ev: _Evaluation, max_iterations: int, tol: float
-) -> tuple[FloatArray, float, int, bool]:
-    """``levenberg_marquardt``'s iterations from ``v``: the state, its cost, the iterations and
-    whether they converged. Where ``steps`` looks ahead, each solve hands it the matrices of one
-    and two rejected steps to factorize meanwhile (a rejection's matrix is known before its step
-    is tried: the same point, another damping)."""
     A, g = steps.gauss_newton(ev)
-    matrices = _Matrices(steps, v, ev, A)
     cost = ev.cost
-    # positive: Newton steps take the curvature's positive part (after an exact one failed)
-    state = _Damping(newton=False, positive=False, lam=1e-4, nu=2.0)
+    lam = 1e-4
+    nu = 2.0
+    newton = False
+    positive = False  # Newton steps take the curvature's positive part (after an exact one failed)
     converged = False
     it = 0
     while it < max_iterations:
         it += 1
-        H, damped = matrices.of(state)
-        ahead: list[FloatArray] = []
-        if steps.looks_ahead():
-            once = state.rejected()
-            ahead = [matrices.of(once)[1], matrices.of(once.rejected())[1]]
+        diag_at = steps.pattern.diagonal_at
+        diag = A[diag_at]
+        H = A + steps.curvature(v, ev, positive=positive) if newton else A
+        damped = H.copy()
+        damped[diag_at] += lam * (diag + 1e-9 * max(float(diag.mean()), 1e-12))
         try:
-            step = steps.solve(damped, g, ahead)
+            step = steps.solve(damped, g)
             ok = bool(np.all(np.isfinite(step)))
         except (np.linalg.LinAlgError, RuntimeError):
             ok = False
         predicted = float(step @ g - 0.5 * step @ steps.pattern.matvec(H, step)) if ok else -1.0
         if not ok or predicted <= 0.0:
-            state = state.rejected()
+            if newton and not positive:
+                positive = True
+                continue
+            if newton:
+                newton = False
+                continue
+            lam *= nu
+            nu *= 2.0
             continue
         v_new = v + step
         ev_new = _evaluate(p, v_new)
@@ -535,23 +480,26 @@ def _iterate(
             rho = actual / predicted
             v, ev, cost = v_new, ev_new, ev_new.cost
             A, g = steps.gauss_newton(ev)
-            matrices = _Matrices(steps, v, ev, A)
-            lam = max(state.lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-12)
-            state = replace(state, lam=lam, nu=2.0)
+            lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-12)
+            nu = 2.0
             # Converged when a step gains less than tol of the cost (GTSAM's default relative
             # tolerance is 1e-5 too); the absolute 1e-12 lets noise-free problems reach ~0 exactly.
             if actual <= tol * cost + 1e-12 or float(np.abs(step).max()) < 1e-10:
                 converged = True
                 break
             if actual < 1e-3 * cost:
-                state = replace(state, newton=True)
+                newton = True
+        elif newton and not positive:
+            positive = True
+        elif newton:
+            newton = False
         else:
-            gauss_newton_step = not state.newton
-            state = state.rejected()
-            if gauss_newton_step and state.lam > 1e12:
+            lam *= nu
+            nu *= 2.0
+            if lam > 1e12:
                 converged = True  # no descent direction left: a (possibly flat) minimum
                 break
-    return v, cost, it, converged
+    return _result(p, v, cost, it, converged)
 
 
 def gauss_newton(p: Problem, positions: FloatArray, *, iterations: int = 20) -> BatchResult:
