@@ -15,6 +15,7 @@ the columns. The factorization is QDLDL's (AMD ordering, no pivoting).
 from __future__ import annotations
 
 import functools
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -105,10 +106,13 @@ def _takahashi(
     starts = np.flatnonzero(~continues)
     ends = np.append(starts[1:], n) - 1
     # Each entry's place in its supernode's dense trapezoid: row r (J first, then S), column c.
-    column = np.repeat(np.arange(n, dtype=np.int64), counts)
-    start_of = np.repeat(starts, ends - starts + 1)
-    c_all = column - start_of[column]
-    r_all = np.arange(ldata.shape[0], dtype=np.int64) - indptr[column] + c_all
+    # (int32 where it holds them: four such arrays of 1.3 M entries at N = 10,000 are 40 MB in int64)
+    index = np.dtype(np.int32) if ldata.shape[0] < 2**31 else np.dtype(np.int64)
+    column: npt.NDArray[np.signedinteger[Any]] = np.repeat(np.arange(n).astype(index), counts)
+    first: npt.NDArray[np.signedinteger[Any]] = np.repeat(starts.astype(index), ends - starts + 1)
+    c_all = column - first[column]
+    r_all = np.arange(ldata.shape[0]).astype(index) - indptr.astype(index)[column] + c_all
+    del column
     for j0, j1 in zip(starts[::-1].tolist(), ends[::-1].tolist(), strict=True):
         lo, hi = int(indptr[j0]), int(indptr[j1 + 1])
         s = rows[int(indptr[j1]) + 1 : int(indptr[j1 + 1])]
