@@ -161,8 +161,9 @@ UPDATE_BUCKETS_S = (0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0
 
 
 @dataclass(slots=True)
-class _Backlog:
-    """Reports of one round that arrived while an update was running, for the next update."""
+class _Batch:
+    """Reports of one round for one update job: a report alone, or those that waited while an
+    update ran (the backlog)."""
 
     round_id: int
     reports: list[list[Sample]]
@@ -220,7 +221,7 @@ class Tracker:
         self.failures = 0
         self.worker_restarts = 0
         self._pending: set[asyncio.Future[_Result]] = set()
-        self._backlog: _Backlog | None = None
+        self._backlog: _Batch | None = None  # reports waiting for the running update
         self.reports_fed = 0
         self.reports_batched = 0
         """Reports that waited in a backlog and went to the worker with others (see the module)."""
@@ -268,7 +269,7 @@ class Tracker:
             return
         self.reports_fed += 1
         if not self._pending:
-            self._send_updates(_Backlog(round_id, [list(samples)], on_positions, self._used()))
+            self._send_updates(_Batch(round_id, [list(samples)], on_positions, self._used()))
             return
         # An update is running: this report waits for it, with any others that come meanwhile.
         backlog = self._backlog
@@ -276,7 +277,7 @@ class Tracker:
             self._flush_backlog()  # the old round's reports keep their place before the new one's
             backlog = None
         if backlog is None:
-            self._backlog = _Backlog(round_id, [list(samples)], on_positions, self._used())
+            self._backlog = _Batch(round_id, [list(samples)], on_positions, self._used())
         else:
             backlog.reports.append(list(samples))
 
@@ -286,7 +287,7 @@ class Tracker:
             self.reports_batched += len(backlog.reports)
             self._send_updates(backlog)
 
-    def _send_updates(self, batch: _Backlog) -> None:
+    def _send_updates(self, batch: _Batch) -> None:
         job = partial(
             _update_in_worker,
             batch.round_id,

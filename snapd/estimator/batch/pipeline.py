@@ -510,9 +510,9 @@ def _keep_significant_offsets(
     the multi-start's own starts).
     """
     plain = replace(problem, offsets=False)
-    # The plain model's starts: the first offsets solution (not the one under the option's prior:
-    # utah-rti28 anchored 1.49 m from there against 1.48 m) and the multi-start's layouts.
-    froms = [result.positions, *layouts]
+    # The plain model starts from the first offsets solution (not the one under the option's
+    # prior: utah-rti28 anchored 1.49 m from there against 1.48 m) and the multi-start's layouts.
+    first_positions = result.positions
     vetoed = measured is not None and not offsets.consistent(_active_totals(problem, result), measured)
     if measured is not None and option_sigma is not None and not vetoed:
         wide = replace(problem, offset_sigma_db=option_sigma)
@@ -522,17 +522,11 @@ def _keep_significant_offsets(
             max_iterations=opts.max_iterations,
             state=solver.result_state(wide, result),
         )
-        for x0 in layouts:
-            other = solver.levenberg_marquardt(wide, x0, max_iterations=opts.max_iterations)
-            if math.isfinite(other.cost) and other.cost < again.cost:
-                again = other
+        again = solver.lowest_cost(wide, again, layouts, max_iterations=opts.max_iterations)
         if math.isfinite(again.cost):
             problem, result = wide, again
-    without = solver.levenberg_marquardt(plain, froms[0], max_iterations=opts.max_iterations)
-    for x0 in froms[1:]:
-        other = solver.levenberg_marquardt(plain, x0, max_iterations=opts.max_iterations)
-        if math.isfinite(other.cost) and other.cost < without.cost:
-            without = other
+    without = solver.levenberg_marquardt(plain, first_positions, max_iterations=opts.max_iterations)
+    without = solver.lowest_cost(plain, without, layouts, max_iterations=opts.max_iterations)
     if searches(opts):
         active = np.flatnonzero(plain.links.degree() > 0)
         without = search.relocate(plain, without, active=active, max_iterations=opts.max_iterations).result

@@ -13,6 +13,7 @@ The solver minimizes ``sum rho(e_l) + priors`` where ``e_l`` are whitened residu
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -500,6 +501,19 @@ def levenberg_marquardt(
                 converged = True  # no descent direction left: a (possibly flat) minimum
                 break
     return _result(p, v, cost, it, converged)
+
+
+def lowest_cost(
+    p: Problem, first: BatchResult, starts: Iterable[FloatArray], *, max_iterations: int
+) -> BatchResult:
+    """``first`` or the solve of ``p`` from one of ``starts``, whichever has the lowest finite cost
+    (the earlier on a tie)."""
+    best = first
+    for x0 in starts:
+        other = levenberg_marquardt(p, x0, max_iterations=max_iterations)
+        if math.isfinite(other.cost) and other.cost < best.cost:
+            best = other
+    return best
 
 
 def gauss_newton(p: Problem, positions: FloatArray, *, iterations: int = 20) -> BatchResult:

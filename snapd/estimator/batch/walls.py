@@ -51,10 +51,7 @@ def fit(
     best = solver.levenberg_marquardt(
         p, result.positions, max_iterations=max_iterations, state=solver.result_state(p, result)
     )
-    for x0 in candidates:
-        other = solver.levenberg_marquardt(p, x0, max_iterations=max_iterations)
-        if math.isfinite(other.cost) and other.cost < best.cost:
-            best = other
+    best = solver.lowest_cost(p, best, candidates, max_iterations=max_iterations)
     for _ in range(ROUNDS):
         again = excess.estimate(best.residuals, problem.huber_k, sign)
         if again.loss.weight <= 0.0:
