@@ -42,6 +42,7 @@ from snapd.estimator import (
     Frame,
     LocateOptions,
     Offsets,
+    Optima,
     Shadowing,
     Solver,
     Start,
@@ -221,6 +222,7 @@ LOCATE_SETTINGS = (
     "calibrate",
     "excess_loss",
     "debias",
+    "optima",
     "huber_k",
     "offset_sigma_db",
     "anchor_sigma_m",
@@ -315,6 +317,7 @@ class EstimatorSettings(_Section):
     calibrate: Calibrate = LOCATE_DEFAULTS.calibrate
     excess_loss: ExcessLossMode = LOCATE_DEFAULTS.excess_loss
     debias: Debias = LOCATE_DEFAULTS.debias
+    optima: Optima = LOCATE_DEFAULTS.optima
     huber_k: HuberK = _spelled_huber_k(LOCATE_DEFAULTS.huber_k)
     offset_sigma_db: PositiveStd = LOCATE_DEFAULTS.offset_sigma_db
     anchor_sigma_m: PositiveStd = LOCATE_DEFAULTS.anchor_sigma_m
@@ -333,6 +336,7 @@ class EstimatorSettings(_Section):
             calibrate=self.calibrate,
             excess_loss=self.excess_loss,
             debias=self.debias,
+            optima=self.optima,
             huber_k=None if self.huber_k == "none" else self.huber_k,
             offset_sigma_db=self.offset_sigma_db,
             anchor_sigma_m=self.anchor_sigma_m,

@@ -29,6 +29,8 @@ HELP = {
     "off, or auto (when a likelihood-ratio test says it explains the residuals)",
     "debias": "the layout's size corrected for the likelihood's own spread by a parametric bootstrap "
     "of the fit (it only shrinks; up to 100 sensors): scale, or off",
+    "optima": "best (the lowest cost found) or mean (the posterior mean over the distinct optima "
+    "the starts and local moves found, each weighted by its Laplace mass, mirror images aligned)",
     "huber_k": 'the Huber threshold on whitened residuals, or "none" for plain least squares',
     "offset_sigma_db": "std (dB) of the robust zero-mean prior on each sensor's offset",
     "anchor_sigma_m": "std (m) of the anchors' position priors",

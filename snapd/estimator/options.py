@@ -18,6 +18,7 @@ Shadowing = Literal["auto", "uniform", "distance", "power"]
 Calibrate = Literal["auto", "on", "off"]
 ExcessLossMode = Literal["auto", "on", "off"]
 Debias = Literal["scale", "off"]
+Optima = Literal["best", "mean"]
 
 START_CHOICES: tuple[Start, ...] = ("auto", "trilateration", "mds", "mds-map", "smacof", "multi")
 SOLVER_CHOICES: tuple[Solver, ...] = ("ml", "ranges", "gauss-newton")
@@ -28,6 +29,7 @@ SHADOWING_CHOICES: tuple[Shadowing, ...] = ("auto", "uniform", "distance", "powe
 CALIBRATE_CHOICES: tuple[Calibrate, ...] = ("auto", "on", "off")
 EXCESS_LOSS_CHOICES: tuple[ExcessLossMode, ...] = ("auto", "on", "off")
 DEBIAS_CHOICES: tuple[Debias, ...] = ("scale", "off")
+OPTIMA_CHOICES: tuple[Optima, ...] = ("best", "mean")
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,6 +70,13 @@ class LocateOptions:
         excess loss on top), the share of blocked links and the excess's scale estimated from the
         residuals; "auto" (when a likelihood-ratio test says the mixture explains the residuals,
         else Huber's loss alone), "on" (always estimated and used), "off" (Huber's loss alone)
+    optima : "best" (the lowest cost the starts and local moves found: maximum likelihood) or
+        "mean" (``batch.mixture``: the posterior mean over the distinct optima found, each
+        weighted by its Laplace mass ``exp(-cost) det(H)^(-1/2)``, anchor-free aligned onto the
+        best with reflection; the covariance is the mixture's). "best" by default: "mean" lowers
+        the mean squared error where the model holds, but it puts a sensor between two places
+        it is not at and lost where the model misfits (docs/benchmarks.md, "Issue 12 items 2
+        and 4: the posterior mean over near-equal optima")
     huber_k : Huber threshold on whitened residuals; None for plain least squares
     anchor_sigma_m : std of the anchor priors (anchors are priors in the solve, not a transform)
     first_readings : use the mean of only the first k readings of each link for the start (the
@@ -86,6 +95,7 @@ class LocateOptions:
     calibrate: Calibrate = "off"
     excess_loss: ExcessLossMode = "auto"
     debias: Debias = "off"
+    optima: Optima = "best"
     offset_sigma_db: float = OFFSET_SIGMA_DB
     huber_k: float | None = HUBER_K
     anchor_sigma_m: float = 0.01
@@ -105,6 +115,7 @@ class LocateOptions:
             ("calibrate", self.calibrate, CALIBRATE_CHOICES),
             ("excess_loss", self.excess_loss, EXCESS_LOSS_CHOICES),
             ("debias", self.debias, DEBIAS_CHOICES),
+            ("optima", self.optima, OPTIMA_CHOICES),
         ]
         for name, value, choices in checks:
             if value not in choices:

@@ -14,7 +14,7 @@ import numpy as np
 
 from snapd.estimator import offsets, shadowing, starts, trust
 from snapd.estimator.arrays import unique_ints
-from snapd.estimator.batch import debias, search, selfcal, solver, walls
+from snapd.estimator.batch import debias, mixture, search, selfcal, solver, walls
 from snapd.estimator.bidirectional import links_for
 from snapd.estimator.calibration import Calibration, units_per_db
 from snapd.estimator.coordinates import procrustes
@@ -72,6 +72,9 @@ class Fit:
     # replicates' scale it came from (None: not measured).
     size_factor: float = 1.0
     replicate_scale: float | None = None
+    # ``optima = "mean"``: the optima averaged into the result (``batch.mixture``), None: the
+    # best solve alone.
+    optima: mixture.Mixture | None = None
 
 
 def validate(
@@ -229,7 +232,11 @@ def fit(
     with_offsets = use_offsets(opts, links, active)
     prior = offset_prior(meas, calibration, opts) if with_offsets else None
     problem = make_problem(links, channel, calibration, opts, anchor_idx, anchor_xy, with_offsets, prior)
-    best, tried, layouts = _solve_starts(meas, links, problem, calibration, opts, anchor_idx, anchor_xy)
+    # Every layout a solve ended at (the starts' and the local moves'): the other lows.
+    seen: list[FloatArray] = []
+    best, tried, layouts = _solve_starts(
+        meas, links, problem, calibration, opts, anchor_idx, anchor_xy, seen=seen
+    )
     result = best[1]
     # Walls: the excess-loss mixture when the residuals call for it (``walls``), a loss lowering
     # the reading in dBm and raising it in ADC counts.
@@ -252,7 +259,7 @@ def fit(
         # The starts were laid out with the handed calibration's ranges: a calibration that moved
         # this much can leave the solve in that layout's basin, so the starts are tried again.
         again, more, layouts = _solve_starts(
-            meas, links, problem, calibration, opts, anchor_idx, anchor_xy, (cal.da, cal.dc)
+            meas, links, problem, calibration, opts, anchor_idx, anchor_xy, (cal.da, cal.dc), seen
         )
         tried += [(f"{name} (refined calibration)", cost) for name, cost in more]
         if math.isfinite(again[1].cost) and again[1].cost < result.cost:
@@ -260,7 +267,7 @@ def fit(
             problem, result, cal = selfcal.refine(problem, result, a0=a0, c0=c0, again=cal, **refine)  # type: ignore[arg-type]
     if problem.offsets and opts.offsets == "auto":
         option_sigma = option_offset_sigma(opts, calibration)
-        problem, result = _keep_significant_offsets(problem, result, opts, layouts, prior, option_sigma)
+        problem, result = _keep_significant_offsets(problem, result, opts, layouts, prior, option_sigma, seen)
         if not problem.offsets:
             # The walls were tested on the offsets' residuals, whose offsets can absorb them.
             problem, result = _walls_again(problem, result, layouts, opts, sign)
@@ -271,10 +278,14 @@ def fit(
         if slope != 0.0 and searches(opts):
             # The slope reweighs the links: a fold the uniform model kept can now be worth undoing.
             result = search.relocate(
-                problem, result, active=active, max_iterations=opts.max_iterations
+                problem, result, active=active, max_iterations=opts.max_iterations, seen=seen
             ).result
     if cal.refined:
         problem, result, cal = selfcal.refine(problem, result, a0=a0, c0=c0, again=cal, **refine)  # type: ignore[arg-type]
+    averaged = None
+    if opts.optima == "mean" and opts.solver == "ml":
+        outcome = mixture.combine(problem, result, seen, active=active, max_iterations=opts.max_iterations)
+        result, averaged = outcome.result, outcome.mixture
     size = debias.Correction(result, 1.0, None)
     if opts.debias == "scale" and opts.solver == "ml":
         size = debias.correct(
@@ -298,6 +309,7 @@ def fit(
         diagnostic,
         size.factor,
         size.replicate_scale,
+        averaged,
     )
 
 
@@ -310,10 +322,12 @@ def _solve_starts(
     anchor_idx: IntArray,
     anchor_xy: FloatArray,
     shift: tuple[float, float] = (0.0, 0.0),
+    seen: list[FloatArray] | None = None,
 ) -> tuple[tuple[str, solver.BatchResult], list[tuple[str, float]], list[FloatArray]]:
     """Solve ``problem`` from every start the options ask for: the best (name, solve), the cost of
     each start and the start layouts. The starts' ranges come from ``problem``'s channel (and for
-    ``first_readings``, the calibration's shifted by the self-calibration's ``shift``)."""
+    ``first_readings``, the calibration's shifted by the self-calibration's ``shift``). ``seen``,
+    when given, gets every solve's final layout (the local moves' too)."""
     channel = problem.channel
     absolute = anchor_idx.shape[0] > 0
     ranges = starts.pair_ranges(links, channel)
@@ -339,12 +353,18 @@ def _solve_starts(
         else:
             res = solver.levenberg_marquardt(problem, x0, max_iterations=opts.max_iterations)
         tried.append((name, res.cost))
+        if seen is not None and math.isfinite(res.cost):
+            seen.append(res.positions)
         if best is None or (math.isfinite(res.cost) and res.cost < best[1].cost):
             best = (name, res)
     assert best is not None
     if searches(opts):
         moved = search.relocate(
-            problem, best[1], active=np.flatnonzero(links.degree() > 0), max_iterations=opts.max_iterations
+            problem,
+            best[1],
+            active=np.flatnonzero(links.degree() > 0),
+            max_iterations=opts.max_iterations,
+            seen=seen,
         )
         if moved.kept:
             tried.append((f"{best[0]} + {moved.kept} local moves", moved.result.cost))
@@ -483,6 +503,7 @@ def _keep_significant_offsets(
     layouts: Sequence[FloatArray] = (),
     measured: float | None = None,
     option_sigma: float | None = None,
+    seen: list[FloatArray] | None = None,
 ) -> tuple[solver.Problem, solver.BatchResult]:
     """Keep the offsets only when they explain the data significantly better (likelihood ratio);
     with a prior std the pairs' directions ``measured`` (``offset_prior``: ``problem`` and
@@ -529,7 +550,9 @@ def _keep_significant_offsets(
     without = solver.lowest_cost(plain, without, layouts, max_iterations=opts.max_iterations)
     if searches(opts):
         active = np.flatnonzero(plain.links.degree() > 0)
-        without = search.relocate(plain, without, active=active, max_iterations=opts.max_iterations).result
+        without = search.relocate(
+            plain, without, active=active, max_iterations=opts.max_iterations, seen=seen
+        ).result
     k = offsets.identifiable(problem.n_nodes, bool(problem.links.symmetric.all()))
     if not vetoed and offsets.significant(result.cost, without.cost, k):
         return problem, result

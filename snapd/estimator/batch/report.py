@@ -11,7 +11,7 @@ import scipy.sparse.csgraph as csgraph
 
 from snapd.domain import NodeFlag
 from snapd.estimator import trust, uncertainty
-from snapd.estimator.batch import resampling
+from snapd.estimator.batch import mixture, resampling
 from snapd.estimator.batch.pipeline import Fit
 from snapd.estimator.batch.solver import BatchResult
 from snapd.estimator.calibration import units_per_db
@@ -166,6 +166,9 @@ def _reported_covariances(
         # The replicates' tail over chi²_2's at the 95 % quantile (``resampling.calibrated``).
         info["bootstrap_tail"] = inflated.tail
         dof = np.array([uncertainty.combined_dof(d, b) for d, b in zip(dof, inflated.dof, strict=True)])
+    if fit.optima is not None:
+        # The mixture's covariance: within the optimum (above) plus the spread between optima.
+        covs += _spread(fit.optima, rigid, trio)
     if trio is not None and trio[2] is not None:
         third = trio[2]
         p_mirror = uncertainty.reflection_probability(float(out_pos[third, 1]), float(covs[third, 1, 1]))
@@ -181,6 +184,20 @@ def _reported_covariances(
         std_t = 1.0 / np.sqrt(np.maximum(diag[:n], 1e-300))
         offset_std = std_t / math.sqrt(2.0)
     return covs, cov_method, offset_std, p_mirror
+
+
+def _spread(mix: mixture.Mixture, rigid: RigidMap, trio: tuple[int, int, int | None] | None) -> FloatArray:
+    """(n, 2, 2) the spread between the averaged optima in the reported frame: each optimum in
+    the frame's gauge (its first sensor at the origin, its second on the x axis, as the
+    covariances), the reflection the one of the aligned optima."""
+    places = np.stack([rigid.apply(xy) for xy in mix.positions])
+    if trio is not None:
+        for k, xy in enumerate(places):
+            v = xy[trio[1]] - xy[trio[0]]
+            c, s = np.array([v[0], v[1]]) / max(float(np.hypot(v[0], v[1])), 1e-300)
+            R = np.array([[c, s], [-s, c]])
+            places[k] = (xy - xy[trio[0]]) @ R.T
+    return mixture.Mixture(places, mix.costs, mix.weights).spread()
 
 
 def _offset_and_covariance_flags(
@@ -346,6 +363,8 @@ def _solve_info(
         # bootstrap replicates' mean scale it came from (None: not measured).
         "size_factor": fit.size_factor,
         "replicate_scale": fit.replicate_scale,
+        # ``optima = "mean"``: the optima averaged (count, costs, weights), None: the best alone.
+        "optima": None if fit.optima is None else fit.optima.info(),
         "cost": res.cost,
         "iterations": res.iterations,
         "converged": res.converged,

@@ -168,11 +168,13 @@ def relocate(
     active: IntArray,
     max_iterations: int = 200,
     max_solves: int = MAX_SOLVES,
+    seen: list[FloatArray] | None = None,
 ) -> SearchOutcome:
     """Single-node moves from ``result``: each kept move is a full re-solve at a lower cost.
 
     Anchored nodes are not moved (their priors hold them). Networks of more than
-    ``SEARCH_LIMIT`` active nodes are returned as they are.
+    ``SEARCH_LIMIT`` active nodes are returned as they are. ``seen``, when given, gets the
+    positions of every finite full solve, kept or not (the other lows, for ``batch.mixture``).
     """
     if not 3 <= active.shape[0] <= SEARCH_LIMIT or p.domain != "rss" or not math.isfinite(result.cost):
         return SearchOutcome(result, 0, 0)
@@ -193,6 +195,8 @@ def relocate(
                 trial = solver.levenberg_marquardt(
                     p, x0, max_iterations=max_iterations, state=solver.result_state(p, best, x0)
                 )
+                if seen is not None and math.isfinite(trial.cost):
+                    seen.append(trial.positions)
                 if math.isfinite(trial.cost) and trial.cost < best.cost - MIN_GAIN * max(best.cost, 1.0):
                     best = trial
                     kept += 1
