@@ -22,7 +22,9 @@ Sets (each case solved twice, ``covariance=False``, everything else snapd's defa
 Per set: the mean RMSE of each (anchor-free: after the best rigid alignment with reflection;
 anchored: absolute, anchors left out), the paired difference (mean - best) with its standard
 error, the same for the squared RMSE (what the posterior mean minimizes in expectation), the
-medians, and in how many cases more than one optimum was averaged. ``--no-volume`` weighs the
+medians, and in how many cases more than one optimum was averaged; for those, how the weights
+fare (the best optimum's mean weight beside how often it is the one nearest the truth: calibrated
+weights have the two alike). ``--no-volume`` weighs the
 optima by ``exp(-cost)`` alone (no curvature term), for comparison.
 """
 
@@ -32,7 +34,7 @@ import argparse
 import math
 import os
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -44,7 +46,7 @@ from benchmarks.estimator_accuracy import PAPER_LAYOUTS, _sim_case, oracle
 from benchmarks.suite import real_sets
 from snapd.domain import Sample
 from snapd.estimator import Calibration, LocateOptions, Measurements, Positions, fit_calibration, locate
-from snapd.estimator.batch import mixture
+from snapd.estimator.batch import mixture, pipeline
 from snapd.estimator.coordinates import aligned_rmse, relative_frame
 from snapd.estimator.synthetic import simulate
 from snapd.sim import load_scenario
@@ -73,10 +75,17 @@ class Tally:
     oracle: list[float] = field(default_factory=list)
     within_best: list[float] = field(default_factory=list)
     within_mean: list[float] = field(default_factory=list)
+    # Per averaged case: the weight of the optimum nearest the truth, and whether that is the best.
+    nearest_weight: list[float] = field(default_factory=list)
+    nearest_is_best: list[float] = field(default_factory=list)
+    best_weight: list[float] = field(default_factory=list)
 
 
 def _rmse(p: Positions, case: Case) -> float:
-    xy = p.xy()
+    return _score(p.xy(), case)
+
+
+def _score(xy: Mapping[int, tuple[float, float]], case: Case) -> float:
     ids = sorted(case.truth)
     if not case.anchors:
         return aligned_rmse(np.array([xy[i] for i in ids]), np.array([case.truth[i] for i in ids]))
@@ -84,10 +93,31 @@ def _rmse(p: Positions, case: Case) -> float:
     return float(np.sqrt(np.mean(np.square(err))))
 
 
+def _options(case: Case, optima: str) -> LocateOptions:
+    return LocateOptions(covariance=False, optima=optima, bidirectional=case.bidirectional)  # type: ignore[arg-type]
+
+
 def _solve(case: Case, optima: str) -> Positions:
-    opts = LocateOptions(covariance=False, optima=optima, bidirectional=case.bidirectional)  # type: ignore[arg-type]
     given = {i: case.truth[i] for i in case.anchors}
-    return locate(case.data, case.calibration, anchors=given or None, options=opts)
+    return locate(case.data, case.calibration, anchors=given or None, options=_options(case, optima))
+
+
+def _optima_scores(case: Case) -> tuple[list[float], list[float]] | None:
+    """The averaged optima's RMSEs and weights (the mean solve's ``batch.mixture``), or None."""
+    meas = (
+        case.data
+        if isinstance(case.data, Measurements)
+        else Measurements.from_samples(case.data, case.calibration)
+    )
+    given = {i: case.truth[i] for i in case.anchors}
+    mix = pipeline.fit(meas, case.calibration, given, _options(case, "mean")).optima
+    if mix is None:
+        return None
+    ids = [int(k) for k in meas.node_ids]
+    scores = [
+        _score({k: (float(x[i, 0]), float(x[i, 1])) for i, k in enumerate(ids)}, case) for x in mix.positions
+    ]
+    return scores, [float(w) for w in mix.weights]
 
 
 def _as_truth(meas: Measurements, xy: np.ndarray) -> dict[int, tuple[float, float]]:
@@ -172,6 +202,12 @@ def report(tallies: dict[str, Tally]) -> None:
             f"  {name:36s} {b.shape[0]:5d} {t.averaged:4d} {b.mean():7.3f} {m.mean():7.3f} {d.mean():+7.3f}"
             f" {_se(d):6.3f} {d2.mean():+8.3f} {_se(d2):6.3f} {np.median(b):8.3f} {np.median(m):8.3f} {o}"
         )
+        if t.nearest_weight:
+            print(
+                f"  {'':36s} weights: best's mean {np.mean(t.best_weight):.3f}, the best nearest the truth in"
+                f" {np.mean(t.nearest_is_best):.3f} of {len(t.nearest_weight)}; the nearest's mean weight"
+                f" {np.mean(t.nearest_weight):.3f}"
+            )
         if t.within_best:
             w = np.array(t.within_mean) - np.array(t.within_best)
             print(
@@ -212,6 +248,13 @@ def main(argv: list[str] | None = None) -> int:
             if case.relative_truth is not None:
                 t.within_best.append(_within(best, case.relative_truth))
                 t.within_mean.append(_within(mean, case.relative_truth))
+            scored = _optima_scores(case) if mean.info.get("optima") is not None else None
+            if scored is not None:
+                rmse, w = scored
+                k = int(np.argmin(rmse))
+                t.nearest_weight.append(w[k])
+                t.nearest_is_best.append(float(k == 0))
+                t.best_weight.append(w[0])
     one, five, _ = os.getloadavg()
     print(f"optima mean against best ({'no volume term' if args.no_volume else 'Laplace weights'}); "
           f"{time.perf_counter() - t0:.0f} s, load {one:.1f} (5 min {five:.1f})")  # fmt: skip
