@@ -28,6 +28,7 @@ BENCHMARKS: dict[str, list[str]] = {
     "estimator_coverage": ["benchmarks.estimator_accuracy", "coverage", "--trials", "8"],
     "peers": ["benchmarks.peers"],
     "channels_locate": ["benchmarks.channels_locate", "--seeds", "20"],
+    "optima_mean": ["benchmarks.optima_mean", "--trials", "50", "--seeds", "20"],
     "channels_bound": ["benchmarks.channels_bound", "--seeds", "30"],
     "recursive_speed": ["benchmarks.recursive_speed"],
     "stream_follow": ["benchmarks.stream_follow"],
