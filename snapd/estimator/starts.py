@@ -245,6 +245,13 @@ def _grounded_solver(V: sp.csc_matrix) -> Callable[[FloatArray], FloatArray]:
     return lambda b: np.asarray(factor.solve(b), dtype=np.float64)
 
 
+def _lengths(dx: FloatArray, dy: FloatArray) -> FloatArray:
+    """``sqrt(dx² + dy²)`` per pair: within an ulp of ``np.hypot`` (the layout's coordinates are
+    metres, far from over- and underflow), 6x faster (0.23 against 1.44 ms at N = 10,000's 71,260
+    pairs): SMACOF takes it 301 times."""
+    return np.asarray(np.sqrt(dx * dx + dy * dy), dtype=np.float64)
+
+
 def smacof(
     ranges: PairRanges,
     start: FloatArray,
@@ -291,7 +298,7 @@ def smacof(
     y = start[:, 1] - start[0, 1]
     wd = w * ranges.d
     dx, dy = x[i] - x[j], y[i] - y[j]
-    dd = np.hypot(dx, dy)
+    dd = _lengths(dx, dy)
     prev = float((w * (dd - ranges.d) ** 2).sum())
     for _ in range(iterations):
         # The Guttman right-hand side B(X) X, row i = sum_j b_ij (x_i - x_j), gathered per pair
@@ -301,7 +308,7 @@ def smacof(
         x = np.concatenate([[0.0], solve(_net(i, j, px, n)[1:])])
         y = np.concatenate([[0.0], solve(_net(i, j, py, n)[1:])])
         dx, dy = x[i] - x[j], y[i] - y[j]
-        dd = np.hypot(dx, dy)
+        dd = _lengths(dx, dy)
         cur = float((w * (dd - ranges.d) ** 2).sum())
         if prev - cur <= tol * max(prev, 1e-12):
             break

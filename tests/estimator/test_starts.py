@@ -129,3 +129,12 @@ def test_smacof_steps_equal_dense_guttman_transforms() -> None:
         X = np.linalg.pinv(V) @ B @ X
     want = X - X.mean(axis=0)
     assert np.abs(got - want).max() <= 1e-9 * np.abs(want).max()
+
+
+def test_smacof_lengths_are_hypot_to_an_ulp() -> None:
+    from snapd.estimator.starts import _lengths
+
+    rng = np.random.default_rng(12)
+    dx, dy = rng.normal(0.0, 50.0, 10_000), rng.normal(0.0, 50.0, 10_000)
+    want = np.hypot(dx, dy)
+    assert np.all(np.abs(_lengths(dx, dy) - want) <= np.spacing(want))
