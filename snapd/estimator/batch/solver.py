@@ -13,7 +13,7 @@ The solver minimizes ``sum rho(e_l) + priors`` where ``e_l`` are whitened residu
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -166,19 +166,27 @@ def whitened_position_jacobian(d_tx: FloatArray, links: Links, scale: FloatArray
 
 def link_residuals(p: Problem, v: FloatArray) -> tuple[FloatArray, sp.csr_matrix]:
     """Whitened residuals ``e = (z - h(v)) / sigma`` and the whitened Jacobian of ``h``, (m, n_state)."""
+    e, jacobian = _link_terms(p, v)
+    return e, jacobian()
+
+
+def _link_terms(p: Problem, v: FloatArray) -> tuple[FloatArray, Callable[[], sp.csr_matrix]]:
+    """``link_residuals`` with the Jacobian left to build when asked for: a rejected
+    Levenberg-Marquardt step needs only the residuals' cost (N = 10,000: 25 of 62 evaluations)."""
     pos, t, r = _split(p, v)
     if p.domain == "rss":
         ev = link_model(pos, p.links, p.channel, t, r)
         e = ev.residual(p.links.mean) / p.sigma
         if not p.offsets:
-            return e, whitened_position_jacobian(ev.d_tx, p.links, 1.0 / p.sigma)
-        H = state_jacobian(ev.d_tx, p.links, with_offsets=True)
-        return e, sp.csr_matrix(sp.diags(1.0 / p.sigma) @ H)
+            return e, lambda: whitened_position_jacobian(ev.d_tx, p.links, 1.0 / p.sigma)
+        return e, lambda: sp.csr_matrix(
+            sp.diags(1.0 / p.sigma) @ state_jacobian(ev.d_tx, p.links, with_offsets=True)
+        )
     assert p.range_sigma is not None
     z = range_measurements(p.links, p.channel)
     e = (z - np.maximum(distances(pos, p.links.tx, p.links.rx), MIN_DISTANCE_M)) / p.range_sigma
-    H = _range_jacobian(pos, p.links, p.n_state)
-    return e, sp.csr_matrix(sp.diags(1.0 / p.range_sigma) @ H)
+    range_sigma = p.range_sigma
+    return e, lambda: sp.csr_matrix(sp.diags(1.0 / range_sigma) @ _range_jacobian(pos, p.links, p.n_state))
 
 
 def prior_rows(p: Problem, v: FloatArray) -> tuple[FloatArray, sp.csr_matrix, FloatArray]:
@@ -226,7 +234,7 @@ def prior_rows(p: Problem, v: FloatArray) -> tuple[FloatArray, sp.csr_matrix, Fl
 
 def total_cost(p: Problem, v: FloatArray) -> float:
     """The objective: robust link cost plus prior cost."""
-    e, _ = link_residuals(p, v)
+    e, _ = _link_terms(p, v)
     pe, _, robust = prior_rows(p, v)
     prior = huber_cost(pe[robust > 0], p.offset_huber_k) + huber_cost(pe[robust == 0], None)
     return link_cost(e, p.huber_k, p.excess) + prior
@@ -313,27 +321,41 @@ def _curvature(p: Problem, v: FloatArray, dcost: FloatArray) -> sp.csr_matrix:
     return sp.csr_matrix((vals, (rows, cols)), shape=(p.n_state, p.n_state))
 
 
-@dataclass(frozen=True, slots=True)
 class _Evaluation:
-    """Residuals, Jacobians and cost at one state (the normal equations are built only on demand)."""
+    """Residuals, Jacobians and cost at one state (the normal equations are built only on demand,
+    the links' Jacobian at its first use)."""
 
-    e: FloatArray
-    J: sp.csr_matrix
-    pe: FloatArray
-    PJ: sp.csr_matrix
-    robust: FloatArray
-    cost: float
+    __slots__ = ("PJ", "_J", "_jacobian", "cost", "e", "pe", "robust")
+
+    def __init__(
+        self,
+        e: FloatArray,
+        jacobian: Callable[[], sp.csr_matrix],
+        pe: FloatArray,
+        PJ: sp.csr_matrix,
+        robust: FloatArray,
+        cost: float,
+    ) -> None:
+        self.e, self.pe, self.PJ, self.robust, self.cost = e, pe, PJ, robust, cost
+        self._jacobian = jacobian
+        self._J: sp.csr_matrix | None = None
+
+    @property
+    def J(self) -> sp.csr_matrix:
+        if self._J is None:
+            self._J = self._jacobian()
+        return self._J
 
 
 def _evaluate(p: Problem, v: FloatArray) -> _Evaluation:
-    e, J = link_residuals(p, v)
+    e, jacobian = _link_terms(p, v)
     pe, PJ, robust = prior_rows(p, v)
     cost = (
         link_cost(e, p.huber_k, p.excess)
         + huber_cost(pe[robust > 0], p.offset_huber_k)
         + huber_cost(pe[robust == 0], None)
     )
-    return _Evaluation(e, J, pe, PJ, robust, cost)
+    return _Evaluation(e, jacobian, pe, PJ, robust, cost)
 
 
 def _irls(p: Problem, ev: _Evaluation) -> tuple[FloatArray, FloatArray, FloatArray]:

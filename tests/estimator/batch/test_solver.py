@@ -3,6 +3,9 @@ solves equal dense ones, and the sparse and dense paths reach the same optimum."
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -189,3 +192,33 @@ def test_the_whitened_jacobian_is_the_sparse_product_entry_for_entry(zeros: bool
         assert np.array_equal(got.indices, expected.indices)
         assert np.array_equal(got.data, expected.data)
         assert not np.any(got.data == 0.0)
+
+
+def _counted(f: Callable[..., Any], name: str, calls: list[str]) -> Callable[..., Any]:
+    def counted(*args: Any, **kwargs: Any) -> Any:
+        calls.append(name)
+        return f(*args, **kwargs)
+
+    return counted
+
+
+@pytest.mark.parametrize("offsets", [False, True])
+def test_an_evaluation_builds_the_links_jacobian_only_when_asked(
+    monkeypatch: pytest.MonkeyPatch, offsets: bool
+) -> None:
+    """A rejected step needs the cost only: the Jacobian is built at first use, as link_residuals'."""
+    p, truth = _problem(120, seed=3, offsets=offsets, mode="separate" if offsets else "average")
+    v = solver.initial_state(p, truth + np.random.default_rng(2).normal(0.0, 1.0, truth.shape))
+    built: list[str] = []
+    for name in ("whitened_position_jacobian", "state_jacobian"):
+        monkeypatch.setattr(solver, name, _counted(getattr(solver, name), name, built))
+    ev = solver._evaluate(p, v)
+    assert built == []
+    e, J = solver.link_residuals(p, v)
+    assert np.array_equal(ev.e, e)
+    assert ev.cost == solver.total_cost(p, v)  # which builds no Jacobian either
+    got = ev.J
+    assert ev.J is got
+    assert len(built) == 2  # link_residuals' own and the evaluation's, once
+    assert got.shape == J.shape
+    assert (got != J).nnz == 0
