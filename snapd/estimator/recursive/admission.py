@@ -26,7 +26,6 @@ from typing import TypeAlias
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.optimize import least_squares
 
 from snapd.estimator.coordinates import procrustes
 from snapd.estimator.model import LN10, FloatArray
@@ -244,6 +243,10 @@ def place_group(
             np.add.at(J, (rows, cols), vals)
             return J
         return sp.csr_matrix((vals, (rows, cols)), shape=(m, 2 * k))
+
+    # scipy.optimize (0.13 s to import) only here: `snapd locate` imports this module through
+    # snapd.estimator and never places a sensor this way.
+    from scipy.optimize import least_squares
 
     base = mds_map(layout_ranges)
     best: tuple[float, FloatArray] | None = None
