@@ -198,13 +198,16 @@ def mds_map(ranges: PairRanges, *, landmarks: int | None = None, seed: int = 0) 
         return classical_mds(np.asarray(D))
     L = min(landmarks or LANDMARKS, n)
     chosen = [int(np.random.default_rng(seed).integers(n))]
-    far = np.asarray(csgraph.dijkstra(G, directed=False, indices=chosen[0]))
+    # G is symmetric (``PairRanges.matrix``): as a directed graph it is the same graph, and
+    # scipy then skips the transpose it builds for every undirected call (2.5 against 3.6 ms a
+    # landmark at N = 10,000, the same distances).
+    far = np.asarray(csgraph.dijkstra(G, directed=True, indices=chosen[0]))
     rows = [far]
     mind = far.copy()
     for _ in range(L - 1):
         nxt = int(np.argmax(mind))
         chosen.append(nxt)
-        row = np.asarray(csgraph.dijkstra(G, directed=False, indices=nxt))
+        row = np.asarray(csgraph.dijkstra(G, directed=True, indices=nxt))
         rows.append(row)
         mind = np.minimum(mind, row)
     DL = np.vstack(rows)  # (L, n)

@@ -138,3 +138,23 @@ def test_smacof_lengths_are_hypot_to_an_ulp() -> None:
     dx, dy = rng.normal(0.0, 50.0, 10_000), rng.normal(0.0, 50.0, 10_000)
     want = np.hypot(dx, dy)
     assert np.all(np.abs(_lengths(dx, dy) - want) <= np.spacing(want))
+
+
+def test_landmark_mds_map_is_the_same_with_the_graph_taken_as_undirected(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from scipy.sparse import csgraph
+
+    rng = np.random.default_rng(13)
+    pts = rng.uniform(0.0, 60.0, (400, 2))
+    near = [(i, j) for i in range(400) for j in range(i + 1, 400) if np.hypot(*(pts[i] - pts[j])) < 9.0]
+    r = _ranges(pts, near)
+    got = mds_map(r, landmarks=12)
+    real = csgraph.dijkstra
+
+    def undirected(G: object, directed: bool = True, indices: int | None = None) -> np.ndarray:
+        assert directed  # the symmetric matrix taken as it is
+        return np.asarray(real(G, directed=False, indices=indices))
+
+    monkeypatch.setattr(csgraph, "dijkstra", undirected)
+    assert np.array_equal(mds_map(r, landmarks=12), got)
