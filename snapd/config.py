@@ -36,6 +36,7 @@ from pydantic import (
 from snapd.errors import ConfigError
 from snapd.estimator import (
     Bidirectional,
+    Blend,
     Calibrate,
     Debias,
     ExcessLossMode,
@@ -223,6 +224,7 @@ LOCATE_SETTINGS = (
     "excess_loss",
     "debias",
     "optima",
+    "blend",
     "huber_k",
     "offset_sigma_db",
     "anchor_sigma_m",
@@ -318,6 +320,7 @@ class EstimatorSettings(_Section):
     excess_loss: ExcessLossMode = LOCATE_DEFAULTS.excess_loss
     debias: Debias = LOCATE_DEFAULTS.debias
     optima: Optima = LOCATE_DEFAULTS.optima
+    blend: Blend = LOCATE_DEFAULTS.blend
     huber_k: HuberK = _spelled_huber_k(LOCATE_DEFAULTS.huber_k)
     offset_sigma_db: PositiveStd = LOCATE_DEFAULTS.offset_sigma_db
     anchor_sigma_m: PositiveStd = LOCATE_DEFAULTS.anchor_sigma_m
@@ -337,6 +340,7 @@ class EstimatorSettings(_Section):
             excess_loss=self.excess_loss,
             debias=self.debias,
             optima=self.optima,
+            blend=self.blend,
             huber_k=None if self.huber_k == "none" else self.huber_k,
             offset_sigma_db=self.offset_sigma_db,
             anchor_sigma_m=self.anchor_sigma_m,

@@ -31,6 +31,8 @@ HELP = {
     "of the fit (it only shrinks; up to 100 sensors): scale, or off",
     "optima": "best (the lowest cost found) or mean (the posterior mean over the distinct optima "
     "the starts and local moves found, each weighted by its Laplace mass, mirror images aligned)",
+    "blend": "with >= 3 anchors and solver ml, each sensor at the midpoint of the ml and the ranges "
+    "solves (they lean opposite ways where the channel departs from the model): auto, or off",
     "huber_k": 'the Huber threshold on whitened residuals, or "none" for plain least squares',
     "offset_sigma_db": "std (dB) of the robust zero-mean prior on each sensor's offset",
     "anchor_sigma_m": "std (m) of the anchors' position priors",

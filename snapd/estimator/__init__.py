@@ -24,6 +24,7 @@ from snapd.estimator.calibration_fit import CalibrationError, CalibrationFit, fi
 from snapd.estimator.model import MeasurementError, Measurements, SampleLike
 from snapd.estimator.options import (
     BIDIRECTIONAL_CHOICES,
+    BLEND_CHOICES,
     CALIBRATE_CHOICES,
     DEBIAS_CHOICES,
     EXCESS_LOSS_CHOICES,
@@ -34,6 +35,7 @@ from snapd.estimator.options import (
     SOLVER_CHOICES,
     START_CHOICES,
     Bidirectional,
+    Blend,
     Calibrate,
     Debias,
     ExcessLossMode,
@@ -51,6 +53,7 @@ from snapd.estimator.robust import HUBER_K
 
 __all__ = [
     "BIDIRECTIONAL_CHOICES",
+    "BLEND_CHOICES",
     "CALIBRATE_CHOICES",
     "DEBIAS_CHOICES",
     "EXCESS_LOSS_CHOICES",
@@ -62,6 +65,7 @@ __all__ = [
     "SOLVER_CHOICES",
     "START_CHOICES",
     "Bidirectional",
+    "Blend",
     "Calibrate",
     "Calibration",
     "CalibrationError",

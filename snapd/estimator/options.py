@@ -19,6 +19,7 @@ Calibrate = Literal["auto", "on", "off"]
 ExcessLossMode = Literal["auto", "on", "off"]
 Debias = Literal["scale", "off"]
 Optima = Literal["best", "mean"]
+Blend = Literal["auto", "off"]
 
 START_CHOICES: tuple[Start, ...] = ("auto", "trilateration", "mds", "mds-map", "smacof", "multi")
 SOLVER_CHOICES: tuple[Solver, ...] = ("ml", "ranges", "gauss-newton")
@@ -30,6 +31,7 @@ CALIBRATE_CHOICES: tuple[Calibrate, ...] = ("auto", "on", "off")
 EXCESS_LOSS_CHOICES: tuple[ExcessLossMode, ...] = ("auto", "on", "off")
 DEBIAS_CHOICES: tuple[Debias, ...] = ("scale", "off")
 OPTIMA_CHOICES: tuple[Optima, ...] = ("best", "mean")
+BLEND_CHOICES: tuple[Blend, ...] = ("auto", "off")
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,6 +79,11 @@ class LocateOptions:
         the mean squared error where the model holds, but it puts a sensor between two places
         it is not at and lost where the model misfits (docs/benchmarks.md, "Issue 12 items 2
         and 4: the posterior mean over near-equal optima")
+    blend : with solver "ml" in the absolute frame (>= 3 anchors), "auto" reports each moved node
+        at the midpoint of the ml solve and the "ranges" solve (``batch.blend``: the two lean
+        opposite ways where the channel departs from the model; docs/benchmarks.md, "Issue 12 item
+        4: the midpoint of two solves with anchors"); "off" the ml solve alone. Anchor-free the ml
+        solve is always kept alone
     huber_k : Huber threshold on whitened residuals; None for plain least squares
     anchor_sigma_m : std of the anchor priors (anchors are priors in the solve, not a transform)
     first_readings : use the mean of only the first k readings of each link for the start (the
@@ -96,6 +103,7 @@ class LocateOptions:
     excess_loss: ExcessLossMode = "auto"
     debias: Debias = "off"
     optima: Optima = "best"
+    blend: Blend = "auto"
     offset_sigma_db: float = OFFSET_SIGMA_DB
     huber_k: float | None = HUBER_K
     anchor_sigma_m: float = 0.01
@@ -116,6 +124,7 @@ class LocateOptions:
             ("excess_loss", self.excess_loss, EXCESS_LOSS_CHOICES),
             ("debias", self.debias, DEBIAS_CHOICES),
             ("optima", self.optima, OPTIMA_CHOICES),
+            ("blend", self.blend, BLEND_CHOICES),
         ]
         for name, value, choices in checks:
             if value not in choices:

@@ -14,7 +14,7 @@ import numpy as np
 
 from snapd.estimator import offsets, shadowing, starts, trust
 from snapd.estimator.arrays import unique_ints
-from snapd.estimator.batch import debias, mixture, search, selfcal, solver, walls
+from snapd.estimator.batch import blend, debias, mixture, search, selfcal, solver, walls
 from snapd.estimator.bidirectional import links_for
 from snapd.estimator.calibration import Calibration, units_per_db
 from snapd.estimator.coordinates import procrustes
@@ -75,6 +75,9 @@ class Fit:
     # ``optima = "mean"``: the optima averaged into the result (``batch.mixture``), None: the
     # best solve alone.
     optima: mixture.Mixture | None = None
+    # ``blend``: how far (RMS, m) the midpoint with the ranges solve moved the nodes (None: not
+    # blended).
+    blend_shift_m: float | None = None
 
 
 def validate(
@@ -292,6 +295,11 @@ def fit(
             problem, result, active, anchor_idx, seed=opts.seed, max_iterations=opts.max_iterations
         )
         result = size.result
+    blend_shift = None
+    if blends(opts, absolute):
+        result, blend_shift = _blend_with_ranges(
+            meas, links, problem, result, calibration, opts, anchor_idx, anchor_xy, active
+        )
     diagnostic = None
     if opts.offsets == "auto" and opts.solver == "ml" and not problem.offsets:
         shift = (cal.da, cal.dc) if cal.refined else (0.0, 0.0)
@@ -310,7 +318,37 @@ def fit(
         size.factor,
         size.replicate_scale,
         averaged,
+        blend_shift,
     )
+
+
+def blends(opts: LocateOptions, absolute: bool) -> bool:
+    """Whether the solve is reported at the midpoint with the ranges solve (``batch.blend``): solver
+    "ml" in the absolute frame, unless ``blend = "off"``."""
+    return opts.blend == "auto" and opts.solver == "ml" and absolute
+
+
+def _blend_with_ranges(
+    meas: Measurements,
+    links: Links,
+    problem: solver.Problem,
+    result: solver.BatchResult,
+    calibration: Calibration,
+    opts: LocateOptions,
+    anchor_idx: IntArray,
+    anchor_xy: FloatArray,
+    active: IntArray,
+) -> tuple[solver.BatchResult, float]:
+    """``result`` at the midpoint with the solve that ``solver = "ranges"`` gives on its own (its
+    multi-start, on ``problem``'s channel), and how far that moved the nodes (RMS, m)."""
+    ranged = replace(opts, solver="ranges")
+    rproblem = make_problem(links, problem.channel, calibration, ranged, anchor_idx, anchor_xy, False)
+    (_, other), _, _ = _solve_starts(meas, links, rproblem, calibration, ranged, anchor_idx, anchor_xy)
+    if not np.all(np.isfinite(other.positions)):
+        return result, 0.0
+    moved = np.setdiff1d(active, anchor_idx).astype(np.intp)
+    out = blend.midpoint(problem, result, other.positions, moved)
+    return out, blend.shift_m(result, out, moved)
 
 
 def _solve_starts(

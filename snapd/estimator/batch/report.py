@@ -365,6 +365,9 @@ def _solve_info(
         "replicate_scale": fit.replicate_scale,
         # ``optima = "mean"``: the optima averaged (count, costs, weights), None: the best alone.
         "optima": None if fit.optima is None else fit.optima.info(),
+        # ``batch.blend``: how far (RMS, m) the midpoint with the ranges solve moved the nodes
+        # (None: the ml solve alone, e.g. anchor-free).
+        "blend_shift_m": fit.blend_shift_m,
         "cost": res.cost,
         "iterations": res.iterations,
         "converged": res.converged,

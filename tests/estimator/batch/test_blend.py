@@ -1,0 +1,77 @@
+"""With anchors, the ml solve reported at the midpoint with the ranges solve (``batch.blend``): the
+midpoint node by node of the two solves each option gives alone, the anchors left where both put
+them, anchor-free and other solvers untouched, and the shift reported."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from snapd.estimator import Calibration, LocateOptions, locate
+from snapd.estimator.batch import blend, pipeline
+from snapd.estimator.model import Measurements
+from snapd.estimator.synthetic import random_layout, simulate
+
+# sigma / n_p = 1.7 (Patwari's office), twelve sensors.
+CAL = Calibration(a=-23.0, c=-40.0, sigma_db=3.9)
+OPTS = LocateOptions(covariance=False)
+
+
+def _network(seed: int, n: int = 12) -> tuple[np.ndarray, Measurements, dict[int, tuple[float, float]]]:
+    rng = np.random.default_rng(seed)
+    truth = random_layout(n, 3.0 * math.sqrt(n), rng)
+    meas = simulate(truth, a=CAL.a, c=CAL.c, sigma_db=CAL.sigma_db, rng=rng)
+    anchors = {k + 1: (float(truth[k, 0]), float(truth[k, 1])) for k in (0, 1, 2, 3)}
+    return truth, meas, anchors
+
+
+def test_with_anchors_each_moved_node_is_at_the_midpoint_of_the_two_solves() -> None:
+    _, meas, anchors = _network(4)
+    mixed = pipeline.fit(meas, CAL, anchors, OPTS)
+    ml = pipeline.fit(meas, CAL, anchors, replace(OPTS, blend="off"))
+    ranges = pipeline.fit(meas, CAL, anchors, replace(OPTS, solver="ranges"))
+    moved = np.setdiff1d(ml.active, ml.anchor_idx)
+    expected = 0.5 * (ml.result.positions[moved] + ranges.result.positions[moved])
+    assert np.allclose(mixed.result.positions[moved], expected, rtol=0.0, atol=1e-12)
+    assert np.array_equal(mixed.result.positions[ml.anchor_idx], ml.result.positions[ml.anchor_idx])
+    gap = ml.result.positions[moved] - ranges.result.positions[moved]
+    half = 0.5 * math.sqrt(float(np.mean(np.sum(gap * gap, axis=1))))
+    assert mixed.blend_shift_m is not None and half > 0.0
+    assert math.isclose(mixed.blend_shift_m, half, rel_tol=1e-9)
+    # The cost is the ml objective at the midpoint, not at its optimum: no lower.
+    assert mixed.result.cost >= ml.result.cost - 1e-9
+    assert ml.blend_shift_m is None
+
+
+def test_anchor_free_and_other_solvers_are_left_alone() -> None:
+    _, meas, anchors = _network(5)
+    free = pipeline.fit(meas, CAL, {}, OPTS)
+    off = pipeline.fit(meas, CAL, {}, replace(OPTS, blend="off"))
+    assert free.blend_shift_m is None
+    assert np.array_equal(free.result.positions, off.result.positions)
+    ranges = pipeline.fit(meas, CAL, anchors, replace(OPTS, solver="ranges"))
+    assert ranges.blend_shift_m is None
+    assert not pipeline.blends(replace(OPTS, solver="gauss-newton"), True)
+
+
+def test_midpoint_moves_only_the_nodes_asked() -> None:
+    _, meas, anchors = _network(6)
+    fit = pipeline.fit(meas, CAL, anchors, replace(OPTS, blend="off"))
+    other = fit.result.positions + np.array([2.0, -1.0])
+    moved = np.array([4, 5], dtype=np.intp)
+    out = blend.midpoint(fit.problem, fit.result, other, moved)
+    assert np.allclose(out.positions[moved], fit.result.positions[moved] + np.array([1.0, -0.5]))
+    rest = np.setdiff1d(np.arange(fit.result.positions.shape[0]), moved)
+    assert np.array_equal(out.positions[rest], fit.result.positions[rest])
+    assert math.isclose(blend.shift_m(fit.result, out, moved), math.hypot(1.0, 0.5), rel_tol=1e-12)
+    assert blend.shift_m(fit.result, out, np.zeros(0, dtype=np.intp)) == 0.0
+
+
+def test_locate_reports_the_shift_and_keeps_covariances() -> None:
+    truth, meas, anchors = _network(7)
+    p = locate(meas, CAL, anchors=anchors)
+    assert p.info["blend_shift_m"] > 0.0
+    assert all(node.ellipse is not None for node in p.nodes if node.id not in anchors)
+    assert locate(meas, CAL).info["blend_shift_m"] is None
