@@ -29,6 +29,7 @@ BENCHMARKS: dict[str, list[str]] = {
     "peers": ["benchmarks.peers"],
     "channels_locate": ["benchmarks.channels_locate", "--seeds", "20"],
     "optima_mean": ["benchmarks.optima_mean", "--trials", "50", "--seeds", "20"],
+    "solver_choice": ["benchmarks.solver_choice"],
     "channels_bound": ["benchmarks.channels_bound", "--seeds", "30"],
     "recursive_speed": ["benchmarks.recursive_speed"],
     "stream_follow": ["benchmarks.stream_follow"],
