@@ -17,7 +17,8 @@ from snapd.estimator.synthetic import random_layout, simulate
 
 # sigma / n_p = 1.7 (Patwari's office), ten sensors: the likelihood's layout is spread too wide.
 CAL = Calibration(a=-23.0, c=-40.0, sigma_db=3.9)
-OPTS = LocateOptions(covariance=False, offsets="off", shadowing="uniform")
+# The ml solve alone with anchors too (no midpoint with the ranges solve: ``batch.blend``).
+OPTS = LocateOptions(covariance=False, offsets="off", shadowing="uniform", blend="off")
 
 
 def _network(seed: int, n: int = 10) -> tuple[np.ndarray, Measurements]:
