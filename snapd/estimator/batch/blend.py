@@ -1,4 +1,6 @@
-"""With anchors, the midpoint of the RSS-domain solve and the range-domain solve (``blend = "auto"``).
+"""The RSS-domain solve beside the range-domain solve (``blend = "auto"``): their midpoint with
+anchors, and the range solve alone anchor-free when the RSS fit's residuals are far wider than the
+calibration says.
 
 The two solvers lean opposite ways where the channel departs from the model (docs/benchmarks.md,
 "Issue 12 item 4: the midpoint of two solves with anchors"). The RSS-domain maximum likelihood
@@ -16,7 +18,15 @@ No weight is chosen: each solve is the one its solver gives alone (the ranges so
 multi-start), and the blend is their mean, node by node; the anchors stay where both put them.
 Anchor-free, the two layouts' sizes are not tied down by anything, and the range domain can
 shrink a whole network (the 28-node ring of utah-rti28: 0.58 of the RSS solve's size, 2.96 m
-against 1.47 m), so there the RSS solve is kept alone.
+against 1.47 m), so there the midpoint is not taken. But where the RSS fit's whitened residuals
+are significantly wider than the calibration's std (``misfit``: their robust scale, net of the
+unknowns fitted, above 1 by more than ``MISFIT_Z`` of its standard errors), the channel departs
+from the model in a way the fit did not absorb, and that is what walls do: every link across a
+wall loses power, and the RSS fit folds the layout to explain the losses by distance (the
+suite's walled simulations: 20.8 / 28.7 / 9.8 m, robust scale 1.44 / 1.33 / 1.96). The range
+solve, whose blocked links pull with a bounded force, is then reported alone (7.6 / 10.2 /
+6.0 m). No simulation without walls, real data set or lab-2g4 network measured comes near the
+test (docs/benchmarks.md, "Issue 12 item 4: the midpoint of two solves with anchors").
 """
 
 from __future__ import annotations
@@ -25,6 +35,14 @@ import numpy as np
 
 from snapd.estimator.batch import solver
 from snapd.estimator.model import FloatArray, IntArray
+
+# The robust scale of the whitened residuals (``residual_scale``) must exceed 1 by this many of
+# its standard errors for ``misfit``: a one-sided test at 0.1 %.
+MISFIT_Z = 3.09
+# The normal distribution's MAD over its std, and the standard error of the MAD's estimate of the
+# std in units of std / sqrt(m) (its asymptotic efficiency at the normal is 37 %).
+MAD_TO_STD = 1.4826
+MAD_SE = 1.1664
 
 
 def midpoint(
@@ -46,3 +64,23 @@ def shift_m(result: solver.BatchResult, blended: solver.BatchResult, moved: IntA
         return 0.0
     d = blended.positions[moved] - result.positions[moved]
     return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
+
+
+def residual_scale(residuals: FloatArray, unknowns: int) -> float:
+    """The whitened residuals' robust std: ``1.4826 MAD``, times ``sqrt(m / (m - p))`` for the
+    ``unknowns`` the fit absorbed (1 when the model's std is right)."""
+    m = residuals.shape[0]
+    if m <= unknowns or m == 0:
+        return float("nan")
+    mad = float(np.median(np.abs(residuals - np.median(residuals))))
+    return MAD_TO_STD * mad * float(np.sqrt(m / (m - unknowns)))
+
+
+def misfit(residuals: FloatArray, unknowns: int) -> bool:
+    """Whether the residuals are significantly wider than the model's std (``residual_scale``
+    above 1 by ``MISFIT_Z`` standard errors)."""
+    scale = residual_scale(residuals, unknowns)
+    if not np.isfinite(scale):
+        return False
+    se = MAD_SE / float(np.sqrt(residuals.shape[0]))
+    return bool((scale - 1.0) / se > MISFIT_Z)

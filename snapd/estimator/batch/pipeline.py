@@ -78,6 +78,9 @@ class Fit:
     # ``blend``: how far (RMS, m) the midpoint with the ranges solve moved the nodes (None: not
     # blended).
     blend_shift_m: float | None = None
+    # ``blend``, anchor-free: the ranges solve reported alone, the ml fit's residuals being far
+    # wider than the calibration says (``blend.misfit``).
+    ranges_alone: bool = False
 
 
 def validate(
@@ -296,10 +299,16 @@ def fit(
         )
         result = size.result
     blend_shift = None
+    ranges_alone = False
     if blends(opts, absolute):
         result, blend_shift = _blend_with_ranges(
             meas, links, problem, result, calibration, opts, anchor_idx, anchor_xy, active
         )
+    elif blends(opts, True) and blend.misfit(result.residuals, _unknowns(problem, active)):
+        ranged = _ranges_solve(meas, links, problem, calibration, opts, anchor_idx, anchor_xy)
+        if ranged is not None:
+            problem, result = ranged
+            ranges_alone = True
     diagnostic = None
     if opts.offsets == "auto" and opts.solver == "ml" and not problem.offsets:
         shift = (cal.da, cal.dc) if cal.refined else (0.0, 0.0)
@@ -319,13 +328,41 @@ def fit(
         size.replicate_scale,
         averaged,
         blend_shift,
+        ranges_alone,
     )
 
 
 def blends(opts: LocateOptions, absolute: bool) -> bool:
     """Whether the solve is reported at the midpoint with the ranges solve (``batch.blend``): solver
-    "ml" in the absolute frame, unless ``blend = "off"``."""
+    "ml" in the absolute frame, unless ``blend = "off"``. Anchor-free (``blends(opts, True)``), the
+    ranges solve is reported alone when the ml fit's residuals fail ``blend.misfit``."""
     return opts.blend == "auto" and opts.solver == "ml" and absolute
+
+
+def _ranges_solve(
+    meas: Measurements,
+    links: Links,
+    problem: solver.Problem,
+    calibration: Calibration,
+    opts: LocateOptions,
+    anchor_idx: IntArray,
+    anchor_xy: FloatArray,
+) -> tuple[solver.Problem, solver.BatchResult] | None:
+    """The problem and solve that ``solver = "ranges"`` gives on its own (its multi-start, on
+    ``problem``'s channel); None when it does not end at finite positions."""
+    ranged = replace(opts, solver="ranges")
+    rproblem = make_problem(links, problem.channel, calibration, ranged, anchor_idx, anchor_xy, False)
+    (_, out), _, _ = _solve_starts(meas, links, rproblem, calibration, ranged, anchor_idx, anchor_xy)
+    if not np.all(np.isfinite(out.positions)):
+        return None
+    return rproblem, out
+
+
+def _unknowns(problem: solver.Problem, active: IntArray) -> int:
+    """The unknowns a fit of the active nodes absorbs: positions less the relative frame's 3, and
+    the offsets when estimated."""
+    n = int(active.shape[0])
+    return 2 * n - 3 + (2 * n if problem.offsets else 0)
 
 
 def _blend_with_ranges(
@@ -341,11 +378,10 @@ def _blend_with_ranges(
 ) -> tuple[solver.BatchResult, float]:
     """``result`` at the midpoint with the solve that ``solver = "ranges"`` gives on its own (its
     multi-start, on ``problem``'s channel), and how far that moved the nodes (RMS, m)."""
-    ranged = replace(opts, solver="ranges")
-    rproblem = make_problem(links, problem.channel, calibration, ranged, anchor_idx, anchor_xy, False)
-    (_, other), _, _ = _solve_starts(meas, links, rproblem, calibration, ranged, anchor_idx, anchor_xy)
-    if not np.all(np.isfinite(other.positions)):
+    ranged = _ranges_solve(meas, links, problem, calibration, opts, anchor_idx, anchor_xy)
+    if ranged is None:
         return result, 0.0
+    other = ranged[1]
     moved = np.setdiff1d(active, anchor_idx).astype(np.intp)
     out = blend.midpoint(problem, result, other.positions, moved)
     return out, blend.shift_m(result, out, moved)

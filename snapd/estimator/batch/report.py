@@ -368,6 +368,9 @@ def _solve_info(
         # ``batch.blend``: how far (RMS, m) the midpoint with the ranges solve moved the nodes
         # (None: the ml solve alone, e.g. anchor-free).
         "blend_shift_m": fit.blend_shift_m,
+        # ``batch.blend``, anchor-free: the ranges solve reported alone (the ml fit's residuals far
+        # wider than the calibration's std, ``blend.misfit``: walls).
+        "ranges_alone": fit.ranges_alone,
         "cost": res.cost,
         "iterations": res.iterations,
         "converged": res.converged,

@@ -38,7 +38,8 @@ def test_with_anchors_each_moved_node_is_at_the_midpoint_of_the_two_solves() -> 
     assert np.array_equal(mixed.result.positions[ml.anchor_idx], ml.result.positions[ml.anchor_idx])
     gap = ml.result.positions[moved] - ranges.result.positions[moved]
     half = 0.5 * math.sqrt(float(np.mean(np.sum(gap * gap, axis=1))))
-    assert mixed.blend_shift_m is not None and half > 0.0
+    assert mixed.blend_shift_m is not None
+    assert half > 0.0
     assert math.isclose(mixed.blend_shift_m, half, rel_tol=1e-9)
     # The cost is the ml objective at the midpoint, not at its optimum: no lower.
     assert mixed.result.cost >= ml.result.cost - 1e-9
@@ -70,8 +71,46 @@ def test_midpoint_moves_only_the_nodes_asked() -> None:
 
 
 def test_locate_reports_the_shift_and_keeps_covariances() -> None:
-    truth, meas, anchors = _network(7)
+    _truth, meas, anchors = _network(7)
     p = locate(meas, CAL, anchors=anchors)
     assert p.info["blend_shift_m"] > 0.0
     assert all(node.ellipse is not None for node in p.nodes if node.id not in anchors)
     assert locate(meas, CAL).info["blend_shift_m"] is None
+
+
+def test_residual_scale_is_the_robust_std_net_of_the_unknowns() -> None:
+    rng = np.random.default_rng(11)
+    e = rng.normal(0.0, 1.0, 40_000)
+    assert abs(blend.residual_scale(e, 0) - 1.0) < 0.02
+    assert abs(blend.residual_scale(2.0 * e, 0) - 2.0) < 0.04
+    assert math.isclose(blend.residual_scale(e, 20_000), blend.residual_scale(e, 0) * math.sqrt(2.0))
+    assert math.isnan(blend.residual_scale(e[:5], 5))
+
+
+def test_misfit_only_where_the_residuals_are_significantly_wider() -> None:
+    rng = np.random.default_rng(12)
+    # A fit's residuals at the model's std (17 unknowns absorbed from 45 links): the test holds its
+    # level, no misfit in 200 draws.
+    fitted = math.sqrt(28 / 45)
+    assert not any(blend.misfit(rng.normal(0.0, fitted, 45), 17) for _ in range(200))
+    assert blend.misfit(rng.normal(0.0, 1.4, 435), 57)
+    assert not blend.misfit(rng.normal(0.0, 1.1 * fitted, 45), 17)  # wider, not significantly
+    assert not blend.misfit(np.zeros(3), 3)
+
+
+def test_anchor_free_the_ranges_solve_alone_when_the_residuals_are_far_wider() -> None:
+    # Shadowing of 8 dB where the calibration says 3.9: the ml fit's residuals fail the test.
+    rng = np.random.default_rng(13)
+    truth = random_layout(20, 3.0 * math.sqrt(20), rng)
+    meas = simulate(truth, a=CAL.a, c=CAL.c, sigma_db=8.0, rng=rng)
+    fit = pipeline.fit(meas, CAL, {}, OPTS)
+    ranges = pipeline.fit(meas, CAL, {}, replace(OPTS, solver="ranges"))
+    assert fit.ranges_alone
+    assert fit.problem.domain == "range"
+    assert np.array_equal(fit.result.positions, ranges.result.positions)
+    off = pipeline.fit(meas, CAL, {}, replace(OPTS, blend="off"))
+    assert not off.ranges_alone
+    assert off.problem.domain == "rss"
+    # Where the model holds, the ml solve is kept.
+    _, held, _ = _network(14, n=20)
+    assert not pipeline.fit(held, CAL, {}, OPTS).ranges_alone
