@@ -78,7 +78,11 @@ def residual_scale(residuals: FloatArray, unknowns: int) -> float:
 
 def misfit(residuals: FloatArray, unknowns: int) -> bool:
     """Whether the residuals are significantly wider than the model's std (``residual_scale``
-    above 1 by ``MISFIT_Z`` standard errors)."""
+    above 1 by ``MISFIT_Z`` standard errors). Never with fewer residual degrees of freedom than
+    unknowns: the fit then absorbs most of the channel, and the MAD's standard error is far from
+    its asymptotic one (the paper's five sensors, 10 links for 7 unknowns)."""
+    if residuals.shape[0] - unknowns < unknowns:
+        return False
     scale = residual_scale(residuals, unknowns)
     if not np.isfinite(scale):
         return False

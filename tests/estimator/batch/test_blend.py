@@ -96,6 +96,9 @@ def test_misfit_only_where_the_residuals_are_significantly_wider() -> None:
     assert blend.misfit(rng.normal(0.0, 1.4, 435), 57)
     assert not blend.misfit(rng.normal(0.0, 1.1 * fitted, 45), 17)  # wider, not significantly
     assert not blend.misfit(np.zeros(3), 3)
+    # Fewer residual degrees of freedom than unknowns: no test, however wide.
+    assert not blend.misfit(rng.normal(0.0, 5.0, 10), 7)
+    assert blend.misfit(rng.normal(0.0, 5.0, 14), 7)
 
 
 def test_anchor_free_the_ranges_solve_alone_when_the_residuals_are_far_wider() -> None:
