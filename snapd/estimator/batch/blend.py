@@ -16,6 +16,9 @@ fix, so their errors are mostly these opposite leans, and the midpoint cancels a
 
 No weight is chosen: each solve is the one its solver gives alone (the ranges solve from its own
 multi-start), and the blend is their mean, node by node; the anchors stay where both put them.
+The reported covariance adds the two solves' spread about their mean (``between``) to the ml
+information's: without it the regions of a 30-sensor model-holding network held 0.850 of the
+true positions at sigma/n_p 1.7 (0.898 for the ml solve alone).
 Anchor-free, the two layouts' sizes are not tied down by anything, and the range domain can
 shrink a whole network (the 28-node ring of utah-rti28: 0.58 of the RSS solve's size, 2.96 m
 against 1.47 m), so there the midpoint is not taken. But where the RSS fit's whitened residuals
@@ -57,13 +60,22 @@ def midpoint(
     return solver.result_at(problem, v, iterations=result.iterations, converged=result.converged)
 
 
-def shift_m(result: solver.BatchResult, blended: solver.BatchResult, moved: IntArray) -> float:
-    """RMS distance (m) the ``moved`` nodes went from ``result`` to ``blended``: half the two
-    solves' RMS difference."""
+def shift_m(offset: FloatArray, moved: IntArray) -> float:
+    """RMS length (m) of the ``moved`` nodes' moves ``offset`` ((n, 2)) to the midpoint: half the
+    two solves' RMS difference."""
     if moved.shape[0] == 0:
         return 0.0
-    d = blended.positions[moved] - result.positions[moved]
+    d = offset[moved]
     return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
+
+
+def between(offset: FloatArray) -> FloatArray:
+    """Each node's ``delta delta'`` ((n, 2, 2)) for its move ``delta`` to the midpoint: the spread
+    of the two solves about their mean, which the midpoint's covariance adds to the one the
+    information gives (the total variance of a model average: within plus between, Buckland et al.
+    1997). Where the two solves agree it adds nothing; where they disagree, the reported region
+    holds both."""
+    return np.asarray(offset[:, :, None] * offset[:, None, :], dtype=np.float64)
 
 
 def residual_scale(residuals: FloatArray, unknowns: int) -> float:

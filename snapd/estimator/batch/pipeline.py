@@ -75,9 +75,9 @@ class Fit:
     # ``optima = "mean"``: the optima averaged into the result (``batch.mixture``), None: the
     # best solve alone.
     optima: mixture.Mixture | None = None
-    # ``blend``: how far (RMS, m) the midpoint with the ranges solve moved the nodes (None: not
-    # blended).
-    blend_shift_m: float | None = None
+    # ``blend``: each node's move from the ml solve to the midpoint with the ranges solve, (n, 2) m
+    # (half the two solves' difference; None: not blended).
+    blend_offset: FloatArray | None = None
     # ``blend``, anchor-free: the ranges solve reported alone, the ml fit's residuals being far
     # wider than the calibration says (``blend.misfit``).
     ranges_alone: bool = False
@@ -298,10 +298,10 @@ def fit(
             problem, result, active, anchor_idx, seed=opts.seed, max_iterations=opts.max_iterations
         )
         result = size.result
-    blend_shift = None
+    blend_offset = None
     ranges_alone = False
     if blends(opts, absolute):
-        result, blend_shift = _blend_with_ranges(
+        result, blend_offset = _blend_with_ranges(
             meas, links, problem, result, calibration, opts, anchor_idx, anchor_xy, active
         )
     elif blends(opts, True) and blend.misfit(result.residuals, _unknowns(problem, active)):
@@ -327,7 +327,7 @@ def fit(
         size.factor,
         size.replicate_scale,
         averaged,
-        blend_shift,
+        blend_offset,
         ranges_alone,
     )
 
@@ -375,16 +375,16 @@ def _blend_with_ranges(
     anchor_idx: IntArray,
     anchor_xy: FloatArray,
     active: IntArray,
-) -> tuple[solver.BatchResult, float]:
+) -> tuple[solver.BatchResult, FloatArray | None]:
     """``result`` at the midpoint with the solve that ``solver = "ranges"`` gives on its own (its
-    multi-start, on ``problem``'s channel), and how far that moved the nodes (RMS, m)."""
+    multi-start, on ``problem``'s channel), and each node's move there ((n, 2) m; None when the
+    ranges solve failed and ``result`` is returned as it is)."""
     ranged = _ranges_solve(meas, links, problem, calibration, opts, anchor_idx, anchor_xy)
     if ranged is None:
-        return result, 0.0
-    other = ranged[1]
+        return result, None
     moved = np.setdiff1d(active, anchor_idx).astype(np.intp)
-    out = blend.midpoint(problem, result, other.positions, moved)
-    return out, blend.shift_m(result, out, moved)
+    out = blend.midpoint(problem, result, ranged[1].positions, moved)
+    return out, out.positions - result.positions
 
 
 def _solve_starts(

@@ -11,7 +11,7 @@ import scipy.sparse.csgraph as csgraph
 
 from snapd.domain import NodeFlag
 from snapd.estimator import trust, uncertainty
-from snapd.estimator.batch import mixture, resampling
+from snapd.estimator.batch import blend, mixture, resampling
 from snapd.estimator.batch.pipeline import Fit
 from snapd.estimator.batch.solver import BatchResult
 from snapd.estimator.calibration import units_per_db
@@ -178,6 +178,9 @@ def _reported_covariances(
     region = np.array([uncertainty.region_factor(d) for d in dof])
     covs *= region[:, None, None]
     info["region_factor_max"] = float(region[active].max())
+    if fit.blend_offset is not None:
+        # The midpoint of two solves: their spread about it, in the reported (anchors') frame.
+        covs += blend.between(fit.blend_offset)
     if p.offsets:
         diag = res.information.diagonal()[2 * n :]
         # Conditional std of each offset (positions held): a lower bound, fine for a z-test.
@@ -367,7 +370,9 @@ def _solve_info(
         "optima": None if fit.optima is None else fit.optima.info(),
         # ``batch.blend``: how far (RMS, m) the midpoint with the ranges solve moved the nodes
         # (None: the ml solve alone, e.g. anchor-free).
-        "blend_shift_m": fit.blend_shift_m,
+        "blend_shift_m": None
+        if fit.blend_offset is None
+        else blend.shift_m(fit.blend_offset, np.setdiff1d(fit.active, fit.anchor_idx)),
         # ``batch.blend``, anchor-free: the ranges solve reported alone (the ml fit's residuals far
         # wider than the calibration's std, ``blend.misfit``: walls).
         "ranges_alone": fit.ranges_alone,

@@ -10,7 +10,7 @@ from dataclasses import replace
 import numpy as np
 
 from snapd.estimator import Calibration, LocateOptions, locate
-from snapd.estimator.batch import blend, pipeline
+from snapd.estimator.batch import blend, pipeline, report
 from snapd.estimator.model import Measurements
 from snapd.estimator.synthetic import random_layout, simulate
 
@@ -36,24 +36,24 @@ def test_with_anchors_each_moved_node_is_at_the_midpoint_of_the_two_solves() -> 
     expected = 0.5 * (ml.result.positions[moved] + ranges.result.positions[moved])
     assert np.allclose(mixed.result.positions[moved], expected, rtol=0.0, atol=1e-12)
     assert np.array_equal(mixed.result.positions[ml.anchor_idx], ml.result.positions[ml.anchor_idx])
-    gap = ml.result.positions[moved] - ranges.result.positions[moved]
-    half = 0.5 * math.sqrt(float(np.mean(np.sum(gap * gap, axis=1))))
-    assert mixed.blend_shift_m is not None
-    assert half > 0.0
-    assert math.isclose(mixed.blend_shift_m, half, rel_tol=1e-9)
+    assert mixed.blend_offset is not None
+    half = 0.5 * (ranges.result.positions[moved] - ml.result.positions[moved])
+    assert np.allclose(mixed.blend_offset[moved], half, rtol=0.0, atol=1e-12)
+    assert np.all(mixed.blend_offset[ml.anchor_idx] == 0.0)
+    assert blend.shift_m(mixed.blend_offset, moved) > 0.0
     # The cost is the ml objective at the midpoint, not at its optimum: no lower.
     assert mixed.result.cost >= ml.result.cost - 1e-9
-    assert ml.blend_shift_m is None
+    assert ml.blend_offset is None
 
 
 def test_anchor_free_and_other_solvers_are_left_alone() -> None:
     _, meas, anchors = _network(5)
     free = pipeline.fit(meas, CAL, {}, OPTS)
     off = pipeline.fit(meas, CAL, {}, replace(OPTS, blend="off"))
-    assert free.blend_shift_m is None
+    assert free.blend_offset is None
     assert np.array_equal(free.result.positions, off.result.positions)
     ranges = pipeline.fit(meas, CAL, anchors, replace(OPTS, solver="ranges"))
-    assert ranges.blend_shift_m is None
+    assert ranges.blend_offset is None
     assert not pipeline.blends(replace(OPTS, solver="gauss-newton"), True)
 
 
@@ -66,15 +66,28 @@ def test_midpoint_moves_only_the_nodes_asked() -> None:
     assert np.allclose(out.positions[moved], fit.result.positions[moved] + np.array([1.0, -0.5]))
     rest = np.setdiff1d(np.arange(fit.result.positions.shape[0]), moved)
     assert np.array_equal(out.positions[rest], fit.result.positions[rest])
-    assert math.isclose(blend.shift_m(fit.result, out, moved), math.hypot(1.0, 0.5), rel_tol=1e-12)
-    assert blend.shift_m(fit.result, out, np.zeros(0, dtype=np.intp)) == 0.0
+    offset = out.positions - fit.result.positions
+    assert math.isclose(blend.shift_m(offset, moved), math.hypot(1.0, 0.5), rel_tol=1e-12)
+    assert blend.shift_m(offset, np.zeros(0, dtype=np.intp)) == 0.0
+    spread = blend.between(offset)
+    assert np.allclose(spread[4], [[1.0, -0.5], [-0.5, 0.25]])
+    assert np.all(spread[rest] == 0.0)
 
 
-def test_locate_reports_the_shift_and_keeps_covariances() -> None:
+def test_locate_reports_the_shift_and_widens_the_covariance_by_the_two_solves_spread() -> None:
     _truth, meas, anchors = _network(7)
-    p = locate(meas, CAL, anchors=anchors)
-    assert p.info["blend_shift_m"] > 0.0
-    assert all(node.ellipse is not None for node in p.nodes if node.id not in anchors)
+    opts = LocateOptions(seed=3)
+    p = locate(meas, CAL, anchors=anchors, options=opts)
+    fit = pipeline.fit(meas, CAL, anchors, opts)
+    assert fit.blend_offset is not None
+    moved = np.setdiff1d(fit.active, fit.anchor_idx)
+    assert math.isclose(p.info["blend_shift_m"], blend.shift_m(fit.blend_offset, moved), rel_tol=1e-12)
+    # The ml solve's covariance at the same midpoint, plus the spread: the reported one.
+    plain = pipeline.Fit(**{f: getattr(fit, f) for f in fit.__dataclass_fields__ if f != "blend_offset"})
+    narrow = report.build(meas, plain, opts)
+    for k, (wide, base) in enumerate(zip(p.nodes, narrow.nodes, strict=True)):
+        added = np.array(wide.cov) - np.array(base.cov)
+        assert np.allclose(added, blend.between(fit.blend_offset)[k], rtol=1e-9, atol=1e-12)
     assert locate(meas, CAL).info["blend_shift_m"] is None
 
 
