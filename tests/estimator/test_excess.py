@@ -78,8 +78,11 @@ def _network(seed: int, loss_db: float) -> tuple[Measurements, np.ndarray]:
     return Measurements.from_arrays(np.r_[i, j] + 1, np.r_[j, i] + 1, rssi), xy
 
 
-def _rmse(m: Measurements, xy: np.ndarray, mode: str) -> tuple[float, object]:
-    p = locate(m, CAL, options=LocateOptions(covariance=False, excess_loss=mode))  # type: ignore[arg-type]
+def _rmse(m: Measurements, xy: np.ndarray, mode: str, blend: str = "off") -> tuple[float, object]:
+    """RMSE and the kept mixture of the ml solve (``blend = "off"``: the ranges solve that the
+    misfit test reports anchor-free on walled data is not what these tests measure)."""
+    opts = LocateOptions(covariance=False, excess_loss=mode, blend=blend)  # type: ignore[arg-type]
+    p = locate(m, CAL, options=opts)
     return aligned_rmse(np.array([p.xy()[k + 1] for k in range(36)]), xy), p.info["excess_loss"]
 
 
@@ -100,3 +103,15 @@ def test_a_walled_network_is_located_better_with_the_mixture() -> None:
     # Measured: 11.0 m under Huber's loss alone, 9.3 m with the mixture (still folded: see
     # docs/estimation.md, "Walls").
     assert auto < 0.9 * off
+
+
+def test_by_default_a_walled_network_gets_the_ranges_solve() -> None:
+    # The ml fit's residuals are far wider than the calibration's std (``blend.misfit``): the
+    # ranges solve is reported, 7.6 m against the mixture's 9.3 m; the open network keeps the ml
+    # solve (0.71 m either way).
+    m, xy = _network(0, 12.0)
+    mixture, _ = _rmse(m, xy, "auto")
+    default, _ = _rmse(m, xy, "auto", blend="auto")
+    assert default < 0.9 * mixture
+    m, xy = _network(0, 0.0)
+    assert _rmse(m, xy, "auto", blend="auto")[0] == pytest.approx(_rmse(m, xy, "auto")[0], abs=1e-9)
