@@ -82,7 +82,9 @@ def test_the_hall_leaves_the_wall_absorbing_offsets_out() -> None:
     u, std = trust.asymmetry(links_for(meas, "separate"))
     assert measured_sigma(u, std) == pytest.approx(1.0, abs=0.2)
     t0 = time.monotonic()
-    fit = pipeline.fit(meas, sc.calibration, {}, LocateOptions(covariance=False))
+    # The ml solve's own model choice (``blend = "off"``: by default the misfit test then reports
+    # the ranges solve here, 3.08 m; ``batch.blend``).
+    fit = pipeline.fit(meas, sc.calibration, {}, LocateOptions(covariance=False, blend="off"))
     assert time.monotonic() - t0 < scaled(120.0)
     assert not fit.problem.offsets
     assert fit.problem.excess is not None

@@ -304,7 +304,9 @@ def fit(
         result, blend_offset = _blend_with_ranges(
             meas, links, problem, result, calibration, opts, anchor_idx, anchor_xy, active
         )
-    elif blends(opts, True) and blend.misfit(result.residuals, _unknowns(problem, active)):
+    elif blends(opts, True) and blend.misfit(
+        _calibration_residuals(problem, result, calibration, opts), _unknowns(problem, active)
+    ):
         ranged = _ranges_solve(meas, links, problem, calibration, opts, anchor_idx, anchor_xy)
         if ranged is not None:
             problem, result = ranged
@@ -356,6 +358,18 @@ def _ranges_solve(
     if not np.all(np.isfinite(out.positions)):
         return None
     return rproblem, out
+
+
+def _calibration_residuals(
+    problem: solver.Problem, result: solver.BatchResult, calibration: Calibration, opts: LocateOptions
+) -> FloatArray:
+    """The fit's link residuals in units of the calibration's std per link (``rss_sigma`` of its
+    ``sigma_db``, without the shadowing slope's reweighting): what ``blend.misfit`` judges. A
+    slope spreads the links' stds about the calibration's; the residuals whitened by those are
+    not a measure of how far the channel exceeds the calibration."""
+    separate = opts.bidirectional == "separate"
+    base = solver.rss_sigma(problem.links, calibration.sigma_db, separate_pairs=separate)
+    return np.asarray(result.residuals * problem.sigma / base, dtype=np.float64)
 
 
 def _unknowns(problem: solver.Problem, active: IntArray) -> int:

@@ -82,8 +82,10 @@ def test_weights_are_laplace_masses() -> None:
 
 def test_locate_averages_a_mirror_the_local_moves_find() -> None:
     meas = _on_line()
-    best = locate(meas, CAL, anchors=ANCHORS, options=LocateOptions(optima="best"))
-    mean = locate(meas, CAL, anchors=ANCHORS, options=LocateOptions(optima="mean"))
+    # The ml solve's optima alone: with anchors the default also takes the midpoint with the
+    # ranges solve (``batch.blend``), which is not what this test measures.
+    best = locate(meas, CAL, anchors=ANCHORS, options=LocateOptions(optima="best", blend="off"))
+    mean = locate(meas, CAL, anchors=ANCHORS, options=LocateOptions(optima="mean", blend="off"))
     b, m = best.by_id()[4], mean.by_id()[4]
     assert abs(b.y) > 1.0  # one of the two places
     assert abs(m.y) < 0.05 * abs(b.y)  # between them
