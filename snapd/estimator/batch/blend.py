@@ -21,12 +21,13 @@ information's: without it the regions of a 30-sensor model-holding network held 
 true positions at sigma/n_p 1.7 (0.898 for the ml solve alone).
 Anchor-free, the two layouts' sizes are not tied down by anything, and the range domain can
 shrink a whole network (the 28-node ring of utah-rti28: 0.58 of the RSS solve's size, 2.96 m
-against 1.47 m), so there the midpoint is not taken. But where the RSS fit's whitened residuals
-are significantly wider than the calibration's std (``misfit``: their robust scale, net of the
-unknowns fitted, above 1 by more than ``MISFIT_Z`` of its standard errors), the channel departs
+against 1.47 m), so there the midpoint is not taken. But where the RSS fit's residuals are
+significantly wider than the calibration's std (``misfit``: their robust scale in units of that
+std, net of the unknowns fitted, above 1 by more than ``MISFIT_Z`` of its standard errors), the
+channel departs
 from the model in a way the fit did not absorb, and that is what walls do: every link across a
 wall loses power, and the RSS fit folds the layout to explain the losses by distance (the
-suite's walled simulations: 20.8 / 28.7 / 9.8 m, robust scale 1.44 / 1.33 / 1.96). The range
+suite's walled simulations: 20.8 / 28.7 / 9.8 m, robust scale 1.44 / 1.27 / 1.96). The range
 solve, whose blocked links pull with a bounded force, is then reported alone (7.6 / 10.2 /
 6.0 m). No simulation without walls, real data set or lab-2g4 network measured comes near the
 test (docs/benchmarks.md, "Issue 12 item 4: the midpoint of two solves with anchors").
