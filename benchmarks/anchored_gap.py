@@ -3,8 +3,9 @@
     python -m benchmarks.anchored_gap [--seeds K] [--lab-seeds K] [--boot B] [--only NAME ...]
 
 For each data set and frame (anchor-free: RMSE after the best rigid alignment; anchored: four
-corner sensors as anchors, absolute RMSE of the others), snapd's default ``locate`` fit beside
-GTSAM's answer, and three diagnostics:
+corner sensors as anchors, absolute RMSE of the others), snapd's ``locate`` fit with the ml solve
+alone (``blend="off"``: the diagnostics below ask about the RSS likelihood's own minimum, which
+the default's midpoint with the ranges solve is not) beside GTSAM's answer, and three diagnostics:
 
 - search or model: snapd's own final problem (the same offsets, shadowing slope, sigma per link
   and anchors) re-solved by Levenberg-Marquardt from GTSAM's layout and from the true layout.
@@ -138,7 +139,7 @@ def diagnose(case: Case, anchored: bool, replicates: int) -> dict[str, float | s
         huber=case.huber,
         anchors={index[i]: xy for i, xy in anchors.items()} or None,
     )
-    fit = pipeline.fit(meas, case.calibration, anchors, LocateOptions(covariance=False))
+    fit = pipeline.fit(meas, case.calibration, anchors, LocateOptions(covariance=False, blend="off"))
     mine = fit.result
     from_g = _resolve(fit.problem, mine, g)
     from_t = _resolve(fit.problem, mine, T)
@@ -164,7 +165,7 @@ def diagnose(case: Case, anchored: bool, replicates: int) -> dict[str, float | s
         "boot": bootstrap_scale(fit, scored, replicates, BOOT_SEED) if replicates else math.nan,
         "debias": rmse(
             pipeline.fit(
-                meas, case.calibration, anchors, LocateOptions(covariance=False, debias="scale")
+                meas, case.calibration, anchors, LocateOptions(covariance=False, blend="off", debias="scale")
             ).result.positions
         ),
     }
