@@ -14,6 +14,7 @@ localizable sensors and of both over the sensors both localize, and the stream's
 
 from __future__ import annotations
 
+import argparse
 import sys
 import time
 from collections.abc import Mapping
@@ -68,20 +69,23 @@ def run(n: int, seed: int, *, groups: bool) -> str:
 
 
 def main(argv: list[str]) -> int:
-    groups = "--before" not in argv
-    seeds = [4, 5]
-    sizes: list[int] = []
-    args = [a for a in argv if a != "--before"]
-    k = 0
-    while k < len(args):
-        if args[k] == "--seeds":
-            seeds = [int(s) for s in args[k + 1].split(",")]
-            k += 2
-            continue
-        sizes.append(int(args[k]))
-        k += 1
-    for n in sizes or [40, 100, 160]:
-        for seed in seeds:
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks.recursive_admission", description=(__doc__ or "").splitlines()[0]
+    )
+    parser.add_argument("sizes", nargs="*", type=int, metavar="N", help="network sizes (default 40 100 160)")
+    parser.add_argument(
+        "--seeds",
+        type=lambda v: [int(s) for s in v.split(",")],
+        default=[4, 5],
+        help="comma-separated (default 4,5)",
+    )
+    parser.add_argument(
+        "--before", action="store_true", help="groups=False: the paper's trilateration order only"
+    )
+    args = parser.parse_args(argv)
+    groups = not args.before
+    for n in args.sizes or [40, 100, 160]:
+        for seed in args.seeds:
             print(("before " if not groups else "") + run(n, seed, groups=groups), flush=True)
     return 0
 

@@ -13,6 +13,7 @@ lower bound).
 
 from __future__ import annotations
 
+import argparse
 import sys
 
 import numpy as np
@@ -38,7 +39,11 @@ def score(p: Positions, truth: np.ndarray, ids: list[int]) -> tuple[int, int]:
 
 
 def main(argv: list[str]) -> int:
-    count = int(argv[0]) if argv else 120
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks.recursive_coverage", description=(__doc__ or "").splitlines()[0]
+    )
+    parser.add_argument("networks", nargs="?", type=int, default=120, help="how many networks (default 120)")
+    count = parser.parse_args(argv).networks
     totals = {"recursive": [0, 0], "batch locate": [0, 0]}
     for seed in range(count):
         net = make_network(10, sigma_db=2.0, sigma_fast_db=1.0, polls=2, seed=100 + seed)
