@@ -118,12 +118,26 @@ class DiscoverySettings(_Section):
         return self
 
 
+def channel_list(value: object) -> object:
+    """A list of channels, or one string of them (an environment variable's: ``"26,11"``,
+    ``"26 11"`` or ``"[26, 11]"``); anything else is left for the list's own validation."""
+    if not isinstance(value, str):
+        return value
+    words = value.strip().removeprefix("[").removesuffix("]").replace(",", " ").split()
+    try:
+        return [int(word) for word in words]
+    except ValueError:
+        raise ValueError(f'must be a list of channels such as [26, 11] or "26,11", not {value!r}') from None
+
+
 class RoundSettings(_Section):
     polls: int = Field(default=20, ge=1, le=65535)
     give_up: U8 = 5
     tx_power: U8 = 0  # 0 = keep the power each sensor announces (the one its calibration was fit at)
     channel: U8 = 0
-    channels: list[Annotated[int, Field(ge=1, le=255)]] = Field(default_factory=list, max_length=64)
+    channels: Annotated[list[Annotated[int, Field(ge=1, le=255)]], BeforeValidator(channel_list)] = Field(
+        default_factory=list, max_length=64
+    )
     poll_interval_ms: U16Ms = 100
     reply_timeout_ms: U16Ms = 50
     active_done_margin_s: NonNegSeconds = 2.0
@@ -131,6 +145,18 @@ class RoundSettings(_Section):
     busy_retries: int = Field(default=3, ge=0, le=100)
     link_wait_s: NonNegSeconds = 30.0
     continuous_gap_s: NonNegSeconds = 0.0
+
+    @field_validator("channels")
+    @classmethod
+    def _distinct_channels(cls, value: list[int]) -> list[int]:
+        # As POST /api/v1/rounds refuses them: caught here, a start says so (exit 78) instead of
+        # every round's start answering 422.
+        twice = sorted({c for c in value if value.count(c) > 1})
+        if twice:
+            raise ValueError(
+                f"channel {twice[0]} appears twice in {value}: each channel is measured once a round"
+            )
+        return value
 
 
 def canonical_origin(text: str) -> str:

@@ -71,6 +71,7 @@ def test_environment_overrides_the_file_and_the_command_line_overrides_both(tmp_
         ("[nope]\nx = 1\n", r"snapd\.toml: nope: unknown setting"),
         ("[round]\npolls = 'many'\n", r"snapd\.toml: round\.polls: .*integer.*'many'"),
         ("[round]\ntx_power = 300\n", r"snapd\.toml: round\.tx_power: .*less than or equal to 255"),
+        ("[round]\nchannels = [26, 11, 26]\n", r"snapd\.toml: round\.channels: channel 26 appears twice"),
         (
             "[serial]\nreconnect_min_s = 20\n",
             r"snapd\.toml: serial: reconnect_min_s \(20\.0\) is above reconnect_max_s",
@@ -116,6 +117,23 @@ def test_a_bad_environment_value_names_the_variable() -> None:
         load_settings(None, env={"SNAPD_SERIAL__COLOUR": "red"})
     with pytest.raises(ConfigError, match=r"^SNAPD_WHAT__EVER: 'what\.ever' is not a setting"):
         load_settings(None, env={"SNAPD_WHAT__EVER": "1"})
+
+
+@pytest.mark.parametrize("value", ["26,11,16", "26 11 16", "[26, 11, 16]"])
+def test_the_channels_can_come_from_the_environment(value: str) -> None:
+    settings = load_settings(None, env={"SNAPD_ROUND__CHANNELS": value})
+    assert settings.round.channels == [26, 11, 16]
+
+
+def test_bad_channels_from_the_environment_name_the_variable() -> None:
+    with pytest.raises(
+        ConfigError, match=r"^SNAPD_ROUND__CHANNELS: round\.channels: must be a list of channels"
+    ):
+        load_settings(None, env={"SNAPD_ROUND__CHANNELS": "26,eleven"})
+    with pytest.raises(
+        ConfigError, match=r"^SNAPD_ROUND__CHANNELS: round\.channels: channel 26 appears twice"
+    ):
+        load_settings(None, env={"SNAPD_ROUND__CHANNELS": "26,26"})
 
 
 def test_a_bad_command_line_value_says_so() -> None:
