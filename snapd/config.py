@@ -153,9 +153,7 @@ class RoundSettings(_Section):
         # every round's start answering 422.
         twice = sorted({c for c in value if value.count(c) > 1})
         if twice:
-            raise ValueError(
-                f"channel {twice[0]} appears twice in {value}: each channel is measured once a round"
-            )
+            raise ValueError(f"channel {twice[0]} appears twice: each channel is measured once a round")
         return value
 
 
