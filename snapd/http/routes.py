@@ -60,7 +60,15 @@ async def read_body(request: web.Request, model: type[M], *, empty_is: str | Non
 
 
 def read_query(request: web.Request, model: type[M]) -> M:
-    """The query string as ``model`` (a repeated parameter: its last value)."""
+    """The query string as ``model``. A parameter of the model given twice is a 422 (which one
+    was meant? ``?round=1&round=2`` must not answer on one of them); unknown ones are ignored."""
+    twice = [
+        {"field": key, "problem": f"given {n} times ({', '.join(map(repr, values))}): give it once"}
+        for key in dict.fromkeys(request.query)
+        if key in model.model_fields and (n := len(values := request.query.getall(key))) > 1
+    ]
+    if twice:
+        raise ApiError(422, twice)
     data = {key: request.query.getall(key)[-1] for key in request.query}
     try:
         return model.model_validate(data)

@@ -114,6 +114,26 @@ def test_every_endpoint_has_a_bad_request_above() -> None:
     assert missing == []
 
 
+@pytest.mark.parametrize(
+    ("path", "field"),
+    [
+        ("/api/v1/measurements?round=1&round=2", "round"),
+        ("/api/v1/rounds?limit=1&limit=2", "limit"),
+        ("/api/v1/query/nearest?x=1&x=2&y=0", "x"),
+        ("/api/v1/query/distance?a=1&b=2&round=1&round=1", "round"),
+    ],
+)
+async def test_a_parameter_given_twice_is_a_422_naming_it(client: Client, path: str, field: str) -> None:
+    body = await _error(client, "GET", path, 422)
+    assert body["detail"] == [{"field": field, "problem": body["detail"][0]["problem"]}]  # type: ignore[index]
+    assert "give it once" in body["detail"][0]["problem"]  # type: ignore[index]
+
+
+async def test_an_unknown_parameter_given_twice_is_still_ignored(client: Client) -> None:
+    answer = await client.get("/api/v1/rounds?_=1&_=2")
+    assert answer.status == 200
+
+
 async def test_405_says_what_is_allowed(client: Client) -> None:
     answer = await client.patch("/api/v1/anchors", json=[])
     assert answer.status == 405
