@@ -10,6 +10,7 @@ from typing import Any
 
 from snapd.errors import InputFileError
 from snapd.estimator import Calibration, ChannelCalibration, NodeCalibration, Unit
+from snapd.estimator.calibration import units_per_db
 from snapd.formats.cells import read_text
 from snapd.formats.measurements import RSSI_KINDS
 
@@ -104,6 +105,11 @@ def _channels_from_dict(raw: Any, source: str) -> dict[int, ChannelCalibration]:
 # overflow or vanish. The API's schema states the same bounds (snapd/http/schema_setup.py).
 SLOPE_MAX = 1000.0
 """|a|, in the unit per decade of distance."""
+SLOPE_MIN_DB = 1.0
+"""|a| in dB per decade (a path-loss exponent of 0.1; 6.65 CC1000 ADC counts): flatter, a few dB
+of shadowing are factors of 10**k in distance, and the distances overflow."""
+CHANNEL_MAX = 255
+"""The largest channel label (a round's channels are 1..255)."""
 LEVEL_MAX = 1e5
 """|c|, the reading at 1/b metres."""
 SCALE_MAX = 1e6
@@ -130,6 +136,12 @@ def _slope_problem(a: float, unit: Unit) -> str | None:
         )
     if abs(a) > SLOPE_MAX:
         return f"must be within +-{SLOPE_MAX:g}, not {a:g}"
+    least = SLOPE_MIN_DB * abs(units_per_db(unit))
+    if abs(a) < least:
+        return (
+            f"a = {a:g} is too flat: at least {least:.3g} {unit} per decade of distance"
+            f" ({SLOPE_MIN_DB:g} dB, a path-loss exponent of 0.1), else the distances overflow"
+        )
     return None
 
 
@@ -170,9 +182,12 @@ def calibration_problems(cal: Calibration) -> list[tuple[str, str]]:
             check(f"{prefix}.c", n.c, within(n.c, LEVEL_MAX))
         check(f"{prefix}.tx_offset_db", n.tx_offset_db, within(n.tx_offset_db, OFFSET_MAX))
     for label, ch in sorted(cal.channels.items()):
-        if label < 1:
+        if not 1 <= label <= CHANNEL_MAX:
             out.append(
-                (f"calibration.channels.{label}", f"{label} is not a channel label (labels start at 1)")
+                (
+                    f"calibration.channels.{label}",
+                    f"{label} is not a channel label (labels are 1..{CHANNEL_MAX})",
+                )
             )
             continue
         check(f"calibration.channels.{label}.c", ch.c, within(ch.c, LEVEL_MAX))

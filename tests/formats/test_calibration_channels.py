@@ -73,7 +73,7 @@ def test_channels_that_are_not_a_table_are_refused() -> None:
 
 def test_the_one_check_names_a_bad_channel() -> None:
     assert calibration_problems(Calibration(channels={0: ChannelCalibration(c=-40.0)})) == [
-        ("calibration.channels.0", "0 is not a channel label (labels start at 1)")
+        ("calibration.channels.0", "0 is not a channel label (labels are 1..255)")
     ]
     [(field, problem)] = calibration_problems(Calibration(channels={4: ChannelCalibration(c=math.inf)}))
     assert field == "calibration.channels.4.c"
@@ -84,14 +84,14 @@ _level = st.floats(min_value=-1e5, max_value=1e5, allow_nan=False, allow_infinit
 calibrations = st.builds(
     Calibration,
     unit=st.just("dbm"),
-    a=st.floats(min_value=-1000.0, max_value=-1e-3, allow_nan=False),
+    a=st.floats(min_value=-1000.0, max_value=-1.0, allow_nan=False),
     b=st.floats(min_value=1e-6, max_value=1e6, allow_nan=False),
     c=_level,
     sigma_db=st.floats(min_value=1e-3, max_value=1000.0, allow_nan=False),
     nodes=st.dictionaries(
         st.integers(1, 65534), st.builds(NodeCalibration, c=_level, tx_offset_db=st.just(0.0)), max_size=3
     ),
-    channels=st.dictionaries(st.integers(1, 10**9), st.builds(ChannelCalibration, c=_level), max_size=6),
+    channels=st.dictionaries(st.integers(1, 255), st.builds(ChannelCalibration, c=_level), max_size=6),
 )
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from snapd.errors import InputFileError
-from snapd.estimator.calibration import Calibration, NodeCalibration
+from snapd.estimator.calibration import Calibration, ChannelCalibration, NodeCalibration
 from snapd.formats import (
     anchor_problem,
     calibration_problems,
@@ -27,6 +27,14 @@ from snapd.sim.scenario import builtin_scenarios
         (Calibration(unit="adc", a=-5.0, c=300.0), "calibration.a", "must be positive in adc"),
         (Calibration(a=0.0), "calibration.a", "a = 0 means RSSI does not depend on distance"),
         (Calibration(a=-5000.0), "calibration.a", "within +-1000"),
+        (Calibration(unit="dbm", a=-1e-300), "calibration.a", "too flat: at least 1 dbm per decade"),
+        (
+            Calibration(unit="adc", a=1e-300, c=300.0),
+            "calibration.a",
+            "too flat: at least 6.65 adc per decade",
+        ),
+        (Calibration(nodes={3: NodeCalibration(a=-0.5)}), "calibration.nodes.3.a", "too flat"),
+        (Calibration(channels={999: ChannelCalibration(c=-30.0)}), "calibration.channels.999", "1..255"),
         (Calibration(b=0.0), "calibration.b", "must be positive"),
         (Calibration(b=-1.0), "calibration.b", "must be positive"),
         (Calibration(sigma_db=0.0), "calibration.sigma_db", "must be positive"),

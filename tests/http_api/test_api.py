@@ -206,6 +206,14 @@ async def test_calibration_round_trip(client: Client, service: FakeService) -> N
     assert (await flat.json())["detail"] == [
         {"field": "a", "problem": "a = 0 means RSSI does not depend on distance"}
     ]
+    before = await (await client.get("/api/v1/calibration")).json()
+    for nonsense in ({**body, "a": 1e-300}, {**body, "channels": {"999": {"c": 296.0}}}):
+        refused = await client.put("/api/v1/calibration", json=nonsense)
+        assert refused.status == 422, await refused.text()
+        assert await (await client.get("/api/v1/calibration")).json() == before
+    detail = (await (await client.put("/api/v1/calibration", json={**body, "a": 1e-300})).json())["detail"]
+    assert detail[0]["field"] == "a"
+    assert "too flat" in detail[0]["problem"]
 
 
 async def test_anchors_round_trip(client: Client, service: FakeService) -> None:
