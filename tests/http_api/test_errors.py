@@ -125,8 +125,10 @@ def test_every_endpoint_has_a_bad_request_above() -> None:
 )
 async def test_a_parameter_given_twice_is_a_422_naming_it(client: Client, path: str, field: str) -> None:
     body = await _error(client, "GET", path, 422)
-    assert body["detail"] == [{"field": field, "problem": body["detail"][0]["problem"]}]  # type: ignore[index]
-    assert "give it once" in body["detail"][0]["problem"]  # type: ignore[index]
+    detail = body["detail"]
+    assert isinstance(detail, list)
+    assert [d["field"] for d in detail] == [field]
+    assert "give it once" in detail[0]["problem"]
 
 
 async def test_an_unknown_parameter_given_twice_is_still_ignored(client: Client) -> None:
