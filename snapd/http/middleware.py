@@ -15,10 +15,11 @@ from typing import Any
 from aiohttp import web
 from pydantic import ValidationError
 
+from snapd.config import is_loopback
 from snapd.domain import Conflict, InvalidRequest, UnknownRound
 from snapd.errors import SnapdError
 from snapd.http.keys import OWN_ORIGINS_KEY, SETTINGS_KEY, STATS_KEY
-from snapd.http.origins import is_foreign, own_origins
+from snapd.http.origins import is_foreign, is_own_host, own_hosts, own_origins
 from snapd.http.schemas import ErrorOut
 
 log = logging.getLogger("snapd.http")
@@ -121,11 +122,22 @@ def _own_origins(request: web.Request) -> frozenset[str]:
 
 @web.middleware
 async def auth_middleware(request: web.Request, handler: Handler) -> web.StreamResponse:
-    """What a request that changes state must pass, in this order: its ``Origin``, if it has
+    """On loopback, every request's ``Host`` must name the daemon (403: a DNS-rebinding page).
+    What a request that changes state must pass, in this order: its ``Origin``, if it has
     one, is the daemon's own or allowed (else 403: another web page sent it); its announced body
     is within the limit (413); with a token configured, it carries ``Bearer TOKEN`` (401); a POST
     or PUT says ``Content-Type: application/json``, even with an empty body (415: what a page
     may send cross-site without asking, a form or a no-cors fetch, cannot say so)."""
+    http = request.app[SETTINGS_KEY].http
+    if is_loopback(http.host) and not is_own_host(
+        request.headers.get("Host"), own_hosts(http.allowed_origins)
+    ):
+        raise ApiError(
+            403,
+            f"Host {request.headers['Host']!r} does not name this daemon: on loopback it answers to"
+            " localhost, 127.0.0.1 and [::1] (and the hosts of http.allowed_origins), not to a name"
+            " that another web site's DNS points here",
+        )
     writes = request.method not in SAFE_METHODS
     if writes and is_foreign(request.headers.get("Origin"), _own_origins(request)):
         raise ApiError(

@@ -107,6 +107,50 @@ async def test_the_own_origin_is_never_taken_from_the_host_header(client: Client
     assert await _rounds(client) == 0
 
 
+READS = sorted(
+    {e.path.replace("{id}", "1") for e in ENDPOINTS if e.method == "GET" and "events" not in e.path}
+)
+
+
+@pytest.mark.parametrize("path", READS)
+async def test_a_rebound_host_cannot_read_either(client: Client, path: str) -> None:
+    # The same rebinding page reads with GET: same-origin for its browser, so no CORS stops it.
+    port = client.server.port
+    answer = await client.get(path, headers={"Host": f"evil.example:{port}"})
+    assert answer.status == 403, await answer.text()
+    body = await answer.json()
+    assert body["error"] == "forbidden"
+    assert "evil.example" in body["detail"]
+    assert "does not name this daemon" in body["detail"]
+
+
+async def test_a_rebound_host_cannot_open_the_event_stream(client: Client) -> None:
+    answer = await client.get("/api/v1/events", headers={"Host": "evil.example"})
+    assert answer.status == 403
+
+
+@pytest.mark.parametrize(
+    "host", ["127.0.0.1", "localhost", "[::1]", "LOCALHOST", "127.0.0.2", "snapd.localhost"]
+)
+async def test_loopback_names_are_answered(client: Client, host: str) -> None:
+    port = client.server.port
+    assert (await client.get("/api/v1/health", headers={"Host": f"{host}:{port}"})).status == 200
+
+
+async def test_the_hosts_of_allowed_origins_are_answered(
+    aiohttp_client: ClientMaker, service: FakeService
+) -> None:
+    settings = load_settings(None, env={}, overrides={"http.allowed_origins": ["https://snap.example"]})
+    client = await aiohttp_client(make_app(service, settings))
+    assert (await client.get("/api/v1/health", headers={"Host": "SNAP.example"})).status == 200
+    assert (await client.get("/api/v1/health", headers={"Host": "other.example"})).status == 403
+
+
+async def test_off_loopback_any_host_is_answered(token_client: Client) -> None:
+    # Listening elsewhere (a token is then required) the machine's names are not known here.
+    assert (await token_client.get("/api/v1/health", headers={"Host": "snapd.lan:8080"})).status == 200
+
+
 async def test_allowed_origins_are_accepted_and_others_are_not(
     aiohttp_client: ClientMaker, service: FakeService
 ) -> None:
