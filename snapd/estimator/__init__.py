@@ -19,6 +19,7 @@ from snapd.estimator.calibration import (
     Unit,
     adc_to_dbm,
     dbm_to_adc,
+    units_per_db,
 )
 from snapd.estimator.calibration_fit import CalibrationError, CalibrationFit, fit_calibration, fit_path_loss
 from snapd.estimator.model import MeasurementError, Measurements, SampleLike
@@ -96,4 +97,5 @@ __all__ = [
     "fit_calibration",
     "fit_path_loss",
     "locate",
+    "units_per_db",
 ]

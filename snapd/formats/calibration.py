@@ -9,8 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from snapd.errors import InputFileError
-from snapd.estimator import Calibration, ChannelCalibration, NodeCalibration, Unit
-from snapd.estimator.calibration import units_per_db
+from snapd.estimator import Calibration, ChannelCalibration, NodeCalibration, Unit, units_per_db
 from snapd.formats.cells import read_text
 from snapd.formats.measurements import RSSI_KINDS
 
