@@ -168,6 +168,9 @@ class CannedDaemon:
     rounds: list[dict[str, Any]] = field(default_factory=list)
     anchors: list[dict[str, Any]] = field(default_factory=list)
     posts: list[tuple[str, dict[str, Any], str | None]] = field(default_factory=list)
+    # A start refused with this 409 detail whatever the rounds listed say (another client's round
+    # the page has not heard of yet: the page's own reads cannot race the refusal).
+    refuse_start: str | None = None
     subscribers: list[asyncio.Queue[tuple[str, Any] | None]] = field(default_factory=list)
 
     def publish(self, kind: str, data: Any) -> None:
@@ -221,6 +224,8 @@ class CannedDaemon:
             return web.json_response(
                 {"error": "unauthorized", "detail": "a bearer token is needed"}, status=401
             )
+        if self.refuse_start is not None:
+            return web.json_response({"error": "conflict", "detail": self.refuse_start}, status=409)
         if any(r["state"] in ("pending", "running") for r in self.rounds):
             return web.json_response({"error": "conflict", "detail": "a round is running"}, status=409)
         nodes = len(self.positions["nodes"])

@@ -135,7 +135,9 @@ async def test_a_refused_start_says_why(open_page: PageOpener, canned: tuple[Can
     daemon, url = canned
     daemon.rounds.append({"id": 1, "state": "complete", "progress": {}})
     page, log = await open_page(url)
-    daemon.rounds.append({"id": 2, "state": "running", "progress": {}})
+    # Another client's round, not yet listed: a listed running round would disable the button
+    # (the page reads the rounds again when its event stream opens, which may be after this).
+    daemon.refuse_start = "a round is running"
     await page.click("#start")
     await page.wait_for_function(
         "document.querySelector('#round-error').textContent.includes('a round is running')"
