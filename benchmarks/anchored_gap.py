@@ -38,6 +38,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from benchmarks import bench_extra
 from benchmarks import channels_locate as lab
 from benchmarks.peers import gtsam_lm, pair_ranges
 from benchmarks.suite import KINDS, real_sets, simulated
@@ -178,10 +179,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--boot", type=int, default=6, help="bootstrap replicates (default 6, 0: none)")
     parser.add_argument("--only", nargs="+", help="data sets whose name starts with one of these")
     args = parser.parse_args(argv)
-    try:
-        import gtsam  # noqa: F401
-    except ImportError:
-        print("skipped: GTSAM needs the bench extra (pip install -e '.[bench]')")
+    if bench_extra.missing("gtsam"):
         return 0
     print(
         f"{'data set':18s} {'frame':5s} | {'snapd':>5s} {'cost':>7s} {'GTSAM':>5s} | {'from GTSAM':>10s} {'cost':>7s}"

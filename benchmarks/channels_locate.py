@@ -30,6 +30,7 @@ import time
 
 import numpy as np
 
+from benchmarks import bench_extra
 from benchmarks.peers import gtsam_lm
 from snapd.domain import Sample
 from snapd.estimator import Calibration, Measurements, fit_calibration, locate
@@ -119,10 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--channels", type=int, default=8, help="how many of the scenario's channels")
     parser.add_argument("--polls", type=int, default=1, help="polls per link per channel")
     args = parser.parse_args(argv)
-    try:
-        import gtsam  # noqa: F401
-    except ImportError:
-        print("skipped: GTSAM needs the bench extra (pip install -e '.[bench]')")
+    if bench_extra.missing("gtsam"):
         return 0
     channels = load_scenario(SCENARIO).channels[: args.channels]
     t0 = time.perf_counter()

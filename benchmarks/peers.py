@@ -24,6 +24,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from benchmarks import bench_extra
 from benchmarks.shared_data import PATWARI44
 from snapd.domain import Sample
 from snapd.estimator import (
@@ -202,11 +203,7 @@ def main(argv: list[str]) -> int:
     if not (folder / "measurements.csv").is_file():
         print(f"skipped: no data set at {folder}")
         return 0
-    try:
-        import gtsam  # noqa: F401
-        import sklearn  # noqa: F401
-    except ImportError:
-        print("skipped: the peers need the bench extra (pip install -e '.[bench]')")
+    if bench_extra.missing("gtsam", "sklearn"):
         return 0
     rows = run(folder)
     print(f"{'method':44s} {'calibration':12s} {'RMSE m':>8s} {'time s':>8s}")

@@ -34,6 +34,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from benchmarks import bench_extra
 from benchmarks import channels_locate as lab
 from benchmarks.peers import gtsam_lm, pair_ranges
 from benchmarks.suite import KINDS, _corners, real_sets, simulated
@@ -144,10 +145,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--hall-seeds", type=int, default=3, help="hall rounds (default 3)")
     parser.add_argument("--only", nargs="+", help="data sets whose name starts with one of these")
     args = parser.parse_args(argv)
-    try:
-        import gtsam  # noqa: F401
-    except ImportError:
-        print("skipped: the peers need the bench extra (pip install -e '.[bench]')")
+    if bench_extra.missing("gtsam"):
         return 0
     heads = " ".join(f"{c:>9s}" for c in COLUMNS)
     print(f"{'data set':22s} | anchor-free: {heads} | anchored: {heads}")

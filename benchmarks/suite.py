@@ -37,6 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from benchmarks import bench_extra
 from benchmarks.peers import PAPER, gtsam_lm, pair_ranges, smacof
 from benchmarks.shared_data import shared_data
 from snapd.domain import Sample
@@ -209,11 +210,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.seeds < 0:
         parser.error("--seeds must be >= 0")
-    try:
-        import gtsam  # noqa: F401
-        import sklearn  # noqa: F401
-    except ImportError:
-        print("skipped: the peers need the bench extra (pip install -e '.[bench]')")
+    if bench_extra.missing("gtsam", "sklearn"):
         return 0
     makers: list[Callable[[], DataSet]] = [functools.partial(_same, ds) for ds in real_sets()]
     makers += [functools.partial(simulated, k, s) for k in KINDS for s in range(1, args.seeds + 1)]
