@@ -39,18 +39,26 @@ class RigidMap:
         return sp.csr_matrix(blocks @ info @ blocks.T)
 
 
-def relative_frame(positions: FloatArray, first: int, second: int, third: int | None) -> RigidMap:
-    """The paper's frame: ``first`` at the origin, ``second`` on +x, ``third`` at y > 0."""
-    p1, p2 = positions[first], positions[second]
-    p3 = positions[third] if third is not None else p1 + np.array([0.0, 1.0])
-    v = p2 - p1
+def axis_frame(positions: FloatArray, first: int, second: int) -> RigidMap:
+    """The rotation and shift putting ``first`` at the origin and ``second`` on +x (no
+    reflection: a layout's handedness is kept)."""
+    p1 = positions[first]
+    v = positions[second] - p1
     norm = float(np.hypot(v[0], v[1]))
     ex = v / norm if norm > 0 else np.array([1.0, 0.0])
     R = np.array([[ex[0], ex[1]], [-ex[1], ex[0]]])
-    y3 = float((R @ (p3 - p1))[1])
-    if y3 < 0.0:
-        R = np.diag([1.0, -1.0]) @ R
     return RigidMap(R=R, t=-(R @ p1))
+
+
+def relative_frame(positions: FloatArray, first: int, second: int, third: int | None) -> RigidMap:
+    """The paper's frame: ``first`` at the origin, ``second`` on +x, ``third`` at y > 0."""
+    axes = axis_frame(positions, first, second)
+    p1 = positions[first]
+    p3 = positions[third] if third is not None else p1 + np.array([0.0, 1.0])
+    if float((axes.R @ (p3 - p1))[1]) < 0.0:
+        R = np.diag([1.0, -1.0]) @ axes.R
+        return RigidMap(R=R, t=-(R @ p1))
+    return axes
 
 
 def procrustes(source: FloatArray, target: FloatArray, *, reflection: bool = True) -> RigidMap:

@@ -15,6 +15,7 @@ from snapd.http import metrics, openapi
 from snapd.http.events import ENCODED_KEY, EncodedEvents, events
 from snapd.http.keys import (
     CLOSING_KEY,
+    OWN_HOSTS_KEY,
     OWN_ORIGINS_KEY,
     POSITIONS_CACHE_KEY,
     SERVICE_KEY,
@@ -24,6 +25,7 @@ from snapd.http.keys import (
     PositionsCache,
 )
 from snapd.http.middleware import auth_middleware, error_middleware
+from snapd.http.origins import own_hosts
 from snapd.http.routes import ENDPOINTS
 from snapd.http.service import Service
 
@@ -74,6 +76,7 @@ def make_app(service: Service, settings: Settings) -> web.Application:
     app[SETTINGS_KEY] = settings
     app[STATS_KEY] = HttpStats()
     app[OWN_ORIGINS_KEY] = {}
+    app[OWN_HOSTS_KEY] = own_hosts(http.allowed_origins) if is_loopback(http.host) else frozenset()
     app[CLOSING_KEY] = asyncio.Event()
     app[POSITIONS_CACHE_KEY] = PositionsCache()
     app[ENCODED_KEY] = EncodedEvents()

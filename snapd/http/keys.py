@@ -47,3 +47,6 @@ STATS_KEY = web.AppKey("http_stats", HttpStats)
 CLOSING_KEY = web.AppKey("closing", asyncio.Event)
 OWN_ORIGINS_KEY = web.AppKey("own_origins", dict[int, frozenset[str]])
 """The daemon's own origins by the local port a request came in on (``middleware``)."""
+OWN_HOSTS_KEY = web.AppKey("own_hosts", frozenset[str])
+"""Listening on loopback, the names a request's ``Host`` may give besides a loopback address
+(``origins.own_hosts``); empty off loopback, where any ``Host`` is answered (``middleware``)."""

@@ -15,11 +15,10 @@ from typing import Any
 from aiohttp import web
 from pydantic import ValidationError
 
-from snapd.config import is_loopback
 from snapd.domain import Conflict, InvalidRequest, UnknownRound
 from snapd.errors import SnapdError
-from snapd.http.keys import OWN_ORIGINS_KEY, SETTINGS_KEY, STATS_KEY
-from snapd.http.origins import is_foreign, is_own_host, own_hosts, own_origins
+from snapd.http.keys import OWN_HOSTS_KEY, OWN_ORIGINS_KEY, SETTINGS_KEY, STATS_KEY
+from snapd.http.origins import is_foreign, is_own_host, own_origins
 from snapd.http.schemas import ErrorOut
 
 log = logging.getLogger("snapd.http")
@@ -128,10 +127,8 @@ async def auth_middleware(request: web.Request, handler: Handler) -> web.StreamR
     is within the limit (413); with a token configured, it carries ``Bearer TOKEN`` (401); a POST
     or PUT says ``Content-Type: application/json``, even with an empty body (415: what a page
     may send cross-site without asking, a form or a no-cors fetch, cannot say so)."""
-    http = request.app[SETTINGS_KEY].http
-    if is_loopback(http.host) and not is_own_host(
-        request.headers.get("Host"), own_hosts(http.allowed_origins)
-    ):
+    hosts = request.app[OWN_HOSTS_KEY]
+    if hosts and not is_own_host(request.headers.get("Host"), hosts):
         raise ApiError(
             403,
             f"Host {request.headers['Host']!r} does not name this daemon: on loopback it answers to"

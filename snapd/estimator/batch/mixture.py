@@ -16,7 +16,7 @@ When one low holds more than ``DOMINANT`` of the mass, the best solve is returne
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,9 +24,7 @@ import scipy.linalg
 
 from snapd.estimator.batch import solver
 from snapd.estimator.coordinates import procrustes
-from snapd.estimator.excess import link_weights
 from snapd.estimator.model import FloatArray, IntArray
-from snapd.estimator.robust import huber_weights
 
 # One low holding more than this share of the mass is the answer alone (today's answer, exactly).
 DOMINANT = 0.99
@@ -77,13 +75,7 @@ def log_volume(p: solver.Problem, result: solver.BatchResult, active: IntArray) 
     """``log det H`` at an optimum: the loss-weighted Gauss-Newton information on the active
     nodes' coordinates (and the offsets), the rigid gauge projected out when there are no anchors.
     ``inf`` when what is left is singular (a direction the data do not fix)."""
-    v = solver.result_state(p, result)
-    e, J = solver.link_residuals(p, v)
-    pe, PJ, robust = solver.prior_rows(p, v)
-    w = link_weights(e, p.huber_k, p.excess)
-    pw = np.where(robust > 0, huber_weights(pe, p.offset_huber_k), 1.0)
-    Jd, PJd = J.toarray(), PJ.toarray()
-    H = (Jd * w[:, None]).T @ Jd + (PJd * pw[:, None]).T @ PJd
+    H = solver.weighted_information(p, solver.result_state(p, result)).toarray()
     n = p.n_nodes
     coords = np.stack([2 * active, 2 * active + 1], axis=1).reshape(-1)
     keep = np.concatenate([coords, np.arange(2 * n, p.n_state)])
@@ -136,13 +128,16 @@ def combine(
     tol = SAME_SHARE * max(extent, 1.0)
     optima: list[tuple[solver.BatchResult, FloatArray]] = [(best, best.positions)]
 
+    def among(xy: FloatArray, layouts: Iterable[FloatArray]) -> bool:
+        return any(float(np.abs(xy[active] - q[active]).max()) < tol for q in layouts)
+
     def known(xy: FloatArray) -> bool:
-        return any(float(np.abs(xy[active] - q[active]).max()) < tol for _, q in optima)
+        return among(xy, (q for _, q in optima))
 
     starts: list[FloatArray] = []
     for x0 in candidates:
         xy = _aligned(best.positions, x0, active, anchored)
-        if known(xy) or any(float(np.abs(xy[active] - q[active]).max()) < tol for q in starts):
+        if known(xy) or among(xy, starts):
             continue
         starts.append(xy)
     for x0 in starts:

@@ -300,11 +300,11 @@ def fit(
         result = size.result
     blend_offset = None
     ranges_alone = False
-    if blends(opts, absolute):
+    if blends(opts) and absolute:
         result, blend_offset = _blend_with_ranges(
             meas, links, problem, result, calibration, opts, anchor_idx, anchor_xy, active
         )
-    elif blends(opts, True) and blend.misfit(
+    elif blends(opts) and blend.misfit(
         _calibration_residuals(problem, result, calibration, opts), _unknowns(problem, active)
     ):
         ranged = _ranges_solve(meas, links, problem, calibration, opts, anchor_idx, anchor_xy)
@@ -334,11 +334,11 @@ def fit(
     )
 
 
-def blends(opts: LocateOptions, absolute: bool) -> bool:
-    """Whether the solve is reported at the midpoint with the ranges solve (``batch.blend``): solver
-    "ml" in the absolute frame, unless ``blend = "off"``. Anchor-free (``blends(opts, True)``), the
+def blends(opts: LocateOptions) -> bool:
+    """Whether the ml solve is set beside the ranges solve (``batch.blend``): solver "ml", unless
+    ``blend = "off"``. In the absolute frame it is reported at their midpoint; anchor-free the
     ranges solve is reported alone when the ml fit's residuals fail ``blend.misfit``."""
-    return opts.blend == "auto" and opts.solver == "ml" and absolute
+    return opts.blend == "auto" and opts.solver == "ml"
 
 
 def _ranges_solve(

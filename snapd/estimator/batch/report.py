@@ -15,7 +15,7 @@ from snapd.estimator.batch import blend, mixture, resampling
 from snapd.estimator.batch.pipeline import Fit
 from snapd.estimator.batch.solver import BatchResult
 from snapd.estimator.calibration import units_per_db
-from snapd.estimator.coordinates import RigidMap, frame_nodes, relative_frame
+from snapd.estimator.coordinates import RigidMap, axis_frame, frame_nodes, relative_frame
 from snapd.estimator.model import FloatArray, IntArray, Measurements, link_model
 from snapd.estimator.options import LocateOptions
 from snapd.estimator.results import Ellipse, NodePosition, Positions
@@ -195,11 +195,7 @@ def _spread(mix: mixture.Mixture, rigid: RigidMap, trio: tuple[int, int, int | N
     covariances), the reflection the one of the aligned optima."""
     places = np.stack([rigid.apply(xy) for xy in mix.positions])
     if trio is not None:
-        for k, xy in enumerate(places):
-            v = xy[trio[1]] - xy[trio[0]]
-            c, s = np.array([v[0], v[1]]) / max(float(np.hypot(v[0], v[1])), 1e-300)
-            R = np.array([[c, s], [-s, c]])
-            places[k] = (xy - xy[trio[0]]) @ R.T
+        places = np.stack([axis_frame(xy, trio[0], trio[1]).apply(xy) for xy in places])
     return mixture.Mixture(places, mix.costs, mix.weights).spread()
 
 

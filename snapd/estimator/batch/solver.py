@@ -373,6 +373,12 @@ def _assemble(p: Problem, ev: _Evaluation) -> tuple[sp.csr_matrix, FloatArray]:
     return A, g
 
 
+def weighted_information(p: Problem, v: FloatArray) -> sp.csr_matrix:
+    """The loss-weighted Gauss-Newton information at the state ``v``: the IRLS normal matrix
+    ``J' W J`` with the priors' rows (no damping)."""
+    return _assemble(p, _evaluate(p, v))[0]
+
+
 def _normal(
     p: Problem, v: FloatArray, *, second_order: bool = False
 ) -> tuple[sp.csr_matrix, FloatArray, FloatArray, float]:

@@ -54,7 +54,7 @@ def test_anchor_free_and_other_solvers_are_left_alone() -> None:
     assert np.array_equal(free.result.positions, off.result.positions)
     ranges = pipeline.fit(meas, CAL, anchors, replace(OPTS, solver="ranges"))
     assert ranges.blend_offset is None
-    assert not pipeline.blends(replace(OPTS, solver="gauss-newton"), True)
+    assert not pipeline.blends(replace(OPTS, solver="gauss-newton"))
 
 
 def test_midpoint_moves_only_the_nodes_asked() -> None:
